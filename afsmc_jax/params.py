@@ -1,0 +1,162 @@
+"""Parameters of the folding-boom arm, the controller gains and the model-error factors.
+
+Three pytrees, kept apart so that ``vmap(in_axes=...)`` and ``grad`` can target each one:
+
+* :class:`BoomParams` -- the physical plant (uncertain in a robustness study);
+* :class:`Gains` -- what a designer chooses and a tuner optimises (lam, A, K, gamma, centres, widths);
+* :class:`Estimate` -- the controller's model error: D_hat = a_D * D, C_hat = a_C * C, B_hat = a_B * B.
+
+Every field is an array leaf. Names follow the seed paper (Hu et al., Section IV); SI units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+N_DOF = 6
+N_RULES = 5
+
+
+def _pytree_dataclass(cls):
+    """Frozen dataclass registered as a pytree whose fields are all leaves."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+    return cls
+
+
+def _check_finite_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if allow_zero:
+        if np.any(arr < 0):
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    elif np.any(arr <= 0):
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+@_pytree_dataclass
+class BoomParams:
+    """Physical parameters of the two-beam arm (paper Section IV defaults).
+
+    m1, m2: beam masses [kg]; m: platform + load mass at the tip of beam 2 [kg];
+    l1, l2: beam lengths [m]; g: gravity [m/s^2]; EI1, EI2: bending stiffness [N m^2];
+    zeta: modal damping ratio of the four deflection modes [-] (0 in the paper).
+    """
+
+    m1: Any = 650.0
+    m2: Any = 550.0
+    m: Any = 150.0
+    l1: Any = 7.5
+    l2: Any = 8.5
+    g: Any = 9.8
+    EI1: Any = 6.0e8
+    EI2: Any = 5.0e8
+    zeta: Any = 0.0
+
+    @classmethod
+    def create(cls, **kwargs: Any) -> "BoomParams":
+        """Validated constructor for user input: every field positive and finite (zeta >= 0)."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        for key in kwargs:
+            if key not in fields:
+                raise ValueError(f"unknown plant parameter {key!r}; allowed: {sorted(fields)}")
+        out = cls(**kwargs)
+        for f in dataclasses.fields(cls):
+            _check_finite_positive(f"plant.{f.name}", getattr(out, f.name), allow_zero=f.name == "zeta")
+        return out
+
+
+@_pytree_dataclass
+class Estimate:
+    """Model-error factors of the controller: D_hat = a_D D, C_hat = a_C C, B_hat = a_B B [-]."""
+
+    a_D: Any = 0.9
+    a_C: Any = 0.8
+    a_B: Any = 0.7
+
+    @classmethod
+    def create(cls, a_D: Any = 0.9, a_C: Any = 0.8, a_B: Any = 0.7) -> "Estimate":
+        _check_finite_positive("controller.estimate[0] (a_D)", a_D)
+        _check_finite_positive("controller.estimate[1] (a_C)", a_C, allow_zero=True)
+        _check_finite_positive("controller.estimate[2] (a_B)", a_B, allow_zero=True)
+        return cls(a_D=a_D, a_C=a_C, a_B=a_B)
+
+
+PAPER_CENTERS = (-math.pi / 6, -math.pi / 12, 0.0, math.pi / 12, math.pi / 6)
+PAPER_WIDTH = math.pi / 24
+# Default switching gain of the SMC baselines [N or N m]: the smallest round number above the worst-case
+# gravity-estimate error of the paper's scenario, (1 - a_B) max_theta |B_1| = 0.3 * 75,337 = 22,601 N m.
+DEFAULT_K = 2.5e4
+# Default boundary-layer width of SMC-sat [rad/s, like s]: the width of the fuzzy ZE set, so SMC-sat and the
+# fixed fuzzy SMC switch over the same band of s.
+DEFAULT_PHI = math.pi / 24
+
+
+@_pytree_dataclass
+class Gains:
+    """Controller gains, one value per axis after :meth:`create` broadcasts them.
+
+    lam: (6,) sliding-surface slope [1/s]; A: (6,) proportional gain on s [N s or N m s];
+    K: (6,) switching gain of the SMC baselines and scale of the fixed fuzzy SMC [N or N m];
+    phi: (6,) boundary-layer width of SMC-sat [same unit as s];
+    gamma: (6,) adaptation gain of theta_k [-, paper: 1];
+    centers: (6, 5) centres alpha of the NB, NS, ZE, PS, PB sets [unit of s];
+    widths: (6, 5) widths sigma of those sets [unit of s].
+    """
+
+    lam: Any
+    A: Any
+    K: Any
+    phi: Any
+    gamma: Any
+    centers: Any
+    widths: Any
+
+    @classmethod
+    def create(
+        cls,
+        lam: Any = 100.0,
+        A: Any = 5.0e4,
+        K: Any = DEFAULT_K,
+        phi: Any = DEFAULT_PHI,
+        gamma: Any = 1.0,
+        centers: Any = PAPER_CENTERS,
+        widths: Any = PAPER_WIDTH,
+    ) -> "Gains":
+        """Validate and broadcast: scalars or one value per axis; centres (5,) or (6, 5)."""
+        out = {}
+        for name, value in dict(lam=lam, A=A, K=K, phi=phi, gamma=gamma).items():
+            arr = np.asarray(value, dtype=float)
+            if arr.shape not in ((), (N_DOF,)):
+                raise ValueError(f"controller.{name} must be a scalar or a list of {N_DOF}, got shape {arr.shape}")
+            _check_finite_positive(f"controller.{name}", arr, allow_zero=name in ("K", "gamma"))
+            out[name] = np.broadcast_to(arr, (N_DOF,)).copy()
+        c = np.asarray(centers, dtype=float)
+        if c.shape not in ((N_RULES,), (N_DOF, N_RULES)):
+            raise ValueError(f"controller.centers must have {N_RULES} values or {N_DOF}x{N_RULES}, got shape {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("controller.centers must be finite")
+        if np.any(np.diff(c, axis=-1) <= 0):
+            raise ValueError("controller.centers must be strictly increasing (NB < NS < ZE < PS < PB)")
+        w = np.asarray(widths, dtype=float)
+        if w.shape not in ((), (N_DOF,), (N_RULES,), (N_DOF, N_RULES)):
+            raise ValueError(f"controller.widths must be a scalar, {N_DOF} values (one per axis) or {N_DOF}x{N_RULES}")
+        _check_finite_positive("controller.widths", w)
+        if w.shape == (N_DOF,):
+            w = w[:, None]
+        out["centers"] = np.broadcast_to(c, (N_DOF, N_RULES)).copy()
+        out["widths"] = np.broadcast_to(w, (N_DOF, N_RULES)).copy()
+        return cls(**out)
+
+
+def as_dtype(tree: Any, dtype: Any) -> Any:
+    """Cast every leaf of a parameter pytree to ``dtype`` (jnp array)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=dtype), tree)

@@ -1,0 +1,274 @@
+"""Closed-loop simulation in ``lax.scan``: plant + controller, fixed step, divergence carried as data.
+
+A run is ``simulate(setup, scenario)``:
+
+* ``setup`` (:class:`SimSetup`, static): model variant, controller kind, integrator, dt, number of steps,
+  what to save. Changing it recompiles; changing ``scenario`` never does.
+* ``scenario`` (:class:`Scenario`, a pytree of arrays): plant parameters, the controller's model
+  parameters, gains, estimate factors and initial state. Batch it and ``vmap`` at the edge.
+
+The state is (z, zdot, theta_k). After every step the new state is checked (finite, |q| and |zdot| within
+bounds); the first failure sets ``status`` and ``t_fail`` and freezes the state, so a diverged sample
+keeps producing finite numbers and never spreads NaN through a batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import integrators, model
+from .controllers import ControllerSpec, ControlOutput, control
+from .params import BoomParams, Estimate, Gains, N_DOF, N_RULES
+from .reference import paper_reference
+
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_BOUND = 2
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite", STATUS_BOUND: "bound exceeded"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSetup:
+    """Static description of a run (hashable; part of the compiled function's identity).
+
+    dt [s]; n_steps; save_every: record every k-th step (0: keep no trajectory, metrics only);
+    control_every: 0 = controller inside the right-hand side (continuous, as in Simulink), m >= 1 = sampled
+    every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
+    max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
+    transient [s]: metrics ignore t < transient.
+    """
+
+    plant_model: str = "consistent"
+    controller: ControllerSpec = ControllerSpec()
+    method: str = "rk4"
+    dt: float = 1.0e-3
+    n_steps: int = 10_000
+    save_every: int = 10
+    control_every: int = 0
+    max_deflection: float = 1.0
+    max_rate: float = 1.0e3
+    transient: float = 0.0
+    unroll: int = 1
+
+    def __post_init__(self):
+        if self.plant_model not in model.VARIANTS:
+            raise ValueError(f"plant.model must be one of {model.VARIANTS}, got {self.plant_model!r}")
+        if self.method not in integrators.METHODS:
+            raise ValueError(f"sim.method must be one of {sorted(integrators.METHODS)}, got {self.method!r}")
+        if not (self.dt > 0):
+            raise ValueError(f"sim.dt must be > 0, got {self.dt}")
+        if self.n_steps < 1:
+            raise ValueError(f"sim.t_final must give at least one step, got n_steps={self.n_steps}")
+        if self.save_every < 0:
+            raise ValueError(f"sim.save_every must be >= 0, got {self.save_every}")
+        if self.control_every < 0:
+            raise ValueError(f"sim.control_period must be >= 0, got {self.control_every} steps")
+
+
+class Scenario(NamedTuple):
+    """Array inputs of one run (batch any leaf with vmap)."""
+
+    plant: BoomParams
+    model: BoomParams  # the controller's model of the plant (nominal parameters)
+    gains: Gains
+    estimate: Estimate
+    z0: jax.Array  # (6,)
+    zdot0: jax.Array  # (6,)
+
+
+class Metrics(NamedTuple):
+    """Reductions over t >= transient of the steps before the first failure."""
+
+    n: jax.Array  # () number of steps reduced
+    sum_e2: jax.Array  # (6,) sum of squared tracking error
+    max_e: jax.Array  # (6,) max |e|
+    sum_pe2: jax.Array  # (2,) platform position error (x, y), squared
+    max_pe: jax.Array  # (2,) max |platform error|
+    max_pe_norm: jax.Array  # () max Euclidean platform error [m]
+    sum_u2: jax.Array  # (6,)
+    max_u: jax.Array  # (6,)
+    tv_u: jax.Array  # (6,) total variation of u
+    u_prev: jax.Array  # (6,) u of the previous step (for tv_u)
+    max_q: jax.Array  # (4,) peak |deflection|
+
+
+class Solution(NamedTuple):
+    t: jax.Array | None  # (n,)
+    z: jax.Array | None  # (n, 6)
+    zdot: jax.Array | None  # (n, 6)
+    u: jax.Array | None  # (n, 6)
+    s: jax.Array | None  # (n, 6)
+    k: jax.Array | None  # (n, 6)
+    theta_k: jax.Array | None  # (n, 6, 5)
+    platform: jax.Array | None  # (n, 2)
+    status: jax.Array  # () int32, see STATUS_NAMES
+    t_fail: jax.Array  # () time of the first failure [s], inf if none
+    final: tuple  # (z, zdot, theta_k) at the end (or frozen at the failure)
+    metrics: Metrics
+
+
+def _metrics_init(dtype) -> Metrics:
+    z6 = jnp.zeros(N_DOF, dtype)
+    return Metrics(
+        n=jnp.zeros((), dtype),
+        sum_e2=z6,
+        max_e=z6,
+        sum_pe2=jnp.zeros(2, dtype),
+        max_pe=jnp.zeros(2, dtype),
+        max_pe_norm=jnp.zeros((), dtype),
+        sum_u2=z6,
+        max_u=z6,
+        tv_u=z6,
+        u_prev=z6,
+        max_q=jnp.zeros(4, dtype),
+    )
+
+
+def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
+    zd, _, _ = paper_reference(t)
+    e = z - zd
+    pe = model.platform_position(p, z) - model.platform_position(p, zd)
+    w = use.astype(e.dtype)
+    du = jnp.where(first, 0.0, jnp.abs(u - m.u_prev))
+    mx = lambda old, new: jnp.where(use, jnp.maximum(old, new), old)  # noqa: E731
+    return Metrics(
+        n=m.n + w,
+        sum_e2=m.sum_e2 + w * e**2,
+        max_e=mx(m.max_e, jnp.abs(e)),
+        sum_pe2=m.sum_pe2 + w * pe**2,
+        max_pe=mx(m.max_pe, jnp.abs(pe)),
+        max_pe_norm=mx(m.max_pe_norm, jnp.sqrt(jnp.sum(pe**2))),
+        sum_u2=m.sum_u2 + w * u**2,
+        max_u=mx(m.max_u, jnp.abs(u)),
+        tv_u=m.tv_u + w * du,
+        u_prev=jnp.where(use, u, m.u_prev),
+        max_q=mx(m.max_q, jnp.abs(z[2:])),
+    )
+
+
+def _healthy(setup: SimSetup, x) -> jax.Array:
+    z, zdot, theta = x
+    finite = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(zdot)) & jnp.all(jnp.isfinite(theta))
+    return finite
+
+
+def _in_bounds(setup: SimSetup, x) -> jax.Array:
+    z, zdot, _ = x
+    return (jnp.max(jnp.abs(z[2:])) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot)) <= setup.max_rate)
+
+
+def closed_loop_rhs(setup: SimSetup, sc: Scenario):
+    """f(t, (z, zdot, theta)) -> (d/dt state, ControlOutput): the continuous closed loop."""
+
+    def f(t, x):
+        z, zdot, theta = x
+        out = control(setup.controller, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
+        zddot = model.acceleration(sc.plant, z, zdot, out.u, setup.plant_model)
+        return (zdot, zddot, out.theta_dot), out
+
+    return f
+
+
+def _record(setup, sc, t, x, out: ControlOutput):
+    z, zdot, theta = x
+    return dict(
+        t=t, z=z, zdot=zdot, u=out.u, s=out.s, k=out.k, theta_k=theta, platform=model.platform_position(sc.plant, z)
+    )
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def simulate(setup: SimSetup, sc: Scenario) -> Solution:
+    """Run one closed-loop simulation (jit-compiled; vmap it over a batched ``sc``)."""
+    dtype = sc.z0.dtype
+    step_method = integrators.METHODS[setup.method]
+    f = closed_loop_rhs(setup, sc)
+    theta0 = jnp.zeros((N_DOF, N_RULES), dtype)
+    x0 = (sc.z0, sc.zdot0, theta0)
+    dt = jnp.asarray(setup.dt, dtype)
+    ctrl = setup.controller
+
+    def plant_step(x, t, i, held):
+        """One step; returns (x_next, ControlOutput at the step start, new held control)."""
+        if setup.control_every == 0:
+            x_next, out = step_method(f, t, x, dt)
+            return x_next, out, held
+        # Sampled controller: evaluate at the sample instants, hold u in between (zero-order hold).
+        z, zdot, theta = x
+        new = control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
+        sample = (i % setup.control_every) == 0
+        held = jax.tree_util.tree_map(lambda a, b: jnp.where(sample, a, b), new, held)
+        ts = dt * setup.control_every
+        theta = jnp.where(sample, theta + ts * new.theta_dot, theta)
+
+        def g(tt, y):
+            return (y[1], model.acceleration(sc.plant, y[0], y[1], held.u, setup.plant_model)), None
+
+        (z1, zd1), _ = step_method(g, t, (z, zdot), dt)
+        return (z1, zd1, theta), held, held
+
+    def one_step(carry, i):
+        x, status, t_fail, met, held = carry
+        t = i.astype(dtype) * dt
+        x_next, out, held = plant_step(x, t, i, held)
+        alive = status == STATUS_OK
+        use = alive & (t >= setup.transient)
+        first = met.n == 0
+        met = _metrics_update(met, use, first, sc.plant, t, x[0], out.u)
+        finite = _healthy(setup, x_next)
+        ok = finite & _in_bounds(setup, x_next)
+        fail_now = alive & ~ok
+        status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
+        t_fail = jnp.where(fail_now, t + dt, t_fail)
+        keep = status == STATUS_OK
+        x = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_next, x)
+        return (x, status, t_fail, met, held), (t, x, out)
+
+    zero_out = ControlOutput(
+        u=jnp.zeros(N_DOF, dtype), s=jnp.zeros(N_DOF, dtype), k=jnp.zeros(N_DOF, dtype), theta_dot=theta0
+    )
+    carry = (x0, jnp.int32(STATUS_OK), jnp.asarray(jnp.inf, dtype), _metrics_init(dtype), zero_out)
+
+    if setup.save_every == 0:
+        carry, _ = jax.lax.scan(
+            lambda c, i: (one_step(c, i)[0], None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll
+        )
+        traj = None
+    else:
+        n_blocks = setup.n_steps // setup.save_every
+        n_tail = setup.n_steps - n_blocks * setup.save_every
+
+        def block(c, j):
+            idx = j * setup.save_every + jnp.arange(setup.save_every)
+
+            def inner(cc, i):
+                cc, (t, x, out) = one_step(cc, i)
+                return cc, None
+
+            # record the state at the block start together with the controller output there
+            x_start = c[0]
+            c, _ = jax.lax.scan(inner, c, idx, unroll=setup.unroll)
+            return c, x_start
+
+        carry, x_starts = jax.lax.scan(block, carry, jnp.arange(n_blocks))
+        if n_tail:
+            carry, _ = jax.lax.scan(
+                lambda c, i: (one_step(c, i)[0], None), carry, n_blocks * setup.save_every + jnp.arange(n_tail)
+            )
+        # Recompute the (cheap) controller output at the recorded states, and append the final state.
+        xs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), x_starts, carry[0])
+        steps = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
+        ts = steps.astype(dtype) * dt
+        outs = jax.vmap(lambda t, z, zd, th: control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zd, th))(
+            ts, *xs
+        )
+        traj = jax.vmap(lambda t, z, zd, th, o: _record(setup, sc, t, (z, zd, th), o))(ts, *xs, outs)
+
+    x, status, t_fail, met, _ = carry
+    if traj is None:
+        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
+    return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
