@@ -1,0 +1,213 @@
+"""Command line: ``afsmc simulate | reproduce | report | bench``.
+
+``afsmc simulate [--config FILE.toml] [--set key=value ...] --out DIR`` runs one closed-loop simulation
+of the configured scenario (defaults: the seed paper, Section IV) and writes
+
+* ``DIR/trajectory.npz``: t (n,), z, zdot, u, s, k (n, 6), theta_k (n, 6, 5), platform (n, 2);
+* ``DIR/summary.json``: metrics, status, t_fail, the full resolved config, versions, the estimated
+  stable step of the integrator and the kind of failure (if any).
+
+A bad config is reported on stderr (naming the key) with exit code 2 and nothing is written. Output is
+never half-written: the files are made in a temporary directory next to DIR and moved into place at the
+end. ``reproduce``, ``report`` and ``bench`` hand their remaining arguments to the ``main(argv)`` of
+``afsmc_jax.reproduce``, ``afsmc_jax.report`` and ``afsmc_jax.bench``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+
+from . import __version__
+
+EXIT_CONFIG = 2
+TRAJECTORY = "trajectory.npz"
+SUMMARY = "summary.json"
+TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
+
+# Subcommands implemented elsewhere, imported only when used; argv after the name is passed through as is.
+PASSTHROUGH = {
+    "reproduce": ("afsmc_jax.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
+    "report": ("afsmc_jax.report", "write the report from stored results (see afsmc report --help)"),
+    "bench": ("afsmc_jax.bench", "benchmark the simulator (see afsmc bench --help)"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="afsmc",
+        description="Adaptive fuzzy sliding-mode control of a flexible folding-boom arm (JAX simulator).",
+    )
+    ap.add_argument("--version", action="version", version=f"afsmc_jax {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sim = sub.add_parser(
+        "simulate",
+        help="run one closed-loop simulation and write trajectory.npz + summary.json",
+        description="Run one closed-loop simulation (defaults: the paper's scenario, Section IV).",
+    )
+    sim.add_argument("--config", metavar="FILE.toml", help="TOML config (sections plant, controller, sim, initial)")
+    sim.add_argument(
+        "--set",
+        dest="sets",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key, value in TOML syntax, e.g. --set controller.lam=50 --set plant.model=full "
+        "(repeatable; applied after --config, in order)",
+    )
+    sim.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
+    for name, (_, help_text) in PASSTHROUGH.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASSTHROUGH:
+        name = PASSTHROUGH[argv[0]][0]
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            print(f"afsmc: error: '{argv[0]}' is not available ({name} is not installed)", file=sys.stderr)
+            return 1
+        rc = module.main(argv[1:])
+        return 0 if rc is None else int(rc)
+    args = _parser().parse_args(argv)
+    if args.command == "simulate":
+        return _simulate(args)
+    raise AssertionError(args.command)  # pragma: no cover - argparse rejects anything else
+
+
+def _error(msg: str) -> int:
+    print(f"afsmc: error: {msg}", file=sys.stderr)
+    return EXIT_CONFIG
+
+
+def _finite_or_none(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _json_safe(obj):
+    """Non-finite floats (strict JSON has none) -> None, recursively."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from .config import ConfigError, build_run, load_config
+
+    try:
+        cfg = load_config(args.config, args.sets)
+        setup, scenario = build_run(cfg)
+    except ConfigError as exc:
+        return _error(str(exc))
+    out = os.path.abspath(args.out)
+    if os.path.exists(out) and not os.path.isdir(out):
+        return _error(f"--out: {args.out} exists and is not a directory")
+
+    import jax
+    import numpy as np
+
+    from .metrics import summarize
+    from .simulate import STATUS_NAMES, simulate
+    from .stability import classify_failure, stable_dt_estimate
+
+    dt_stable = float(stable_dt_estimate(setup, scenario))
+    if setup.dt > dt_stable:
+        print(
+            f"afsmc: warning: sim.dt = {setup.dt:g} s exceeds the estimated stability limit {dt_stable:.3g} s of "
+            f"{setup.method} for the closed loop linearised at the initial state; the run may blow up numerically",
+            file=sys.stderr,
+        )
+
+    t0 = time.perf_counter()
+    sol = jax.block_until_ready(simulate(setup, scenario))
+    wall = time.perf_counter() - t0
+
+    status_code = int(sol.status)
+    status = STATUS_NAMES[status_code]
+    t_fail = _finite_or_none(sol.t_fail)
+    metrics = summarize(sol, setup.dt)
+    failure_kind = classify_failure(status_code, setup.dt, dt_stable)
+    summary = {
+        "status": status,
+        "t_fail": t_fail,
+        "failure_kind": failure_kind,
+        "dt_stable_estimate": _finite_or_none(dt_stable),
+        "wall_time_s": wall,
+        "metrics": metrics,
+        "config": cfg,
+        "versions": {
+            "afsmc_jax": __version__,
+            "jax": jax.__version__,
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+        },
+        "backend": jax.default_backend(),
+    }
+    arrays = {k: np.asarray(getattr(sol, k)) for k in TRAJECTORY_KEYS}
+    _write_atomic(out, arrays, summary)
+
+    fail = "" if t_fail is None else f" at t={t_fail:.4g} s ({failure_kind})"
+    print(
+        f"status={status}{fail}  max|e_theta2|={metrics['max_e']['theta2']:.3e} rad  "
+        f"wall={wall:.2f} s (incl. compile)  -> {args.out}"
+    )
+    return 0
+
+
+def _write_atomic(out: str, arrays: dict, summary: dict) -> None:
+    """Write both files into a temporary directory next to ``out``, then move them into place."""
+    parent = os.path.dirname(out)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.tmp-", dir=parent)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the renamed DIR should look like mkdir's
+        import numpy as np
+
+        np_path = os.path.join(tmp, TRAJECTORY)
+        with open(np_path, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        with open(os.path.join(tmp, SUMMARY), "w", encoding="utf-8") as fh:
+            json.dump(_json_safe(summary), fh, indent=2, allow_nan=False)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        if not os.path.isdir(out):
+            try:
+                os.rename(tmp, out)  # the whole directory appears at once
+                tmp = None
+                return
+            except OSError:
+                if not os.path.isdir(out):  # created by someone else meanwhile: fall through and replace
+                    raise
+        # Existing directory: replace each file atomically, the summary last (it marks a complete run).
+        os.replace(os.path.join(tmp, TRAJECTORY), os.path.join(out, TRAJECTORY))
+        os.replace(os.path.join(tmp, SUMMARY), os.path.join(out, SUMMARY))
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,409 @@
+"""Run configuration: TOML file + ``--set key=value`` overrides -> validated dict -> (SimSetup, Scenario).
+
+The configuration is a nested dict with four sections (see ``configs/paper.toml`` for a commented copy of
+:data:`DEFAULTS`, the scenario of the seed paper, Section IV)::
+
+    [plant]       physical parameters of the arm and the plant model variant
+    [controller]  controller kind, its model variant, model-error factors and gains
+    [sim]         integrator, step, duration, what to save, divergence bounds
+    [initial]     initial state z0, zdot0
+
+:func:`load_config` merges a file and overrides over :data:`DEFAULTS` and validates everything before
+returning. Every problem raises :class:`ConfigError` whose message starts with the dotted key it is about
+(``controller.lam must be ...``). The returned dict is complete (every key present) and JSON-serialisable,
+so it can be stored next to the results it produced and loaded again.
+
+:func:`build_run` turns a resolved config into the static :class:`~afsmc_jax.simulate.SimSetup` and the
+array :class:`~afsmc_jax.simulate.Scenario` of :func:`~afsmc_jax.simulate.simulate`.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import integrators, model, params
+from .controllers import KINDS, ControllerSpec
+from .params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "plant": {
+        "model": "consistent",
+        "m1": 650.0,
+        "m2": 550.0,
+        "m": 150.0,
+        "l1": 7.5,
+        "l2": 8.5,
+        "g": 9.8,
+        "EI1": 6.0e8,
+        "EI2": 5.0e8,
+        "zeta": 0.0,
+    },
+    "controller": {
+        "kind": "afsmc",
+        "model": "consistent",
+        "estimate": [0.9, 0.8, 0.7],
+        "lam": 100.0,
+        "A": 5.0e4,
+        "K": params.DEFAULT_K,
+        "phi": params.DEFAULT_PHI,
+        "gamma": 1.0,
+        "centers": list(params.PAPER_CENTERS),
+        "widths": params.PAPER_WIDTH,
+    },
+    "sim": {
+        "dt": 1.0e-3,
+        "t_final": 10.0,
+        "save_every": 10,
+        "method": "rk4",
+        "x64": True,
+        "control_period": 0.0,
+        "max_deflection": 1.0,
+        "max_rate": 1.0e3,
+        "transient": 0.0,
+    },
+    "initial": {
+        "z0": [2 * math.pi / 3, 0.52, 0.0, 0.0, 0.0, 0.0],
+        "zdot0": [0.0] * N_DOF,
+    },
+}
+
+# Relative tolerance of "control_period is a multiple of dt".
+_MULTIPLE_RTOL = 1.0e-9
+_PLANT_FIELDS = tuple(k for k in DEFAULTS["plant"] if k != "model")
+_GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
+
+
+class ConfigError(ValueError):
+    """A configuration problem; the message starts with the dotted key (``key`` holds it, without any
+    ``[i]`` element index the message may add, e.g. key 'controller.lam' for 'controller.lam[2] must be ...')."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key.split("[", 1)[0]
+        text = message if message.startswith(key) else f"{key}: {message}"
+        super().__init__(text)
+
+
+# --------------------------------------------------------------------------------------------------
+# loading and merging
+
+
+def defaults() -> dict:
+    """A fresh deep copy of :data:`DEFAULTS`."""
+    return copy.deepcopy(DEFAULTS)
+
+
+def _allowed(section: str) -> str:
+    return ", ".join(DEFAULTS[section])
+
+
+def _check_known(section: str, key: str | None = None) -> None:
+    if section not in DEFAULTS:
+        hint = difflib.get_close_matches(section, list(DEFAULTS), n=1)
+        tip = f" (did you mean '{hint[0]}'?)" if hint else ""
+        raise ConfigError(section, f"unknown config section '{section}'; allowed: {', '.join(DEFAULTS)}{tip}")
+    if key is not None and key not in DEFAULTS[section]:
+        dotted = f"{section}.{key}"
+        hint = difflib.get_close_matches(key, list(DEFAULTS[section]), n=1)
+        tip = f" (did you mean '{section}.{hint[0]}'?)" if hint else ""
+        raise ConfigError(dotted, f"unknown config key '{dotted}'; allowed: {_allowed(section)}{tip}")
+
+
+def _overlay(base: dict, update: dict, origin: str) -> None:
+    """Check the keys of a nested ``update`` and write its values into ``base`` (in place)."""
+    if not isinstance(update, dict):
+        raise ConfigError(origin, f"{origin} must be a table of sections, got {type(update).__name__}")
+    for section, table in update.items():
+        _check_known(section)
+        if not isinstance(table, dict):
+            raise ConfigError(section, f"{section} must be a table ([{section}]) of keys, got {type(table).__name__}")
+        for key, value in table.items():
+            _check_known(section, key)
+            base[section][key] = value
+
+
+def parse_set(item: str) -> tuple[str, str, Any]:
+    """``"section.key=value"`` -> (section, key, value); value parsed as TOML, else kept as a bare string."""
+    if "=" not in item:
+        raise ConfigError("--set", f"--set expects key=value (e.g. controller.lam=100), got {item!r}")
+    dotted, raw = item.split("=", 1)
+    dotted, raw = dotted.strip(), raw.strip()
+    parts = dotted.split(".")
+    if len(parts) != 2 or not all(parts):
+        if len(parts) == 1 and parts[0]:
+            _check_known(parts[0])  # an unknown section is the more useful message
+        raise ConfigError(dotted or "--set", f"--set key must be section.key (e.g. controller.lam), got {dotted!r}")
+    section, key = parts
+    _check_known(section, key)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # bare string, e.g. plant.model=full
+    return section, key, value
+
+
+def load_config(path: str | None = None, sets: list[str] | None = None) -> dict:
+    """Resolved, validated config: DEFAULTS <- TOML file at ``path`` <- each ``--set key=value`` in order."""
+    cfg = defaults()
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ConfigError("--config", f"--config: file not found: {path}") from None
+        except OSError as exc:
+            raise ConfigError("--config", f"--config: cannot read {path}: {exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("--config", f"--config: {path} is not valid TOML: {exc}") from None
+        _overlay(cfg, data, "--config")
+    for item in sets or []:
+        section, key, value = parse_set(item)
+        cfg[section][key] = value
+    return validate(cfg)
+
+
+# --------------------------------------------------------------------------------------------------
+# validation
+
+
+def _describe(v: Any) -> str:
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    return f"{v!r} ({type(v).__name__})"
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(key: str, v: Any) -> float:
+    if not _is_number(v):
+        raise ConfigError(key, f"{key} must be a number, got {_describe(v)}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ConfigError(key, f"{key} must be finite, got {v!r}")
+    return x
+
+
+def _positive(key: str, v: Any, *, allow_zero: bool = False) -> float:
+    x = _number(key, v)
+    if allow_zero and x < 0:
+        raise ConfigError(key, f"{key} must be >= 0, got {v!r}")
+    if not allow_zero and x <= 0:
+        raise ConfigError(key, f"{key} must be > 0, got {v!r}")
+    return x
+
+
+def _numbers(key: str, v: Any, n: int) -> list[float]:
+    """A list of exactly n finite numbers."""
+    if not isinstance(v, list) or len(v) != n:
+        raise ConfigError(key, f"{key} must be a list of {n} numbers, got {_describe(v)}")
+    return [_number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _scalar_or_vector(key: str, v: Any, n: int = N_DOF) -> float | list[float]:
+    if isinstance(v, list):
+        if len(v) != n:
+            raise ConfigError(
+                key, f"{key} must be a number or a list of {n} numbers (one per axis), got {_describe(v)}"
+            )
+        return [_number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+    if not _is_number(v):
+        raise ConfigError(key, f"{key} must be a number or a list of {n} numbers, got {_describe(v)}")
+    return _number(key, v)
+
+
+def _matrix(key: str, v: list) -> list[list[float]]:
+    """A 6x5 nested list of numbers (v is already a list of 6)."""
+    rows = []
+    for i, row in enumerate(v):
+        if not isinstance(row, list) or len(row) != N_RULES:
+            raise ConfigError(key, f"{key}[{i}] must be a list of {N_RULES} numbers, got {_describe(row)}")
+        rows.append([_number(f"{key}[{i}][{j}]", x) for j, x in enumerate(row)])
+    return rows
+
+
+def _centers(key: str, v: Any) -> list[float] | list[list[float]]:
+    shape_msg = f"{key} must be a list of {N_RULES} increasing numbers (NB..PB) or {N_DOF} such lists"
+    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+        raise ConfigError(key, f"{shape_msg}, got {_describe(v)}")
+    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+        return _matrix(key, v)
+    if len(v) != N_RULES:
+        raise ConfigError(key, f"{shape_msg}, got {_describe(v)}")
+    return [_number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _widths(key: str, v: Any) -> float | list[float] | list[list[float]]:
+    shape_msg = (
+        f"{key} must be a number, a list of {N_DOF} (one per axis), a list of {N_RULES} (one per set) "
+        f"or {N_DOF} lists of {N_RULES}"
+    )
+    if _is_number(v):
+        return _number(key, v)
+    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+        raise ConfigError(key, f"{shape_msg}, got {_describe(v)}")
+    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+        return _matrix(key, v)
+    return [_number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _enum(key: str, v: Any, choices) -> str:
+    if not isinstance(v, str) or v not in choices:
+        raise ConfigError(key, f"{key} must be one of {', '.join(map(repr, choices))}, got {_describe(v)}")
+    return v
+
+
+def _reraise(section: str, exc: ValueError) -> ConfigError:
+    """A ValueError of the params validators (their messages start with 'section.field') as a ConfigError."""
+    msg = str(exc)
+    key = msg.split(" ", 1)[0] if msg.startswith(section + ".") else section
+    return ConfigError(key, msg)
+
+
+def validate(cfg: dict) -> dict:
+    """Check a complete config (all sections and keys) and return a normalised deep copy.
+
+    Numbers become floats (``sim.save_every`` stays an int), so the result is JSON-serialisable and
+    ``validate(validate(cfg)) == validate(cfg)``.
+    """
+    if not isinstance(cfg, dict):
+        raise ConfigError("config", f"config must be a dict of sections, got {type(cfg).__name__}")
+    for section, table in cfg.items():
+        _check_known(section)
+        if not isinstance(table, dict):
+            raise ConfigError(section, f"{section} must be a table of keys, got {type(table).__name__}")
+        for key in table:
+            _check_known(section, key)
+    for section, table in DEFAULTS.items():
+        for key in table:
+            if key not in cfg.get(section, {}):
+                raise ConfigError(f"{section}.{key}", f"{section}.{key} is missing")
+
+    out: dict[str, dict[str, Any]] = {s: {} for s in DEFAULTS}
+
+    # [plant]
+    p, po = cfg["plant"], out["plant"]
+    po["model"] = _enum("plant.model", p["model"], model.VARIANTS)
+    for name in _PLANT_FIELDS:
+        po[name] = _positive(f"plant.{name}", p[name], allow_zero=name == "zeta")
+    try:
+        BoomParams.create(**{k: po[k] for k in _PLANT_FIELDS})
+    except ValueError as exc:
+        raise _reraise("plant", exc) from None
+
+    # [controller]
+    c, co = cfg["controller"], out["controller"]
+    co["kind"] = _enum("controller.kind", c["kind"], KINDS)
+    co["model"] = _enum("controller.model", c["model"], model.VARIANTS)
+    co["estimate"] = _numbers("controller.estimate", c["estimate"], 3)
+    try:
+        Estimate.create(*co["estimate"])
+    except ValueError as exc:
+        raise _reraise("controller", exc) from None
+    for name in _GAIN_VECTORS:
+        co[name] = _scalar_or_vector(f"controller.{name}", c[name])
+    co["centers"] = _centers("controller.centers", c["centers"])
+    co["widths"] = _widths("controller.widths", c["widths"])
+    try:
+        Gains.create(**{k: co[k] for k in (*_GAIN_VECTORS, "centers", "widths")})
+    except ValueError as exc:
+        raise _reraise("controller", exc) from None
+
+    # [sim]
+    s, so = cfg["sim"], out["sim"]
+    so["dt"] = _positive("sim.dt", s["dt"])
+    so["t_final"] = _positive("sim.t_final", s["t_final"])
+    if so["t_final"] < so["dt"]:
+        raise ConfigError("sim.t_final", f"sim.t_final must be >= sim.dt = {so['dt']!r}, got {so['t_final']!r}")
+    se = s["save_every"]
+    if isinstance(se, bool) or not isinstance(se, int):
+        raise ConfigError("sim.save_every", f"sim.save_every must be an integer >= 1, got {_describe(se)}")
+    if se < 1:
+        raise ConfigError("sim.save_every", f"sim.save_every must be an integer >= 1, got {se!r}")
+    so["save_every"] = int(se)
+    so["method"] = _enum("sim.method", s["method"], tuple(integrators.METHODS))
+    if not isinstance(s["x64"], bool):
+        raise ConfigError("sim.x64", f"sim.x64 must be true or false, got {_describe(s['x64'])}")
+    so["x64"] = s["x64"]
+    cp = _positive("sim.control_period", s["control_period"], allow_zero=True)
+    if cp > 0:
+        m = round(cp / so["dt"])
+        if m < 1 or abs(cp - m * so["dt"]) > _MULTIPLE_RTOL * cp:
+            raise ConfigError(
+                "sim.control_period",
+                f"sim.control_period must be 0 (continuous) or a multiple of sim.dt = {so['dt']!r}, "
+                f"got {cp!r} = {cp / so['dt']:.9g} dt",
+            )
+    so["control_period"] = cp
+    so["max_deflection"] = _positive("sim.max_deflection", s["max_deflection"])
+    so["max_rate"] = _positive("sim.max_rate", s["max_rate"])
+    so["transient"] = _positive("sim.transient", s["transient"], allow_zero=True)
+    if so["transient"] >= so["t_final"]:
+        raise ConfigError(
+            "sim.transient", f"sim.transient must be < sim.t_final = {so['t_final']!r}, got {so['transient']!r}"
+        )
+
+    # [initial]
+    i, io = cfg["initial"], out["initial"]
+    io["z0"] = _numbers("initial.z0", i["z0"], N_DOF)
+    io["zdot0"] = _numbers("initial.zdot0", i["zdot0"], N_DOF)
+    if max(abs(q) for q in io["z0"][2:]) > so["max_deflection"]:
+        raise ConfigError(
+            "initial.z0", f"initial.z0 deflections z0[2:] exceed sim.max_deflection = {so['max_deflection']!r}"
+        )
+    if max(abs(v) for v in io["zdot0"]) > so["max_rate"]:
+        raise ConfigError("initial.zdot0", f"initial.zdot0 exceeds sim.max_rate = {so['max_rate']!r}")
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# config -> simulation inputs
+
+
+def build_run(cfg: dict):
+    """(SimSetup, Scenario) of a config (validated again here; partial dicts are merged over DEFAULTS).
+
+    The controller's model parameters are the plant parameters (the nominal model); its model error is
+    the estimate factors. Scenario leaves are float64 if ``sim.x64`` else float32.
+    """
+    from .simulate import Scenario, SimSetup
+
+    merged = defaults()
+    _overlay(merged, cfg, "config")
+    cfg = validate(merged)
+    p, c, s, i = cfg["plant"], cfg["controller"], cfg["sim"], cfg["initial"]
+    try:
+        setup = SimSetup(
+            plant_model=p["model"],
+            controller=ControllerSpec(kind=c["kind"], model=c["model"]),
+            method=s["method"],
+            dt=s["dt"],
+            n_steps=round(s["t_final"] / s["dt"]),
+            save_every=s["save_every"],
+            control_every=round(s["control_period"] / s["dt"]),
+            max_deflection=s["max_deflection"],
+            max_rate=s["max_rate"],
+            transient=s["transient"],
+        )
+    except ValueError as exc:  # already checked above; kept so that any slip still names its key
+        raise _reraise(str(exc).split(".", 1)[0], exc) from None
+    plant = BoomParams.create(**{k: p[k] for k in _PLANT_FIELDS})
+    gains = Gains.create(**{k: c[k] for k in (*_GAIN_VECTORS, "centers", "widths")})
+    estimate = Estimate.create(*c["estimate"])
+    dtype = jnp.float64 if s["x64"] else jnp.float32
+    scenario = Scenario(
+        plant=plant,
+        model=plant,
+        gains=gains,
+        estimate=estimate,
+        z0=np.asarray(i["z0"]),
+        zdot0=np.asarray(i["zdot0"]),
+    )
+    return setup, params.as_dtype(scenario, dtype)
