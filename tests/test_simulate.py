@@ -1,0 +1,161 @@
+"""The closed-loop simulator: convergence order, jit/vmap equivalence, Lyapunov decrease, divergence handling."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import make_scenario
+
+from afsmc_jax import model
+from afsmc_jax.controllers import ControllerSpec
+from afsmc_jax.params import BoomParams, Estimate, Gains
+from afsmc_jax.simulate import STATUS_OK, SimSetup, simulate
+from afsmc_jax.stability import classify_failure, stable_dt_estimate
+
+
+def _final(setup, sc):
+    sol = simulate(setup, sc)
+    z, zd, th = sol.final
+    return np.concatenate([np.asarray(z), np.asarray(zd), np.asarray(th).ravel()])
+
+
+@pytest.mark.parametrize("method, order", [("rk4", 4), ("heun", 2)])
+def test_convergence_order_closed_loop(method, order):
+    """Error against a fine run falls as dt^order on the paper's closed loop (AFSMC, smooth)."""
+    sc = make_scenario()
+    t_final = 0.064
+    # The adaptation states theta_k integrate s xi(s), whose narrow sets (pi/24) s sweeps through in a few ms
+    # after the start; their error reaches the asymptotic regime below ~0.25 ms.
+    dts = [2.5e-4, 1.25e-4, 6.25e-5] if method == "rk4" else [1.25e-4, 6.25e-5, 3.125e-5]
+    runs = [_final(SimSetup(method=method, dt=dt, n_steps=int(round(t_final / dt)), save_every=0), sc) for dt in dts]
+    ref = _final(SimSetup(method="rk4", dt=dts[-1] / 8, n_steps=int(round(t_final / (dts[-1] / 8))), save_every=0), sc)
+    scale = np.abs(ref) + 1e-3 * np.max(np.abs(ref))
+    errs = [np.max(np.abs(r - ref) / scale) for r in runs]
+    slopes = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print(f"{method}: errors {errs}, observed orders {slopes}")
+    assert np.all(slopes > order - 0.5), slopes
+
+
+def test_jit_equals_no_jit():
+    sc = make_scenario()
+    setup = SimSetup(n_steps=12, save_every=3)
+    a = simulate(setup, sc)
+    with jax.disable_jit():
+        b = simulate(setup, sc)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+def _batch(scs):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scs)
+
+
+def test_vmap_equals_loop_and_divergence_is_contained():
+    setup = SimSetup(n_steps=300, save_every=50)
+    scs = [
+        make_scenario(estimate=Estimate(0.9, 0.8, 0.7)),
+        make_scenario(gains=Gains.create(lam=50.0, A=2e4)),
+        make_scenario(estimate=Estimate(0.2, 0.8, 6.0)),  # B_hat six times B: pushes the beams over the bound
+        make_scenario(plant=BoomParams(m=300.0)),
+    ]
+    batched = jax.vmap(lambda sc: simulate(setup, sc))(_batch(scs))
+    loop = [simulate(setup, sc) for sc in scs]
+    for i, sol in enumerate(loop):
+        for x, y in zip(jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(batched), strict=True):
+            np.testing.assert_allclose(np.asarray(y)[i], x, rtol=1e-10, atol=1e-10)
+    status = np.asarray(batched.status)
+    assert status[2] != STATUS_OK and np.isfinite(batched.t_fail[2])
+    assert np.all(status[[0, 1, 3]] == STATUS_OK)
+    for leaf in jax.tree_util.tree_leaves(batched):
+        assert np.all(np.isfinite(np.asarray(leaf)[np.isfinite(np.asarray(leaf))])) and not np.any(
+            np.isnan(np.asarray(leaf))
+        )
+
+
+def test_no_recompile_when_values_change():
+    setup = SimSetup(n_steps=20, save_every=5)
+    simulate(setup, make_scenario())
+    n = simulate._cache_size()
+    simulate(setup, make_scenario(plant=BoomParams(m=10.0), gains=Gains.create(lam=3.0), estimate=Estimate(1, 1, 1)))
+    assert simulate._cache_size() == n
+
+
+def test_step_beyond_stability_limit_is_reported_as_numerical():
+    sc = make_scenario()
+    dt_stable = stable_dt_estimate(SimSetup(), sc)
+    assert 1e-3 < dt_stable < 3e-3  # the paper's loop: RK4 holds at 1 ms, not at 3 ms
+    sol = simulate(SimSetup(dt=3e-3, n_steps=3334, save_every=10), sc)
+    assert int(sol.status) != STATUS_OK
+    assert classify_failure(int(sol.status), 3e-3, dt_stable) == "numerical"
+    assert not np.any(np.isnan(np.asarray(sol.z)))
+    ok = simulate(SimSetup(dt=2e-3, n_steps=5000, save_every=0), sc)
+    assert int(ok.status) == STATUS_OK
+
+
+def lyapunov(sol, sc, variant, gamma=1.0):
+    """V = 1/2 s^T D s + 1/2 sum theta^2 / gamma (theta* = 0 when the estimates are exact)."""
+    D = jax.vmap(lambda z: model.mass_matrix(sc.plant, z, variant))(sol.z)
+    s = sol.s
+    return 0.5 * jnp.einsum("ni,nij,nj->n", s, D, s) + 0.5 * jnp.sum(sol.theta_k**2, axis=(1, 2)) / gamma
+
+
+@pytest.mark.slow
+def test_lyapunov_non_increasing_with_exact_estimates():
+    sc = make_scenario(estimate=Estimate(1.0, 1.0, 1.0))
+    setup = SimSetup(plant_model="consistent", controller=ControllerSpec("afsmc", "consistent"),
+                     dt=2.5e-4, n_steps=8000, save_every=4)
+    sol = simulate(setup, sc)
+    V = np.asarray(lyapunov(sol, sc, "consistent"))
+    dV = np.diff(V)
+    print(f"consistent C: V from {V[0]:.4g} to {V[-1]:.4g}, max relative increase {np.max(dV / V[:-1]):.2e}")
+    assert np.all(dV <= 1e-9 * V[:-1])
+
+    # With the printed C (plant and controller), Property 2 fails and V can rise: report by how much.
+    setup_p = SimSetup(plant_model="paper", controller=ControllerSpec("afsmc", "paper"),
+                       dt=2.5e-4, n_steps=8000, save_every=4)
+    sol_p = simulate(setup_p, sc)
+    Vp = np.asarray(lyapunov(sol_p, sc, "paper"))
+    rise = np.max(np.diff(Vp) / Vp[:-1])
+    print(f"printed C: max relative one-sample increase of V {rise:.2e}")
+
+
+def test_paper_scenario_tracks():
+    """Section IV: after the reaching transient the errors are small (limited by the 0.7 B estimate)."""
+    sc = make_scenario()
+    sol = simulate(SimSetup(n_steps=10_000, save_every=10, transient=2.0), sc)
+    assert int(sol.status) == STATUS_OK
+    n = np.asarray(sol.metrics.n)
+    rms = np.sqrt(np.asarray(sol.metrics.sum_e2) / n)
+    assert rms[1] < 5e-3  # theta2 [rad]
+    assert rms[0] < 5e-3  # theta1 [rad]
+    assert np.max(np.asarray(sol.metrics.max_q)) < 2e-3  # deflections [m] after 2 s
+    # the steady error is the uncompensated gravity over A lam: (1 - a_B) B_2 / (A lam)
+    p = BoomParams()
+    zd_end = np.array([2 * np.pi / 3, np.pi * 10 / 180])
+    B2 = (p.m2 / 2 + p.m) * p.g * p.l2 * np.cos(zd_end[1])
+    e2_pred = 0.3 * B2 / (5e4 * 100)
+    e2 = float(sol.z[-1, 1] - zd_end[1])
+    assert abs(abs(e2) - e2_pred) < 0.2 * e2_pred, (e2, e2_pred)
+
+
+def test_float32_matches_float64():
+    sc64 = make_scenario()
+    sc32 = make_scenario(jnp.float32)
+    setup = SimSetup(n_steps=2000, save_every=0, transient=1.0)
+    a = simulate(setup, sc64)
+    b = simulate(setup, sc32)
+    assert b.final[0].dtype == jnp.float32
+    rms64 = np.sqrt(np.asarray(a.metrics.sum_e2) / np.asarray(a.metrics.n))
+    rms32 = np.sqrt(np.asarray(b.metrics.sum_e2) / np.asarray(b.metrics.n))
+    np.testing.assert_allclose(rms32[:2], rms64[:2], rtol=1e-2)
+
+
+def test_zero_order_hold_converges_to_continuous():
+    sc = make_scenario()
+    cont = simulate(SimSetup(dt=2.5e-4, n_steps=4000, save_every=0), sc)
+    zoh = simulate(SimSetup(dt=2.5e-4, n_steps=4000, save_every=0, control_every=1), sc)
+    zoh4 = simulate(SimSetup(dt=2.5e-4, n_steps=4000, save_every=0, control_every=4), sc)
+    e1 = np.max(np.abs(np.asarray(zoh.final[0]) - np.asarray(cont.final[0])))
+    e4 = np.max(np.abs(np.asarray(zoh4.final[0]) - np.asarray(cont.final[0])))
+    assert int(zoh4.status) == STATUS_OK
+    assert e1 < e4
