@@ -9,6 +9,8 @@ mode that decays physically (Re lambda < 0); a run that fails with dt beyond it 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,18 +21,23 @@ from .params import N_DOF, N_RULES
 from .simulate import STATUS_OK, Scenario, SimSetup, closed_loop_rhs
 
 
-def closed_loop_jacobian(setup: SimSetup, sc: Scenario, t: float = 0.0) -> np.ndarray:
-    """(42, 42) Jacobian of the continuous closed loop in (z, zdot, theta_k) at the initial state."""
+@functools.partial(jax.jit, static_argnums=0)
+def _jacobian(setup: SimSetup, sc: Scenario, t):
     dtype = sc.z0.dtype
     x0 = (sc.z0, sc.zdot0, jnp.zeros((N_DOF, N_RULES), dtype))
     flat, unravel = ravel_pytree(x0)
     f = closed_loop_rhs(setup, sc)
 
     def g(v):
-        dx, _ = f(jnp.asarray(t, dtype), unravel(v))
+        dx, _ = f(t.astype(dtype), unravel(v))
         return ravel_pytree(dx)[0]
 
-    return np.asarray(jax.jit(jax.jacfwd(g))(flat), dtype=np.float64)
+    return jax.jacfwd(g)(flat)
+
+
+def closed_loop_jacobian(setup: SimSetup, sc: Scenario, t: float = 0.0) -> np.ndarray:
+    """(42, 42) Jacobian of the continuous closed loop in (z, zdot, theta_k) at the initial state."""
+    return np.asarray(_jacobian(setup, sc, jnp.asarray(t)), dtype=np.float64)
 
 
 def max_stable_step(eigvals: np.ndarray, method: str, h_max: float = 1.0) -> float:

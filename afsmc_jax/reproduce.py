@@ -1,0 +1,265 @@
+"""``afsmc reproduce``: the paper's simulation (Section IV, Figs. 1-8) and SMC-sign beside it.
+
+Writes into ``results/paper/`` (or ``--out``): ``fig1_theta2.png`` ... ``fig8_s2.png`` for the AFSMC,
+``compare_fig1_theta2.png`` ... with SMC-sign (eq. 4) beside the AFSMC, ``metrics.json``, ``config.json``
+(the resolved configs of every run), ``versions.json`` and ``REPORT.md``. All runs use the paper's scenario
+(parameters, initial state, z_d, lam = 100, A = 5e4, estimates 0.9 D, 0.8 C, 0.7 B, 10 s) with RK4 at 1 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
+LABELS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
+TRANSIENT = 1.0  # [s] metrics after the reaching phase
+CHATTER_CUTOFF_HZ = 20.0
+
+FIGS = [
+    ("fig1_theta2", "Fig. 1: tracking of theta2", "theta2 [rad]"),
+    ("fig2_theta2_error", "Fig. 2: tracking error of theta2", "e_theta2 = theta2 - theta2_d [rad]"),
+    ("fig3_platform", "Fig. 3: trajectory of the work platform", "y [m]"),
+    ("fig4_platform_x_error", "Fig. 4: platform error in X", "x - x_d [m]"),
+    ("fig5_q11", "Fig. 5: deflection q11", "q11 [m]"),
+    ("fig6_u2", "Fig. 6: control input u2", "u2 [N m]"),
+    ("fig7_k2", "Fig. 7: fuzzy / switching gain k2", "k2 [N m]"),
+    ("fig8_s2", "Fig. 8: sliding variable s2", "s2 [rad/s]"),
+]
+
+
+def run_all(kinds=KINDS):
+    from .config import build_run, load_config
+    from .metrics import summarize
+    from .simulate import simulate
+
+    runs = {}
+    for kind in kinds:
+        cfg = load_config(None, [f"controller.kind={kind}", "sim.save_every=1", f"sim.transient={TRANSIENT}"])
+        setup, sc = build_run(cfg)
+        t0 = time.perf_counter()
+        sol = simulate(setup, sc)
+        sol.status.block_until_ready()
+        wall = time.perf_counter() - t0
+        traj = {k: np.asarray(getattr(sol, k)) for k in ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")}
+        m = summarize(sol, setup.dt)
+        m["chatter_power_fraction_u2"] = chatter_fraction(traj["t"], traj["u"][:, 1], TRANSIENT)
+        m["wall_time_s"] = wall
+        runs[kind] = dict(cfg=cfg, traj=traj, metrics=m)
+        print(f"  {LABELS[kind]:<22} status={m['status']}  rms e_theta2={m['rms_e']['theta2']:.3e} rad  "
+              f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({wall:.1f} s)", flush=True)
+    return runs
+
+
+def chatter_fraction(t, u, t0, cutoff=CHATTER_CUTOFF_HZ):
+    """Fraction of the power of u - mean(u) (t >= t0) above ``cutoff`` Hz."""
+    sel = t >= t0
+    x = u[sel] - u[sel].mean()
+    dt = t[1] - t[0]
+    P = np.abs(np.fft.rfft(x)) ** 2
+    f = np.fft.rfftfreq(x.size, dt)
+    return float(P[f > cutoff].sum() / max(P.sum(), 1e-300))
+
+
+def desired(traj):
+    t = traj["t"]
+    th2d = np.pi * t / 180
+    th1d = np.full_like(t, 2 * np.pi / 3)
+    from .params import BoomParams
+
+    p = BoomParams()
+    xd = p.l1 * np.cos(th1d) + p.l2 * np.cos(th2d)
+    yd = p.l1 * np.sin(th1d) + p.l2 * np.sin(th2d)
+    return th2d, xd, yd
+
+
+def _series(traj, name):
+    t = traj["t"]
+    th2d, xd, yd = desired(traj)
+    z = traj["z"]
+    return {
+        "fig1_theta2": (t, z[:, 1], th2d),
+        "fig2_theta2_error": (t, z[:, 1] - th2d, None),
+        "fig3_platform": (traj["platform"][:, 0], traj["platform"][:, 1], (xd, yd)),
+        "fig4_platform_x_error": (t, traj["platform"][:, 0] - xd, None),
+        "fig5_q11": (t, z[:, 2], None),
+        "fig6_u2": (t, traj["u"][:, 1], None),
+        "fig7_k2": (t, traj["k"][:, 1], None),
+        "fig8_s2": (t, traj["s"][:, 1], None),
+    }[name]
+
+
+def _plot_one(ax, traj, name, label, color, t_from=None):
+    x, y, ref = _series(traj, name)
+    sel = slice(None) if t_from is None else traj["t"] >= t_from
+    ax.plot(x[sel], y[sel], color=color, lw=0.7, label=label)
+    if ref is not None:
+        if isinstance(ref, tuple):
+            ax.plot(ref[0][sel], ref[1][sel], "k--", lw=0.9, label="desired")
+        else:
+            ax.plot(x[sel], ref[sel], "k--", lw=0.9, label="desired")
+
+
+def make_figures(runs, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for name, title, ylabel in FIGS:
+        xlabel = "x [m]" if name == "fig3_platform" else "t [s]"
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        _plot_one(ax, runs["afsmc"]["traj"], name, "AFSMC", "C0")
+        ax.set(title=title + " (AFSMC)", xlabel=xlabel, ylabel=ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out, f"{name}.png"), dpi=110)
+        plt.close(fig)
+
+        # Top row: the whole run; bottom row: after the reaching phase, where chattering shows.
+        fig, axes = plt.subplots(2, 2, figsize=(11, 6.4))
+        for col, (kind, color) in enumerate(zip(("afsmc", "smc"), ("C0", "C3"), strict=True)):
+            for row, t_from in enumerate((None, TRANSIENT)):
+                ax = axes[row, col]
+                _plot_one(ax, runs[kind]["traj"], name, LABELS[kind], color, t_from)
+                span = "" if t_from is None else f", t >= {t_from:g} s"
+                ax.set(title=f"{title.split(': ')[1]} - {LABELS[kind]}{span}", xlabel=xlabel, ylabel=ylabel)
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=8)
+        for row in range(2):  # same y-range for both controllers
+            lo = min(a.get_ylim()[0] for a in axes[row])
+            hi = max(a.get_ylim()[1] for a in axes[row])
+            for a in axes[row]:
+                a.set_ylim(lo, hi)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out, f"compare_{name}.png"), dpi=110)
+        plt.close(fig)
+
+
+def _fmt(x):
+    return "n/a" if x is None else f"{x:.3g}"
+
+
+def write_report(runs, out):
+    rows = []
+    for kind, r in runs.items():
+        m = r["metrics"]
+        rows.append(
+            f"| {LABELS[kind]} | {m['status']} | {_fmt(m['rms_e']['theta1'])} | {_fmt(m['rms_e']['theta2'])} | "
+            f"{_fmt(m['max_e']['theta2'])} | {_fmt(m['rms_platform_x'])} | {_fmt(m['max_platform_norm'])} | "
+            f"{_fmt(m['max_q']['q11'])} | {_fmt(m['residual_q']['q11'])} | {_fmt(m['rms_u']['theta2'])} | "
+            f"{_fmt(m['tv_u_per_s']['theta2'])} | {_fmt(m['chatter_power_fraction_u2'])} |"
+        )
+    a, s = runs["afsmc"]["metrics"], runs["smc"]["metrics"]
+    traj = runs["afsmc"]["traj"]
+    t = traj["t"]
+    th2d, _, _ = desired(traj)
+    e2 = traj["z"][:, 1] - th2d
+    e2_end = e2[-1]
+    from .params import BoomParams
+
+    p = BoomParams()
+    e2_pred = 0.3 * (p.m2 / 2 + p.m) * p.g * p.l2 * np.cos(th2d[-1]) / (5e4 * 100)
+    k2 = traj["k"][:, 1]
+    q11 = traj["z"][:, 2]
+    peak = np.max(np.abs(q11))
+    above = np.nonzero(np.abs(q11) > 0.05 * peak)[0]
+    t_settle_q = t[above[-1]] if above.size else 0.0
+    s2 = traj["s"][:, 1]
+    s2_rms_late = float(np.sqrt(np.mean(s2[t >= 2.0] ** 2)))
+    text = f"""# Reproduction of the paper's simulation (Hu et al., Section IV, Figs. 1-8)
+
+Rerun: `afsmc reproduce` (code: `afsmc_jax/reproduce.py`; resolved configs in `config.json`, versions in
+`versions.json`). Paper scenario: m1 = 650 kg, m2 = 550 kg, m = 150 kg, l1 = 7.5 m, l2 = 8.5 m, EI1 = 6e8, EI2 = 5e8 N m^2,
+theta(0) = (2 pi/3, 0.52) rad, z_d = [2 pi/3, pi t/180, 0, 0, 0, 0], lam = 100, A = 5e4, estimates 0.9 D, 0.8 C,
+0.7 B, five Gaussian sets (centres 0, +-pi/12, +-pi/6; width pi/24); plant and controller model "consistent"
+(the paper's D and B, Christoffel C); RK4, dt = 1 ms (linearised RK4 limit 2.84 ms), 10 s, float64.
+Sign convention e = z - z_d (the paper's figures use z_d - z, so error curves are mirrored).
+
+## Metrics (t >= {TRANSIENT:g} s unless "max q11")
+
+| controller | status | RMS e_theta1 [rad] | RMS e_theta2 [rad] | max e_theta2 [rad] | RMS platform x err [m] | max platform err [m] | max q11 [m] | final q11 [m] | RMS u2 [N m] | TV(u2) [N m/s] | u2 power > {CHATTER_CUTOFF_HZ:g} Hz |
+|---|---|---|---|---|---|---|---|---|---|---|---|
+""" + "\n".join(rows) + f"""
+
+(max q11 is over t >= {TRANSIENT:g} s; over the whole run the AFSMC's peak |q11| is {np.max(np.abs(q11)):.3g} m, reached
+at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
+
+## What the figures show, against what the paper claims
+
+* **Tracking (Figs. 1-4).** theta2 starts 0.52 rad above z_d and reaches it within about
+  {t[np.argmax(np.abs(e2) < 0.01)]:.2g} s (|e_theta2| < 0.01 rad). After that the AFSMC tracks with a small error that
+  does not vanish in 10 s: e_theta2(10 s) = {e2_end:.3g} rad. This is the uncompensated 30 % of gravity,
+  (1 - a_B) B_2 / (A lam) = {e2_pred:.3g} rad, which the adaptive gain k removes only slowly because its update
+  rate is gamma s xi and s = lam e is ~ {100 * abs(e2_end):.2g} rad/s near steady state. The paper says the errors are
+  "very small"; that holds at the level of ~1e-3 rad (the platform error is {a['rms_platform_x']:.2g} m RMS in x),
+  not asymptotically within the simulated 10 s.
+* **Vibration (Fig. 5).** q11 is excited by the 2.6e6 N m reaching torque (A s_2(0) with s_2(0) = 52) to
+  {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {abs(q11[-1]):.2g} m, a small steady value, as the paper
+  describes ("converges to a small steady state value with a transient").
+* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({np.max(np.abs(traj['u'][:, 1])):.3g} N m
+  peak). k2 moves from 0 to {k2[np.argmax(np.abs(k2))]:.3g} N m during the reaching phase and then drifts slowly
+  (k2(10 s) = {k2[-1]:.3g} N m), so the fuzzy term is small next to A s here. s2 falls from 52 to ~0 in the
+  reaching phase and stays near zero (RMS {s2_rms_late:.2g} rad/s for t >= 2 s), as in Fig. 8.
+* **Chattering (compare_*.png).** SMC with sign switching (K = 2.5e4, see docs/model.md) drives u2 with a
+  total variation of {s['tv_u_per_s']['theta2']:.3g} N m/s against {a['tv_u_per_s']['theta2']:.3g} N m/s for the AFSMC
+  ({s['tv_u_per_s']['theta2'] / max(a['tv_u_per_s']['theta2'], 1e-300):.3g}x), and puts
+  {100 * s['chatter_power_fraction_u2']:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
+  {100 * a['chatter_power_fraction_u2']:.3g} %. That is the chattering the paper set out to remove; the AFSMC's u is
+  smooth. The boundary-layer SMC and the fixed fuzzy SMC are smooth too.
+
+## Differences from the paper's set-up
+
+* The paper's printed C violates its own Property 2 (docs/model.md); the runs here use the consistent C. Choose
+  `--set plant.model=paper --set controller.model=paper` in `afsmc simulate` for the printed model.
+* The paper gives no initial deflections; they are zero here. It does not say how Simulink integrated; here RK4
+  at 1 ms, checked against dt/10 in the tests.
+"""
+    with open(os.path.join(out, "REPORT.md"), "w") as fh:
+        fh.write(text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="afsmc reproduce", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results/paper", help="output directory (default: results/paper)")
+    args = ap.parse_args(argv)
+    from .provenance import versions
+
+    out = os.path.abspath(args.out)
+    parent = os.path.dirname(out)
+    os.makedirs(parent, exist_ok=True)
+    print(f"afsmc reproduce: 4 controllers x 10 s of the paper's scenario -> {args.out}", flush=True)
+    runs = run_all()
+    tmp = tempfile.mkdtemp(prefix=".paper.tmp-", dir=parent)
+    try:
+        make_figures(runs, tmp)
+        write_report(runs, tmp)
+        with open(os.path.join(tmp, "metrics.json"), "w") as fh:
+            json.dump({k: r["metrics"] for k, r in runs.items()}, fh, indent=2)
+        with open(os.path.join(tmp, "config.json"), "w") as fh:
+            json.dump({k: r["cfg"] for k, r in runs.items()}, fh, indent=2)
+        with open(os.path.join(tmp, "versions.json"), "w") as fh:
+            json.dump(versions(), fh, indent=2)
+        if os.path.isdir(out):
+            shutil.rmtree(out)
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"wrote {len(os.listdir(out))} files to {args.out}")
+    from . import report
+
+    report.main([])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
