@@ -15,7 +15,8 @@ All four kinds share u = D_hat zddot_r + C_hat zdot_r + B_hat - A s - k  (eqs. 4
                  (for the paper's centres K [-1, -1/2, 0, 1/2, 1]): a smooth fuzzy approximation of K sat.
 
 D_hat = a_D D, C_hat = a_C C, B_hat = a_B B of the controller's model variant, evaluated at the measured state.
-Shapes: z, zdot, s, k, u (6,); theta_k (6, 5).
+Shapes: z, zdot, s, k, u (6,); theta_k (6, 5) -- or (6, B), (6, 5, B) with a batch on the last axis
+(see model.py: the code acts entrywise along the coordinate and rule axes).
 """
 
 from __future__ import annotations
@@ -65,10 +66,10 @@ def equivalent_control(
     spec: ControllerSpec, mp: BoomParams, est: Estimate, z, zdot, zdot_r, zddot_r
 ) -> jax.Array:
     """u_hat = a_D D zddot_r + a_C C(z, zdot) zdot_r + a_B B(z): (6,)."""
-    D = model.mass_matrix(mp, z, spec.model)
+    D = model.mass_entries(mp, z, spec.model)
     Cv = model.coriolis_times(mp, z, zdot, zdot_r, spec.model)
     B = model.potential_forces(mp, z, spec.model)
-    return est.a_D * (D @ zddot_r) + est.a_C * Cv + est.a_B * B
+    return est.a_D * model.mass_times(D, zddot_r) + est.a_C * Cv + est.a_B * B
 
 
 def switching_term(spec: ControllerSpec, gains: Gains, s: jax.Array, theta: jax.Array):
@@ -79,10 +80,10 @@ def switching_term(spec: ControllerSpec, gains: Gains, s: jax.Array, theta: jax.
         return gains.K * jnp.clip(s / gains.phi, -1.0, 1.0), jnp.zeros_like(theta)
     xi = fuzzy_basis(s, gains.centers, gains.widths)
     if spec.kind == "fsmc":
-        scale = jnp.max(jnp.abs(gains.centers), axis=-1, keepdims=True)
+        scale = jnp.max(jnp.abs(gains.centers), axis=1, keepdims=True)
         theta_fixed = gains.K[:, None] * gains.centers / scale
-        return jnp.sum(theta_fixed * xi, axis=-1), jnp.zeros_like(theta)
-    k = jnp.sum(theta * xi, axis=-1)
+        return jnp.sum(theta_fixed * xi, axis=1), jnp.zeros_like(theta)
+    k = jnp.sum(theta * xi, axis=1)
     return k, gains.gamma[:, None] * s[:, None] * xi
 
 
@@ -99,7 +100,8 @@ def control(
 ) -> ControlOutput:
     """The control law at time t [s] for the measured state (z, zdot) and adaptive parameters theta (6, 5)."""
     with jax.named_scope(f"controller_{spec.kind}"):
-        zd, zdd, zddd = reference(t)
+        # the reference is common to a batch: give it trailing unit axes to broadcast against (6, *batch)
+        zd, zdd, zddd = (r.reshape(r.shape + (1,) * (z.ndim - 1)) for r in reference(t))
         e = z - zd
         edot = zdot - zdd
         s = edot + gains.lam * e

@@ -5,7 +5,8 @@ mu_m(s) = exp(-((s - alpha_m) / sigma_m)^2), m = NB, NS, ZE, PS, PB::
 
     xi_m(s) = mu_m(s) / sum_j mu_j(s)
 
-Shapes: s (6,) sliding variables [rad/s for theta, m/s for q]; centers, widths (6, 5) in the unit of s.
+Shapes: s (6,) sliding variables [rad/s for theta, m/s for q]; centers, widths (6, 5) in the unit of s
+(or (6, B), (6, 5, B) for a batch on the last axis).
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ def fuzzy_basis(s: jax.Array, centers: jax.Array, widths: jax.Array) -> jax.Arra
     widths are pi/24) every exp(-((s - alpha)/sigma)^2) underflows and the textbook ratio is 0/0.
     Subtracting the largest logit before exponentiating (a softmax) gives the same ratio exactly.
     """
-    lo = centers[:, :1] - _CLIP_WIDTHS * widths.max(axis=-1, keepdims=True)
-    hi = centers[:, -1:] + _CLIP_WIDTHS * widths.max(axis=-1, keepdims=True)
-    sc = jnp.clip(s[:, None], lo, hi)
+    wmax = widths.max(axis=1, keepdims=True)
+    sc = jnp.clip(s[:, None], centers[:, :1] - _CLIP_WIDTHS * wmax, centers[:, -1:] + _CLIP_WIDTHS * wmax)
     logits = -jnp.square((sc - centers) / widths)
-    return jax.nn.softmax(logits, axis=-1)
+    # the rule axis is axis 1 so that a batch on the last axis reduces across rules as vector operations
+    logits = logits - jax.lax.stop_gradient(jnp.max(logits, axis=1, keepdims=True))
+    mu = jnp.exp(logits)
+    return mu / jnp.sum(mu, axis=1, keepdims=True)

@@ -14,12 +14,15 @@ Three model variants, chosen by a static name (see docs/model.md for the derivat
 * ``"full"``       -- the exact Lagrangian of the assumed-mode discretisation: D depends on q, gravity acts on
                       the deflections, C from the Christoffel symbols.
 
-Every function takes one sample and is pure; batching happens with ``vmap`` at the edge.
+Every function takes one sample and is pure. Coordinates are on the leading axis and the code is written
+entry by entry, so a batch may also be laid out with samples on trailing axes (z of shape (6, B), parameter
+leaves of shape (B,)): that is how :func:`afsmc_jax.simulate.simulate_batch` runs the hot path as vector
+arithmetic across samples.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -55,122 +58,163 @@ def modal_mass(p: BoomParams) -> jax.Array:
     return jnp.stack([p.m1 / 2, p.m1 / 2, p.m2 / 2, p.m2 / 2])
 
 
-def mass_blocks(p: BoomParams, z: jax.Array, variant: Variant = "consistent"):
-    """Blocks of D = [[G, H], [H^T, diag(M)]]: G (2, 2), H (2, 4), M (4,).
+class Mass(NamedTuple):
+    """The non-zero entries of D = [[G, H], [H^T, diag(M1, M1, M2, M2)]], each shaped like z[0].
 
-    M is diagonal in every variant (the sine modes are orthogonal), which is what makes the 2x2 Schur
-    solve in :func:`solve_mass` possible.
+    G = [[g11, g12], [g12, g22]],  H = [[a1, -a1/2, hc, 0], [0, 0, a2, -a2/2]].
+    M is diagonal in every variant (the sine modes are orthogonal); only g11, g12, g22 and hc depend on z.
+    """
+
+    g11: jax.Array
+    g12: jax.Array
+    g22: jax.Array
+    a1: jax.Array
+    a2: jax.Array
+    hc: jax.Array
+    M1: jax.Array
+    M2: jax.Array
+
+
+def mass_entries(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -> Mass:
+    """Entries of D(z) (see :class:`Mass`).
+
+    Written entry by entry rather than as a 6x6 array: the same code then runs on one sample (z of shape
+    (6,)) and, elementwise, on a batch laid out with the batch on the last axis (z of shape (6, B)), where
+    every entry is a (B,) vector and the whole model vectorises across samples.
     """
     _check_variant(variant)
-    th1, th2 = z[0], z[1]
-    phi = th1 - th2
+    phi = z[0] - z[1]
     c, s = jnp.cos(phi), jnp.sin(phi)
-    g11 = (p.m1 / 3 + p.m2 + p.m) * p.l1**2
-    g22 = (p.m2 / 3 + p.m) * p.l2**2
+    zero = jnp.zeros_like(c)
+    g11 = (p.m1 / 3 + p.m2 + p.m) * p.l1**2 + zero
+    g22 = (p.m2 / 3 + p.m) * p.l2**2 + zero
     g12 = (p.m2 / 2 + p.m) * p.l1 * p.l2 * c
     h = 2 * p.m2 * p.l1 / _PI
     if variant == "full":
-        q = z[2:]
         # Kinetic-energy terms the paper drops: rotation of the deflected beams (w^2 theta'^2) and the
         # coupling of beam 2's deflection with the rotation of beam 1 (w2 theta1' theta2' sin phi).
-        g11 = g11 + p.m1 / 2 * (q[0] ** 2 + q[1] ** 2)
-        g22 = g22 + p.m2 / 2 * (q[2] ** 2 + q[3] ** 2)
-        g12 = g12 + h * s * q[2]
-    zero = jnp.zeros_like(c)
-    G = jnp.stack([jnp.stack([g11 + zero, g12]), jnp.stack([g12, g22 + zero])])
-    a1 = p.m1 * p.l1 / _PI
-    a2 = p.m2 * p.l2 / _PI
-    H = jnp.stack(
+        g11 = g11 + p.m1 / 2 * (z[2] ** 2 + z[3] ** 2)
+        g22 = g22 + p.m2 / 2 * (z[4] ** 2 + z[5] ** 2)
+        g12 = g12 + h * s * z[4]
+    return Mass(
+        g11=g11, g12=g12, g22=g22, a1=p.m1 * p.l1 / _PI + zero, a2=p.m2 * p.l2 / _PI + zero, hc=h * c,
+        M1=p.m1 / 2 + zero, M2=p.m2 / 2 + zero,
+    )
+
+
+def mass_times(D: Mass, v: jax.Array) -> jax.Array:
+    """D v, (6, ...)."""
+    return jnp.stack(
         [
-            jnp.stack([a1 + zero, -a1 / 2 + zero, h * c, zero]),
-            jnp.stack([zero, zero, a2 + zero, -a2 / 2 + zero]),
+            D.g11 * v[0] + D.g12 * v[1] + D.a1 * (v[2] - 0.5 * v[3]) + D.hc * v[4],
+            D.g12 * v[0] + D.g22 * v[1] + D.a2 * (v[4] - 0.5 * v[5]),
+            D.a1 * v[0] + D.M1 * v[2],
+            -0.5 * D.a1 * v[0] + D.M1 * v[3],
+            D.hc * v[0] + D.a2 * v[1] + D.M2 * v[4],
+            -0.5 * D.a2 * v[1] + D.M2 * v[5],
         ]
     )
-    return G, H, modal_mass(p) + zero
 
 
 def mass_matrix(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -> jax.Array:
     """D(z): (6, 6) symmetric positive-definite inertia matrix [kg m^2 / kg m / kg]."""
-    G, H, M = mass_blocks(p, z, variant)
-    return jnp.block([[G, H], [H.T, jnp.diag(M)]])
+    D = mass_entries(p, z, variant)
+    o = jnp.zeros_like(D.g11)
+    return jnp.stack(
+        [
+            jnp.stack([D.g11, D.g12, D.a1, -0.5 * D.a1, D.hc, o]),
+            jnp.stack([D.g12, D.g22, o, o, D.a2, -0.5 * D.a2]),
+            jnp.stack([D.a1, o, D.M1, o, o, o]),
+            jnp.stack([-0.5 * D.a1, o, o, D.M1, o, o]),
+            jnp.stack([D.hc, D.a2, o, o, D.M2, o]),
+            jnp.stack([o, -0.5 * D.a2, o, o, o, D.M2]),
+        ]
+    )
 
 
-def solve_mass(G: jax.Array, H: jax.Array, M: jax.Array, r: jax.Array) -> jax.Array:
-    """Solve D x = r for D = [[G, H], [H^T, diag(M)]] by the Schur complement on the 2x2 rigid block.
+def solve_mass(D: Mass, r: jax.Array) -> jax.Array:
+    """Solve D x = r by the Schur complement on the 2x2 rigid block.
 
-    A generic LU on the 6x6 D costs ~ 6^3/3 flops plus pivoting and does not vectorise across a batch;
-    with M diagonal the solve is one 2x2 inverse and a handful of multiply-adds, all elementwise.
+    A generic LU on the 6x6 D costs ~ 6^3/3 flops plus pivoting and, batched, becomes a loop of tiny
+    factorisations; with M diagonal the solve is one 2x2 inverse and a few dozen multiply-adds, all
+    elementwise, so a batch with samples on the last axis runs as plain vector arithmetic.
     """
-    Minv = 1.0 / M
-    HM = H * Minv  # (2, 4)
-    S = G - HM @ H.T  # (2, 2) Schur complement, SPD because D is
-    r1 = r[:2] - HM @ r[2:]
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    x1 = jnp.stack([S[1, 1] * r1[0] - S[0, 1] * r1[1], S[0, 0] * r1[1] - S[1, 0] * r1[0]]) / det
-    x2 = Minv * (r[2:] - H.T @ x1)
-    return jnp.concatenate([x1, x2])
-
-
-def _coriolis_paper(p: BoomParams, z: jax.Array, zdot: jax.Array) -> jax.Array:
-    """The C(z, zdot) printed below eq. (2): [[U Theta_dot, X], [V^T Theta_dot, 0]]."""
-    s = jnp.sin(z[0] - z[1])
-    w1, w2 = zdot[0], zdot[1]
-    u12 = (p.m2 / 2 + p.m) * p.l1 * p.l2 * s
-    u21 = -0.5 * (p.m2 + p.m) * p.l1 * p.l2 * s  # as printed: -(1/2)(m2 + m), not -(m2/2 + m)
-    x13 = 2 / _PI * p.m2 * p.l1 * s * (w1 + w2)
-    v31 = -2 * p.m2 * p.l1 * s / _PI
-    C = jnp.zeros((6, 6), dtype=jnp.result_type(z, s))
-    C = C.at[0, 1].set(u12 * w2).at[1, 0].set(u21 * w1)
-    C = C.at[0, 4].set(x13)
-    C = C.at[4, 0].set(v31 * w1)
-    return C
-
-
-def _dD_dphi(p: BoomParams, z: jax.Array) -> jax.Array:
-    """dD/dphi (6, 6) for the paper's D, which depends on z only through phi = theta1 - theta2."""
-    s = jnp.sin(z[0] - z[1])
-    dg12 = -(p.m2 / 2 + p.m) * p.l1 * p.l2 * s
-    dh = -2 * p.m2 * p.l1 / _PI * s
-    dD = jnp.zeros((6, 6), dtype=jnp.result_type(z, s))
-    return dD.at[0, 1].set(dg12).at[1, 0].set(dg12).at[0, 4].set(dh).at[4, 0].set(dh)
+    iM1, iM2 = 1.0 / D.M1, 1.0 / D.M2
+    # S = G - H M^-1 H^T (SPD because D is)
+    s00 = D.g11 - 1.25 * D.a1**2 * iM1 - D.hc**2 * iM2
+    s01 = D.g12 - D.hc * D.a2 * iM2
+    s11 = D.g22 - 1.25 * D.a2**2 * iM2
+    r0 = r[0] - D.a1 * iM1 * (r[2] - 0.5 * r[3]) - D.hc * iM2 * r[4]
+    r1 = r[1] - D.a2 * iM2 * (r[4] - 0.5 * r[5])
+    inv_det = 1.0 / (s00 * s11 - s01 * s01)
+    x0 = (s11 * r0 - s01 * r1) * inv_det
+    x1 = (s00 * r1 - s01 * r0) * inv_det
+    return jnp.stack(
+        [
+            x0,
+            x1,
+            (r[2] - D.a1 * x0) * iM1,
+            (r[3] + 0.5 * D.a1 * x0) * iM1,
+            (r[4] - D.hc * x0 - D.a2 * x1) * iM2,
+            (r[5] + 0.5 * D.a2 * x1) * iM2,
+        ]
+    )
 
 
 def coriolis_times(
     p: BoomParams, z: jax.Array, zdot: jax.Array, v: jax.Array, variant: Variant = "consistent"
 ) -> jax.Array:
-    """C(z, zdot) v, (6,), without forming C where the variant allows it.
+    """C(z, zdot) v, (6, ...), without forming C.
 
     For the Christoffel variants (C_kj = sum_i Gamma_kji zdot_i)::
 
         C v = 1/2 [ Ddot[zdot] v + Ddot[v] zdot - grad_z (zdot^T D(z) v) ]
 
-    where Ddot[w] is the directional derivative of D along w. The paper's D depends only on
-    phi = theta1 - theta2, so with n = e1 - e2 and D' = dD/dphi this is
-    1/2 [D' v (n.zdot) + D' zdot (n.v) - n (zdot^T D' v)]: three mat-vecs of a matrix with four non-zeros.
+    where Ddot[w] is the directional derivative of D along w. The paper's D depends on z only through
+    phi = theta1 - theta2, so with n = e1 - e2 and D' = dD/dphi (non-zero only at (1,2), (1,5) and their
+    transposes) this is 1/2 [D' v (n.zdot) + D' zdot (n.v) - n (zdot^T D' v)], a dozen multiply-adds.
     """
     _check_variant(variant)
+    s = jnp.sin(z[0] - z[1])
+    o = jnp.zeros_like(s)
     if variant == "paper":
-        return _coriolis_paper(p, z, zdot) @ v
+        # The printed C = [[U Theta_dot, X], [V^T Theta_dot, 0]]; U21 as printed: -(1/2)(m2 + m), not -(m2/2 + m).
+        u12 = (p.m2 / 2 + p.m) * p.l1 * p.l2 * s
+        u21 = -0.5 * (p.m2 + p.m) * p.l1 * p.l2 * s
+        x15 = 2 / _PI * p.m2 * p.l1 * s * (zdot[0] + zdot[1])
+        v51 = -2 * p.m2 * p.l1 * s / _PI
+        return jnp.stack([u12 * zdot[1] * v[1] + x15 * v[4], u21 * zdot[0] * v[0], o, o, v51 * zdot[0] * v[0], o])
     if variant == "consistent":
-        dD = _dD_dphi(p, z)
+        dg = -(p.m2 / 2 + p.m) * p.l1 * p.l2 * s  # d g12 / d phi
+        dh = -2 * p.m2 * p.l1 / _PI * s  # d hc / d phi
         nz = zdot[0] - zdot[1]
         nv = v[0] - v[1]
-        quad = zdot @ dD @ v
-        n = jnp.zeros_like(v).at[0].set(1.0).at[1].set(-1.0)
-        return 0.5 * (dD @ v * nz + dD @ zdot * nv - n * quad)
-    # full: D depends on q as well; directional derivatives by forward mode, the gradient by reverse mode.
-    D = lambda zz: mass_matrix(p, zz, "full")  # noqa: E731
-    _, dD_zdot = jax.jvp(D, (z,), (zdot,))
-    _, dD_v = jax.jvp(D, (z,), (v,))
-    grad_term = jax.grad(lambda zz: zdot @ D(zz) @ v)(z)
-    return 0.5 * (dD_zdot @ v + dD_v @ zdot - grad_term)
+        quad = dg * (zdot[0] * v[1] + zdot[1] * v[0]) + dh * (zdot[0] * v[4] + zdot[4] * v[0])
+        first = 0.5 * ((dg * v[1] + dh * v[4]) * nz + (dg * zdot[1] + dh * zdot[4]) * nv)
+        return jnp.stack(
+            [
+                first - 0.5 * quad,
+                0.5 * dg * (v[0] * nz + zdot[0] * nv) + 0.5 * quad,
+                o,
+                o,
+                0.5 * dh * (v[0] * nz + zdot[0] * nv),
+                o,
+            ]
+        )
+    # full: D depends on q as well. Directional derivatives by forward mode; the gradient term is the
+    # transpose of z -> D(z) v applied to zdot (reverse mode). Both act entrywise, so batches work too.
+    Dv = lambda zz: mass_times(mass_entries(p, zz, "full"), v)  # noqa: E731
+    Dzd = lambda zz: mass_times(mass_entries(p, zz, "full"), zdot)  # noqa: E731
+    _, dD_zdot_v = jax.jvp(Dv, (z,), (zdot,))
+    _, dD_v_zdot = jax.jvp(Dzd, (z,), (v,))
+    _, vjp = jax.vjp(Dv, z)
+    (grad_term,) = vjp(zdot)
+    return 0.5 * (dD_zdot_v + dD_v_zdot - grad_term)
 
 
 def coriolis_matrix(p: BoomParams, z: jax.Array, zdot: jax.Array, variant: Variant = "consistent") -> jax.Array:
-    """C(z, zdot): (6, 6), linear in zdot."""
+    """C(z, zdot): (6, 6), linear in zdot (one sample)."""
     _check_variant(variant)
-    if variant == "paper":
-        return _coriolis_paper(p, z, zdot)
     return jax.jacfwd(lambda v: coriolis_times(p, z, zdot, v, variant))(jnp.zeros_like(zdot))
 
 
@@ -179,7 +223,7 @@ def potential_energy(p: BoomParams, z: jax.Array, variant: Variant = "consistent
     _check_variant(variant)
     th1, th2, q = z[0], z[1], z[2:]
     grav = (p.m1 / 2 + p.m2 + p.m) * p.g * p.l1 * jnp.sin(th1) + (p.m2 / 2 + p.m) * p.g * p.l2 * jnp.sin(th2)
-    strain = 0.5 * jnp.sum(modal_stiffness(p) * q**2)
+    strain = 0.5 * jnp.sum(modal_stiffness(p) * q**2, axis=0)
     if variant == "full":
         # Gravity on the deflected beams: rho g int w dx cos(theta), int sin(pi x / l) dx = 2 l / pi.
         grav = grav + 2 / _PI * p.g * (p.m1 * q[0] * jnp.cos(th1) + p.m2 * q[2] * jnp.cos(th2))
@@ -211,7 +255,7 @@ def damping_forces(p: BoomParams, zdot: jax.Array) -> jax.Array:
 
 def kinetic_energy(p: BoomParams, z: jax.Array, zdot: jax.Array, variant: Variant = "consistent") -> jax.Array:
     """1/2 zdot^T D(z) zdot [J]."""
-    return 0.5 * zdot @ mass_matrix(p, z, variant) @ zdot
+    return 0.5 * jnp.sum(zdot * mass_times(mass_entries(p, z, variant), zdot), axis=0)
 
 
 def energy(p: BoomParams, z: jax.Array, zdot: jax.Array, variant: Variant = "consistent") -> jax.Array:
@@ -224,9 +268,9 @@ def acceleration(
 ) -> jax.Array:
     """zddot = D^-1 (u - C zdot - B - damping): (6,), by the structured solve of :func:`solve_mass`."""
     with jax.named_scope("plant"):
-        G, H, M = mass_blocks(p, z, variant)
+        D = mass_entries(p, z, variant)
         rhs = u - coriolis_times(p, z, zdot, zdot, variant) - potential_forces(p, z, variant) - damping_forces(p, zdot)
-        return solve_mass(G, H, M, rhs)
+        return solve_mass(D, rhs)
 
 
 def platform_position(p: BoomParams, z: jax.Array) -> jax.Array:

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import integrators, model
 from .controllers import ControllerSpec, ControlOutput, control
@@ -40,7 +41,11 @@ class SimSetup:
     control_every: 0 = controller inside the right-hand side (continuous, as in Simulink), m >= 1 = sampled
     every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
     max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
-    transient [s]: metrics ignore t < transient.
+    transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
+    checkpoint: 0, or a block length k for reverse-mode gradients when save_every == 0: the scan is nested
+    (blocks of k steps), each block and each step inside it is rematerialised (``jax.checkpoint``), so the
+    backward pass stores n_steps / k block carries plus k step carries instead of every RK4 stage of every
+    step -- memory O((n/k + k) * state) for about one extra forward pass of compute. k ~ sqrt(n_steps).
     """
 
     plant_model: str = "consistent"
@@ -54,6 +59,7 @@ class SimSetup:
     max_rate: float = 1.0e3
     transient: float = 0.0
     unroll: int = 1
+    checkpoint: int = 0
 
     def __post_init__(self):
         if self.plant_model not in model.VARIANTS:
@@ -112,25 +118,26 @@ class Solution(NamedTuple):
     metrics: Metrics
 
 
-def _metrics_init(dtype) -> Metrics:
-    z6 = jnp.zeros(N_DOF, dtype)
+def _metrics_init(dtype, batch=()) -> Metrics:
+    z6 = jnp.zeros((N_DOF, *batch), dtype)
     return Metrics(
-        n=jnp.zeros((), dtype),
+        n=jnp.zeros(batch, dtype),
         sum_e2=z6,
         max_e=z6,
-        sum_pe2=jnp.zeros(2, dtype),
-        max_pe=jnp.zeros(2, dtype),
-        max_pe_norm=jnp.zeros((), dtype),
+        sum_pe2=jnp.zeros((2, *batch), dtype),
+        max_pe=jnp.zeros((2, *batch), dtype),
+        max_pe_norm=jnp.zeros(batch, dtype),
         sum_u2=z6,
         max_u=z6,
         tv_u=z6,
         u_prev=z6,
-        max_q=jnp.zeros(4, dtype),
+        max_q=jnp.zeros((4, *batch), dtype),
     )
 
 
 def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
     zd, _, _ = paper_reference(t)
+    zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd
     pe = model.platform_position(p, z) - model.platform_position(p, zd)
     w = use.astype(e.dtype)
@@ -142,7 +149,7 @@ def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
         max_e=mx(m.max_e, jnp.abs(e)),
         sum_pe2=m.sum_pe2 + w * pe**2,
         max_pe=mx(m.max_pe, jnp.abs(pe)),
-        max_pe_norm=mx(m.max_pe_norm, jnp.sqrt(jnp.sum(pe**2))),
+        max_pe_norm=mx(m.max_pe_norm, jnp.sqrt(jnp.sum(pe**2, axis=0))),
         sum_u2=m.sum_u2 + w * u**2,
         max_u=mx(m.max_u, jnp.abs(u)),
         tv_u=m.tv_u + w * du,
@@ -153,13 +160,14 @@ def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
 
 def _healthy(setup: SimSetup, x) -> jax.Array:
     z, zdot, theta = x
-    finite = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(zdot)) & jnp.all(jnp.isfinite(theta))
-    return finite
+    return (
+        jnp.all(jnp.isfinite(z), axis=0) & jnp.all(jnp.isfinite(zdot), axis=0) & jnp.all(jnp.isfinite(theta), axis=(0, 1))
+    )
 
 
 def _in_bounds(setup: SimSetup, x) -> jax.Array:
     z, zdot, _ = x
-    return (jnp.max(jnp.abs(z[2:])) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot)) <= setup.max_rate)
+    return (jnp.max(jnp.abs(z[2:]), axis=0) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot), axis=0) <= setup.max_rate)
 
 
 def closed_loop_rhs(setup: SimSetup, sc: Scenario):
@@ -177,17 +185,17 @@ def closed_loop_rhs(setup: SimSetup, sc: Scenario):
 def _record(setup, sc, t, x, out: ControlOutput):
     z, zdot, theta = x
     return dict(
-        t=t, z=z, zdot=zdot, u=out.u, s=out.s, k=out.k, theta_k=theta, platform=model.platform_position(sc.plant, z)
+        t=t + jnp.zeros_like(z[0]), z=z, zdot=zdot, u=out.u, s=out.s, k=out.k, theta_k=theta, platform=model.platform_position(sc.plant, z)
     )
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def simulate(setup: SimSetup, sc: Scenario) -> Solution:
-    """Run one closed-loop simulation (jit-compiled; vmap it over a batched ``sc``)."""
+def _run(setup: SimSetup, sc: Scenario) -> Solution:
+    """The simulation of one sample, or of a batch on the trailing axes of every leaf."""
     dtype = sc.z0.dtype
+    batch = sc.z0.shape[1:]
     step_method = integrators.METHODS[setup.method]
     f = closed_loop_rhs(setup, sc)
-    theta0 = jnp.zeros((N_DOF, N_RULES), dtype)
+    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
     x0 = (sc.z0, sc.zdot0, theta0)
     dt = jnp.asarray(setup.dt, dtype)
     ctrl = setup.controller
@@ -229,11 +237,31 @@ def simulate(setup: SimSetup, sc: Scenario) -> Solution:
         return (x, status, t_fail, met, held), (t, x, out)
 
     zero_out = ControlOutput(
-        u=jnp.zeros(N_DOF, dtype), s=jnp.zeros(N_DOF, dtype), k=jnp.zeros(N_DOF, dtype), theta_dot=theta0
+        u=jnp.zeros((N_DOF, *batch), dtype), s=jnp.zeros((N_DOF, *batch), dtype), k=jnp.zeros((N_DOF, *batch), dtype),
+        theta_dot=theta0,
     )
-    carry = (x0, jnp.int32(STATUS_OK), jnp.asarray(jnp.inf, dtype), _metrics_init(dtype), zero_out)
+    carry = (
+        x0,
+        jnp.full(batch, STATUS_OK, jnp.int32),
+        jnp.full(batch, jnp.inf, dtype),
+        _metrics_init(dtype, batch),
+        zero_out,
+    )
 
-    if setup.save_every == 0:
+    if setup.save_every == 0 and setup.checkpoint > 0:
+        k = setup.checkpoint
+        n_blocks, n_tail = divmod(setup.n_steps, k)
+        step_ckpt = jax.checkpoint(lambda c, i: (one_step(c, i)[0], None))
+
+        @jax.checkpoint
+        def ck_block(c, j):
+            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
+
+        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
+        if n_tail:
+            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
+        traj = None
+    elif setup.save_every == 0:
         carry, _ = jax.lax.scan(
             lambda c, i: (one_step(c, i)[0], None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll
         )
@@ -272,3 +300,65 @@ def simulate(setup: SimSetup, sc: Scenario) -> Solution:
     if traj is None:
         traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
     return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
+
+
+simulate = jax.jit(_run, static_argnums=0)
+simulate.__doc__ = """Run one closed-loop simulation (jit-compiled; ``vmap`` it, or use :func:`simulate_batch`)."""
+
+
+def _to_batch_last(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), tree)
+
+
+def _to_batch_first(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), tree)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _run_batch_last(setup: SimSetup, sc_last: Scenario) -> Solution:
+    return _run(setup, sc_last)
+
+
+def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None, devices=None) -> Solution:
+    """Simulate a batch: every leaf of ``sc`` has a leading batch axis of the same size B.
+
+    Same results as ``vmap(simulate)`` (tested), laid out for speed: inside the compiled function the
+    batch is the last axis of every array, so each model and controller entry is a contiguous vector
+    over samples and XLA emits plain vector arithmetic instead of loops of 6x6 matrix products.
+    ``chunk_size`` runs the batch in equal chunks (the last one padded by repeating its final sample) through
+    one compiled function, so the working set stays in cache and memory does not grow with B beyond the
+    outputs. ``devices`` (a list of jax devices; the chunk size must be a multiple of their number) splits
+    each chunk's batch axis over them with ``jax.sharding``; samples never interact, so the result is the same
+    as on one device. On CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host devices.
+    Returns a Solution whose leaves have the batch on the leading axis.
+    """
+    B = sc.z0.shape[0]
+    if chunk_size is None or chunk_size >= B:
+        chunks, size = [(0, B)], B
+    else:
+        size = int(chunk_size)
+        chunks = [(i, min(i + size, B)) for i in range(0, B, size)]
+    outs = []
+    for lo, hi in chunks:
+        part = jax.tree_util.tree_map(lambda x: x[lo:hi], sc)
+        if hi - lo < size:  # pad to the compiled chunk size, drop the padding afterwards
+            pad = size - (hi - lo)
+            part = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), part)
+        last = _to_batch_last(part)
+        if devices is not None and len(devices) > 1:
+            last = _shard_last_axis(last, devices)
+        sol = _to_batch_first(_run_batch_last(setup, last))
+        outs.append(jax.tree_util.tree_map(lambda x, n=hi - lo: x[:n], sol))
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *outs)
+
+
+def _shard_last_axis(tree, devices):
+    """Place every leaf with its last (batch) axis split over ``devices``."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("batch",))
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec(*([None] * (x.ndim - 1)), "batch"))), tree
+    )

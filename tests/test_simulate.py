@@ -159,3 +159,42 @@ def test_zero_order_hold_converges_to_continuous():
     e4 = np.max(np.abs(np.asarray(zoh4.final[0]) - np.asarray(cont.final[0])))
     assert int(zoh4.status) == STATUS_OK
     assert e1 < e4
+
+
+def test_simulate_batch_matches_vmap_and_chunking():
+    from afsmc_jax.bench import workload
+    from afsmc_jax.simulate import simulate_batch
+
+    import dataclasses
+
+    sc = workload(10, jnp.float64, seed=3)
+    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[2].set(1.03)))
+    setup = SimSetup(n_steps=200, save_every=0)
+    ref = jax.vmap(lambda s: simulate(setup, s))(sc)
+    for chunk in (None, 4):
+        got = simulate_batch(setup, sc, chunk_size=chunk)
+        for x, y in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(got), strict=True):
+            np.testing.assert_allclose(y, x, rtol=1e-11, atol=1e-11)
+    assert np.any(np.asarray(ref.status) != STATUS_OK)  # the workload contains diverging samples
+
+
+def test_checkpointed_scan_same_forward_and_gradient_matches_finite_differences():
+    import dataclasses
+
+    sc = make_scenario()
+    base = SimSetup(n_steps=120, save_every=0)
+    ck = dataclasses.replace(base, checkpoint=11)
+
+    def loss(setup, lam):
+        sol = simulate(setup, sc._replace(gains=dataclasses.replace(sc.gains, lam=lam)))
+        return jnp.sum(sol.metrics.sum_e2[:2]) + 1e-12 * jnp.sum(sol.metrics.sum_u2)
+
+    lam = jnp.asarray(sc.gains.lam)
+    np.testing.assert_allclose(loss(ck, lam), loss(base, lam), rtol=1e-13)
+    g = jax.grad(lambda l: loss(ck, l))(lam)
+    h = 1e-3
+    for i in (0, 1, 4):
+        e = jnp.zeros(6).at[i].set(h)
+        fd = (loss(base, lam + e) - loss(base, lam - e)) / (2 * h)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-4, atol=1e-12)
+    assert np.all(np.isfinite(np.asarray(g)))

@@ -1,0 +1,413 @@
+"""``afsmc bench``: throughput of the batched closed loop against its alternatives, measured in one run.
+
+Workload (issue "Performance"): the paper's closed loop -- AFSMC, consistent plant and controller model, RK4,
+dt = 1 ms -- every sample with its own estimate factors (a_B up to 1.03, so some samples diverge) and gains,
+metrics reduced inside the scan, no trajectory kept. Throughput is sample-steps per second (samples x steps
+/ median wall time over repeats, compile excluded and reported apart). Measured side by side:
+
+1. this project (:func:`simulate.simulate_batch`, batch on the last axis, chunked, sharded over all host
+   devices), float32 and float64, several batch sizes;
+2. :func:`numpy_reference.simulate_numpy`, the same loop in NumPy, batch on the last axis, structured solve;
+3. scipy ``solve_ivp`` (RK45, rtol 1e-6) on one sample at a time;
+4. a plain JAX formulation: ``vmap`` of a per-sample step that assembles D and uses ``jnp.linalg.solve``;
+5. reverse-mode gradient of a batch-mean loss through the (checkpointed) scan, and its peak memory.
+
+Writes ``results/bench/bench.json``, ``BENCHMARKS.md``, ``throughput.png`` and ``REPORT.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+# Host devices must be requested before the JAX backend starts (the package import does not start it).
+if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
+    ).strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import model  # noqa: E402
+from .controllers import ControllerSpec, control  # noqa: E402
+from .integrators import rk4  # noqa: E402
+from .params import BoomParams, Estimate, Gains, as_dtype  # noqa: E402
+from .reference import paper_initial_state, paper_reference  # noqa: E402
+from .simulate import Scenario, SimSetup, simulate_batch  # noqa: E402
+
+DT = 1e-3
+
+
+def workload(B: int, dtype, seed: int = 0) -> Scenario:
+    """B samples with their own (a_D, a_C, a_B) and gains; a_B > ~1.005 leaves the bending modes with negative
+    net stiffness ((1 - a_B) k_q + A lam < 0), so the a_B range [0.5, 1.03] makes some samples diverge."""
+    rng = np.random.default_rng(seed)
+    p = as_dtype(BoomParams(), dtype)
+    z0, zd0 = paper_initial_state(dtype)
+    lam = rng.uniform(60, 140, (B, 1)) * np.ones((1, 6))
+    A = rng.uniform(2e4, 8e4, (B, 1)) * np.ones((1, 6))
+    g = Gains.create()
+    gains = Gains(
+        lam=jnp.asarray(lam, dtype), A=jnp.asarray(A, dtype),
+        K=jnp.broadcast_to(jnp.asarray(g.K, dtype), (B, 6)), phi=jnp.broadcast_to(jnp.asarray(g.phi, dtype), (B, 6)),
+        gamma=jnp.broadcast_to(jnp.asarray(g.gamma, dtype), (B, 6)),
+        centers=jnp.broadcast_to(jnp.asarray(g.centers, dtype), (B, 6, 5)),
+        widths=jnp.broadcast_to(jnp.asarray(g.widths, dtype), (B, 6, 5)),
+    )
+    est = Estimate(
+        a_D=jnp.asarray(rng.uniform(0.6, 1.2, B), dtype), a_C=jnp.asarray(rng.uniform(0.5, 1.2, B), dtype),
+        a_B=jnp.asarray(rng.uniform(0.5, 1.03, B), dtype),
+    )
+    bcast = lambda t: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B, *jnp.shape(x))), t)  # noqa: E731
+    return Scenario(plant=bcast(p), model=bcast(p), gains=gains, estimate=est, z0=bcast(z0), zdot0=bcast(zd0))
+
+
+def _time(fn, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return first, float(np.median(ts)), ts
+
+
+def bench_project(B, n_steps, dtype, chunk, repeats, devices):
+    sc = workload(B, dtype)
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, transient=0.0)
+    ch = min(chunk, B)
+    devs = devices if (len(devices) > 1 and ch % len(devices) == 0) else None
+    fn = lambda: simulate_batch(setup, sc, chunk_size=ch, devices=devs)  # noqa: E731
+    first, med, ts = _time(fn, repeats)
+    sol = fn()
+    return dict(
+        B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, chunk=ch, devices=len(devs) if devs else 1,
+        compile_plus_first_s=first, compile_s=max(first - med, 0.0), median_s=med, times_s=ts,
+        sample_steps_per_s=B * n_steps / med, failed=int(np.sum(np.asarray(sol.status) != 0)),
+    )
+
+
+def _plain_step_fn(setup):
+    """A per-sample RK4 step that assembles the 6x6 D and calls jnp.linalg.solve (the plain formulation)."""
+
+    def f(sc, t, x):
+        z, zdot, theta = x
+        out = control(setup.controller, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
+        D = model.mass_matrix(sc.plant, z, "consistent")
+        rhs = out.u - model.coriolis_times(sc.plant, z, zdot, zdot, "consistent") - model.potential_forces(
+            sc.plant, z, "consistent"
+        )
+        return (zdot, jnp.linalg.solve(D, rhs), out.theta_dot), out
+
+    def run(sc):
+        x0 = (sc.z0, sc.zdot0, jnp.zeros((6, 5), sc.z0.dtype))
+
+        def body(x, i):
+            t = i.astype(sc.z0.dtype) * DT
+            return rk4(lambda tt, xx: f(sc, tt, xx), t, x, DT)[0], None
+
+        return jax.lax.scan(body, x0, jnp.arange(setup.n_steps))[0]
+
+    return run
+
+
+def bench_plain_jax(B, n_steps, dtype, repeats):
+    sc = workload(B, dtype)
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    run = jax.jit(jax.vmap(_plain_step_fn(setup)))
+    first, med, ts = _time(lambda: run(sc), repeats)
+    return dict(B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, compile_plus_first_s=first, median_s=med,
+                sample_steps_per_s=B * n_steps / med)
+
+
+def _numpy_leaves(sc):
+    return [jax.tree_util.tree_map(np.asarray, x) for x in (sc.plant, sc.model, sc.gains, sc.estimate, sc.z0, sc.zdot0)]
+
+
+def bench_numpy(B, n_steps, dtype, repeats):
+    from .numpy_reference import simulate_numpy
+
+    leaves = _numpy_leaves(workload(B, dtype))
+    fn = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
+    first, med, ts = _time(fn, repeats)
+    return dict(B=B, n_steps=n_steps, dtype=np.dtype(dtype).name, median_s=med, sample_steps_per_s=B * n_steps / med)
+
+
+def bench_scipy(n_samples, t_final):
+    from .numpy_reference import simulate_scipy
+
+    sc = workload(n_samples, jnp.float64)
+    per = []
+    nfev = []
+    for i in range(n_samples):
+        one = [jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], x) for x in
+               (sc.plant, sc.model, sc.gains, sc.estimate, sc.z0, sc.zdot0)]
+        t0 = time.perf_counter()
+        r = simulate_scipy(*one, t_final=t_final, rtol=1e-6)
+        per.append(time.perf_counter() - t0)
+        nfev.append(int(r.get("nfev", -1)))
+    s_per_sample = float(np.median(per))
+    # the same simulated time at dt = 1 ms is t_final / DT sample-steps
+    return dict(n_samples=n_samples, t_final=t_final, s_per_sample=s_per_sample, nfev=nfev,
+                equivalent_sample_steps_per_s=(t_final / DT) / s_per_sample)
+
+
+def flops_per_sample_step(B=1024, dtype=jnp.float32):
+    """XLA's cost analysis of one compiled RK4 step of the batched loop, divided by the batch size."""
+    from .simulate import _run, _to_batch_last
+
+    sc = _to_batch_last(workload(B, dtype))
+    setup = SimSetup(dt=DT, n_steps=1, save_every=0)
+    c = jax.jit(lambda s: _run(setup, s)).lower(sc).compile()
+    ca = c.cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return float(ca.get("flops", float("nan"))) / B, float(ca.get("transcendentals", 0.0)) / B
+
+
+def fma_peak(dtype=jnp.float32, n=1 << 14, iters=4000):
+    """Flop rate XLA reaches on an FMA-bound elementwise loop on all devices (the roofline ceiling used)."""
+    devs = jax.devices()
+
+    @jax.jit
+    def k(x):
+        def body(i, x):
+            return x * 0.999 + 0.001, None
+        return jax.lax.fori_loop(0, iters, lambda i, x: body(i, x)[0], x)
+
+    xs = [jax.device_put(jnp.ones(n, dtype), d) for d in devs]
+    jax.block_until_ready([k(x) for x in xs])
+    t0 = time.perf_counter()
+    jax.block_until_ready([k(x) for x in xs])
+    dt = time.perf_counter() - t0
+    return 2.0 * n * iters * len(devs) / dt
+
+
+GRAD_SCRIPT = r"""
+import json, resource, sys, time
+import afsmc_jax, jax, jax.numpy as jnp, numpy as np
+from afsmc_jax.bench import workload, DT
+from afsmc_jax.simulate import SimSetup, _run, _to_batch_last
+B, n, ck = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+sc = _to_batch_last(workload(B, jnp.float64))
+setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck)
+def loss(lam, A):
+    g = sc.gains._replace(lam=lam, A=A) if hasattr(sc.gains, "_replace") else None
+    import dataclasses
+    g = dataclasses.replace(sc.gains, lam=lam, A=A)
+    sol = _run(setup, sc._replace(gains=g))
+    ok = (sol.status == 0)
+    return jnp.sum(jnp.where(ok, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0)) / B
+fwd = jax.jit(loss)
+grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
+t0 = time.perf_counter(); jax.block_until_ready(fwd(sc.gains.lam, sc.gains.A)); tf0 = time.perf_counter() - t0
+t0 = time.perf_counter(); jax.block_until_ready(fwd(sc.gains.lam, sc.gains.A)); tf = time.perf_counter() - t0
+t0 = time.perf_counter(); g = jax.block_until_ready(grad(sc.gains.lam, sc.gains.A)); tg0 = time.perf_counter() - t0
+t0 = time.perf_counter(); g = jax.block_until_ready(grad(sc.gains.lam, sc.gains.A)); tg = time.perf_counter() - t0
+finite = bool(all(np.all(np.isfinite(np.asarray(x))) for x in g))
+print(json.dumps(dict(B=B, n_steps=n, checkpoint=ck, forward_s=tf, grad_s=tg, grad_over_forward=tg / tf,
+                      grad_compile_plus_first_s=tg0, finite=finite,
+                      peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+"""
+
+
+def bench_grad(B, n_steps, checkpoint):
+    env = dict(os.environ, XLA_FLAGS="")
+    out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint)],
+                         capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def machine():
+    flags = set()
+    model_name = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("flags") and not flags:
+                    flags = set(line.split(":", 1)[1].split())
+                if line.startswith("model name"):
+                    model_name = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    from .provenance import versions
+
+    return dict(cpu=model_name, cores=os.cpu_count(),
+                simd=sorted(f for f in flags if f in {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16"}),
+                **versions())
+
+
+def check_sharding_bit_identical(B=512, n_steps=100):
+    devs = jax.devices()
+    if len(devs) < 2:
+        return None
+    sc = workload(B, jnp.float64)
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    a = simulate_batch(setup, sc, chunk_size=B, devices=devs)
+    b = simulate_batch(setup, sc, chunk_size=B, devices=None)
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
+               zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+
+
+def check_f32_vs_f64(B=256, n_steps=1000):
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, transient=0.5)
+    a = simulate_batch(setup, workload(B, jnp.float64))
+    b = simulate_batch(setup, workload(B, jnp.float32))
+    ok = (np.asarray(a.status) == 0) & (np.asarray(b.status) == 0)
+    rms = lambda s: np.sqrt(np.asarray(s.metrics.sum_e2)[:, :2] / np.asarray(s.metrics.n)[:, None])  # noqa: E731
+    rel = np.abs(rms(b) - rms(a)) / rms(a)
+    return dict(samples=B, both_ok=int(ok.sum()), status_agree=int(np.sum(np.asarray(a.status) == np.asarray(b.status))),
+                max_rel_diff_rms_e_theta=float(rel[ok].max()) if ok.any() else None)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="afsmc bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--batches", default="1,64,1024,4096,16384,65536")
+    ap.add_argument("--steps", type=int, default=1000, help="steps per timed run (sample-steps/s is reported)")
+    ap.add_argument("--max-sample-steps", type=float, default=2e7, help="cap on B x steps per timed run")
+    ap.add_argument("--chunk", type=int, default=2048)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--grad-samples", type=int, default=256)
+    ap.add_argument("--grad-steps", type=int, default=10_000)
+    ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    args = ap.parse_args(argv)
+    batches = [int(b) for b in args.batches.split(",")]
+    if args.quick:
+        batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
+    devices = jax.devices()
+    res = dict(machine=machine(), dt=DT, workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
+               "(a_B in [0.5, 1.03]) and lam/A per sample, metrics reduced in the scan", project=[])
+    print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
+    for dtype in (jnp.float32, jnp.float64):
+        for B in batches:
+            n = max(10, min(args.steps, int(args.max_sample_steps // B)))
+            r = bench_project(B, n, dtype, args.chunk, args.repeats, devices)
+            res["project"].append(r)
+            print(f"  project {r['dtype']} B={B:>6} steps={n}: {r['sample_steps_per_s']:.3g} sample-steps/s "
+                  f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)", flush=True)
+    nb = min(1024, max(batches))
+    res["numpy"] = [bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)]
+    for r in res["numpy"]:
+        print(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
+    res["plain_jax"] = [bench_plain_jax(nb, max(10, args.steps // 5), dt, args.repeats) for dt in (jnp.float32, jnp.float64)]
+    for r in res["plain_jax"]:
+        print(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
+    res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
+    print(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated", flush=True)
+    ck = int(round(np.sqrt(args.grad_steps)))
+    res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck)
+    print(f"  grad    {res['grad']}", flush=True)
+    fl, tr = flops_per_sample_step()
+    res["roofline"] = dict(flops_per_sample_step=fl, transcendentals_per_sample_step=tr,
+                           fma_peak_flops_f32=fma_peak(jnp.float32), fma_peak_flops_f64=fma_peak(jnp.float64))
+    res["sharding_bit_identical"] = check_sharding_bit_identical()
+    res["f32_vs_f64"] = check_f32_vs_f64()
+    write_outputs(res, args.out)
+    from . import report
+
+    report.main([])
+    return 0
+
+
+def _best(res, dtype):
+    rows = [r for r in res["project"] if r["dtype"] == dtype]
+    return max(rows, key=lambda r: r["sample_steps_per_s"])
+
+
+def write_outputs(res, out):
+    os.makedirs(out, exist_ok=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for dtype, c in (("float32", "C0"), ("float64", "C1")):
+        rows = [r for r in res["project"] if r["dtype"] == dtype]
+        ax.loglog([r["B"] for r in rows], [r["sample_steps_per_s"] for r in rows], "o-", color=c, label=f"afsmc_jax {dtype}")
+    for r, ls in zip(res["numpy"], ("--", ":"), strict=True):
+        ax.axhline(r["sample_steps_per_s"], color="C2", ls=ls, label=f"NumPy reference {r['dtype']} (B={r['B']})")
+    for r, ls in zip(res["plain_jax"], ("--", ":"), strict=True):
+        ax.axhline(r["sample_steps_per_s"], color="C3", ls=ls, label=f"plain JAX vmap+solve {r['dtype']} (B={r['B']})")
+    ax.axhline(res["scipy"]["equivalent_sample_steps_per_s"], color="C4", label="scipy solve_ivp RK45 (per sample)")
+    ax.set(xlabel="batch size", ylabel="sample-steps / s", title="Closed-loop throughput (this machine)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "throughput.png"), dpi=110)
+    plt.close(fig)
+
+    b32, b64 = _best(res, "float32"), _best(res, "float64")
+    np32 = res["numpy"][0]["sample_steps_per_s"]
+    np64 = res["numpy"][1]["sample_steps_per_s"]
+    pj32 = res["plain_jax"][0]["sample_steps_per_s"]
+    pj64 = res["plain_jax"][1]["sample_steps_per_s"]
+    sp = res["scipy"]["equivalent_sample_steps_per_s"]
+    rf = res["roofline"]
+    rows = "\n".join(
+        f"| {r['dtype']} | {r['B']} | {r['n_steps']} | {r['chunk']} | {r['devices']} | {r['sample_steps_per_s']:.3g} | "
+        f"{r['compile_s']:.1f} | {r['failed']} |" for r in res["project"]
+    )
+    big = [r for r in res["project"] if r["B"] >= 1024]
+    flat = {d: min(r["sample_steps_per_s"] for r in big if r["dtype"] == d) / _best(res, d)["sample_steps_per_s"]
+            for d in ("float32", "float64") if any(r["dtype"] == d for r in big)}
+    g = res["grad"]
+    m = res["machine"]
+    text = f"""# Benchmark: batched closed-loop throughput
+
+Rerun: `afsmc bench` (code: `afsmc_jax/bench.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
+{m['cores']} cores, SIMD {', '.join(m['simd'])}; jax {m['jax']}, {len(m['devices'])} host devices. Workload: {res['workload']}.
+Medians over repeats, compile reported apart, `block_until_ready`.
+
+| dtype | batch | steps | chunk | devices | sample-steps/s | compile [s] | diverged |
+|---|---|---|---|---|---|---|---|
+{rows}
+
+## Against the alternatives (same workload, same run)
+
+| | float32 | float64 |
+|---|---|---|
+| afsmc_jax, best batch | {b32['sample_steps_per_s']:.3g} (B={b32['B']}) | {b64['sample_steps_per_s']:.3g} (B={b64['B']}) |
+| NumPy reference, batch on last axis (B={res['numpy'][0]['B']}) | {np32:.3g} ({b32['sample_steps_per_s'] / np32:.2g}x) | {np64:.3g} ({b64['sample_steps_per_s'] / np64:.2g}x) |
+| plain JAX, vmap + jnp.linalg.solve (B={res['plain_jax'][0]['B']}) | {pj32:.3g} ({b32['sample_steps_per_s'] / pj32:.2g}x) | {pj64:.3g} ({b64['sample_steps_per_s'] / pj64:.2g}x) |
+| scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64['sample_steps_per_s'] / sp:.3g}x; {res['scipy']['s_per_sample']:.3g} s per sample per {res['scipy']['t_final']} s) |
+
+Throughput over batch sizes 1024-65536, worst as a fraction of best: {', '.join(f'{k} {v:.2f}' for k, v in flat.items())}.
+
+Gradient (reverse mode through the scan, nested checkpointing with blocks of {g['checkpoint']} steps, float64,
+{g['B']} samples x {g['n_steps']} steps): forward {g['forward_s']:.3g} s, gradient {g['grad_s']:.3g} s
+(**{g['grad_over_forward']:.2g}x** the forward), finite: {g['finite']}, peak RSS of the process {g['peak_rss_mb']:.0f} MB.
+
+Roofline: XLA's cost analysis counts {rf['flops_per_sample_step']:.0f} flops and {rf['transcendentals_per_sample_step']:.0f}
+transcendentals per sample-step; at the best float32 rate that is {rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / 1e9:.2g}
+GFLOP/s against {rf['fma_peak_flops_f32'] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
+({100 * rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / rf['fma_peak_flops_f32']:.2g} %); float64
+{rf['flops_per_sample_step'] * b64['sample_steps_per_s'] / 1e9:.2g} of {rf['fma_peak_flops_f64'] / 1e9:.3g} GFLOP/s.
+
+Sharded over {len(m['devices'])} host devices vs one device, bit-identical: {res['sharding_bit_identical']}.
+float32 vs float64 on the same {res['f32_vs_f64']['samples']} samples: status agrees on {res['f32_vs_f64']['status_agree']},
+max relative difference of RMS angle error over samples ok in both {res['f32_vs_f64']['max_rel_diff_rms_e_theta']:.2g}.
+
+![throughput](throughput.png)
+"""
+    with open(os.path.join(out, "BENCHMARKS.md"), "w") as fh:
+        fh.write(text)
+    with open(os.path.join(out, "REPORT.md"), "w") as fh:
+        fh.write(text.replace("# Benchmark: batched closed-loop throughput", "# Performance benchmark"))
+    with open(os.path.join(out, "bench.json"), "w") as fh:
+        json.dump(res, fh, indent=2, default=str)
+    print(f"wrote {out}/bench.json, BENCHMARKS.md, throughput.png")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
