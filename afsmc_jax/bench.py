@@ -277,6 +277,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-sample-steps", type=float, default=2e7, help="cap on B x steps per timed run")
     ap.add_argument("--chunk", type=int, default=2048)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--plain-batch", type=int, default=256, help="batch of the plain vmap+solve baseline")
     ap.add_argument("--grad-samples", type=int, default=256)
     ap.add_argument("--grad-steps", type=int, default=10_000)
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
@@ -299,7 +300,7 @@ def main(argv=None) -> int:
     res["numpy"] = [bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)]
     for r in res["numpy"]:
         print(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
-    res["plain_jax"] = [bench_plain_jax(nb, max(10, args.steps // 5), dt, args.repeats) for dt in (jnp.float32, jnp.float64)]
+    res["plain_jax"] = [bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats) for dt in (jnp.float32, jnp.float64)]
     for r in res["plain_jax"]:
         print(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
