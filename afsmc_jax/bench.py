@@ -201,7 +201,6 @@ B, n, ck = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 sc = _to_batch_last(workload(B, jnp.float64))
 setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck)
 def loss(lam, A):
-    g = sc.gains._replace(lam=lam, A=A) if hasattr(sc.gains, "_replace") else None
     import dataclasses
     g = dataclasses.replace(sc.gains, lam=lam, A=A)
     sol = _run(setup, sc._replace(gains=g))
