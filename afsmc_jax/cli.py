@@ -1,4 +1,4 @@
-"""Command line: ``afsmc simulate | reproduce | report | bench``.
+"""Command line: ``afsmc simulate | reproduce | report | bench | sweep | tune``.
 
 ``afsmc simulate [--config FILE.toml] [--set key=value ...] --out DIR`` runs one closed-loop simulation
 of the configured scenario (defaults: the seed paper, Section IV) and writes
@@ -9,8 +9,8 @@ of the configured scenario (defaults: the seed paper, Section IV) and writes
 
 A bad config is reported on stderr (naming the key) with exit code 2 and nothing is written. Output is
 never half-written: the files are made in a temporary directory next to DIR and moved into place at the
-end. ``reproduce``, ``report`` and ``bench`` hand their remaining arguments to the ``main(argv)`` of
-``afsmc_jax.reproduce``, ``afsmc_jax.report`` and ``afsmc_jax.bench``.
+end. ``reproduce``, ``report``, ``bench``, ``sweep`` and ``tune`` hand their remaining arguments to the
+``main(argv)`` of the module of the same name in ``afsmc_jax``.
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ PASSTHROUGH = {
     "reproduce": ("afsmc_jax.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
     "report": ("afsmc_jax.report", "write the report from stored results (see afsmc report --help)"),
     "bench": ("afsmc_jax.bench", "benchmark the simulator (see afsmc bench --help)"),
+    "sweep": ("afsmc_jax.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
+    "tune": ("afsmc_jax.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
 }
 
 
@@ -143,7 +145,7 @@ def _simulate(args: argparse.Namespace) -> int:
     status_code = int(sol.status)
     status = STATUS_NAMES[status_code]
     t_fail = _finite_or_none(sol.t_fail)
-    metrics = summarize(sol, setup.dt)
+    metrics = summarize(sol, setup.dt, setup.transient)
     failure_kind = classify_failure(status_code, setup.dt, dt_stable)
     summary = {
         "status": status,

@@ -6,6 +6,8 @@ Units: errors in rad / m, u in N m / N, total variation of u per second of reduc
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .simulate import STATUS_NAMES, Metrics, Solution
@@ -13,10 +15,16 @@ from .simulate import STATUS_NAMES, Metrics, Solution
 COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
 
 
-def metric_arrays(met: Metrics, dt: float) -> dict[str, np.ndarray]:
-    """Named metric arrays; per-coordinate ones get a trailing axis of 6."""
+def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
+    """Named metric arrays; per-coordinate ones get a trailing axis of 6 (or 4 for the deflections).
+
+    dt, transient [s]: those of the SimSetup. A sample whose |s_i| still exceeded reach_tol at its last reduced
+    step (the end of the run, or its failure) gets t_reach = inf: it never reached the layer for good.
+    """
     n = np.maximum(np.asarray(met.n), 1.0)
     dur = n * dt
+    first_step = math.ceil(transient / dt - 1e-9)
+    t_end = (first_step + np.asarray(met.n)) * dt  # end of the last reduced step
     return {
         "rms_e": np.sqrt(np.asarray(met.sum_e2) / n[..., None]),
         "max_e": np.asarray(met.max_e),
@@ -25,16 +33,23 @@ def metric_arrays(met: Metrics, dt: float) -> dict[str, np.ndarray]:
         "max_platform_x": np.asarray(met.max_pe)[..., 0],
         "max_platform_y": np.asarray(met.max_pe)[..., 1],
         "max_platform_norm": np.asarray(met.max_pe_norm),
+        "rms_platform_norm": np.sqrt(np.sum(np.asarray(met.sum_pe2), axis=-1) / n),
         "rms_u": np.sqrt(np.asarray(met.sum_u2) / n[..., None]),
         "max_u": np.asarray(met.max_u),
         "tv_u_per_s": np.asarray(met.tv_u) / dur[..., None],
         "max_q": np.asarray(met.max_q),
+        "rms_q": np.sqrt(np.asarray(met.sum_q2) / n[..., None]),
+        "max_q_end": np.asarray(met.max_q_end),
+        # fraction of the power of u - mean(u) above SimSetup.chatter_cutoff (as a periodogram of u - mean(u))
+        "hf_frac_u": np.asarray(met.sum_hp2) / np.maximum(np.asarray(met.m2_u), np.finfo(np.float64).tiny),
+        # t_reach == end of the reduced window: |s| was above reach_tol at the last step -> not reached (inf)
+        "t_reach": np.where(np.asarray(met.t_reach) >= t_end[..., None] - 0.5 * dt, np.inf, np.asarray(met.t_reach)),
     }
 
 
-def summarize(sol: Solution, dt: float) -> dict:
+def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:
     """JSON-ready metrics of one run: per-coordinate metrics as {coord: value}."""
-    arrs = metric_arrays(sol.metrics, dt)
+    arrs = metric_arrays(sol.metrics, dt, transient)
     out: dict = {}
     for key, val in arrs.items():
         val = np.asarray(val)

@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from .filters import highpass_coefficients
+
 N_DOF = 6
 N_RULES = 5
 N_STATE = 2 * N_DOF + N_DOF * N_RULES  # z, zdot, theta_k
@@ -79,6 +81,13 @@ METRIC_KEYS = (
     "tv_u",
     "u_prev",
     "max_q",
+    "sum_q2",
+    "max_q_end",
+    "hp",
+    "sum_hp2",
+    "mean_u",
+    "m2_u",
+    "t_reach",
 )
 
 
@@ -467,6 +476,9 @@ def simulate_numpy(
     dtype: Any = np.float64,
     max_deflection: float = 1.0,
     max_rate: float = 1.0e3,
+    residual_window: float = 1.0,
+    chatter_cutoff: float = 20.0,
+    reach_tol: float = 0.5,
     batch_axis: str = "first",
     chunk: int | None = 1024,
 ) -> dict[str, np.ndarray]:
@@ -496,7 +508,8 @@ def simulate_numpy(
     dtype = np.dtype(dtype)
     leaves, B = _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
     opts = dict(
-        dt=dt, n_steps=n_steps, transient=transient, dtype=dtype, max_deflection=max_deflection, max_rate=max_rate
+        dt=dt, n_steps=n_steps, transient=transient, dtype=dtype, max_deflection=max_deflection, max_rate=max_rate,
+        residual_window=residual_window, chatter_cutoff=chatter_cutoff, reach_tol=reach_tol,
     )
     if chunk is None or B <= chunk:
         return _simulate_batch(leaves, B, **opts)
@@ -508,7 +521,9 @@ def simulate_numpy(
     return {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
 
 
-def _simulate_batch(leaves, B, *, dt, n_steps, transient, dtype, max_deflection, max_rate):
+def _simulate_batch(
+    leaves, B, *, dt, n_steps, transient, dtype, max_deflection, max_rate, residual_window, chatter_cutoff, reach_tol
+):
     """:func:`simulate_numpy` on batch-last leaves of one (sub-)batch of B samples."""
     loop = _BatchLoop(leaves, B, dtype)
 
@@ -541,7 +556,16 @@ def _simulate_batch(leaves, B, *, dt, n_steps, transient, dtype, max_deflection,
         "tv_u": np.zeros((6, B), dtype),
         "u_prev": np.zeros((6, B), dtype),
         "max_q": np.zeros((4, B), dtype),
+        "sum_q2": np.zeros((4, B), dtype),
+        "max_q_end": np.zeros((4, B), dtype),
+        "hp": np.zeros((4, 6, B), dtype),
+        "sum_hp2": np.zeros((6, B), dtype),
+        "mean_u": np.zeros((6, B), dtype),
+        "m2_u": np.zeros((6, B), dtype),
+        "t_reach": np.zeros((6, B), dtype),
     }
+    (hb0, hb1, hb2), (ha1, ha2) = (tuple(dtype.type(c) for c in cs) for cs in highpass_coefficients(chatter_cutoff, dt))
+    t_end = dtype.type(n_steps * dt)
     m_a6, m_b6 = np.empty((6, B), dtype), np.empty((6, B), dtype)
     m_a2, m_b2 = np.empty((2, B), dtype), np.empty((2, B), dtype)
     m_1 = np.empty(B, dtype)
@@ -558,6 +582,7 @@ def _simulate_batch(leaves, B, *, dt, n_steps, transient, dtype, max_deflection,
         if not t >= transient_:
             return
         e, u, cz = loop.e, loop.u, loop.cz
+        _extra_metrics(t, alive)
         zq = X[2:6]
         # platform error: l1 (cos th1 - cos th1_d) + l2 (...),  l1 (sin th1 - sin th1_d) + ...
         td = _RATE * t
@@ -637,6 +662,27 @@ def _simulate_batch(leaves, B, *, dt, n_steps, transient, dtype, max_deflection,
             np.maximum(met["max_q"], m_4, out=m_4)
             np.copyto(met["max_q"], m_4, where=use)
         used_any = True
+
+    def _extra_metrics(t, alive):
+        """sum_q2, max_q_end, the high-pass of u (sum_hp2) and t_reach, as in simulate._metrics_update."""
+        use = np.ones(B, bool) if alive is None else alive
+        wgt = use.astype(dtype)
+        first = met["n"] == 0  # before this step's increment of n
+        u, zq, hp = loop.u, X[2:6], met["hp"]
+        met["sum_q2"] += wgt * zq**2
+        if t >= t_end - dtype.type(residual_window):
+            np.copyto(met["max_q_end"], np.maximum(met["max_q_end"], np.abs(zq)), where=use)
+        x1 = np.where(first, u, hp[0])
+        x2 = np.where(first, u, hp[1])
+        y1 = np.where(first, 0.0, hp[2]).astype(dtype)
+        y2 = np.where(first, 0.0, hp[3]).astype(dtype)
+        y = hb0 * u + hb1 * x1 + hb2 * x2 - ha1 * y1 - ha2 * y2
+        np.copyto(hp, np.stack([u, x1, y, y1]), where=use)
+        met["sum_hp2"] += wgt * y**2
+        delta = u - met["mean_u"]
+        met["mean_u"] += wgt * delta / np.maximum(met["n"] + wgt, 1.0)
+        met["m2_u"] += wgt * delta * (u - met["mean_u"])
+        np.copyto(met["t_reach"], np.broadcast_to(t + dt_, u.shape), where=use & (np.abs(loop.s) > reach_tol))
 
     with np.errstate(all="ignore"):
         for i in range(n_steps):

@@ -49,7 +49,7 @@ def run_all(kinds=KINDS):
         sol.status.block_until_ready()
         wall = time.perf_counter() - t0
         traj = {k: np.asarray(getattr(sol, k)) for k in ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")}
-        m = summarize(sol, setup.dt)
+        m = summarize(sol, setup.dt, setup.transient)
         m["chatter_power_fraction_u2"] = chatter_fraction(traj["t"], traj["u"][:, 1], TRANSIENT)
         m["wall_time_s"] = wall
         runs[kind] = dict(cfg=cfg, traj=traj, metrics=m)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import integrators, model
+from .filters import highpass_coefficients
 from .controllers import ControllerSpec, ControlOutput, control
 from .params import BoomParams, Estimate, Gains, N_DOF, N_RULES
 from .reference import paper_reference
@@ -42,6 +43,9 @@ class SimSetup:
     every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
     max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
     transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
+    residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
+    chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
+    reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
     checkpoint: 0, or a block length k for reverse-mode gradients when save_every == 0: the scan is nested
     (blocks of k steps), each block and each step inside it is rematerialised (``jax.checkpoint``), so the
     backward pass stores n_steps / k block carries plus k step carries instead of every RK4 stage of every
@@ -60,6 +64,9 @@ class SimSetup:
     transient: float = 0.0
     unroll: int = 1
     checkpoint: int = 0
+    residual_window: float = 1.0
+    chatter_cutoff: float = 20.0
+    reach_tol: float = 0.5
 
     def __post_init__(self):
         if self.plant_model not in model.VARIANTS:
@@ -74,6 +81,14 @@ class SimSetup:
             raise ValueError(f"sim.save_every must be >= 0, got {self.save_every}")
         if self.control_every < 0:
             raise ValueError(f"sim.control_period must be >= 0, got {self.control_every} steps")
+        if not (self.residual_window > 0):
+            raise ValueError(f"sim.residual_window must be > 0, got {self.residual_window}")
+        if not (0 < self.chatter_cutoff < 0.5 / self.dt):
+            raise ValueError(
+                f"sim.chatter_cutoff must be in (0, 1 / (2 dt)) = (0, {0.5 / self.dt:g}) Hz, got {self.chatter_cutoff}"
+            )
+        if not (self.reach_tol > 0):
+            raise ValueError(f"sim.reach_tol must be > 0, got {self.reach_tol}")
 
 
 class Scenario(NamedTuple):
@@ -101,6 +116,13 @@ class Metrics(NamedTuple):
     tv_u: jax.Array  # (6,) total variation of u
     u_prev: jax.Array  # (6,) u of the previous step (for tv_u)
     max_q: jax.Array  # (4,) peak |deflection|
+    sum_q2: jax.Array  # (4,) sum of squared deflection
+    max_q_end: jax.Array  # (4,) peak |deflection| over the last residual_window
+    hp: jax.Array  # (4, 6) high-pass filter memory: u[n-1], u[n-2], y[n-1], y[n-2]
+    sum_hp2: jax.Array  # (6,) sum of the squared high-passed u (power above chatter_cutoff)
+    mean_u: jax.Array  # (6,) running mean of u (Welford; the variance below has no cancellation in float32)
+    m2_u: jax.Array  # (6,) sum of (u - mean)^2: the power of u about its mean, the chattering index's total
+    t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
 
 
 class Solution(NamedTuple):
@@ -132,19 +154,39 @@ def _metrics_init(dtype, batch=()) -> Metrics:
         tv_u=z6,
         u_prev=z6,
         max_q=jnp.zeros((4, *batch), dtype),
+        sum_q2=jnp.zeros((4, *batch), dtype),
+        max_q_end=jnp.zeros((4, *batch), dtype),
+        hp=jnp.zeros((4, N_DOF, *batch), dtype),
+        sum_hp2=z6,
+        mean_u=z6,
+        m2_u=z6,
+        t_reach=z6,
     )
 
 
-def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
+
+def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     zd, _, _ = paper_reference(t)
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd
     pe = model.platform_position(p, z) - model.platform_position(p, zd)
-    w = use.astype(e.dtype)
+    w = jnp.asarray(use).astype(e.dtype)
+    n_new = m.n + w
+    delta = u - m.mean_u
+    mean_u = m.mean_u + w * delta / jnp.maximum(n_new, 1.0)
     du = jnp.where(first, 0.0, jnp.abs(u - m.u_prev))
     mx = lambda old, new: jnp.where(use, jnp.maximum(old, new), old)  # noqa: E731
+    t_end = setup.n_steps * setup.dt
+    # High-pass of u (direct form I). At the first reduced step the memory is set as if u had been constant
+    # before, so the start of the window is not counted as a jump.
+    (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
+    x1 = jnp.where(first, u, m.hp[0])
+    x2 = jnp.where(first, u, m.hp[1])
+    y1 = jnp.where(first, 0.0, m.hp[2])
+    y2 = jnp.where(first, 0.0, m.hp[3])
+    y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
     return Metrics(
-        n=m.n + w,
+        n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
         max_e=mx(m.max_e, jnp.abs(e)),
         sum_pe2=m.sum_pe2 + w * pe**2,
@@ -155,10 +197,17 @@ def _metrics_update(m: Metrics, use, first, p: BoomParams, t, z, u) -> Metrics:
         tv_u=m.tv_u + w * du,
         u_prev=jnp.where(use, u, m.u_prev),
         max_q=mx(m.max_q, jnp.abs(z[2:])),
+        sum_q2=m.sum_q2 + w * z[2:] ** 2,
+        max_q_end=jnp.where(use & (t >= t_end - setup.residual_window), jnp.maximum(m.max_q_end, jnp.abs(z[2:])), m.max_q_end),
+        hp=jnp.where(use, jnp.stack([u, x1, y, y1]), m.hp),
+        sum_hp2=m.sum_hp2 + w * y**2,
+        mean_u=mean_u,
+        m2_u=m.m2_u + w * delta * (u - mean_u),
+        t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
     )
 
 
-def _healthy(setup: SimSetup, x) -> jax.Array:
+def _healthy(x) -> jax.Array:
     z, zdot, theta = x
     return (
         jnp.all(jnp.isfinite(z), axis=0) & jnp.all(jnp.isfinite(zdot), axis=0) & jnp.all(jnp.isfinite(theta), axis=(0, 1))
@@ -226,15 +275,15 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         alive = status == STATUS_OK
         use = alive & (t >= setup.transient)
         first = met.n == 0
-        met = _metrics_update(met, use, first, sc.plant, t, x[0], out.u)
-        finite = _healthy(setup, x_next)
+        met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
+        finite = _healthy(x_next)
         ok = finite & _in_bounds(setup, x_next)
         fail_now = alive & ~ok
         status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
         t_fail = jnp.where(fail_now, t + dt, t_fail)
         keep = status == STATUS_OK
         x = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_next, x)
-        return (x, status, t_fail, met, held), (t, x, out)
+        return x, status, t_fail, met, held
 
     zero_out = ControlOutput(
         u=jnp.zeros((N_DOF, *batch), dtype), s=jnp.zeros((N_DOF, *batch), dtype), k=jnp.zeros((N_DOF, *batch), dtype),
@@ -251,7 +300,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
     if setup.save_every == 0 and setup.checkpoint > 0:
         k = setup.checkpoint
         n_blocks, n_tail = divmod(setup.n_steps, k)
-        step_ckpt = jax.checkpoint(lambda c, i: (one_step(c, i)[0], None))
+        step_ckpt = jax.checkpoint(lambda c, i: (one_step(c, i), None))
 
         @jax.checkpoint
         def ck_block(c, j):
@@ -263,7 +312,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         traj = None
     elif setup.save_every == 0:
         carry, _ = jax.lax.scan(
-            lambda c, i: (one_step(c, i)[0], None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll
+            lambda c, i: (one_step(c, i), None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll
         )
         traj = None
     else:
@@ -274,8 +323,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
             idx = j * setup.save_every + jnp.arange(setup.save_every)
 
             def inner(cc, i):
-                cc, (t, x, out) = one_step(cc, i)
-                return cc, None
+                return one_step(cc, i), None
 
             # record the state at the block start together with the controller output there
             x_start = c[0]
@@ -285,7 +333,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         carry, x_starts = jax.lax.scan(block, carry, jnp.arange(n_blocks))
         if n_tail:
             carry, _ = jax.lax.scan(
-                lambda c, i: (one_step(c, i)[0], None), carry, n_blocks * setup.save_every + jnp.arange(n_tail)
+                lambda c, i: (one_step(c, i), None), carry, n_blocks * setup.save_every + jnp.arange(n_tail)
             )
         # Recompute the (cheap) controller output at the recorded states, and append the final state.
         xs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), x_starts, carry[0])

@@ -174,7 +174,9 @@ def test_simulate_batch_matches_vmap_and_chunking():
     for chunk in (None, 4):
         got = simulate_batch(setup, sc, chunk_size=chunk)
         for x, y in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(got), strict=True):
-            np.testing.assert_allclose(y, x, rtol=1e-11, atol=1e-11)
+            # atol scaled per leaf: the high-pass memory of u is a small difference of ~1e5 N m terms
+            scale = float(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), initial=1.0))
+            np.testing.assert_allclose(y, x, rtol=1e-11, atol=1e-13 * scale)
     assert np.any(np.asarray(ref.status) != STATUS_OK)  # the workload contains diverging samples
 
 

@@ -1,0 +1,117 @@
+"""In-scan reductions checked against the same quantities computed afterwards from a saved trajectory."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+
+from afsmc_jax.filters import highpass_coefficients
+from afsmc_jax.metrics import metric_arrays, summarize
+from afsmc_jax.params import Estimate
+from afsmc_jax.simulate import SimSetup, simulate
+from conftest import make_scenario
+
+
+@pytest.mark.parametrize("cutoff, dt", [(20.0, 1e-3), (5.0, 1e-4), (200.0, 1e-3)])
+def test_highpass_is_scipy_butterworth(cutoff, dt):
+    (b0, b1, b2), (a1, a2) = highpass_coefficients(cutoff, dt)
+    b_ref, a_ref = scipy.signal.butter(2, cutoff, btype="highpass", fs=1.0 / dt)
+    np.testing.assert_allclose([b0, b1, b2], b_ref, rtol=1e-12)
+    np.testing.assert_allclose([1.0, a1, a2], a_ref, rtol=1e-12, atol=1e-15)
+    # -3 dB at the cut-off, 2nd-order roll-off below it
+    w, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[cutoff, cutoff / 10], fs=1.0 / dt)
+    assert abs(abs(h[0]) - 1 / math.sqrt(2)) < 1e-9
+    if cutoff * dt <= 0.02:  # far below Nyquist the bilinear map barely warps: |H| ~ (f / fc)^2
+        assert abs(h[1]) == pytest.approx(1e-2, rel=0.02)
+
+
+def test_highpass_rejects_cutoff_beyond_nyquist():
+    with pytest.raises(ValueError, match="cut-off"):
+        highpass_coefficients(600.0, 1e-3)
+    with pytest.raises(ValueError, match="sim.chatter_cutoff"):
+        SimSetup(dt=1e-3, chatter_cutoff=500.0)
+
+
+@pytest.fixture(scope="module")
+def run():
+    # smc_sat chatters a little and exercises every reduction; a short run with a transient window
+    from afsmc_jax.controllers import ControllerSpec
+
+    setup = SimSetup(
+        controller=ControllerSpec("smc_sat"), dt=1e-3, n_steps=1500, save_every=1, transient=0.2, residual_window=0.3
+    )
+    sc = make_scenario(estimate=Estimate(0.9, 0.8, 0.7))
+    return setup, simulate(setup, sc)
+
+
+def test_new_reductions_match_trajectory(run):
+    setup, sol = run
+    t = np.asarray(sol.t)[:-1]  # states at step starts (the last record is the final state)
+    z, u, s = (np.asarray(a)[:-1] for a in (sol.z, sol.u, sol.s))
+    use = t >= setup.transient
+    q = z[use, 2:]
+    met = sol.metrics
+    np.testing.assert_allclose(met.sum_q2, np.sum(q**2, axis=0), rtol=1e-12)
+    end = use & (t >= setup.n_steps * setup.dt - setup.residual_window)
+    np.testing.assert_allclose(met.max_q_end, np.max(np.abs(z[end, 2:]), axis=0), rtol=1e-12)
+    # high-pass of u over the window, the memory started as if u had been constant before
+    b, a = highpass_coefficients(setup.chatter_cutoff, setup.dt)
+    uw = u[use]
+    zi = scipy.signal.lfilter_zi(b, [1.0, *a])
+    y = np.stack([scipy.signal.lfilter(b, [1.0, *a], uw[:, i], zi=zi * uw[0, i])[0] for i in range(6)], axis=1)
+    np.testing.assert_allclose(met.sum_hp2, np.sum(y**2, axis=0), rtol=1e-8, atol=1e-20)
+    # reaching time: end of the last step with |s| > reach_tol
+    above = (np.abs(s) > setup.reach_tol) & use[:, None]
+    expect = np.array([t[above[:, i]].max() + setup.dt if above[:, i].any() else 0.0 for i in range(6)])
+    np.testing.assert_allclose(met.t_reach, expect, rtol=1e-12)
+    np.testing.assert_allclose(met.m2_u, np.sum((uw - uw.mean(0)) ** 2, axis=0), rtol=1e-9)
+
+
+def test_hf_fraction_of_a_known_signal():
+    """u = a + b sin(2 pi 2 t) + c sin(2 pi 100 t): the fraction above 20 Hz is c^2/2 |H(100)|^2 / var(u)."""
+    import jax
+
+    from afsmc_jax.params import BoomParams
+    from afsmc_jax.simulate import _metrics_init, _metrics_update
+
+    setup = SimSetup(dt=1e-3, n_steps=4000, chatter_cutoff=20.0)
+    a, b, c = 3.0, 2.0, 0.5
+    ts = jnp.arange(setup.n_steps) * setup.dt
+    z = jnp.array([2 * jnp.pi / 3, 0.0, 0, 0, 0, 0])
+
+    def body(m, t):
+        u = (a + b * jnp.sin(2 * jnp.pi * 2 * t) + c * jnp.sin(2 * jnp.pi * 100 * t)) * jnp.ones(6)
+        return _metrics_update(setup, m, True, m.n == 0, BoomParams(), t, z, u, jnp.zeros(6)), None
+
+    met, _ = jax.lax.scan(body, _metrics_init(jnp.float64), ts)
+    frac = metric_arrays(met, setup.dt)["hf_frac_u"]
+    (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
+    _, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[100.0, 2.0], fs=1.0 / setup.dt)
+    expect = (c**2 / 2 * abs(h[0]) ** 2 + b**2 / 2 * abs(h[1]) ** 2) / (b**2 / 2 + c**2 / 2)
+    # the start-up transient of the filter (a few ms of a 4 s window) is the only difference
+    np.testing.assert_allclose(frac, expect, rtol=2e-3)
+
+
+def test_hf_fraction_is_a_fraction(run):
+    setup, sol = run
+    arr = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    assert np.all((arr["hf_frac_u"] >= 0) & (arr["hf_frac_u"] <= 1.0 + 1e-9))
+
+
+def test_t_reach_inf_when_not_reached_and_platform_norm():
+    setup = SimSetup(dt=1e-3, n_steps=300, save_every=0, reach_tol=1e-9)
+    sol = simulate(setup, make_scenario())
+    arr = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    assert np.all(np.isinf(arr["t_reach"][:2]))  # the angles' |s| never falls below 1e-9
+    rms_norm = arr["rms_platform_norm"]
+    assert rms_norm == pytest.approx(math.hypot(arr["rms_platform_x"], arr["rms_platform_y"]), rel=1e-12)
+    summ = summarize(sol, setup.dt)
+    assert summ["t_reach"]["theta1"] == math.inf and set(summ["max_q_end"]) == {"q11", "q12", "q21", "q22"}
+
+
+def test_float32_metrics_stay_float32():
+    setup = SimSetup(dt=1e-3, n_steps=50, save_every=0)
+    sol = simulate(setup, make_scenario(dtype=jnp.float32))
+    assert all(getattr(sol.metrics, k).dtype == jnp.float32 for k in ("sum_hp2", "t_reach", "max_q_end", "hp"))
