@@ -315,7 +315,7 @@ def main(argv=None) -> int:
     write_outputs(res, args.out)
     from . import report
 
-    report.main([])
+    print(f"wrote {report.write(os.path.dirname(os.path.abspath(args.out)))}")
     return 0
 
 

@@ -1,15 +1,25 @@
-"""``afsmc report``: assemble ``results/REPORT.md`` from the experiment reports that exist.
+"""``afsmc report``: run the experiments, then assemble ``results/REPORT.md`` from their reports.
 
-Each experiment writes ``results/<name>/REPORT.md``; this collects them in a fixed order (then any others,
-alphabetically), each under its own heading with a link, so the top-level report grows as experiments are added.
+Each experiment (``experiments/<name>.py``, a ``main(argv)``) writes ``results/<name>/REPORT.md`` with its
+figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as ``afsmc
+reproduce``), robustness, tuning, realism; each is resumable or cheap to rerun -- and then collects every
+``results/*/REPORT.md`` in a fixed order (then any others, alphabetically), each under its own heading with a
+link, so the top-level report grows as experiments are added. ``afsmc bench`` is not rerun here (it wants the
+machine to itself); its stored section is included. ``--assemble-only`` just collects; ``--only a,b`` runs a
+subset.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
+import sys
+import time
 
 ORDER = ("paper", "bench", "robustness", "tuning", "realism")
+EXPERIMENTS = ("paper", "robustness", "tuning", "realism")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def assemble(results_dir: str = "results") -> str:
@@ -26,15 +36,50 @@ def assemble(results_dir: str = "results") -> str:
     return "\n".join(parts)
 
 
+def write(results_dir: str) -> str:
+    """Assemble and write ``results_dir/REPORT.md`` atomically; returns its path."""
+    os.makedirs(results_dir, exist_ok=True)
+    text = assemble(results_dir)
+    tmp = os.path.join(results_dir, ".REPORT.md.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    path = os.path.join(results_dir, "REPORT.md")
+    os.replace(tmp, path)
+    return path
+
+
+def _experiment(name: str):
+    """The ``main`` of ``experiments/<name>.py`` (scripts live beside the package in the source tree)."""
+    path = os.path.join(ROOT, "experiments", f"{name}.py")
+    if not os.path.isfile(path):
+        raise SystemExit(f"afsmc report: error: {path} not found (run from a source checkout: pip install -e .)")
+    spec = importlib.util.spec_from_file_location(f"afsmc_experiment_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afsmc report", description=__doc__.splitlines()[0])
     ap.add_argument("--results", default="results", help="results directory (default: results)")
+    ap.add_argument("--assemble-only", action="store_true", help="do not run experiments, only collect reports")
+    ap.add_argument("--only", metavar="A,B", help=f"run only these experiments (of {', '.join(EXPERIMENTS)})")
     args = ap.parse_args(argv)
-    os.makedirs(args.results, exist_ok=True)
-    text = assemble(args.results)
-    tmp = os.path.join(args.results, ".REPORT.md.tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, os.path.join(args.results, "REPORT.md"))
-    print(f"wrote {os.path.join(args.results, 'REPORT.md')}")
+    todo = [] if args.assemble_only else list(EXPERIMENTS)
+    if args.only and not args.assemble_only:
+        todo = [s.strip() for s in args.only.split(",") if s.strip()]
+        bad = [s for s in todo if s not in EXPERIMENTS]
+        if bad:
+            print(f"afsmc report: error: --only: unknown experiment(s) {bad}; choose from {list(EXPERIMENTS)}", file=sys.stderr)
+            return 2
+    mains = {name: _experiment(name) for name in todo}  # all found before any runs
+    for name, run in mains.items():
+        t0 = time.perf_counter()
+        print(f"afsmc report: running experiment {name}", flush=True)
+        rc = run([])
+        if rc:
+            print(f"afsmc report: error: experiment {name} failed (exit {rc})", file=sys.stderr)
+            return int(rc)
+        print(f"afsmc report: {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
+    print(f"wrote {write(args.results)}")
     return 0

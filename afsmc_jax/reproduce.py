@@ -257,7 +257,7 @@ def main(argv=None) -> int:
     print(f"wrote {len(os.listdir(out))} files to {args.out}")
     from . import report
 
-    report.main([])
+    print(f"wrote {report.write(os.path.dirname(out))}")
     return 0
 
 

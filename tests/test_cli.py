@@ -129,7 +129,7 @@ def test_missing_out_is_a_usage_error(capsys):
     assert _run(["simulate"]) == 2
 
 
-@pytest.mark.parametrize("name", ["reproduce", "report", "bench"])
+@pytest.mark.parametrize("name", ["reproduce", "report", "bench", "sweep", "tune"])
 def test_passthrough_dispatch(monkeypatch, name):
     seen = {}
     fake = types.ModuleType(f"afsmc_jax.{name}")
