@@ -7,6 +7,8 @@ The configuration is a nested dict with four sections (see ``configs/paper.toml`
     [controller]  controller kind, its model variant, model-error factors and gains
     [sim]         integrator, step, duration, what to save, divergence bounds
     [initial]     initial state z0, zdot0
+    [actuator] [sensor] [disturbance]   options beyond the paper (docs/realism.md), all off by default;
+                  the paper-extending keys of [plant] and [controller] are documented there too
 
 :func:`load_config` merges a file and overrides over :data:`DEFAULTS` and validates everything before
 returning. Every problem raises :class:`ConfigError` whose message starts with the dotted key it is about
@@ -29,7 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import integrators, model, params
-from .controllers import KINDS, ControllerSpec
+from .actuators import ACTUATORS, ActuatorParams
+from .controllers import ACTUATED, ADAPTATION_MODS, KINDS, ControllerOptions, ControllerSpec
+from .disturbance import DISTURBANCES, DisturbanceParams
+from .sensors import SensorParams
 from .params import N_DOF, N_RULES, BoomParams, Estimate, Gains
 
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -44,6 +49,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "EI1": 6.0e8,
         "EI2": 5.0e8,
         "zeta": 0.0,
+        "rayleigh_alpha": 0.0,
+        "rayleigh_beta": 0.0,
+        "payload_step": 0.0,
+        "payload_time": 5.0,
     },
     "controller": {
         "kind": "afsmc",
@@ -56,6 +65,12 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "gamma": 1.0,
         "centers": list(params.PAPER_CENTERS),
         "widths": params.PAPER_WIDTH,
+        "actuated": "all",
+        "qdot_feedback": 0.0,
+        "adaptation": [],
+        "sigma": 0.0,
+        "theta_max": 0.0,
+        "deadzone": 0.0,
     },
     "sim": {
         "dt": 1.0e-3,
@@ -72,11 +87,31 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "z0": [2 * math.pi / 3, 0.52, 0.0, 0.0, 0.0, 0.0],
         "zdot0": [0.0] * N_DOF,
     },
+    # options beyond the paper (docs/realism.md); every default is the paper's idealisation
+    "actuator": {
+        "kind": "ideal",
+        "u_max": 0.0,
+        "tau": 0.0,
+        "rate_max": 0.0,
+    },
+    "sensor": {
+        "noise_z": 0.0,
+        "noise_zdot": 0.0,
+        "seed": 0,
+        "delay": 0,
+    },
+    "disturbance": {
+        "kind": "none",
+        "force": [0.0, 0.0],
+        "t_on": 0.0,
+        "wind_std": [0.0, 0.0],
+        "wind_cutoff": 1.0,
+    },
 }
 
 # Relative tolerance of "control_period is a multiple of dt".
 _MULTIPLE_RTOL = 1.0e-9
-_PLANT_FIELDS = tuple(k for k in DEFAULTS["plant"] if k != "model")
+_PLANT_FIELDS = ("m1", "m2", "m", "l1", "l2", "g", "EI1", "EI2", "zeta", "rayleigh_alpha", "rayleigh_beta")
 _GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
 
 
@@ -292,11 +327,19 @@ def validate(cfg: dict) -> dict:
     p, po = cfg["plant"], out["plant"]
     po["model"] = _enum("plant.model", p["model"], model.VARIANTS)
     for name in _PLANT_FIELDS:
-        po[name] = _positive(f"plant.{name}", p[name], allow_zero=name == "zeta")
+        if name == "zeta" and isinstance(p[name], list):
+            po[name] = [_positive(f"plant.zeta[{j}]", x, allow_zero=True) for j, x in enumerate(_numbers("plant.zeta", p[name], 4))]
+        else:
+            po[name] = _positive(f"plant.{name}", p[name], allow_zero=name in params.DAMPING_FIELDS)
     try:
         BoomParams.create(**{k: po[k] for k in _PLANT_FIELDS})
     except ValueError as exc:
         raise _reraise("plant", exc) from None
+
+    po["payload_step"] = _number("plant.payload_step", p["payload_step"])
+    if po["m"] + po["payload_step"] <= 0:
+        raise ConfigError("plant.payload_step", f"plant.payload_step must leave a positive tip mass m + payload_step, got {po['payload_step']!r}")
+    po["payload_time"] = _positive("plant.payload_time", p["payload_time"], allow_zero=True)
 
     # [controller]
     c, co = cfg["controller"], out["controller"]
@@ -315,6 +358,24 @@ def validate(cfg: dict) -> dict:
         Gains.create(**{k: co[k] for k in (*_GAIN_VECTORS, "centers", "widths")})
     except ValueError as exc:
         raise _reraise("controller", exc) from None
+
+    co["actuated"] = _enum("controller.actuated", c["actuated"], ACTUATED)
+    co["qdot_feedback"] = _positive("controller.qdot_feedback", c["qdot_feedback"], allow_zero=True)
+    if co["qdot_feedback"] > 0 and co["actuated"] != "joints":
+        raise ConfigError("controller.qdot_feedback", 'controller.qdot_feedback needs controller.actuated = "joints"')
+    ad = c["adaptation"]
+    if not isinstance(ad, list) or any(not isinstance(x, str) or x not in ADAPTATION_MODS for x in ad) or len(set(ad)) != len(ad):
+        raise ConfigError(
+            "controller.adaptation", f"controller.adaptation must be a list of distinct names from {list(ADAPTATION_MODS)}, got {ad!r}"
+        )
+    co["adaptation"] = list(ad)
+    for name in ("sigma", "theta_max", "deadzone"):
+        v = _scalar_or_vector(f"controller.{name}", c[name])
+        for j, x in enumerate(v if isinstance(v, list) else [v]):
+            _positive(f"controller.{name}" + (f"[{j}]" if isinstance(v, list) else ""), x, allow_zero=True)
+        co[name] = v
+    if "projection" in ad and min(co["theta_max"] if isinstance(co["theta_max"], list) else [co["theta_max"]]) <= 0:
+        raise ConfigError("controller.theta_max", "controller.theta_max must be > 0 with the projection in controller.adaptation")
 
     # [sim]
     s, so = cfg["sim"], out["sim"]
@@ -360,6 +421,42 @@ def validate(cfg: dict) -> dict:
         )
     if max(abs(v) for v in io["zdot0"]) > so["max_rate"]:
         raise ConfigError("initial.zdot0", f"initial.zdot0 exceeds sim.max_rate = {so['max_rate']!r}")
+
+    # [actuator] [sensor] [disturbance]: options beyond the paper
+    a, ao = cfg["actuator"], out["actuator"]
+    ao["kind"] = _enum("actuator.kind", a["kind"], ACTUATORS)
+    for name in ("u_max", "tau", "rate_max"):
+        ao[name] = _nonneg_vector(f"actuator.{name}", a[name])
+    if ao["kind"] == "lag" and min(_as_list(ao["tau"])) < so["dt"]:
+        raise ConfigError("actuator.tau", f"actuator.tau must be >= sim.dt = {so['dt']!r} for the lag actuator (explicit step), got {ao['tau']!r}")
+    se_, seo = cfg["sensor"], out["sensor"]
+    seo["noise_z"] = _nonneg_vector("sensor.noise_z", se_["noise_z"])
+    seo["noise_zdot"] = _nonneg_vector("sensor.noise_zdot", se_["noise_zdot"])
+    for name in ("seed", "delay"):
+        v = se_[name]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "seed" and v >= 2**31):
+            raise ConfigError(f"sensor.{name}", f"sensor.{name} must be an integer >= 0, got {_describe(v)}")
+        seo[name] = int(v)
+    if seo["delay"] > 0 and so["control_period"] == 0:
+        raise ConfigError("sensor.delay", "sensor.delay (in controller samples) needs a sampled controller: set sim.control_period > 0")
+    d, do = cfg["disturbance"], out["disturbance"]
+    do["kind"] = _enum("disturbance.kind", d["kind"], DISTURBANCES)
+    do["force"] = _numbers("disturbance.force", d["force"], 2)
+    do["t_on"] = _positive("disturbance.t_on", d["t_on"], allow_zero=True)
+    do["wind_std"] = [_positive(f"disturbance.wind_std[{j}]", x, allow_zero=True) for j, x in enumerate(_numbers("disturbance.wind_std", d["wind_std"], 2))]
+    do["wind_cutoff"] = _positive("disturbance.wind_cutoff", d["wind_cutoff"])
+    return out
+
+
+def _as_list(v) -> list:
+    return v if isinstance(v, list) else [v]
+
+
+def _nonneg_vector(key: str, v: Any) -> float | list[float]:
+    """A number or a list of 6 numbers (one per axis), each >= 0."""
+    out = _scalar_or_vector(key, v)
+    for j, x in enumerate(_as_list(out)):
+        _positive(key + (f"[{j}]" if isinstance(out, list) else ""), x, allow_zero=True)
     return out
 
 
@@ -373,16 +470,41 @@ def build_run(cfg: dict):
     The controller's model parameters are the plant parameters (the nominal model); its model error is
     the estimate factors. Scenario leaves are float64 if ``sim.x64`` else float32.
     """
+    from .realism import Realism, RealismSpec, as_arrays
     from .simulate import Scenario, SimSetup
 
     merged = defaults()
     _overlay(merged, cfg, "config")
     cfg = validate(merged)
     p, c, s, i = cfg["plant"], cfg["controller"], cfg["sim"], cfg["initial"]
+    a, se, d = cfg["actuator"], cfg["sensor"], cfg["disturbance"]
+    vec = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (N_DOF,)).copy()  # noqa: E731
+    off_inf = lambda v: np.where(vec(v) > 0, vec(v), np.inf)  # 0 = no limit  # noqa: E731
+    spec = RealismSpec(
+        actuator=a["kind"],
+        saturate=bool(np.any(vec(a["u_max"]) > 0)),
+        noise=bool(np.any(vec(se["noise_z"]) > 0) or np.any(vec(se["noise_zdot"]) > 0)),
+        delay=se["delay"],
+        disturbance=d["kind"],
+        payload=p["payload_step"] != 0,
+    )
+    realism = Realism(
+        actuator=ActuatorParams(u_max=off_inf(a["u_max"]), tau=vec(a["tau"]), rate_max=off_inf(a["rate_max"])),
+        sensor=SensorParams(noise_z=vec(se["noise_z"]), noise_zdot=vec(se["noise_zdot"]), seed=se["seed"], stream=0),
+        disturbance=DisturbanceParams(
+            force=np.asarray(d["force"]), t_on=d["t_on"], wind_std=np.asarray(d["wind_std"]), wind_cutoff=d["wind_cutoff"]
+        ),
+        control=ControllerOptions(
+            sigma=vec(c["sigma"]), theta_max=off_inf(c["theta_max"]), deadzone=vec(c["deadzone"]), qdot_gain=c["qdot_feedback"]
+        ),
+        payload_step=p["payload_step"],
+        payload_time=p["payload_time"],
+    )
     try:
         setup = SimSetup(
             plant_model=p["model"],
-            controller=ControllerSpec(kind=c["kind"], model=c["model"]),
+            controller=ControllerSpec(kind=c["kind"], model=c["model"], actuated=c["actuated"], adaptation=tuple(c["adaptation"])),
+            realism=spec,
             method=s["method"],
             dt=s["dt"],
             n_steps=round(s["t_final"] / s["dt"]),
@@ -394,7 +516,7 @@ def build_run(cfg: dict):
         )
     except ValueError as exc:  # already checked above; kept so that any slip still names its key
         raise _reraise(str(exc).split(".", 1)[0], exc) from None
-    plant = BoomParams.create(**{k: p[k] for k in _PLANT_FIELDS})
+    plant = BoomParams.create(**{k: (np.asarray(p[k]) if isinstance(p[k], list) else p[k]) for k in _PLANT_FIELDS})
     gains = Gains.create(**{k: c[k] for k in (*_GAIN_VECTORS, "centers", "widths")})
     estimate = Estimate.create(*c["estimate"])
     dtype = jnp.float64 if s["x64"] else jnp.float32
@@ -406,4 +528,19 @@ def build_run(cfg: dict):
         z0=np.asarray(i["z0"]),
         zdot0=np.asarray(i["zdot0"]),
     )
-    return setup, params.as_dtype(scenario, dtype)
+    scenario = params.as_dtype(scenario, dtype)
+    # None when every option is off, so the Scenario of the paper's config is exactly what it always was
+    return setup, scenario._replace(realism=None if _all_off(cfg) else as_arrays(realism, dtype))
+
+
+def _all_off(cfg: dict) -> bool:
+    return all(cfg[sec][k] == DEFAULTS[sec][k] for sec, keys in _REALISM_KEYS.items() for k in keys)
+
+
+_REALISM_KEYS = {
+    "plant": ("payload_step", "payload_time"),
+    "controller": ("actuated", "qdot_feedback", "adaptation", "sigma", "theta_max", "deadzone"),
+    "actuator": tuple(DEFAULTS["actuator"]),
+    "sensor": tuple(DEFAULTS["sensor"]),
+    "disturbance": tuple(DEFAULTS["disturbance"]),
+}

@@ -15,6 +15,20 @@ All four kinds share u = D_hat zddot_r + C_hat zdot_r + B_hat - A s - k  (eqs. 4
                  (for the paper's centres K [-1, -1/2, 0, 1/2, 1]): a smooth fuzzy approximation of K sat.
 
 D_hat = a_D D, C_hat = a_C C, B_hat = a_B B of the controller's model variant, evaluated at the measured state.
+
+Beyond the paper (all off by default; docs/realism.md), chosen statically in :class:`ControllerSpec` with their
+array parameters in :class:`ControllerOptions`:
+
+* ``actuated = "joints"`` -- only u1, u2 exist. The law is the same AFSMC on the rigid joint subsystem: the
+  controller's model evaluated at q = qdot = 0 (the rigid-body 2x2 G, C, B with z_d's q = 0, so s_q = 0 and
+  k_q = 0), u_q = 0. Optional deflection-rate feedback through the joints, u_theta += K_qd H_hat qdot with
+  H_hat = a_D H the inertial coupling of the controller's model: the modes gain energy at the rate
+  -(H qdot)^T theta_ddot, and the extra torque adds S^-1 K_qd H qdot to theta_ddot (S the joint inertia seen
+  by a fast torque), so it drains them at K_qd (H qdot)^T S^-1 (H qdot) >= 0.
+* adaptive-law modifications ``adaptation`` (a tuple of "sigma", "projection", "deadzone"), applied in that
+  order to theta_dot = gamma s xi: sigma-modification - sigma theta (leakage); a dead zone (theta_dot = 0 on
+  an axis where |s_i| < deadzone_i); projection onto the box |theta| <= theta_max (the outward component of
+  theta_dot is removed on the face of the box; the simulator also clips theta after each step).
 Shapes: z, zdot, s, k, u (6,); theta_k (6, 5) -- or (6, B), (6, 5, B) with a batch on the last axis
 (see model.py: the code acts entrywise along the coordinate and rule axes).
 """
@@ -22,16 +36,19 @@ Shapes: z, zdot, s, k, u (6,); theta_k (6, 5) -- or (6, B), (6, 5, B) with a bat
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import model
 from .fuzzy import fuzzy_basis
-from .params import BoomParams, Estimate, Gains
+from .params import N_DOF, BoomParams, Estimate, Gains, _pytree_dataclass
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
+ACTUATED = ("all", "joints")
+ADAPTATION_MODS = ("sigma", "projection", "deadzone")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,8 +57,16 @@ class ControllerSpec:
 
     kind: str = "afsmc"
     model: str = "consistent"
+    actuated: str = "all"  # "all" (paper) or "joints" (u1, u2 only)
+    adaptation: tuple = ()  # adaptive-law modifications, a subset of ADAPTATION_MODS
 
     def __post_init__(self):
+        if self.actuated not in ACTUATED:
+            raise ValueError(f"controller.actuated must be one of {ACTUATED}, got {self.actuated!r}")
+        object.__setattr__(self, "adaptation", tuple(self.adaptation))
+        for mod in self.adaptation:
+            if mod not in ADAPTATION_MODS:
+                raise ValueError(f"controller.adaptation entries must be in {ADAPTATION_MODS}, got {mod!r}")
         if self.kind not in KINDS:
             raise ValueError(f"controller.kind must be one of {KINDS}, got {self.kind!r}")
         if self.model not in model.VARIANTS:
@@ -50,6 +75,21 @@ class ControllerSpec:
     @property
     def adaptive(self) -> bool:
         return self.kind == "afsmc"
+
+
+@_pytree_dataclass
+class ControllerOptions:
+    """Array parameters of the options beyond the paper (each used only when its static switch is on).
+
+    sigma (6,): leakage of the sigma-modification [1/s]; theta_max (6,): bound of |theta_k_i| [unit of k];
+    deadzone (6,): no adaptation on axis i while |s_i| < deadzone_i [unit of s];
+    qdot_gain (): deflection-rate feedback gain K_qd of joint-only actuation [1/s] (0: none).
+    """
+
+    sigma: Any = dataclasses.field(default_factory=lambda: np.zeros(N_DOF))
+    theta_max: Any = dataclasses.field(default_factory=lambda: np.full(N_DOF, np.inf))
+    deadzone: Any = dataclasses.field(default_factory=lambda: np.zeros(N_DOF))
+    qdot_gain: Any = 0.0
 
 
 class ControlOutput(NamedTuple):
@@ -87,6 +127,32 @@ def switching_term(spec: ControllerSpec, gains: Gains, s: jax.Array, theta: jax.
     return k, gains.gamma[:, None] * s[:, None] * xi
 
 
+def modify_adaptation(spec: ControllerSpec, opts: ControllerOptions, s, theta, theta_dot):
+    """theta_dot of the plain law with the modifications listed in ``spec.adaptation`` (in a fixed order)."""
+    if "sigma" in spec.adaptation:
+        theta_dot = theta_dot - opts.sigma[:, None] * theta
+    if "deadzone" in spec.adaptation:
+        theta_dot = jnp.where((jnp.abs(s) < opts.deadzone)[:, None], 0.0, theta_dot)
+    if "projection" in spec.adaptation:
+        tmax = opts.theta_max[:, None]
+        out = ((theta >= tmax) & (theta_dot > 0)) | ((theta <= -tmax) & (theta_dot < 0))
+        theta_dot = jnp.where(out, 0.0, theta_dot)
+    return theta_dot
+
+
+def project_theta(spec: ControllerSpec, opts: ControllerOptions, theta):
+    """theta clipped to the box of the projection (identity when "projection" is off)."""
+    if "projection" in spec.adaptation:
+        tmax = opts.theta_max[:, None]
+        return jnp.clip(theta, -tmax, tmax)
+    return theta
+
+
+def _rigid(v):
+    """v with the deflection entries set to zero (entrywise, so batches on trailing axes work)."""
+    return jnp.concatenate([v[:2], jnp.zeros_like(v[2:])])
+
+
 def control(
     spec: ControllerSpec,
     gains: Gains,
@@ -97,8 +163,33 @@ def control(
     z: jax.Array,
     zdot: jax.Array,
     theta: jax.Array,
+    opts: ControllerOptions | None = None,
 ) -> ControlOutput:
-    """The control law at time t [s] for the measured state (z, zdot) and adaptive parameters theta (6, 5)."""
+    """The control law at time t [s] for the measured state (z, zdot) and adaptive parameters theta (6, 5).
+
+    ``opts`` holds the array parameters of the options beyond the paper (None: the paper's law; the static
+    switches in ``spec`` must then be at their defaults).
+    """
+    if opts is None:
+        if spec.actuated != "all" or spec.adaptation:
+            raise ValueError("controller options (actuated, adaptation) need ControllerOptions")
+        return _control(spec, gains, est, mp, reference, t, z, zdot, theta)
+    if spec.actuated == "all":
+        out = _control(spec, gains, est, mp, reference, t, z, zdot, theta)
+    else:
+        # The joint subsystem's law: the same AFSMC with the model at q = qdot = 0 (see module docstring).
+        out = _control(spec, gains, est, mp, reference, t, _rigid(z), _rigid(zdot), theta)
+        D = model.mass_entries(mp, _rigid(z), spec.model)
+        qd = zdot[2:]
+        fb = opts.qdot_gain * est.a_D * jnp.stack([D.a1 * (qd[0] - 0.5 * qd[1]) + D.hc * qd[2], D.a2 * (qd[2] - 0.5 * qd[3])])
+        u = jnp.concatenate([out.u[:2] + fb, jnp.zeros_like(out.u[2:])])
+        out = out._replace(u=u)
+    if spec.adaptation:
+        out = out._replace(theta_dot=modify_adaptation(spec, opts, out.s, theta, out.theta_dot))
+    return out
+
+
+def _control(spec, gains, est, mp, reference, t, z, zdot, theta) -> ControlOutput:
     with jax.named_scope(f"controller_{spec.kind}"):
         # the reference is common to a batch: give it trailing unit axes to broadcast against (6, *batch)
         zd, zdd, zddd = (r.reshape(r.shape + (1,) * (z.ndim - 1)) for r in reference(t))

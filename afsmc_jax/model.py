@@ -247,10 +247,21 @@ def potential_forces(p: BoomParams, z: jax.Array, variant: Variant = "consistent
 
 
 def damping_forces(p: BoomParams, zdot: jax.Array) -> jax.Array:
-    """(6,) modal damping 2 zeta omega_n M qdot on the deflections (zero for the paper's zeta = 0)."""
+    """(6,) structural damping of the deflections, zero on the joints [N m, N m, N, N, N, N].
+
+    Per mode n: c_n qdot_n with c_n = 2 zeta_n omega_n M_n + alpha M_n + beta K_n, omega_n = sqrt(K_n / M_n)
+    (modal damping plus Rayleigh damping alpha M + beta K of the deflection block; the modes are orthogonal,
+    so both are diagonal and mode n decays with the ratio zeta_n + alpha / (2 omega_n) + beta omega_n / 2).
+    zeta is a scalar or (4,) (one per mode); with a batch on the last axis a scalar zeta is (B,) and a per-mode
+    one (4, B) -- ordinary broadcasting against (4, B) handles both. Rayleigh damping is applied to the
+    elastic coordinates only: alpha D on the joints would add a viscous drag on the rigid rotation, which is
+    joint friction, not structural damping. All zero in the paper.
+    """
     M = modal_mass(p)
-    omega = jnp.sqrt(modal_stiffness(p) / M)
-    return jnp.concatenate([jnp.zeros_like(zdot[:2]), 2 * p.zeta * omega * M * zdot[2:]])
+    K = modal_stiffness(p)
+    omega = jnp.sqrt(K / M)
+    c = 2 * p.zeta * omega * M + p.rayleigh_alpha * M + p.rayleigh_beta * K
+    return jnp.concatenate([jnp.zeros_like(zdot[:2]), c * zdot[2:]])
 
 
 def kinetic_energy(p: BoomParams, z: jax.Array, zdot: jax.Array, variant: Variant = "consistent") -> jax.Array:

@@ -42,13 +42,18 @@ def _check_finite_positive(name: str, value: Any, *, allow_zero: bool = False) -
         raise ValueError(f"{name} must be > 0, got {value!r}")
 
 
+DAMPING_FIELDS = ("zeta", "rayleigh_alpha", "rayleigh_beta")
+
+
 @_pytree_dataclass
 class BoomParams:
     """Physical parameters of the two-beam arm (paper Section IV defaults).
 
     m1, m2: beam masses [kg]; m: platform + load mass at the tip of beam 2 [kg];
     l1, l2: beam lengths [m]; g: gravity [m/s^2]; EI1, EI2: bending stiffness [N m^2];
-    zeta: modal damping ratio of the four deflection modes [-] (0 in the paper).
+    zeta: modal damping ratio of the deflection modes [-] (0 in the paper): a scalar for all four modes or
+    (4,) one per mode (q11, q12, q21, q22); rayleigh_alpha [1/s], rayleigh_beta [s]: Rayleigh damping
+    alpha M + beta K of the deflection block (0 in the paper), see :func:`afsmc_jax.model.damping_forces`.
     """
 
     m1: Any = 650.0
@@ -60,17 +65,22 @@ class BoomParams:
     EI1: Any = 6.0e8
     EI2: Any = 5.0e8
     zeta: Any = 0.0
+    rayleigh_alpha: Any = 0.0
+    rayleigh_beta: Any = 0.0
 
     @classmethod
     def create(cls, **kwargs: Any) -> "BoomParams":
-        """Validated constructor for user input: every field positive and finite (zeta >= 0)."""
+        """Validated constructor for user input: every field positive and finite (the damping fields >= 0)."""
         fields = {f.name for f in dataclasses.fields(cls)}
         for key in kwargs:
             if key not in fields:
                 raise ValueError(f"unknown plant parameter {key!r}; allowed: {sorted(fields)}")
         out = cls(**kwargs)
         for f in dataclasses.fields(cls):
-            _check_finite_positive(f"plant.{f.name}", getattr(out, f.name), allow_zero=f.name == "zeta")
+            _check_finite_positive(f"plant.{f.name}", getattr(out, f.name), allow_zero=f.name in DAMPING_FIELDS)
+        zeta = np.asarray(out.zeta, dtype=float)
+        if zeta.shape not in ((), (4,)):
+            raise ValueError(f"plant.zeta must be a number or a list of 4 (one per mode), got shape {zeta.shape}")
         return out
 
 

@@ -10,6 +10,12 @@ A run is ``simulate(setup, scenario)``:
 The state is (z, zdot, theta_k). After every step the new state is checked (finite, |q| and |zdot| within
 bounds); the first failure sets ``status`` and ``t_fail`` and freezes the state, so a diverged sample
 keeps producing finite numbers and never spreads NaN through a batch.
+
+Options beyond the paper (docs/realism.md): ``SimSetup.realism`` (static: actuator model, sensor noise on/off,
+measurement delay, disturbance kind) and ``Scenario.realism`` (their arrays, :class:`~afsmc_jax.realism.Realism`;
+None, the default, is the paper's code path untouched). With options the state carries the actuator output
+(``"lag"``), the wind filter and the delay ring buffer beside (z, zdot, theta_k); ``Solution.u`` and the metrics
+of u are then the generalised forces applied to the plant (after saturation and lag), not the command.
 """
 
 from __future__ import annotations
@@ -22,9 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import integrators, model
+from . import actuators, disturbance, integrators, model, sensors
 from .filters import highpass_coefficients
-from .controllers import ControllerSpec, ControlOutput, control
+from .controllers import ControllerSpec, ControlOutput, control, project_theta
+from .realism import Realism, RealismSpec, broadcast_batch, plant_at
 from .params import BoomParams, Estimate, Gains, N_DOF, N_RULES
 from .reference import paper_reference
 
@@ -43,6 +50,7 @@ class SimSetup:
     every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
     max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
     transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
+    realism: static choices of the options beyond the paper (:class:`~afsmc_jax.realism.RealismSpec`);
     residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
     chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
     reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
@@ -67,8 +75,11 @@ class SimSetup:
     residual_window: float = 1.0
     chatter_cutoff: float = 20.0
     reach_tol: float = 0.5
+    realism: RealismSpec = RealismSpec()
 
     def __post_init__(self):
+        if self.realism.delay > 0 and self.control_every == 0:
+            raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
         if self.plant_model not in model.VARIANTS:
             raise ValueError(f"plant.model must be one of {model.VARIANTS}, got {self.plant_model!r}")
         if self.method not in integrators.METHODS:
@@ -100,6 +111,7 @@ class Scenario(NamedTuple):
     estimate: Estimate
     z0: jax.Array  # (6,)
     zdot0: jax.Array  # (6,)
+    realism: Realism | None = None  # arrays of the options beyond the paper; None: the paper (all off)
 
 
 class Metrics(NamedTuple):
@@ -240,6 +252,10 @@ def _record(setup, sc, t, x, out: ControlOutput):
 
 def _run(setup: SimSetup, sc: Scenario) -> Solution:
     """The simulation of one sample, or of a batch on the trailing axes of every leaf."""
+    # Every option is switched on statically; with all of them off the paper's path below runs (and the
+    # Realism leaves, whatever their values, are not used): the paper's results bit for bit.
+    if not setup.realism.neutral or setup.controller.actuated != "all" or setup.controller.adaptation:
+        return _run_realism(setup, sc)
     dtype = sc.z0.dtype
     batch = sc.z0.shape[1:]
     step_method = integrators.METHODS[setup.method]
@@ -350,6 +366,192 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
     return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
 
 
+def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
+    """sc.realism, or neutral defaults; leaves without the batch axes get trailing unit axes (batch-last)."""
+    r = sc.realism if sc.realism is not None else Realism()
+    nd = jax.tree_util.tree_leaves(jax.tree_util.tree_map(np.ndim, Realism()))
+    leaves, treedef = jax.tree_util.tree_flatten(r)
+    fix = [jnp.reshape(x, np.shape(x) + (1,) * len(batch)) if (batch and np.ndim(x) == n) else x for x, n in zip(leaves, nd, strict=True)]
+    return jax.tree_util.tree_unflatten(treedef, fix)
+
+
+def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
+    """The simulation with the options beyond the paper (same layout rules and outputs as the paper's path)."""
+    dtype = sc.z0.dtype
+    batch = sc.z0.shape[1:]
+    r = _realism_leaves(sc, batch)
+    spec = setup.realism
+    ctrl = setup.controller
+    opts = r.control
+    step_method = integrators.METHODS[setup.method]
+    dt = jnp.asarray(setup.dt, dtype)
+    lag = spec.actuator == "lag"
+    windy = spec.disturbance == "wind"
+
+    def ctl(t, z, zdot, theta):
+        return control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta, opts)
+
+    def noise(i, z):
+        """(n_z, n_zdot) offsets of the measurement at step i, or None when the sensors are ideal."""
+        if not spec.noise:
+            return None
+        n = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_SENSOR, i, (2, N_DOF), dtype)
+        return r.sensor.noise_z * n[0], r.sensor.noise_zdot * n[1]
+
+    def accel(t, z, zdot, u_app, wind):
+        f = u_app
+        if spec.disturbance != "none":
+            F = disturbance.platform_force(spec.disturbance, r.disturbance, t, wind)
+            f = f + disturbance.platform_jacobian_T(sc.plant, z, F)
+        p = plant_at(sc.plant, r, t) if spec.payload else sc.plant
+        return model.acceleration(p, z, zdot, f, setup.plant_model)
+
+    def applied(u_cmd, ua):
+        if lag:
+            return ua
+        return actuators.saturate(r.actuator, u_cmd) if spec.saturate else u_cmd
+
+    def plant_step(x, aux, t, i, held):
+        """One step: (x_next, aux_next, ControlOutput at the step start with u = the applied u, held)."""
+        z, zdot, theta = x
+        nz = noise(i, z)
+        wind = aux.get("wind")
+        if setup.control_every == 0:
+            # Continuous controller inside the right-hand side; the noise of step i is held over its stages.
+            def f(tt, y):
+                zm, zdm = (y[0], y[1]) if nz is None else (y[0] + nz[0], y[1] + nz[1])
+                out = ctl(tt, zm, zdm, y[2])
+                u_app = applied(out.u, y[3] if lag else None)
+                d = (y[1], accel(tt, y[0], y[1], u_app, wind), out.theta_dot)
+                if lag:
+                    d = d + (actuators.lag_rate(r.actuator, out.u, y[3], spec.saturate),)
+                return d, out._replace(u=u_app)
+
+            y = (z, zdot, theta) + ((aux["ua"],) if lag else ())
+            y1, out = step_method(f, t, y, dt)
+            x_next = (y1[0], y1[1], project_theta(ctrl, opts, y1[2]))
+            aux_next = dict(aux)
+            if lag:
+                aux_next["ua"] = y1[3]
+        else:
+            # Sampled controller with zero-order hold; the (noisy, possibly delayed) measurement is taken at
+            # the sample instants only.
+            sample = (i % setup.control_every) == 0
+            zm, zdm = (z, zdot) if nz is None else (z + nz[0], zdot + nz[1])
+            aux_next = dict(aux)
+            if spec.delay > 0:
+                slot = (i // setup.control_every) % spec.delay
+                buf = aux["buf"]
+                # the slot written spec.delay samples ago is read before it is overwritten
+                old = jax.lax.dynamic_index_in_dim(buf, slot, 0, keepdims=False)
+                new_buf = jax.lax.dynamic_update_index_in_dim(buf, jnp.stack([zm, zdm]), slot, 0)
+                aux_next["buf"] = jnp.where(sample, new_buf, buf)
+                zm, zdm = old[0], old[1]
+            new = ctl(t, zm, zdm, theta)
+            held = jax.tree_util.tree_map(lambda a, b: jnp.where(sample, a, b), new, held)
+            ts = dt * setup.control_every
+            theta = jnp.where(sample, project_theta(ctrl, opts, theta + ts * new.theta_dot), theta)
+
+            def g(tt, y):
+                u_app = applied(held.u, y[2] if lag else None)
+                d = (y[1], accel(tt, y[0], y[1], u_app, wind))
+                if lag:
+                    d = d + (actuators.lag_rate(r.actuator, held.u, y[2], spec.saturate),)
+                return d, u_app
+
+            y = (z, zdot) + ((aux["ua"],) if lag else ())
+            y1, u_app = step_method(g, t, y, dt)
+            x_next = (y1[0], y1[1], theta)
+            if lag:
+                aux_next["ua"] = y1[2]
+            out = held._replace(u=u_app)
+        if windy:
+            n = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_WIND, i, (2,), dtype)
+            aux_next["wind"] = disturbance.wind_update(r.disturbance, wind, n, dt)
+        return x_next, aux_next, out, held
+
+    def one_step(carry, i):
+        x, aux, status, t_fail, met, held = carry
+        t = i.astype(dtype) * dt
+        x_next, aux_next, out, held = plant_step(x, aux, t, i, held)
+        alive = status == STATUS_OK
+        use = alive & (t >= setup.transient)
+        first = met.n == 0
+        met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
+        finite = _healthy(x_next)
+        ok = finite & _in_bounds(setup, x_next)
+        fail_now = alive & ~ok
+        status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
+        t_fail = jnp.where(fail_now, t + dt, t_fail)
+        keep = status == STATUS_OK
+        x, aux = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), (x_next, aux_next), (x, aux))
+        return (x, aux, status, t_fail, met, held), out
+
+    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
+    x0 = (sc.z0, sc.zdot0, theta0)
+    aux0 = {}
+    if lag:
+        # the actuator starts in steady state with the first (noise-free) command: it holds the arm at t = 0
+        u_first = ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u
+        aux0["ua"] = actuators.saturate(r.actuator, u_first) if spec.saturate else u_first
+    if windy:
+        n0 = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_WIND_INIT, 0, (2,), dtype)
+        aux0["wind"] = r.disturbance.wind_std * n0
+    if spec.delay > 0:
+        # before t = 0 the arm rested at (z0, zdot0): the buffer starts full of that measurement
+        aux0["buf"] = jnp.broadcast_to(jnp.stack([sc.z0, sc.zdot0]), (spec.delay, 2, N_DOF, *batch))
+    zero_out = ControlOutput(
+        u=jnp.zeros((N_DOF, *batch), dtype), s=jnp.zeros((N_DOF, *batch), dtype), k=jnp.zeros((N_DOF, *batch), dtype),
+        theta_dot=theta0,
+    )
+    carry = (x0, aux0, jnp.full(batch, STATUS_OK, jnp.int32), jnp.full(batch, jnp.inf, dtype), _metrics_init(dtype, batch), zero_out)
+    no_out = lambda c, i: (one_step(c, i)[0], None)  # noqa: E731
+
+    if setup.save_every == 0 and setup.checkpoint > 0:
+        k = setup.checkpoint
+        n_blocks, n_tail = divmod(setup.n_steps, k)
+        step_ckpt = jax.checkpoint(no_out)
+
+        @jax.checkpoint
+        def ck_block(c, j):
+            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
+
+        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
+        if n_tail:
+            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
+        traj = None
+    elif setup.save_every == 0:
+        carry, _ = jax.lax.scan(no_out, carry, jnp.arange(setup.n_steps), unroll=setup.unroll)
+        traj = None
+    else:
+        n_blocks = setup.n_steps // setup.save_every
+        n_tail = setup.n_steps - n_blocks * setup.save_every
+
+        def block(c, j):
+            # record the state at the block start with the controller output of its first step
+            x_start = c[0]
+            c, outs = jax.lax.scan(one_step, c, j * setup.save_every + jnp.arange(setup.save_every), unroll=setup.unroll)
+            return c, (x_start, jax.tree_util.tree_map(lambda a: a[0], outs))
+
+        carry, (x_starts, outs) = jax.lax.scan(block, carry, jnp.arange(n_blocks))
+        if n_tail:
+            carry, _ = jax.lax.scan(no_out, carry, n_blocks * setup.save_every + jnp.arange(n_tail))
+        # the output at the final state: that of the (not applied) step n_steps
+        x_end, aux_end, *_, held_end = carry
+        _, _, out_end, _ = plant_step(x_end, aux_end, jnp.asarray(setup.n_steps, dtype) * dt, jnp.asarray(setup.n_steps), held_end)
+        cat = lambda a, b: jnp.concatenate([a, b[None]])  # noqa: E731
+        xs = jax.tree_util.tree_map(cat, x_starts, x_end)
+        outs = jax.tree_util.tree_map(cat, outs, out_end)
+        steps = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
+        ts = steps.astype(dtype) * dt
+        traj = jax.vmap(lambda t, z, zd, th, o: _record(setup, sc, t, (z, zd, th), o))(ts, *xs, outs)
+
+    x, _, status, t_fail, met, _ = carry
+    if traj is None:
+        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
+    return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
+
+
 simulate = jax.jit(_run, static_argnums=0)
 simulate.__doc__ = """Run one closed-loop simulation (jit-compiled; ``vmap`` it, or use :func:`simulate_batch`)."""
 
@@ -381,6 +583,8 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
     Returns a Solution whose leaves have the batch on the leading axis.
     """
     B = sc.z0.shape[0]
+    if sc.realism is not None:  # a nominal Realism beside batched plant / gain leaves gets the batch axis here
+        sc = sc._replace(realism=broadcast_batch(sc.realism, B))
     if chunk_size is None or chunk_size >= B:
         chunks, size = [(0, B)], B
     else:

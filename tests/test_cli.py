@@ -56,7 +56,9 @@ def test_simulate_writes_outputs(first_run, capsys):
     assert summary["status"] == "ok" and summary["t_fail"] is None and summary["failure_kind"] is None
     assert summary["dt_stable_estimate"] > 0
     assert summary["config"]["sim"]["t_final"] == T_FINAL
-    assert set(summary["config"]) == {"plant", "controller", "sim", "initial"}
+    from afsmc_jax.config import DEFAULTS
+
+    assert set(summary["config"]) == set(DEFAULTS) >= {"plant", "controller", "sim", "initial"}
     assert {"afsmc_jax", "jax", "numpy", "python"} <= set(summary["versions"])
     assert summary["metrics"]["max_e"]["theta2"] == pytest.approx(0.52)  # initial error of theta2
 
