@@ -27,10 +27,9 @@ import tempfile
 import time
 
 # Host devices must be requested before the JAX backend starts (the package import does not start it).
-if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
-    ).strip()
+from .hostdevices import use_all_cores  # noqa: E402
+
+use_all_cores()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -85,8 +84,9 @@ def _time(fn, repeats):
 def bench_project(B, n_steps, dtype, chunk, repeats, devices):
     sc = workload(B, dtype)
     setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, transient=0.0)
-    ch = min(chunk, B)
-    devs = devices if (len(devices) > 1 and ch % len(devices) == 0) else None
+    # one chunk per device at least, so every device has work
+    ch = min(chunk, max(1, B // len(devices)))
+    devs = devices if (len(devices) > 1 and B >= len(devices)) else None
     fn = lambda: simulate_batch(setup, sc, chunk_size=ch, devices=devs)  # noqa: E731
     first, med, ts = _time(fn, repeats)
     sol = fn()
@@ -245,16 +245,41 @@ def machine():
                 **versions())
 
 
+def _identical(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) for x, y in
+               zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+
+
 def check_sharding_bit_identical(B=512, n_steps=100):
+    """{dtype: {"chunks_over_devices": bool, "spmd_named_sharding": bool}} against one device, same chunk size.
+
+    The first is what :func:`simulate_batch` does with ``devices``; the second splits one chunk's batch axis
+    with a NamedSharding (the SPMD partitioner compiles its own program) and is measured for comparison.
+    """
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from .simulate import _run_batch_last, _to_batch_first, _to_batch_last
+
     devs = jax.devices()
     if len(devs) < 2:
         return None
-    sc = workload(B, jnp.float64)
-    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
-    a = simulate_batch(setup, sc, chunk_size=B, devices=devs)
-    b = simulate_batch(setup, sc, chunk_size=B, devices=None)
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
-               zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+    out = {}
+    for dtype in (jnp.float32, jnp.float64):
+        sc = workload(B, dtype)
+        setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+        ch = B // len(devs)
+        one = simulate_batch(setup, sc, chunk_size=ch, devices=None)
+        spread = simulate_batch(setup, sc, chunk_size=ch, devices=devs)
+        mesh = Mesh(np.array(devs), ("batch",))
+        last = jax.tree_util.tree_map(
+            lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec(*([None] * (x.ndim - 1)), "batch"))),
+            _to_batch_last(sc),
+        )
+        spmd = _to_batch_first(_run_batch_last(setup, last))
+        full = simulate_batch(setup, sc, chunk_size=B, devices=None)
+        out[jnp.dtype(dtype).name] = dict(chunks_over_devices=_identical(one, spread),
+                                          spmd_named_sharding=_identical(full, spmd))
+    return out
 
 
 def check_f32_vs_f64(B=256, n_steps=1000):
@@ -394,7 +419,9 @@ GFLOP/s against {rf['fma_peak_flops_f32'] / 1e9:.3g} GFLOP/s that XLA reaches on
 ({100 * rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / rf['fma_peak_flops_f32']:.2g} %); float64
 {rf['flops_per_sample_step'] * b64['sample_steps_per_s'] / 1e9:.2g} of {rf['fma_peak_flops_f64'] / 1e9:.3g} GFLOP/s.
 
-Sharded over {len(m['devices'])} host devices vs one device, bit-identical: {res['sharding_bit_identical']}.
+Chunks spread over {len(m['devices'])} host devices vs one device (same chunk size), bit-identical: {res['sharding_bit_identical']}
+(`chunks_over_devices` is what `simulate_batch(devices=...)` does; `spmd_named_sharding`, one chunk split with a
+NamedSharding, is shown for comparison).
 float32 vs float64 on the same {res['f32_vs_f64']['samples']} samples: status agrees on {res['f32_vs_f64']['status_agree']},
 max relative difference of RMS angle error over samples ok in both {res['f32_vs_f64']['max_rel_diff_rms_e_theta']:.2g}.
 

@@ -575,42 +575,43 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
     Same results as ``vmap(simulate)`` (tested), laid out for speed: inside the compiled function the
     batch is the last axis of every array, so each model and controller entry is a contiguous vector
     over samples and XLA emits plain vector arithmetic instead of loops of 6x6 matrix products.
-    ``chunk_size`` runs the batch in equal chunks (the last one padded by repeating its final sample) through
-    one compiled function, so the working set stays in cache and memory does not grow with B beyond the
-    outputs. ``devices`` (a list of jax devices; the chunk size must be a multiple of their number) splits
-    each chunk's batch axis over them with ``jax.sharding``; samples never interact, so the result is the same
-    as on one device. On CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host devices.
-    Returns a Solution whose leaves have the batch on the leading axis.
+
+    ``chunk_size`` (default B) is the compiled unit: the batch runs as equal chunks (the last one padded by
+    repeating its final sample) through one compiled function, so the working set stays in cache and memory
+    does not grow with B beyond the outputs. ``devices`` (a list of jax devices, e.g. ``jax.devices()``;
+    on CPU ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host devices) spreads the chunks
+    over them, round-robin: each device runs the *same* compiled chunk function on its own chunks, and the
+    calls are dispatched asynchronously, so the devices work concurrently. Results are therefore
+    bit-identical to a one-device run with the same ``chunk_size`` (tested), whatever the number of
+    devices. (Splitting one chunk's batch axis with a ``NamedSharding`` instead lets the SPMD partitioner
+    compile a different program, whose results differ from the one-device run in the last bits -- measured,
+    see the benchmark -- so the chunk, not the device, is the unit of work.) Give at least one chunk per
+    device, e.g. ``chunk_size = B // len(devices)``, to use them all. Across hosts, run one process per host
+    on its own share of the samples (the sweep's ``--worker I/N``).
+    Returns a Solution whose leaves have the batch on the leading axis (on the first device).
     """
     B = sc.z0.shape[0]
     if sc.realism is not None:  # a nominal Realism beside batched plant / gain leaves gets the batch axis here
         sc = sc._replace(realism=broadcast_batch(sc.realism, B))
-    if chunk_size is None or chunk_size >= B:
-        chunks, size = [(0, B)], B
-    else:
-        size = int(chunk_size)
-        chunks = [(i, min(i + size, B)) for i in range(0, B, size)]
-    outs = []
-    for lo, hi in chunks:
+    size = B if chunk_size is None else max(1, min(int(chunk_size), B))
+    devs = list(devices) if devices is not None and len(devices) > 1 else [None]
+    pending = []
+    for n_chunk, lo in enumerate(range(0, B, size)):
+        hi = min(lo + size, B)
         part = jax.tree_util.tree_map(lambda x: x[lo:hi], sc)
         if hi - lo < size:  # pad to the compiled chunk size, drop the padding afterwards
             pad = size - (hi - lo)
             part = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), part)
-        last = _to_batch_last(part)
-        if devices is not None and len(devices) > 1:
-            last = _shard_last_axis(last, devices)
-        sol = _to_batch_first(_run_batch_last(setup, last))
-        outs.append(jax.tree_util.tree_map(lambda x, n=hi - lo: x[:n], sol))
-    if len(outs) == 1:
-        return outs[0]
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *outs)
-
-
-def _shard_last_axis(tree, devices):
-    """Place every leaf with its last (batch) axis split over ``devices``."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.array(devices), ("batch",))
-    return jax.tree_util.tree_map(
-        lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec(*([None] * (x.ndim - 1)), "batch"))), tree
-    )
+        dev = devs[n_chunk % len(devs)]
+        if dev is not None:
+            part = jax.device_put(part, dev)
+        # asynchronous dispatch: the next chunk is queued (on the next device) while this one runs
+        pending.append((_run_batch_last(setup, _to_batch_last(part)), hi - lo))
+    home = devs[0]
+    outs = []
+    for sol, n in pending:
+        if home is not None:
+            sol = jax.device_put(sol, home)
+        outs.append(jax.tree_util.tree_map(lambda x, n=n: x[..., :n], sol))
+    sol = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=-1), *outs)
+    return _to_batch_first(sol)

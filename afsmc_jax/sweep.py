@@ -4,7 +4,7 @@
 
 The samples of a :class:`~afsmc_jax.sampling.SweepSpec` are run in chunks of ``chunk_size`` through one compiled
 function (:func:`~afsmc_jax.simulate.simulate_batch`; the last chunk is padded to the same size, so nothing
-recompiles), the batch axis split over all devices when there are several. Only the metrics reduced inside
+recompiles), its tiles spread over all local devices when there are several. Only the metrics reduced inside
 the scan come back. A failed sample is rerun at dt / refine (same t_final): it is a *numerical* failure if the
 finer step survives (the integrator, not the plant, blew up) and a *physical* one if it fails again.
 
@@ -55,6 +55,7 @@ PLOTS = "plots"
 FORMAT = 1
 KIND_NAMES = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
 REFINE_CHUNK = 256  # batch size of the fine-step reruns of failed samples (fixed: one compile)
+TILE = 512  # samples per compiled call; a chunk of more is split into tiles spread over the devices
 TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
 HEADLINE = (
     "rms_e_theta2",
@@ -163,7 +164,9 @@ def _simulate(spec, setup, values: dict, size: int, devices):
 
     values, B = _pad(values, size)
     _, sc = scenario_batch(spec, values)
-    sol = simulate_batch(setup, sc, chunk_size=size, devices=devices)
+    # the compiled unit is a tile of at most TILE samples, whatever the device count, so the results do not
+    # depend on how many devices share the tiles (simulate_batch: bit-identical to one device)
+    sol = simulate_batch(setup, sc, chunk_size=min(size, TILE), devices=devices)
     sol = jax.tree_util.tree_map(lambda x: np.asarray(x)[:B], sol)
     sc = jax.tree_util.tree_map(lambda x: np.asarray(x)[:B], sc)
     return sol, sc
@@ -172,15 +175,12 @@ def _simulate(spec, setup, values: dict, size: int, devices):
 def _devices(size: int):
     import jax
 
-    devs = jax.devices()
-    return devs if len(devs) > 1 and size % len(devs) == 0 else None
+    devs = jax.local_devices()  # this process's own devices (all of them on one host)
+    return devs if len(devs) > 1 else None
 
 
 def _refine_size(chunk: int, devices) -> int:
-    r = min(chunk, REFINE_CHUNK)
-    if devices:
-        r = -(-r // len(devices)) * len(devices)
-    return r
+    return min(chunk, REFINE_CHUNK)
 
 
 def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, devices) -> dict:
@@ -389,8 +389,8 @@ def run_sweep(
     devs = _devices(chunk)
     if (len(devs) if devs else 1) != man["devices"] and progress:
         print(
-            f"afsmc sweep: note: {out} was started on {man['devices']} device(s), now {len(devs) if devs else 1}: "
-            "results of the new chunks may differ from the old ones in the last bits",
+            f"afsmc sweep: note: {out} was started on {man['devices']} device(s), now {len(devs) if devs else 1} "
+            "(results do not depend on it)",
             file=progress,
         )
     setup, _ = nominal(spec)
@@ -903,6 +903,9 @@ def _error(msg: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .hostdevices import use_all_cores
+
+    use_all_cores()  # before JAX starts: one host device per core
     args = _parser().parse_args(argv)
     from .sampling import load_sweep
 

@@ -200,3 +200,32 @@ def test_checkpointed_scan_same_forward_and_gradient_matches_finite_differences(
         fd = (loss(base, lam + e) - loss(base, lam - e)) / (2 * h)
         np.testing.assert_allclose(g[i], fd, rtol=1e-4, atol=1e-12)
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
+    """Two host devices (a fresh process: the device count is fixed when the backend starts)."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import afsmc_jax, jax, jax.numpy as jnp, numpy as np
+        from afsmc_jax.bench import workload
+        from afsmc_jax.simulate import SimSetup, simulate_batch
+        assert len(jax.devices()) == 2, jax.devices()
+        sc = workload(10, jnp.float64, seed=5)
+        setup = SimSetup(n_steps=60, save_every=0)
+        one = simulate_batch(setup, sc, chunk_size=4)
+        two = simulate_batch(setup, sc, chunk_size=4, devices=jax.devices())
+        la, lb = jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(two)
+        assert len(la) == len(lb)
+        bad = [i for i, (x, y) in enumerate(zip(la, lb)) if not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)]
+        print("BAD", bad)
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "BAD []" in out.stdout, out.stdout
