@@ -1,0 +1,296 @@
+"""Robust gain tuning by gradient through the simulation -> results/tuning/REPORT.md.
+
+Starts from the paper's gains (lam = 100, A = 5e4, widths = pi/24), tunes lam and A (per group: angles | modes)
+and one shared membership width with ``afsmc tune`` for the widened uncertainty of the robustness experiment
+(a_D ~ U[0.7, 1.1], a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0]; ``configs/tune/robust.toml``), then
+
+* compares starting and tuned gains on held-out samples (never used for gradients) at dt and dt/4;
+* maps the training loss on a grid of lam and A factors around the paper's gains and around the tuned ones,
+  to show the gradient stopped in a real minimum and not on a ridge;
+* writes ``REPORT.md``, ``landscape.png``, ``landscape.json``, the config and versions beside the run.
+
+Run: ``python experiments/tuning.py [--out results/tuning] [--config configs/tune/robust.toml] [--quick]``.
+``--quick``: 3 samples x 0.05 s, 2 iterations, 3x3 grid -- a smoke test of the pipeline, not a result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+QUICK_SETS = [
+    "sim.t_final=0.05", "tune.train=3", "tune.validation=3", "tune.heldout=3", "tune.iterations=2",
+    "sweep.classify=\"none\"",
+]
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "robust.toml")
+
+
+# One measurement per subprocess, so that ru_maxrss (a high-water mark) belongs to that case alone.
+GRAD_CHILD = r"""
+import json, resource, sys, time
+import numpy as np, jax
+from afsmc_jax import tune, objective as om
+from afsmc_jax.sampling import nominal
+cfg, B, n, mode, run_it = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5] == "1"
+ts = tune.load_tune(cfg, [f"sim.t_final={n * 1e-3!r}", f"tune.train={B}", f'tune.mode="{mode}"'])
+sc = tune.batch(ts.train, np.arange(B))
+raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
+args = (ts.setup, ts.space, ts.objective, raw, sc, om.unit_scales())
+fn = tune.value_and_grad_reverse if mode == "reverse" else tune.value_and_grad_forward
+t0 = time.perf_counter(); c = fn.lower(*args).compile(); t_compile = time.perf_counter() - t0
+ma = c.memory_analysis()
+mem = {k: getattr(ma, k, None) for k in ("temp_size_in_bytes", "argument_size_in_bytes", "output_size_in_bytes",
+                                          "generated_code_size_in_bytes")} if ma is not None else {}
+res = dict(B=B, n_steps=n, mode=mode, checkpoint=ts.setup.checkpoint, n_raw=int(sum(np.size(v) for v in raw.values())),
+           compile_s=t_compile, xla_memory=mem,
+           rss_after_compile_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+if run_it:
+    ts_ = []
+    for _ in range(3):
+        t0 = time.perf_counter(); jax.block_until_ready(c(*args[3:])); ts_.append(time.perf_counter() - t0)
+    ev = tune.evaluate.lower(*args).compile()
+    jax.block_until_ready(ev(*args[3:]))
+    tf = []
+    for _ in range(3):
+        t0 = time.perf_counter(); jax.block_until_ready(ev(*args[3:])); tf.append(time.perf_counter() - t0)
+    res.update(grad_s=float(np.median(ts_)), forward_s=float(np.median(tf)),
+               grad_over_forward=float(np.median(ts_) / np.median(tf)),
+               peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+print(json.dumps(res))
+"""
+
+
+def measure_gradients(config, out, cases):
+    """Reverse vs forward gradient wall time and memory, one subprocess per case -> out/gradients.json."""
+    import subprocess
+
+    rows = []
+    for B, n, mode, run_it in cases:
+        r = subprocess.run([sys.executable, "-c", GRAD_CHILD, config, str(B), str(n), mode, "1" if run_it else "0"],
+                           capture_output=True, text=True, check=True)
+        rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+        print(f"  {rows[-1]}", file=sys.stderr, flush=True)
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "gradients.json"), "w") as fh:
+        json.dump(rows, fh, indent=2)
+    return rows
+
+
+def landscape(ts, res, raw_centre, factors):
+    """Training loss on a grid lam x f_lam, A x f_A (all entries of each scaled together) around raw_centre."""
+    import jax.numpy as jnp
+
+    from afsmc_jax import tune
+
+    phys = tune.physical(ts.space, raw_centre)
+    spec = {p.name: p for p in ts.space.params}
+    L = np.full((len(factors), len(factors)), np.nan)
+    for i, fl in enumerate(factors):
+        for j, fa in enumerate(factors):
+            raw = dict(raw_centre)
+            inside = True
+            for name, f in (("lam", fl), ("A", fa)):
+                p = spec[name]
+                x = np.asarray(phys[name], np.float64) * f
+                inside &= bool(np.all((x > p.low) & (x < p.high)))
+                raw[name] = jnp.asarray(tune._from_bounded(np.clip(x, p.low * (1 + 1e-12), p.high * (1 - 1e-12)),
+                                                           p.low, p.high))
+            if inside:
+                v, _ = tune.evaluate(ts.setup, ts.space, ts.objective, raw, res.train_batch, res.scales)
+                L[i, j] = float(v)
+    k = len(factors) // 2
+    imin = np.unravel_index(np.nanargmin(L), L.shape)
+    return {"factors": list(map(float, factors)), "loss": L.tolist(), "centre_loss": float(L[k, k]),
+            "grid_min": float(np.nanmin(L)), "argmin_factors": [float(factors[imin[0]]), float(factors[imin[1]])],
+            "centre_is_grid_min": bool(imin == (k, k))}
+
+
+def plot_landscape(path, maps):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(maps), figsize=(5.2 * len(maps), 4.2), squeeze=False)
+    for ax, (title, m) in zip(axes.flat, maps.items(), strict=True):
+        f = np.asarray(m["factors"])
+        L = np.asarray(m["loss"])
+        cs = ax.contourf(np.log2(f), np.log2(f), L.T, levels=20, cmap="viridis")
+        fig.colorbar(cs, ax=ax, label="training loss")
+        ax.plot(0, 0, "w+", ms=12, mew=2, label="centre")
+        a = m["argmin_factors"]
+        ax.plot(np.log2(a[0]), np.log2(a[1]), "rx", ms=10, mew=2, label="grid minimum")
+        ax.set(xlabel="log2 (lam / lam_centre)", ylabel="log2 (A / A_centre)", title=title)
+        ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fmt(x, d=4):
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}g}"
+
+
+def write_report(out, ts, res, comp, maps, timings, quick, config_path):
+    from afsmc_jax import tune
+
+    init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
+    gains_rows = "\n".join(f"| {k} | {_fmt(init[k], 6)} | {_fmt(best[k], 6)} | {_fmt(best[k] / init[k], 3)} |"
+                           for k in init)
+    ch = comp["change"]
+    change_rows = "\n".join(
+        f"| {m} | {_fmt(v['before_median'])} | {_fmt(v['after_median'])} | {_fmt(v['ratio'], 3)} | "
+        f"{_fmt(comp['dt_check']['after'].get(m, {}).get('rel_diff'), 2)} |" for m, v in ch.items())
+    fr = comp["failure_rate"]
+    runs = comp["runs"]
+    o = ts.options
+    sc = res.scales
+    land = "\n".join(
+        f"| {k} | {_fmt(m['centre_loss'])} | {_fmt(m['grid_min'])} | {m['argmin_factors'][0]:.3g}, "
+        f"{m['argmin_factors'][1]:.3g} | {'yes' if m['centre_is_grid_min'] else 'no'} |" for k, m in maps.items())
+    last = res.rows[-1]
+    md = comp["max_rel_diff_dt_check_after"]
+    same_fail = runs["after"]["n_failed"] == runs["after_dt4"]["n_failed"]
+    verdict = ("below 5 % and the same failures: the tuned gains do not exploit the integration error"
+               if md is not None and md < 0.05 and same_fail else
+               "NOT negligible: part of the improvement may come from the integration error at dt; check before use")
+    grad_s = res.timings.get("grad_median_s")
+    n_raw = int(sum(np.size(v) for v in res.raw_init.values()))
+    mode_text = (f"jax.jacfwd, {n_raw} tangents" if o["mode"] == "forward" else
+                 f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps")
+    text = f"""# Robust gain tuning by gradient through the simulation
+{"**QUICK SMOKE RUN (--quick): tiny sizes, not a result.**" if quick else ""}
+Rerun: `python experiments/tuning.py{' --quick' if quick else ''}` (config `{os.path.relpath(config_path)}`, copied to
+`config.toml`; versions in `versions.json`; the tuning run itself, with `log.csv`, `loss.png`, `tuned.toml`,
+`comparison.json` and the held-out sweeps, in `run/`).
+
+## Set-up
+
+Uncertainty: {", ".join(f"{p.target} ~ {p.dist}[{p.args.get('low', '')}, {p.args.get('high', '')}]"
+                        for p in ts.train.params)} (the controller's model-error factors, widened around the paper's
+(0.9, 0.8, 0.7)); nominal plant, paper initial state, AFSMC, RK4, dt = {ts.setup.dt:g} s, t_final =
+{ts.setup.n_steps * ts.setup.dt:g} s. Tuned: {", ".join(f"{p.name} ({p.share}, bounds [{p.low:g}, {p.high:g}])"
+                                                     for p in ts.space.params)}.
+
+Objective (`afsmc_jax/objective.py`): per sample w_platform platform + w_angles angles + w_effort effort +
+w_chattering chattering + w_vibration vibration with weights {o['weights']}, each term divided by its mean at
+the paper's gains on the training set (so the start is ~{sum(o['weights'].values()):g}): scales platform
+{_fmt(float(sc.platform))} m^2, angles {_fmt(float(sc.angles))} rad^2, vibration {_fmt(float(sc.vibration))} J, effort
+{np.array2string(np.asarray(sc.effort), precision=3)} (N m)^2 | N^2, chattering
+{np.array2string(np.asarray(sc.chattering), precision=3)} (N m | N)/s. Aggregate: {o['aggregate']}; a diverged
+sample costs {o['penalty']:g} (1 + (t_final - t_fail)/t_final).
+
+Samples: {o['train']} training (fixed set, common random numbers: every iteration sees the same samples, so the
+objective is deterministic), {o['validation']} validation (early stopping, patience {o['patience']}), {o['heldout']}
+held-out; independent seeded streams ({o['seed']}, {o['seed'] + 1}, {o['seed'] + 2}). Optimiser: {o['optimizer']}.
+
+Budget: gradient mode {o['mode']} ({mode_text}); on this 2-core machine a forward run reaches
+3e5-6e5 sample-steps/s, so {o['train']} samples x {ts.setup.n_steps} steps is
+~{o['train'] * ts.setup.n_steps / 4e5:.2g} s forward and, at ~10-30x that per gradient, {o['iterations']}
+iterations fit in a few minutes
+next to the compile (measured here: {_fmt(grad_s, 3)} s per gradient after a
+{_fmt(res.timings['grad_first_s'], 3)} s first call that includes the compile).
+t_final = {ts.setup.n_steps * ts.setup.dt:g} s covers the reaching phase,
+where the gains act most; a longer horizon mostly adds the slow 1 deg/s ramp.
+
+## Result
+
+Iterations run: {len(res.rows)} (best validation at iteration {res.best_iteration}); training loss
+{_fmt(res.rows[0]['loss'])} -> {_fmt(res.rows[res.best_iteration]['loss'])}, validation loss
+{_fmt(res.rows[0]['val_loss'])} -> {_fmt(res.rows[res.best_iteration]['val_loss'])}; last gradient norm
+{_fmt(last['grad_norm'], 3)}.
+
+| gain | paper | tuned | ratio |
+|---|---|---|---|
+{gains_rows}
+
+### Held-out samples ({comp['heldout']['n']}, never seen by the optimiser)
+
+Objective {_fmt(comp['objective']['before']['loss'])} -> {_fmt(comp['objective']['after']['loss'])}; failure rate
+{100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} % (95 % Wilson: before
+{[round(100 * x, 2) for x in runs['before']['failure_rate_wilson95']]} %, after
+{[round(100 * x, 2) for x in runs['after']['failure_rate_wilson95']]} %).
+
+| metric (median, surviving) | paper gains | tuned | ratio | tuned: rel. diff dt vs dt/{comp['dt_check_factor']} |
+|---|---|---|---|---|
+{change_rows}
+
+Simulator check: the held-out comparison rerun at dt/{comp['dt_check_factor']} changes the tuned gains' medians by
+at most
+{_fmt(comp['max_rel_diff_dt_check_after'], 2)} (relative) and the failure rate from
+{100 * runs['after']['failure_rate']:.3g} % to {100 * runs['after_dt4']['failure_rate']:.3g} % ({verdict}).
+![comparison](run/comparison.png)
+
+## Loss landscape
+
+Training loss on a {len(next(iter(maps.values()))['factors'])}x{len(next(iter(maps.values()))['factors'])} grid of
+factors on lam and A (all entries of each scaled together; the width fixed), around the paper's gains and around
+the tuned gains:
+
+| centre | loss at centre | grid minimum | argmin (f_lam, f_A) | centre is the grid minimum |
+|---|---|---|---|---|
+{land}
+
+![landscape](landscape.png) ![loss](run/loss.png)
+
+## Timings (this machine)
+
+{json.dumps(timings, indent=1)}
+"""
+    with open(os.path.join(out, "REPORT.md"), "w") as fh:
+        fh.write(text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="experiments/tuning.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results/tuning")
+    ap.add_argument("--config", default=DEFAULT_CONFIG)
+    ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test of the pipeline")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="extra overrides, as afsmc tune --set")
+    ap.add_argument("--measure-gradients", action="store_true",
+                    help="only measure reverse vs forward gradients (time, XLA memory, peak RSS) -> OUT/gradients.json")
+    args = ap.parse_args(argv)
+    if args.measure_gradients:
+        cases = [(48, 1500, "reverse", True), (48, 1500, "forward", True), (256, 10000, "reverse", False)]
+        if args.quick:
+            cases = [(3, 50, "reverse", True), (3, 50, "forward", True)]
+        measure_gradients(args.config, args.out, cases)
+        return 0
+
+    from afsmc_jax import provenance, tune
+
+    sets = (QUICK_SETS if args.quick else []) + args.sets
+    ts = tune.load_tune(args.config, sets)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    res, comp = tune.run(ts, os.path.join(args.out, "run"))
+    t_tune = time.perf_counter() - t0
+    factors = np.geomspace(0.5, 2.0, 3 if args.quick else 7)
+    t0 = time.perf_counter()
+    maps = {"around the paper's gains": landscape(ts, res, res.raw_init, factors),
+            "around the tuned gains": landscape(ts, res, res.raw_best, factors)}
+    t_land = time.perf_counter() - t0
+    plot_landscape(os.path.join(args.out, "landscape.png"), maps)
+    with open(os.path.join(args.out, "landscape.json"), "w") as fh:
+        json.dump(maps, fh, indent=2)
+    shutil.copyfile(args.config, os.path.join(args.out, "config.toml"))
+    with open(os.path.join(args.out, "versions.json"), "w") as fh:
+        json.dump({**provenance.versions(), "sets": sets}, fh, indent=2)
+    timings = {"tune_run_s (optimise + held-out comparison + outputs)": round(t_tune, 1),
+               "landscape_s": round(t_land, 1), **{k: (round(v, 3) if isinstance(v, float) else v)
+                                                  for k, v in res.timings.items()}}
+    write_report(args.out, ts, res, comp, maps, timings, args.quick, args.config)
+    print(f"wrote {args.out}/REPORT.md (tune {t_tune:.0f} s, landscape {t_land:.0f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

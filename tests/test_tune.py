@@ -1,0 +1,281 @@
+"""Gradient-based tuning (afsmc_jax.tune, afsmc_jax.objective): finite-difference checks of the gradient through
+the simulation for every tunable parameter, divergence handling, the objective's aggregates, and ``afsmc tune``.
+
+Compile time dominates (35-80 s for the reverse-mode gradient on 2 shared cores, twice that with the nested
+checkpointing), so every simulation test here uses ONE tiny tune config (3 samples x 50 steps, no checkpointing):
+the gradient and forward functions are module-level ``jax.jit``s with (setup, space, objective) static, so the FD
+test and the CLI test share the compiled code. The checkpointed gradient and forward mode are ``slow`` tests.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from afsmc_jax import config as cfgmod
+from afsmc_jax import objective as om
+from afsmc_jax import tune
+from afsmc_jax.sampling import load_sweep, nominal
+
+TINY = """
+[sim]
+t_final = 0.05
+dt = 1.0e-3
+
+[sweep]
+classify = "none"
+
+[sample."estimate.a_D"]
+dist = "uniform"
+low = 0.8
+high = 1.0
+
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.6
+high = 0.8
+
+[tune]
+train = 3
+validation = 3
+heldout = 3
+iterations = 2
+patience = 5
+checkpoint = "off"   # the nested remat doubles the compile time; test_checkpointed_gradient_is_the_same covers it
+
+[tune.params.lam]
+share = "group"
+[tune.params.A]
+share = "shared"
+[tune.params.widths]
+share = "axis"
+[tune.params.gamma]
+share = "shared"
+[tune.params.centers]
+share = "shared"
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("tune") / "tiny.toml"
+    p.write_text(TINY)
+    return str(p)
+
+
+def _flat(tree):
+    leaves = jax.tree_util.tree_leaves(tree)
+    return np.concatenate([np.asarray(x).ravel() for x in leaves])
+
+
+def _fd_check(f, raw, grad, h=1e-5, rtol=2e-4):
+    """Central differences of the scalar f along every raw coordinate of every parameter vs ``grad``."""
+    scale = np.max(np.abs(_flat(grad)))
+    for name in raw:
+        g = np.asarray(grad[name]).ravel()
+        for j in range(g.size):
+            def at(d, name=name, j=j):
+                r = dict(raw)
+                r[name] = (jnp.ravel(raw[name]).at[j].add(d)).reshape(raw[name].shape)
+                return float(f(r))
+
+            fd = (at(h) - at(-h)) / (2 * h)
+            assert abs(fd - g[j]) <= rtol * abs(g[j]) + 1e-6 * scale, (name, j, fd, g[j])
+
+
+# --------------------------------------------------------------------------------------------------
+# objective (no simulation)
+
+
+def test_aggregates():
+    L = jnp.array([1.0, 2.0, 3.0, 10.0])
+    assert float(om.cvar(L, 0.0)) == pytest.approx(4.0)
+    assert float(om.cvar(L, 0.75)) == pytest.approx(10.0)
+    assert float(om.cvar(L, 0.5)) == pytest.approx(6.5)
+    assert float(om.cvar(L, 0.625)) == pytest.approx((10.0 + 0.5 * 3.0) / 1.5)  # fractional boundary sample
+    sm = [float(om.smoothmax(L, t)) for t in (100.0, 1.0, 0.01)]
+    assert 4.0 <= sm[1] <= 10.0 and sm[0] == pytest.approx(4.0, rel=0.05) and sm[2] == pytest.approx(10.0, abs=0.02)
+    g = jax.grad(lambda x: om.cvar(x, 0.5))(L)
+    np.testing.assert_allclose(np.asarray(g), [0, 0, 0.5, 0.5])
+
+
+def test_failed_samples_never_give_nan_gradients():
+    """A sample that failed at its first step (n = 0: the textbook x / n is 0 / 0) and one with huge frozen metrics:
+    the loss and its gradient stay finite (the double-where of objective.sample_terms / failure_cost), and a
+    failure costs penalty (1 + (T - t_fail) / T)."""
+    from afsmc_jax.params import BoomParams
+    from afsmc_jax.simulate import _metrics_init
+
+    B = 3
+    met = _metrics_init(jnp.float64, (B,))
+    big = jnp.array([1.0, 1e300, 1.0])
+    met = met._replace(n=jnp.array([10.0, 10.0, 0.0]), sum_pe2=jnp.stack([big, big]), sum_e2=jnp.ones((6, B)) * big,
+                       sum_u2=jnp.ones((6, B)) * big, tv_u=jnp.ones((6, B)) * big, sum_q2=jnp.ones((4, B)) * big)
+    plant = jax.tree_util.tree_map(lambda x: jnp.full((B,), x, jnp.float64), BoomParams())
+    obj = om.Objective()
+
+    def f(scale):
+        sol = type("Sol", (), {})()
+        sol.status = jnp.array([0, 2, 1])
+        sol.t_fail = jnp.array([jnp.inf, 0.02, 0.001])
+        sol.metrics = jax.tree_util.tree_map(lambda x: x * scale, met)._replace(n=met.n)
+        L, _, _ = om.per_sample_loss(obj, sol, plant, 1e-3, 0.05, om.unit_scales())
+        return om.aggregate(obj, L), L
+
+    (v, L), g = jax.value_and_grad(f, has_aux=True)(1.0)
+    assert np.all(np.isfinite(np.asarray(L))) and np.isfinite(float(g)) and float(g) != 0.0
+    assert float(L[1]) == pytest.approx(obj.penalty * (1 + 0.6))
+    assert float(L[2]) == pytest.approx(obj.penalty * (1 + 0.98))
+
+
+# --------------------------------------------------------------------------------------------------
+# parameter transforms
+
+
+def test_transforms_honour_bounds_and_order():
+    space = tune.ParamSpace((tune.Tunable("lam", "axis", 10.0, 500.0), tune.Tunable("centers", "group", 0.01, 1.0),
+                             tune.Tunable("widths", "full", 0.01, 2.0)))
+    for u in (-60.0, 0.0, 60.0):
+        raw = {"lam": jnp.full(6, u), "centers": jnp.full((2, 5), u), "widths": jnp.full((6, 5), u)}
+        ex = tune.expanded(space, raw)
+        assert np.all(np.asarray(ex["lam"]) >= 10.0) and np.all(np.asarray(ex["lam"]) <= 500.0)
+        assert np.all(np.diff(np.asarray(ex["centers"]), axis=1) > 0)
+        assert ex["widths"].shape == (6, 5) and np.all(np.asarray(ex["widths"]) <= 2.0)
+    gains = nominal(tune._sample_spec(  # the paper's gains round-trip exactly
+        cfgmod.defaults() | {"sample": {"estimate.a_B": {"dist": "fixed", "value": 0.7}}}, 1, 0, "x"))[1].gains
+    raw = tune.init_raw(space, gains)
+    ex = tune.expanded(space, raw)
+    np.testing.assert_allclose(np.asarray(ex["lam"]), np.asarray(gains.lam), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ex["centers"]), np.asarray(gains.centers), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(ex["widths"]), np.asarray(gains.widths), rtol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------------
+# gradients through the simulation
+
+
+def test_reverse_gradient_matches_finite_differences(tiny_path):
+    """lam (per group), A, widths (per axis), gamma, centres: reverse mode through the checkpointed scan vs central
+    differences, at the paper's gains, on a batch whose first sample diverges (a_B = 1.3: negative net stiffness)."""
+    ts = tune.load_tune(tiny_path)
+    sc = tune.batch(ts.train, np.arange(3))
+    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[0].set(1.3)))
+    raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
+    _, aux = tune.evaluate(ts.setup, ts.space, ts.objective, raw, sc, om.unit_scales())
+    assert list(np.asarray(aux.ok)) == [False, True, True]
+    # the simulator freezes the diverged sample, so its metrics (and final state) stay finite
+    from afsmc_jax.simulate import _run_batch_last
+
+    sol = _run_batch_last(ts.setup, sc)  # same compiled function as the CLI test's held-out sweeps
+    assert int(sol.status[0]) != 0 and 0 < float(sol.t_fail[0]) < 0.05
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves((sol.metrics, sol.final)))
+    scales = tune.calibrate(aux)
+    v, aux, g = tune.value_and_grad_reverse(ts.setup, ts.space, ts.objective, raw, sc, scales)
+    assert np.all(np.isfinite(_flat(g))) and np.all(np.abs(_flat(g)) > 0)
+    assert np.isfinite(float(v)) and float(aux.per_sample[0]) >= ts.objective.penalty
+
+    def f(r):
+        return tune.evaluate(ts.setup, ts.space, ts.objective, r, sc, scales)[0]
+
+    _fd_check(f, raw, g)
+
+
+@pytest.mark.slow
+def test_checkpointed_gradient_is_the_same(tiny_path):
+    """The production path (nested jax.checkpoint, blocks of round(sqrt(50)) = 7 steps + a tail of 1) gives the same
+    gradient as the plain scan, to rounding."""
+    ts = tune.load_tune(tiny_path, ['tune.checkpoint="auto"'])
+    plain = dataclasses.replace(ts.setup, checkpoint=0)  # = the FD test's setup: its compiled gradient is reused
+    assert ts.setup.checkpoint == 7
+    sc = tune.batch(ts.train, np.arange(3))
+    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[0].set(1.3)))
+    raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
+    _, _, g1 = tune.value_and_grad_reverse(ts.setup, ts.space, ts.objective, raw, sc, om.unit_scales())
+    _, _, g0 = tune.value_and_grad_reverse(plain, ts.space, ts.objective, raw, sc, om.unit_scales())
+    # unit scales leave components from 1e-7 to 6e10: compare to rounding of the largest (remat fuses differently)
+    np.testing.assert_allclose(_flat(g1), _flat(g0), rtol=1e-9, atol=1e-13 * np.max(np.abs(_flat(g0))))
+    assert np.all(np.isfinite(_flat(g1)))
+
+
+@pytest.mark.slow
+def test_forward_mode_gradient_of_K_matches_finite_differences(tiny_path):
+    """K (used by the fsmc kind; the afsmc kind adapts its gain instead) and lam, by jax.jacfwd."""
+    ts = tune.load_tune(tiny_path, ["controller.kind=\"fsmc\"", "tune.mode=\"forward\"",
+                                    "tune.params={K={share=\"group\"}, lam={share=\"shared\"}}"])
+    assert ts.setup.checkpoint == 0
+    sc = tune.batch(ts.train, np.arange(3))
+    raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
+    _, aux = tune.evaluate(ts.setup, ts.space, ts.objective, raw, sc, om.unit_scales())
+    scales = tune.calibrate(aux)
+    v, aux, g = tune.value_and_grad_forward(ts.setup, ts.space, ts.objective, raw, sc, scales)
+    assert np.all(np.isfinite(_flat(g))) and np.all(np.abs(np.asarray(g["K"])) > 0)
+    _fd_check(lambda r: tune.evaluate(ts.setup, ts.space, ts.objective, r, sc, scales)[0], raw, g)
+
+
+# --------------------------------------------------------------------------------------------------
+# the command
+
+
+def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
+    from afsmc_jax import cli
+
+    out = tmp_path / "run"
+    assert cli.main(["tune", "--config", tiny_path, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "afsmc tune: it 0/2" in err
+    names = set(os.listdir(out))
+    assert {"tuned.toml", "heldout.toml", "log.csv", "loss.png", "comparison.json", "comparison.png", "tune.json",
+            "heldout"} <= names
+    assert not [n for n in os.listdir(tmp_path) if ".tmp-" in n]
+    cfg = cfgmod.load_config(str(out / "tuned.toml"))  # what afsmc simulate --config does
+    cfgmod.build_run(cfg)
+    summary = json.loads((out / "tune.json").read_text())
+    assert cfg["controller"]["A"] == pytest.approx(summary["tuned"]["A"])
+    assert len(cfg["controller"]["widths"]) == 6 and len(cfg["controller"]["lam"]) == 6
+    spec = load_sweep(str(out / "heldout.toml"))  # what afsmc sweep --config does
+    assert spec.n == 3 and spec.base["controller"]["A"] == pytest.approx(summary["tuned"]["A"])
+    with open(out / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+    assert {"loss", "val_loss", "grad_norm", "lr", "skipped", "lam_angles", "A", "widths_q11", "gamma",
+            "centers_PB"} <= set(rows[0])
+    assert all(np.isfinite(float(r["grad_norm"])) for r in rows)
+    comp = json.loads((out / "comparison.json").read_text())
+    assert set(comp["runs"]) == set(tune.HELDOUT_RUNS)
+    assert comp["runs"]["after_dt4"]["dt"] == pytest.approx(comp["runs"]["after"]["dt"] / 4)
+    assert "rms_platform_x" in comp["change"] and "failure_rate" in comp["dt_check"]["after"]
+    for lab in tune.HELDOUT_RUNS:
+        assert (out / "heldout" / lab / "summary.json").is_file()
+
+
+@pytest.mark.parametrize(
+    "sets, key",
+    [
+        (["tune.iterations=-1"], "tune.iterations"),
+        (["tune.itterations=3"], "tune.itterations"),
+        (["tune.params={K={share=\"shared\"}}"], "tune.params.K"),
+        (["tune.params.lam.low=200"], "tune.params.lam.low"),
+        (["tune.params.widths.share=\"rows\""], "tune.params.widths.share"),
+        (["tune.aggregate=\"median\""], "tune.aggregate"),
+        (["sample.gains.lam.dist=\"uniform\"", "sample.gains.lam.low=50", "sample.gains.lam.high=60"],
+         'sample."gains.lam"'),
+        (["sweep.n=10"], "sweep.n"),
+        (["controller.lam=-1"], "controller.lam"),
+    ],
+)
+def test_bad_config_exits_2_and_writes_nothing(tiny_path, tmp_path, capsys, sets, key):
+    out = tmp_path / "bad"
+    argv = ["--config", tiny_path, "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    assert tune.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"afsmc: error: {key}"), err
+    assert not out.exists() and os.listdir(tmp_path) == []
