@@ -55,7 +55,13 @@ def _parser() -> argparse.ArgumentParser:
         help="run one closed-loop simulation and write trajectory.npz + summary.json",
         description="Run one closed-loop simulation (defaults: the paper's scenario, Section IV).",
     )
-    sim.add_argument("--config", metavar="FILE.toml", help="TOML config (sections plant, controller, sim, initial)")
+    sim.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        action="append",
+        help="TOML config (sections plant, controller, sim, initial, ...); repeatable: later files override "
+        "earlier ones table by table, e.g. a full config then the [controller] fragment written by afsmc tune",
+    )
     sim.add_argument(
         "--set",
         dest="sets",

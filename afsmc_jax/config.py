@@ -183,20 +183,42 @@ def parse_set(item: str) -> tuple[str, str, Any]:
     return section, key, value
 
 
-def load_config(path: str | None = None, sets: list[str] | None = None) -> dict:
-    """Resolved, validated config: DEFAULTS <- TOML file at ``path`` <- each ``--set key=value`` in order."""
+def read_toml(path: str) -> dict:
+    """The tables of one TOML file; a missing or malformed file is a ConfigError on ``--config``."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError("--config", f"--config: file not found: {path}") from None
+    except OSError as exc:
+        raise ConfigError("--config", f"--config: cannot read {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("--config", f"--config: {path} is not valid TOML: {exc}") from None
+
+
+def merge_tomls(paths: str | list[str] | None) -> dict:
+    """Several config files read in order, each table merged key by key over the previous ones.
+
+    So a fragment (e.g. the ``[controller]`` table that ``afsmc tune`` writes) can be given after a full
+    config: ``--config configs/sweeps/paper_uncertainty.toml --config runs/tune/tuned.toml``.
+    """
+    if paths is None:
+        return {}
+    merged: dict = {}
+    for path in [paths] if isinstance(paths, str) else list(paths):
+        for section, table in read_toml(path).items():
+            if isinstance(table, dict) and isinstance(merged.get(section), dict):
+                merged[section] = {**merged[section], **table}
+            else:
+                merged[section] = table
+    return merged
+
+
+def load_config(path: str | list[str] | None = None, sets: list[str] | None = None) -> dict:
+    """Resolved, validated config: DEFAULTS <- TOML file(s) at ``path`` (in order) <- each ``--set key=value``."""
     cfg = defaults()
-    if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError("--config", f"--config: file not found: {path}") from None
-        except OSError as exc:
-            raise ConfigError("--config", f"--config: cannot read {path}: {exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("--config", f"--config: {path} is not valid TOML: {exc}") from None
-        _overlay(cfg, data, "--config")
+    if path:
+        _overlay(cfg, merge_tomls(path), "--config")
     for item in sets or []:
         section, key, value = parse_set(item)
         cfg[section][key] = value

@@ -291,3 +291,16 @@ def test_build_run_validates_partial_and_bad():
     assert setup.n_steps == 1000
     with pytest.raises(ConfigError, match=r"^sim\.dt"):
         build_run({"sim": {"dt": -1.0}})
+
+
+def test_several_config_files_merge_table_by_table(tmp_path):
+    base = tmp_path / "base.toml"
+    base.write_text('[controller]\nlam = 80.0\nkind = "smc_sat"\n[sim]\nt_final = 2.0\n')
+    frag = tmp_path / "tuned.toml"
+    frag.write_text("[controller]\nlam = 120.0\nA = 6.0e4\n")
+    cfg = load_config([str(base), str(frag)])
+    assert cfg["controller"]["lam"] == 120.0 and cfg["controller"]["A"] == 6.0e4
+    assert cfg["controller"]["kind"] == "smc_sat" and cfg["sim"]["t_final"] == 2.0  # kept from the first file
+    assert load_config(str(base))["controller"]["lam"] == 80.0  # a single path still works
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config([str(base), str(tmp_path / "missing.toml")])
