@@ -198,8 +198,9 @@ Budget: gradient mode {o['mode']} ({mode_text}); on this 2-core machine a forwar
 iterations fit in a few minutes
 next to the compile (measured here: {_fmt(grad_s, 3)} s per gradient after a
 {_fmt(res.timings['grad_first_s'], 3)} s first call that includes the compile).
-t_final = {ts.setup.n_steps * ts.setup.dt:g} s covers the reaching phase,
-where the gains act most; a longer horizon mostly adds the slow 1 deg/s ramp.
+t_final = {ts.setup.n_steps * ts.setup.dt:g} s covers the first part of the reaching phase, where the gains act
+most (at the paper's gains the sliding variable decays at about A / D_22 = 2.5 1/s, so reaching takes ~3 s; the
+objective therefore rewards a faster reaching phase, and the held-out comparison below uses the same horizon).
 
 ## Result
 
