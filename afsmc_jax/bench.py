@@ -197,31 +197,42 @@ import json, resource, sys, time
 import afsmc_jax, jax, jax.numpy as jnp, numpy as np
 from afsmc_jax.bench import workload, DT
 from afsmc_jax.simulate import SimSetup, _run, _to_batch_last
-B, n, ck = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+B, n, ck, mode = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 sc = _to_batch_last(workload(B, jnp.float64))
-setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck)
+setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode == "reverse" else 0)
 def loss(lam, A):
     import dataclasses
     g = dataclasses.replace(sc.gains, lam=lam, A=A)
     sol = _run(setup, sc._replace(gains=g))
     ok = (sol.status == 0)
     return jnp.sum(jnp.where(ok, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0)) / B
-fwd = jax.jit(loss)
-grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
-t0 = time.perf_counter(); jax.block_until_ready(fwd(sc.gains.lam, sc.gains.A)); tf0 = time.perf_counter() - t0
-t0 = time.perf_counter(); jax.block_until_ready(fwd(sc.gains.lam, sc.gains.A)); tf = time.perf_counter() - t0
-t0 = time.perf_counter(); g = jax.block_until_ready(grad(sc.gains.lam, sc.gains.A)); tg0 = time.perf_counter() - t0
-t0 = time.perf_counter(); g = jax.block_until_ready(grad(sc.gains.lam, sc.gains.A)); tg = time.perf_counter() - t0
+if mode == "reverse":  # d loss / d (every sample's lam and A): 12 B parameters, reverse mode
+    args = (sc.gains.lam, sc.gains.A)
+    fwd = jax.jit(loss)
+    grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
+else:  # d loss / d (common factors on lam and A): 2 parameters, forward mode (jacfwd: 2 tangents)
+    args = (jnp.float64(1.0), jnp.float64(1.0))
+    scaled = lambda f_lam, f_A: loss(f_lam * sc.gains.lam, f_A * sc.gains.A)
+    fwd = jax.jit(scaled)
+    grad = jax.jit(jax.jacfwd(scaled, argnums=(0, 1)))
+t0 = time.perf_counter(); jax.block_until_ready(fwd(*args)); tf0 = time.perf_counter() - t0
+t0 = time.perf_counter(); jax.block_until_ready(fwd(*args)); tf = time.perf_counter() - t0
+t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg0 = time.perf_counter() - t0
+t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg = time.perf_counter() - t0
 finite = bool(all(np.all(np.isfinite(np.asarray(x))) for x in g))
-print(json.dumps(dict(B=B, n_steps=n, checkpoint=ck, forward_s=tf, grad_s=tg, grad_over_forward=tg / tf,
-                      grad_compile_plus_first_s=tg0, finite=finite,
+mem = grad.lower(*args).compile().memory_analysis()
+temp_mb = None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20
+print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, forward_s=tf, grad_s=tg,
+                      grad_over_forward=tg / tf, grad_compile_plus_first_s=tg0, finite=finite,
+                      xla_temp_plus_output_mb=temp_mb,
                       peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
 """
 
 
-def bench_grad(B, n_steps, checkpoint):
+def bench_grad(B, n_steps, checkpoint, mode="reverse"):
+    """Gradient cost in a fresh process (so its peak RSS is its own); mode "reverse" or "forward"."""
     env = dict(os.environ, XLA_FLAGS="")
-    out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint)],
+    out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint), mode],
                          capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -330,8 +341,10 @@ def main(argv=None) -> int:
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
     print(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated", flush=True)
     ck = int(round(np.sqrt(args.grad_steps)))
-    res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck)
+    res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck, "reverse")
     print(f"  grad    {res['grad']}", flush=True)
+    res["grad_forward"] = bench_grad(args.grad_samples, args.grad_steps, ck, "forward")
+    print(f"  grad fwd {res['grad_forward']}", flush=True)
     fl, tr = flops_per_sample_step()
     res["roofline"] = dict(flops_per_sample_step=fl, transcendentals_per_sample_step=tr,
                            fma_peak_flops_f32=fma_peak(jnp.float32), fma_peak_flops_f64=fma_peak(jnp.float64))
@@ -347,6 +360,10 @@ def main(argv=None) -> int:
 def _best(res, dtype):
     rows = [r for r in res["project"] if r["dtype"] == dtype]
     return max(rows, key=lambda r: r["sample_steps_per_s"])
+
+
+def _fmt_mb(x):
+    return "n/a" if x is None else f"{x:.0f} MB"
 
 
 def write_outputs(res, out):
@@ -387,6 +404,8 @@ def write_outputs(res, out):
     flat = {d: min(r["sample_steps_per_s"] for r in big if r["dtype"] == d) / _best(res, d)["sample_steps_per_s"]
             for d in ("float32", "float64") if any(r["dtype"] == d for r in big)}
     g = res["grad"]
+    gf = res.get("grad_forward") or dict(grad_s=float("nan"), grad_over_forward=float("nan"), finite=None,
+                                          peak_rss_mb=float("nan"))
     m = res["machine"]
     text = f"""# Benchmark: batched closed-loop throughput
 
@@ -411,7 +430,12 @@ Throughput over batch sizes 1024-65536, worst as a fraction of best: {', '.join(
 
 Gradient (reverse mode through the scan, nested checkpointing with blocks of {g['checkpoint']} steps, float64,
 {g['B']} samples x {g['n_steps']} steps): forward {g['forward_s']:.3g} s, gradient {g['grad_s']:.3g} s
-(**{g['grad_over_forward']:.2g}x** the forward), finite: {g['finite']}, peak RSS of the process {g['peak_rss_mb']:.0f} MB.
+(**{g['grad_over_forward']:.2g}x** the forward), finite: {g['finite']}, peak RSS of the process {g['peak_rss_mb']:.0f} MB
+(compilation included), XLA's buffers of the compiled gradient {_fmt_mb(g.get('xla_temp_plus_output_mb'))}. The gradient is
+with respect to every sample's own lam and A (12 B parameters), so reverse mode is the only sensible mode.
+Forward mode for two common factors on lam and A (`jax.jacfwd`, 2 tangents, no checkpointing needed), as a tuner
+with few shared gains would use it: gradient {gf['grad_s']:.3g} s (**{gf['grad_over_forward']:.2g}x** the forward),
+finite: {gf['finite']}, peak RSS {gf['peak_rss_mb']:.0f} MB, XLA buffers {_fmt_mb(gf.get('xla_temp_plus_output_mb'))}.
 
 Roofline: XLA's cost analysis counts {rf['flops_per_sample_step']:.0f} flops and {rf['transcendentals_per_sample_step']:.0f}
 transcendentals per sample-step; at the best float32 rate that is {rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / 1e9:.2g}
