@@ -128,6 +128,13 @@ SETTINGS["realistic"] = {
     "sim": SETTINGS["sensors"]["sim"],
     "sensor": SETTINGS["sensors"]["sensor"],
 }
+# The same with a 1 ms actuator lag: with the 10 ms lag of "realistic" the joint-only loop with the one-sample
+# measurement delay loses the first beam mode (~75-80 Hz) and limit-cycles against the torque limits; a 1 ms lag
+# restores the paper's tracking (results/realism/REPORT.md, "Why the combined case fails").
+SETTINGS["realistic_1ms"] = {
+    **SETTINGS["realistic"],
+    "actuator": {**SETTINGS["actuators"]["actuator"], "tau": 0.001},
+}
 
 
 def overrides(name: str) -> dict:

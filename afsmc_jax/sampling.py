@@ -10,6 +10,19 @@ scalar (see ``docs/sweep.md`` and ``configs/sweeps/example.toml``). Targets::
     gains.<lam|A|K|phi|gamma|widths>        shared by the six axes; gains.lam[i] for axis i (i = 0..5), which
                                            wins over the shared one; gains.widths[i] sets all five sets of axis i
     initial.<z0|zdot0>[i]                   one coordinate of the initial state
+    plant.zeta[j]                           the damping ratio of mode j = 0..3 only (plant.zeta: all four)
+
+Options beyond the paper (docs/realism.md), scalar or per axis ([i]; without an index: every axis)::
+
+    actuator.<u_max|tau|rate_max>           u_max > 0 switches saturation on; tau, rate_max need actuator.kind = "lag"
+    sensor.<noise_z|noise_zdot>             noise std >= 0; switches the sensor noise on
+    disturbance.<force|wind_std>[j], disturbance.<t_on|wind_cutoff>     need the matching disturbance.kind
+    controller.<sigma|theta_max|deadzone>   need the modification in controller.adaptation
+    controller.qdot_feedback                needs controller.actuated = "joints"
+    plant.<payload_step|payload_time>       a payload_step switches the payload step on
+
+With any option present, sample i's noise / wind stream (``Realism.sensor.stream``) is i itself, so its noise
+does not depend on the chunking either (``draw`` returns the indices as ``values["index"]``).
 
 Distributions (``dist``): fixed (value), uniform (low, high), normal (mean, sigma[, low, high]), log-uniform
 (low, high), log-normal (median, sigma of ln x[, low, high]), choice (values[, weights]) and grid (values, or
@@ -64,7 +77,29 @@ _LOWER = {
     **{f"gains.{k}": (0.0, k in ("K", "gamma")) for k in _GAIN_VECTORS},
     "gains.widths": (0.0, False),
 }
-_TARGET_RE = re.compile(r"^(plant|estimate|gains|initial)\.([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+# Options beyond the paper: target -> (path of the leaf in realism.Realism, entries (0: scalar), lower bound or None).
+_REALISM = {
+    "actuator.u_max": (("actuator", "u_max"), N_DOF, (0.0, False)),
+    "actuator.tau": (("actuator", "tau"), N_DOF, (0.0, False)),
+    "actuator.rate_max": (("actuator", "rate_max"), N_DOF, (0.0, False)),
+    "sensor.noise_z": (("sensor", "noise_z"), N_DOF, (0.0, True)),
+    "sensor.noise_zdot": (("sensor", "noise_zdot"), N_DOF, (0.0, True)),
+    "disturbance.force": (("disturbance", "force"), 2, None),
+    "disturbance.t_on": (("disturbance", "t_on"), 0, (0.0, True)),
+    "disturbance.wind_std": (("disturbance", "wind_std"), 2, (0.0, True)),
+    "disturbance.wind_cutoff": (("disturbance", "wind_cutoff"), 0, (0.0, False)),
+    "controller.sigma": (("control", "sigma"), N_DOF, (0.0, True)),
+    "controller.theta_max": (("control", "theta_max"), N_DOF, (0.0, False)),
+    "controller.deadzone": (("control", "deadzone"), N_DOF, (0.0, True)),
+    "controller.qdot_feedback": (("control", "qdot_gain"), 0, (0.0, True)),
+    "plant.payload_step": (("payload_step",), 0, None),  # checked against the tip mass: m + payload_step > 0
+    "plant.payload_time": (("payload_time",), 0, (0.0, True)),
+}
+_LOWER.update({k: v[2] for k, v in _REALISM.items() if v[2] is not None})
+_N_MODES = 4  # plant.zeta[j], j = 0..3 (q11, q12, q21, q22)
+_TARGET_RE = re.compile(
+    r"^(plant|estimate|gains|initial|actuator|sensor|disturbance|controller)\.([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$"
+)
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 _DIST_KEYS = {
@@ -167,18 +202,35 @@ def _target(key: str, name: str) -> tuple[str, str, int | None]:
         + [f"estimate.{k}" for k in _ESTIMATE]
         + [f"gains.{k}" for k in (*_GAIN_VECTORS, "widths")]
         + ["initial.z0[i]", "initial.zdot0[i]"]
+        + list(_REALISM)
     )
-    if not m:
-        hint = difflib.get_close_matches(name, known, n=1)
+
+    def unknown():
+        hint = difflib.get_close_matches(name if not m else f"{m.group(1)}.{m.group(2)}", known, n=1)
         tip = f" (did you mean '{hint[0]}'?)" if hint else ""
-        raise ConfigError(key, f"{key}: unknown sample target {name!r}; allowed: {', '.join(known)}{tip}")
+        return ConfigError(key, f"{key}: unknown sample target {name!r}; allowed: {', '.join(known)}{tip}")
+
+    if not m:
+        raise unknown()
     section, field, idx = m.group(1), m.group(2), m.group(3)
     index = None if idx is None else int(idx)
     fields = {"plant": _PLANT, "estimate": _ESTIMATE, "gains": (*_GAIN_VECTORS, "widths"), "initial": ("z0", "zdot0")}
-    if field not in fields[section]:
-        hint = difflib.get_close_matches(f"{section}.{field}", known, n=1)
-        tip = f" (did you mean '{hint[0]}'?)" if hint else ""
-        raise ConfigError(key, f"{key}: unknown sample target {name!r}; allowed: {', '.join(known)}{tip}")
+    base_name = f"{section}.{field}"
+    if base_name in _REALISM:
+        size = _REALISM[base_name][1]
+        if index is not None and size == 0:
+            raise ConfigError(key, f"{key}: {base_name} is a scalar and takes no [index]")
+        if index is not None and index >= size:
+            raise ConfigError(key, f"{key}: {base_name} index must be 0..{size - 1}, got {index}")
+        return section, field, index
+    if field not in fields.get(section, ()):
+        raise unknown()
+    if section == "plant" and field == "zeta" and index is not None:
+        if index >= _N_MODES:
+            raise ConfigError(
+                key, f"{key}: plant.zeta[j] is one of the {_N_MODES} modes, j = 0..{_N_MODES - 1}, got {index}"
+            )
+        return section, field, index
     if section in ("plant", "estimate") and index is not None:
         raise ConfigError(key, f"{key}: {section}.{field} is a scalar and takes no [index]")
     if section == "gains" and index is not None and index >= N_DOF:
@@ -187,6 +239,10 @@ def _target(key: str, name: str) -> tuple[str, str, int | None]:
         if index is None or index >= N_DOF:
             raise ConfigError(key, f"{key}: initial.{field} needs a coordinate index [0..{N_DOF - 1}]")
     return section, field, index
+
+
+def _is_realism(p) -> bool:
+    return f"{p.section}.{p.field}" in _REALISM
 
 
 def _support(p: ParamSpec) -> tuple[float, float, bool]:
@@ -216,6 +272,8 @@ def _check_physical(key: str, p: ParamSpec, base: dict) -> None:
             raise ConfigError(
                 key, f"{key}: {p.target} must be {rel} {bound:g}, but {what} can give non-physical values"
             )
+    if _is_realism(p):
+        _check_realism(key, p, base, lo, hi)
     elif p.section == "initial":
         limit = base["sim"]["max_deflection"] if (p.field == "z0" and p.index >= 2) else None
         if p.field == "zdot0":
@@ -226,6 +284,42 @@ def _check_physical(key: str, p: ParamSpec, base: dict) -> None:
                 key,
                 f"{key}: {p.target} must stay within +-{bound} = {limit:g}, but the distribution spans [{lo:g}, {hi:g}]",
             )
+
+
+def _check_realism(key: str, p: ParamSpec, base: dict, lo: float, hi: float) -> None:
+    """The static switch a sampled option needs (the value alone cannot turn a code path on or off)."""
+    name = f"{p.section}.{p.field}"
+    ctrl, act, dist = base["controller"], base["actuator"]["kind"], base["disturbance"]["kind"]
+    need = None
+    if name in ("actuator.tau", "actuator.rate_max") and act != "lag":
+        need = 'actuator.kind = "lag"'
+    elif name in ("disturbance.force",) and dist == "none":
+        need = 'a disturbance.kind other than "none"'
+    elif name == "disturbance.t_on" and dist not in ("step", "wind"):
+        need = 'disturbance.kind = "step" or "wind"'
+    elif name in ("disturbance.wind_std", "disturbance.wind_cutoff") and dist != "wind":
+        need = 'disturbance.kind = "wind"'
+    elif name == "controller.qdot_feedback" and ctrl["actuated"] != "joints":
+        need = 'controller.actuated = "joints"'
+    else:
+        mods = {"controller.sigma": "sigma", "controller.theta_max": "projection", "controller.deadzone": "deadzone"}
+        mod = mods.get(name)
+        if mod is not None and mod not in ctrl["adaptation"]:
+            need = f'"{mod}" in controller.adaptation'
+    if need is not None:
+        raise ConfigError(key, f"{key}: sampling {name} needs {need} in the nominal config")
+    if name == "actuator.tau" and lo < base["sim"]["dt"]:
+        raise ConfigError(
+            key,
+            f"{key}: actuator.tau must be >= sim.dt = {base['sim']['dt']:g} (explicit step of the lag), "
+            f"but the distribution reaches {lo:g}",
+        )
+    if name == "plant.payload_step" and not lo > -base["plant"]["m"]:
+        raise ConfigError(
+            key,
+            f"{key}: plant.payload_step must leave a positive tip mass m + payload_step (m = {base['plant']['m']:g}), "
+            f"but the distribution reaches {lo:g}",
+        )
 
 
 def _param(name: str, table: Any, base: dict) -> ParamSpec:
@@ -251,12 +345,12 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
                 f"{key}.{k}", f"{key}.{k} is missing (dist = {dist!r} needs {', '.join(sorted(required))})"
             )
     feed = table.get("feed")
-    if section == "plant":
+    if section == "plant" and field in _PLANT:
         feed = "plant" if feed is None else feed
         if feed not in FEEDS:
             raise ConfigError(f"{key}.feed", f"{key}.feed must be one of {', '.join(FEEDS)}, got {feed!r}")
     elif feed is not None:
-        raise ConfigError(f"{key}.feed", f"{key}.feed applies to plant.* targets only")
+        raise ConfigError(f"{key}.feed", f"{key}.feed applies to the plant.* parameters of the arm only (not {name})")
 
     args: dict[str, Any] = {}
     values: tuple = ()
@@ -585,7 +679,8 @@ def grid_cells(spec: SweepSpec, indices: np.ndarray) -> np.ndarray:
 
 
 def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
-    """{target: (len(indices),) float64 values} of samples ``indices`` (any subset, any order)."""
+    """{target: (len(indices),) float64 values} of samples ``indices`` (any subset, any order), and
+    ``"index"``: the sample indices themselves (int64; :func:`scenario_batch` makes them the noise streams)."""
     idx = np.asarray(indices, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= spec.n):
         raise IndexError(f"sample indices must be in 0..{spec.n - 1}")
@@ -604,17 +699,49 @@ def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
                 # Stratum perm[i] of n equal strata, position inside it from u: each stratum holds one sample.
                 u = (lhs_strata(spec.seed, p.target, spec.n)[idx] + u) / spec.n
             out[p.target] = _transform(p, u)
+    out[INDEX] = idx.copy()
     return out
 
 
 # --------------------------------------------------------------------------------------------------
 # values -> simulation inputs
 
+INDEX = "index"  # key of the sample indices in draw()'s values (not a target: targets have a dot)
+
+
+def _realism_targets(spec: SweepSpec) -> tuple[ParamSpec, ...]:
+    return tuple(p for p in spec.params if _is_realism(p))
+
 
 def nominal(spec: SweepSpec):
-    """(SimSetup, Scenario) of the nominal config, metrics only (save_every = 0)."""
+    """(SimSetup, Scenario) of the nominal config, metrics only (save_every = 0).
+
+    A sampled option whose static switch follows from its value (actuator.u_max: saturation, sensor.noise_*:
+    noise, plant.payload_step: payload) switches it on here, and a Scenario without options gets a neutral
+    :class:`~afsmc_jax.realism.Realism` to carry the sampled values."""
+    from .realism import Realism, as_arrays
+
     setup, sc = cfgmod.build_run(spec.base)
-    return dataclasses.replace(setup, save_every=0), sc
+    setup = dataclasses.replace(setup, save_every=0)
+    rt = {f"{p.section}.{p.field}" for p in _realism_targets(spec)}
+    if rt:
+        r = setup.realism
+        r = dataclasses.replace(
+            r,
+            saturate=r.saturate or "actuator.u_max" in rt,
+            noise=r.noise or bool(rt & {"sensor.noise_z", "sensor.noise_zdot"}),
+            payload=r.payload or "plant.payload_step" in rt,
+        )
+        setup = dataclasses.replace(setup, realism=r)
+        if sc.realism is None:
+            sc = sc._replace(realism=as_arrays(Realism(), sc.z0.dtype))
+    return setup, sc
+
+
+def _batched(x, B: int) -> np.ndarray:
+    """(B, *shape) float64 copy of a nominal leaf."""
+    x = np.asarray(x, np.float64)
+    return np.broadcast_to(x, (B, *x.shape)).copy()
 
 
 def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
@@ -624,8 +751,9 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
     dtype = sc.z0.dtype
     B = len(next(iter(values.values()))) if values else 1
     leaves = {
-        "plant": {k: np.full(B, float(getattr(sc.plant, k))) for k in _PLANT},
-        "model": {k: np.full(B, float(getattr(sc.model, k))) for k in _PLANT},
+        # per-mode zeta (4,) stays (B, 4); a sampled plant.zeta[j] makes a scalar one per mode
+        "plant": {k: _batched(getattr(sc.plant, k), B) for k in _PLANT},
+        "model": {k: _batched(getattr(sc.model, k), B) for k in _PLANT},
         "estimate": {k: np.full(B, float(getattr(sc.estimate, k))) for k in _ESTIMATE},
         "gains": {
             k: np.broadcast_to(
@@ -637,13 +765,39 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         "zdot0": np.broadcast_to(np.asarray(sc.zdot0, np.float64), (B, N_DOF)).copy(),
     }
     # shared gains first, so that gains.lam[i] overrides gains.lam on axis i whatever the declaration order
+    realism = None
+    if sc.realism is not None:
+        realism = jax.tree_util.tree_map(lambda x: _batched(x, B), sc.realism)
+        # the noise / wind stream of a sample is its index: its noise does not depend on the chunking
+        idx = np.asarray(values[INDEX], np.int64) if INDEX in values else np.arange(B)
+        realism = dataclasses.replace(
+            realism, sensor=dataclasses.replace(realism.sensor, stream=idx.astype(np.int32))
+        )
     for p in sorted(spec.params, key=lambda q: q.index is not None):
         v = np.asarray(values[p.target], np.float64)
-        if p.section == "plant":
-            if p.feed in ("plant", "both"):
-                leaves["plant"][p.field] = v.copy()
-            if p.feed in ("model", "both"):
-                leaves["model"][p.field] = v.copy()
+        if _is_realism(p):
+            path = _REALISM[f"{p.section}.{p.field}"][0]
+            holder = realism
+            for part in path[:-1]:
+                holder = getattr(holder, part)
+            arr = getattr(holder, path[-1])
+            if p.index is None:
+                arr[...] = v.reshape((B,) + (1,) * (arr.ndim - 1))
+            else:
+                arr[:, p.index] = v
+        elif p.section == "plant":
+            for which in ("plant", "model"):
+                if p.feed not in (which, "both"):
+                    continue
+                if p.index is None:
+                    arr = leaves[which][p.field]
+                    arr[...] = v.reshape((B,) + (1,) * (arr.ndim - 1))
+                else:  # one mode of zeta
+                    arr = leaves[which][p.field]
+                    if arr.ndim == 1:
+                        arr = np.repeat(arr[:, None], _N_MODES, axis=1)
+                    arr[:, p.index] = v
+                    leaves[which][p.field] = arr
         elif p.section == "estimate":
             leaves["estimate"][p.field] = v.copy()
         elif p.section == "gains":
@@ -662,5 +816,12 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         gains=Gains(**{k: cast(v) for k, v in leaves["gains"].items()}),
         z0=cast(leaves["z0"]),
         zdot0=cast(leaves["zdot0"]),
+        realism=None if realism is None else _realism_arrays(realism, dtype),
     )
     return setup, scenario
+
+
+def _realism_arrays(r, dtype):
+    from .realism import as_arrays
+
+    return as_arrays(r, dtype)

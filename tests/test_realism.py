@@ -15,7 +15,14 @@ from afsmc_jax.params import BoomParams, as_dtype
 from afsmc_jax.realism import Realism, RealismSpec, as_arrays, overrides
 from afsmc_jax.simulate import STATUS_OK, SimSetup, simulate, simulate_batch
 
-N = 60  # steps of the short closed-loop runs (compile time dominates)
+N = 60  # steps of the short closed-loop runs (compile time dominates: share setups, combine cases)
+REF_SETUP = SimSetup(n_steps=N, save_every=10)
+
+
+@pytest.fixture(scope="module")
+def paper_ref():
+    """The paper's run (no options) of make_scenario() with REF_SETUP, compiled once for the module."""
+    return simulate(REF_SETUP, make_scenario())
 
 
 def _leaves_equal(a, b):
@@ -35,11 +42,10 @@ def _leaves_close(a, b, rtol=1e-10):
 # ------------------------------------------------------------------------------------------------ neutral values
 
 
-def test_neutral_realism_is_the_paper_bit_for_bit():
+def test_neutral_realism_is_the_paper_bit_for_bit(paper_ref):
     """A Scenario carrying a Realism (any leaf values) with every option off: every Solution leaf identical."""
     sc = make_scenario()
-    setup = SimSetup(n_steps=N, save_every=10)
-    ref = simulate(setup, sc)
+    setup, ref = REF_SETUP, paper_ref
     weird = Realism(actuator=actuators.ActuatorParams(u_max=np.full(6, 1.0)), payload_step=500.0)
     _leaves_equal(ref, simulate(setup, sc._replace(realism=as_arrays(weird, jnp.float64))))
     _leaves_equal(ref, simulate(setup, sc._replace(realism=as_arrays(Realism(), jnp.float64))))
@@ -51,21 +57,15 @@ def test_neutral_config_gives_the_papers_scenario():
     assert setup.controller == ControllerSpec()
 
 
-@pytest.mark.parametrize(
-    "spec, ctrl",
-    [
-        (RealismSpec(saturate=True), ControllerSpec()),
-        (RealismSpec(noise=True, payload=True, disturbance="step"), ControllerSpec()),
-        (RealismSpec(), ControllerSpec(adaptation=("sigma", "deadzone", "projection"))),
-    ],
-)
-def test_options_on_with_neutral_values_match_the_paper(spec, ctrl):
-    """Switched on with neutral values (u_max = inf, noise 0, force 0, payload 0, sigma 0, dead zone 0,
-    theta_max = inf) the run equals the paper's up to rounding (the extra no-op arithmetic changes XLA's fusion)."""
+def test_options_on_with_neutral_values_match_the_paper(paper_ref):
+    """Every option that has a neutral value switched on at once (saturation with u_max = inf, noise 0, a step
+    disturbance of 0 N, payload step 0, sigma 0, dead zone 0, theta_max = inf; one compile): the run equals the
+    paper's up to rounding (the extra no-op arithmetic changes XLA's fusion)."""
     sc = make_scenario()
-    ref = simulate(SimSetup(n_steps=N, save_every=0), sc)
-    got = simulate(SimSetup(n_steps=N, save_every=0, realism=spec, controller=ctrl), sc._replace(realism=as_arrays(Realism(), jnp.float64)))
-    _leaves_close(ref, got, rtol=1e-10)
+    spec = RealismSpec(saturate=True, noise=True, payload=True, disturbance="step")
+    ctrl = ControllerSpec(adaptation=("sigma", "deadzone", "projection"))
+    got = simulate(dataclasses.replace(REF_SETUP, realism=spec, controller=ctrl), sc._replace(realism=as_arrays(Realism(), jnp.float64)))
+    _leaves_close(paper_ref, got, rtol=1e-10)
 
 
 def test_damping_forces_neutral_and_rayleigh_zero_exact():
@@ -85,10 +85,10 @@ def _free_mode_decrement(p, n, q0=1e-3, periods=6, steps_per_period=400):
     w = np.sqrt(K / M)
     h = 2 * np.pi / w / steps_per_period
     e = np.eye(6)[2 + n]
+    c = float(model.damping_forces(p, jnp.asarray(e))[2 + n])  # damping coefficient of mode n (linear in qdot)
 
     def f(y):
         q, v = y
-        c = float(model.damping_forces(p, jnp.asarray(e))[2 + n])  # damping coefficient of mode n
         return np.array([v, -(c * v + K * q) / M])
 
     y = np.array([q0, 0.0])
@@ -216,16 +216,16 @@ def test_wind_is_stationary_with_its_std():
 # ------------------------------------------------------------------------------------------------ adaptive law
 
 
-def test_projection_keeps_theta_in_its_bound():
+def test_projection_keeps_theta_in_its_bound(paper_ref):
     sc = make_scenario()
-    tmax = 2.0
+    free = np.abs(np.asarray(paper_ref.final[2])).max()  # the plain law's largest |theta| after N steps
+    tmax = 0.5 * free  # so that without the projection theta leaves the box
     r = as_arrays(Realism(control=ControllerOptions(theta_max=np.full(6, tmax))), jnp.float64)
     ctrl = ControllerSpec(adaptation=("projection",))
-    sol = simulate(SimSetup(n_steps=300, save_every=1, controller=ctrl), sc._replace(realism=r))
-    free = simulate(SimSetup(n_steps=300, save_every=0), sc)
+    sol = simulate(SimSetup(n_steps=N, save_every=1, controller=ctrl), sc._replace(realism=r))
     th = np.abs(np.asarray(sol.theta_k))
+    assert free > tmax > 0
     assert th.max() <= tmax
-    assert np.abs(np.asarray(free.final[2])).max() > tmax  # without it theta leaves the box
     assert np.isclose(th.max(), tmax)
 
 
@@ -242,16 +242,7 @@ def test_sigma_and_deadzone_rates():
     np.testing.assert_array_equal(np.asarray(out)[:, 0], [0, 1, 0, 0, 0, 1])
 
 
-# ------------------------------------------------------------------------------------------------ joints, batch
-
-
-def test_joint_actuation_applies_only_joint_torques():
-    sc = make_scenario()
-    r = as_arrays(Realism(control=ControllerOptions(qdot_gain=300.0)), jnp.float64)
-    sol = simulate(SimSetup(n_steps=N, save_every=5, controller=ControllerSpec(actuated="joints")), sc._replace(realism=r))
-    assert int(sol.status) == STATUS_OK
-    assert np.all(np.asarray(sol.u)[:, 2:] == 0)
-    assert np.all(np.asarray(sol.theta_k)[:, 2:] == 0)
+# ------------------------------------------------------------------------------------------------ joints, batch (one test)
 
 
 def test_simulate_batch_equals_loop_with_options():
@@ -272,6 +263,10 @@ def test_simulate_batch_equals_loop_with_options():
         scs.append(make_scenario(plant=BoomParams(m=150.0 + 10 * j))._replace(realism=as_arrays(r, jnp.float64)))
     batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scs)
     got = simulate_batch(setup, batch)
+    # joint-only actuation: no generalised force on the deflections, no adaptation on their axes
+    assert np.all(np.asarray(got.status) == STATUS_OK)
+    assert np.all(np.asarray(got.metrics.max_u)[:, 2:] == 0) and np.all(np.asarray(got.metrics.max_u)[:, :2] > 0)
+    assert np.all(np.asarray(got.final[2])[:, 2:] == 0)
     for j, sc in enumerate(scs):
         ref = simulate(setup, sc)
         _leaves_close(ref, jax.tree_util.tree_map(lambda x: x[j], got), rtol=1e-11)
