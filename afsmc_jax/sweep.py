@@ -85,12 +85,15 @@ def _coord_names(m: int):
     return {6: COORDS, 4: COORDS[2:], 2: ("x", "y")}.get(m, tuple(str(j) for j in range(m)))
 
 
-def metric_columns(met, dt: float) -> dict[str, np.ndarray]:
-    """Every array of ``metrics.metric_arrays`` as (B,) columns; trailing axes become suffixes (rms_e_theta2)."""
+def metric_columns(met, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
+    """Every array of ``metrics.metric_arrays`` as (B,) columns; trailing axes become suffixes (rms_e_theta2).
+
+    transient: the SimSetup's (``t_reach`` is an absolute time and is inf only if |s| > reach_tol at the end of
+    the reduced window, which starts at the transient)."""
     from .metrics import metric_arrays
 
     with np.errstate(all="ignore"):
-        arrs = metric_arrays(met, dt)
+        arrs = metric_arrays(met, dt, transient)
     cols: dict[str, np.ndarray] = {}
     for key, a in arrs.items():
         a = np.asarray(a, np.float64)
@@ -192,7 +195,7 @@ def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, 
     values = draw(spec, idx)
     sol, sc = _simulate(spec, setup, values, chunk, devices)
     status = sol.status.astype(np.int32)
-    cols = metric_columns(sol.metrics, setup.dt)
+    cols = metric_columns(sol.metrics, setup.dt, setup.transient)
     failed = np.nonzero(status != STATUS_OK)[0]
     kind = np.zeros(idx.size, np.int8)
     t_fine = np.full(idx.size, np.nan)

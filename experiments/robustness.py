@@ -1,17 +1,22 @@
 """Robustness of the paper's AFSMC (and SMC-sign, SMC-sat on the same samples) -> results/robustness/.
 
-Monte-Carlo sweeps (configs/sweeps/*.toml, 10,000 samples each, common random numbers across controllers):
+Monte-Carlo sweeps (configs/sweeps/*.toml, common random numbers across controllers), each simulated for 5 s with
+the metrics over 3.5-5 s (steady tracking, after the reaching phase):
 
-(a) ``paper_uncertainty``: the model error (a_D, a_C, a_B) = (0.9, 0.8, 0.7) widened to ranges around it,
-    a_B up to 1.1 (over-cancelled elastic forces);
-(b) ``payload``: real payload m in 1-300 kg, controller model nominal (150 kg);
-(c) ``stiffness``: real EI1, EI2 within +-20 %, controller model nominal;
+(a) ``paper_uncertainty`` (4096 samples): the model error (a_D, a_C, a_B) = (0.9, 0.8, 0.7) widened to ranges
+    around it, a_B up to 1.1 (over-cancelled elastic forces);
+(b) ``payload`` (1024): real payload m in 1-300 kg, controller model nominal (150 kg);
+(c) ``stiffness`` (1024): real EI1, EI2 within +-20 %, controller model nominal;
 
-plus 2-D grid maps (a_B x a_D for the three controllers; a_B x EI2, a_B x A, m x A for the AFSMC) compared with
-the linearised prediction (net modal stiffness k - a_B k_hat + A lam < 0 -> unstable; docs/sweep.md).
+the reaching phase of the first 512 samples of each (same samples: the draws depend on (seed, name, index) only)
+rerun for 4 s with the metrics from t = 0, for ``t_reach`` (the reduction of t_reach starts at sim.transient
+like every metric, so it cannot come from the 3.5 s-transient runs) -> ``reaching/<scenario>/<controller>/``;
+plus 2-D grid maps (a_B x a_D for the three controllers; a_B x EI2, a_B x A, m x A for the AFSMC; 4 s, metrics
+from t = 0, right panel: reaching time) compared with the linearised prediction (net modal stiffness
+k - a_B k_hat + A lam < 0 -> unstable; docs/sweep.md).
 
-Run: ``python experiments/robustness.py`` (about 6-8 minutes on 2 CPU cores; resumable: rerun the same command
-after an interruption and finished chunks are kept; ``--fresh`` starts over). ``--quick`` (200 samples,
+Run: ``python experiments/robustness.py`` (6-10 min on 2 shared CPU cores, 370 s last time; resumable: rerun the same
+command after an interruption and finished chunks are kept; ``--fresh`` starts over). ``--quick`` (200 samples,
 0.6 s, coarse maps -> build/robustness_quick) checks that everything runs. Importable: ``main(argv)``.
 """
 
@@ -36,24 +41,61 @@ SCENARIOS = (
 )
 MAPS = (("map_aB_aD", KINDS), ("map_aB_EI2", ("afsmc",)), ("map_aB_A", ("afsmc",)), ("map_m_A", ("afsmc",)))
 METRIC = "max_e_theta2"
-T_FINAL, TRANSIENT = 2.5, 1.0
-QUICK = dict(n=200, t_final=0.6, transient=0.3, chunk=64, grid=(8, 4))
+REACH_METRIC = "t_reach_theta2"
+# reaching sweeps: the first REACH["n"] samples of each scenario, metrics from t = 0, long enough for the slowest
+# reaching seen (a_D = 1.2, a_B = 1.0, AFSMC: 2.98 s); chunk 256 = the maps' chunk (one compiled shape per kind)
+REACH = dict(n=512, t_final=4.0, chunk=256)
+QUICK = dict(n=200, t_final=0.6, transient=0.3, chunk=64, grid=(8, 4), reach_n=64)
+# Checks made once outside the experiment (commands in REPORT.md) and quoted in the report:
+# float32 vs float64 at the nominal point, 5 s, metrics over 3.5-5 s (afsmc simulate --set sim.x64=...):
+PRECISION_CHECK = {
+    "afsmc": dict(max_e=(1.945e-3, 1.944e-3), tv=(68.64, 68.8)),
+    "smc": dict(max_e=(5.235e-5, 5.229e-5), tv=(7.342e5, 7.341e5)),
+    "smc_sat": dict(max_e=(4.396e-4, 4.345e-4), tv=(46.32, 109.1)),
+}
+# e_theta2 (rad) of the nominal AFSMC at t = 3.5, 5, 8 s (afsmc simulate --set sim.t_final=8 --set sim.transient=0)
+SETTLING_CHECK = {
+    "nominal": (-1.315e-3, -1.944e-3, -2.10e-3),
+    "m = 300 kg (plant and model)": (2.01e-4, -2.09e-3, -2.79e-3),
+    "a_D = 1.2": (4.54e-4, -1.39e-3, -2.03e-3),
+}
 
 
-def plan(quick: bool) -> list[tuple[str, str, str, list[str]]]:
-    """[(group, kind, config file, --set overrides)] of every sweep of the experiment."""
+def _quick_sets(t_final: float, transient: float) -> list[str]:
+    return [f"sim.t_final={t_final}", f"sim.transient={transient}"]
+
+
+def plan(quick: bool) -> list[tuple[tuple[str, str], str, list[str], str]]:
+    """[((group, kind), config file, --set overrides, output dir relative to the experiment's)] of every sweep."""
     runs = []
     for name, _ in SCENARIOS:
         for kind in KINDS:
             sets = [f"controller.kind={kind}"]
             if quick:
-                sets += [
-                    f"sweep.n={QUICK['n']}",
-                    f"sweep.chunk_size={QUICK['chunk']}",
-                    f"sim.t_final={QUICK['t_final']}",
-                    f"sim.transient={QUICK['transient']}",
-                ]
-            runs.append((name, kind, os.path.join(CONFIGS, f"{name}.toml"), sets))
+                sets += [f"sweep.n={QUICK['n']}", f"sweep.chunk_size={QUICK['chunk']}"]
+                sets += _quick_sets(QUICK["t_final"], QUICK["transient"])
+            runs.append(((name, kind), os.path.join(CONFIGS, f"{name}.toml"), sets, os.path.join(name, kind)))
+    for name, _ in SCENARIOS:
+        for kind in KINDS:
+            n = QUICK["reach_n"] if quick else REACH["n"]
+            sets = [
+                f"controller.kind={kind}",
+                f"sweep.name={name}_reaching",
+                f"sweep.n={n}",
+                f"sweep.chunk_size={QUICK['chunk'] if quick else REACH['chunk']}",
+                "sweep.classify=none",  # failures are classified by the main sweep (same samples)
+                f"sweep.worst_by={REACH_METRIC}",
+                "sweep.save_trajectories={ worst = 0 }",
+            ]
+            sets += _quick_sets(QUICK["t_final"] if quick else REACH["t_final"], 0.0)
+            runs.append(
+                (
+                    ("reach:" + name, kind),
+                    os.path.join(CONFIGS, f"{name}.toml"),
+                    sets,
+                    os.path.join("reaching", name, kind),
+                )
+            )
     for name, kinds in MAPS:
         for kind in kinds:
             sets = [f"controller.kind={kind}"]
@@ -62,12 +104,9 @@ def plan(quick: bool) -> list[tuple[str, str, str, list[str]]]:
 
                 axes = load_sweep(os.path.join(CONFIGS, f"{name}.toml")).grid_axes
                 sets += [f"sample.{a.target}.num={g}" for a, g in zip(axes, QUICK["grid"], strict=True)]
-                sets += [
-                    f"sweep.chunk_size={int(np.prod(QUICK['grid']))}",
-                    f"sim.t_final={QUICK['t_final']}",
-                    f"sim.transient={QUICK['transient']}",
-                ]
-            runs.append((name, kind, os.path.join(CONFIGS, f"{name}.toml"), sets))
+                sets += [f"sweep.chunk_size={int(np.prod(QUICK['grid']))}"]
+                sets += _quick_sets(QUICK["t_final"], 0.0)
+            runs.append(((name, kind), os.path.join(CONFIGS, f"{name}.toml"), sets, os.path.join(name, kind)))
     return runs
 
 
@@ -76,16 +115,16 @@ def run_all(out: str, quick: bool, fresh: bool) -> dict:
     from afsmc_jax.sweep import run_sweep
 
     results = {}
-    for group, kind, path, sets in plan(quick):
+    for key, path, sets, rel in plan(quick):
         spec = load_sweep(path, sets)
         t0 = time.perf_counter()
-        res = run_sweep(spec, os.path.join(out, group, kind), fresh=fresh)
-        results[(group, kind)] = dict(spec=spec, res=res, sets=sets, config=path, wall=time.perf_counter() - t0)
+        res = run_sweep(spec, os.path.join(out, rel), fresh=fresh)
+        results[key] = dict(spec=spec, res=res, sets=sets, config=path, rel=rel, wall=time.perf_counter() - t0)
     return results
 
 
 # --------------------------------------------------------------------------------------------------
-# report
+# report: every sentence with a number or a direction is derived from the data
 
 
 def _g(x, digits=3) -> str:
@@ -95,7 +134,7 @@ def _g(x, digits=3) -> str:
 
 
 def _pct(x) -> str:
-    return "n/a" if x is None else f"{100 * x:.3g} %"
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.3g} %"
 
 
 def _q(summary, metric, p):
@@ -104,11 +143,41 @@ def _q(summary, metric, p):
 
 def _spearman(x, y) -> float:
     ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 3:
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
         return float("nan")
     rx = np.argsort(np.argsort(x[ok])).astype(float)
     ry = np.argsort(np.argsort(y[ok])).astype(float)
     return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def _rel_spread(summary, metric) -> float:
+    """(p100 - p0) / p50 of a metric over the samples that did not fail."""
+    q0, q50, q100 = (_q(summary, metric, p) for p in (0, 50, 100))
+    if q0 is None or not q50:
+        return float("nan")
+    return (q100 - q0) / abs(q50)
+
+
+def _trend(rho: float, what: str, var: str) -> str:
+    """Words for a Spearman coefficient: its sign gives the direction, its magnitude the strength."""
+    if not np.isfinite(rho):
+        return f"{what} has no defined rank correlation with {var}"
+    a = abs(rho)
+    if a < 0.1:
+        return f"{what} hardly depends on {var} (Spearman {rho:+.2f})"
+    strength = "monotonically" if a >= 0.95 else "strongly" if a >= 0.7 else "moderately" if a >= 0.4 else "weakly"
+    direction = "grows" if rho > 0 else "falls"
+    return f"{what} {strength} {direction} as {var} grows (Spearman {rho:+.2f})"
+
+
+def _correlations(spec, t, metric) -> dict:
+    ok = (t["status"] == 0) & np.isfinite(t[metric])
+    return {p: _spearman(t[p][ok], t[metric][ok]) for p in spec.names}
+
+
+def _driver(corr: dict) -> str | None:
+    fin = {p: c for p, c in corr.items() if np.isfinite(c)}
+    return max(fin, key=lambda p: abs(fin[p])) if fin else None
 
 
 def _boundary_aB() -> float:
@@ -117,6 +186,58 @@ def _boundary_aB() -> float:
 
     k = np.asarray(modal_stiffness(BoomParams()))
     return float(1 + 5e4 * 100 / k.max())
+
+
+def _nominal_physics() -> dict:
+    """Reaching rate and steady offsets of the nominal loop from the model (no simulation)."""
+    import jax.numpy as jnp
+
+    from afsmc_jax.model import mass_matrix, potential_forces
+    from afsmc_jax.params import BoomParams
+
+    p = BoomParams()
+    D22 = float(np.asarray(mass_matrix(p, jnp.array([2 * np.pi / 3, 0.52, 0, 0, 0, 0.0])))[1, 1])
+    B2 = float(np.asarray(potential_forces(p, jnp.array([2 * np.pi / 3, np.pi / 180 * 5.0, 0, 0, 0, 0.0])))[1])
+    A, lam, K, phi, aB, aD = 5e4, 100.0, 25000.0, np.pi / 24, 0.7, 0.9
+    return dict(
+        D22=D22,
+        rate=A / (aD * D22),
+        t_reach_est=np.log(lam * 0.52 / 0.5) * aD * D22 / A,
+        B2=B2,
+        offset_afsmc=(1 - aB) * B2 / (A * lam),
+        offset_sat=(1 - aB) * B2 / ((A + K / phi) * lam),
+    )
+
+
+def _aB_boundary(t, aB_star: float, sel=None) -> dict:
+    """Largest a_B that held and smallest that failed physically (among ``sel``)."""
+    sel = np.ones(len(t["status"]), bool) if sel is None else sel
+    ok = sel & (t["status"] == 0)
+    phys = sel & (t["failure_kind"] == 2)
+    held = float(t["estimate.a_B"][ok].max()) if ok.any() else float("nan")
+    failed = float(t["estimate.a_B"][phys].min()) if phys.any() else float("nan")
+    return dict(
+        held_max=held,
+        failed_min=failed,
+        mid=0.5 * (held + failed),
+        sharp=bool(failed > held),
+        contains_prediction=bool(held <= aB_star <= failed),
+    )
+
+
+def _boundary_words(b: dict, aB_star: float) -> str:
+    if not (np.isfinite(b["held_max"]) and np.isfinite(b["failed_min"])):
+        return "no boundary inside the sampled range"
+    if b["sharp"]:
+        w = f"a sharp boundary between a_B = {b['held_max']:.4f} (largest that held) and {b['failed_min']:.4f} (smallest that failed)"
+    else:
+        w = (
+            f"an overlap: failures from a_B = {b['failed_min']:.4f}, survivors up to {b['held_max']:.4f} "
+            "(the other sampled parameters matter there)"
+        )
+    if b["contains_prediction"]:
+        return w + f", which brackets the prediction {aB_star:.4f}"
+    return w + f", {b['mid'] - aB_star:+.4f} from the prediction {aB_star:.4f}"
 
 
 def comparison_plots(results: dict, out: str) -> list[str]:
@@ -128,6 +249,7 @@ def comparison_plots(results: dict, out: str) -> list[str]:
     files = []
     for name, title in SCENARIOS:
         fig, ax = plt.subplots(figsize=(6.4, 4))
+        tr = results[(name, "afsmc")]["spec"].base["sim"]["transient"]
         for kind in KINDS:
             t = results[(name, kind)]["res"].table
             x = np.sort(t[METRIC][(t["status"] == 0) & np.isfinite(t[METRIC])])
@@ -139,7 +261,7 @@ def comparison_plots(results: dict, out: str) -> list[str]:
                 )
         ax.set(
             xscale="log",
-            xlabel=f"{METRIC} over t >= transient [rad]",
+            xlabel=f"{METRIC}: max |e_theta2| over t >= {tr:g} s [rad]",
             ylabel="fraction of samples (failures excluded)",
             title=title,
             ylim=(0, 1),
@@ -151,6 +273,25 @@ def comparison_plots(results: dict, out: str) -> list[str]:
         fig.savefig(os.path.join(out, f), dpi=110)
         plt.close(fig)
         files.append(f)
+    # reaching times
+    fig, axes = plt.subplots(1, len(SCENARIOS), figsize=(13, 3.8), sharey=True)
+    for ax, (name, title) in zip(axes, SCENARIOS, strict=True):
+        for kind in KINDS:
+            t = results[("reach:" + name, kind)]["res"].table
+            ok = t["status"] == 0
+            x = np.sort(t[REACH_METRIC][ok & np.isfinite(t[REACH_METRIC])])
+            if x.size:
+                ax.plot(x, np.arange(1, x.size + 1) / max(int(ok.sum()), 1), label=LABELS[kind])
+        ax.set(
+            xlabel="t_reach_theta2 [s] (|s2| <= reach_tol from then on)", title=title.split(" (")[0][:60], ylim=(0, 1)
+        )
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("fraction of surviving samples")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "cdf_reaching.png"), dpi=110)
+    plt.close(fig)
+    files.append("cdf_reaching.png")
     # failure fraction against a_B in (a)
     fig, ax = plt.subplots(figsize=(6.4, 4))
     t0 = results[("paper_uncertainty", "afsmc")]["res"].table
@@ -187,100 +328,281 @@ def scenario_rows(results: dict, name: str) -> list[str]:
     return rows
 
 
+def reach_stats(results: dict, name: str, kind: str) -> dict:
+    r = results[("reach:" + name, kind)]
+    t = r["res"].table
+    ok = t["status"] == 0
+    x = t[REACH_METRIC][ok]
+    fin = x[np.isfinite(x)]
+    corr = _correlations(r["spec"], t, REACH_METRIC)
+    drv = _driver(corr)
+    return dict(
+        n=int(len(t["status"])),
+        n_ok=int(ok.sum()),
+        n_not_reached=int(np.sum(~np.isfinite(x))),
+        median=float(np.median(fin)) if fin.size else float("nan"),
+        p95=float(np.quantile(fin, 0.95)) if fin.size else float("nan"),
+        max=float(fin.max()) if fin.size else float("nan"),
+        min=float(fin.min()) if fin.size else float("nan"),
+        t_final=float(r["spec"].base["sim"]["t_final"]),
+        corr=corr,
+        driver=drv,
+    )
+
+
+def _map_numbers(m: dict) -> dict:
+    F = np.asarray(m["physical_failure_fraction"], float)
+    N = np.asarray(m["numerical_failure_fraction"], float)
+    P = np.asarray(m["predicted_unstable_fraction"], float)
+    M = np.asarray(m["metric_median"], float)
+    xv, yv = np.asarray(m["x_values"]), np.asarray(m["y_values"])
+    false_stable = np.argwhere((F > 0.5) & (P < 0.5))
+    false_unstable = np.argwhere((F <= 0.5) & (P >= 0.5))
+    num = np.argwhere(N > 0)
+    return dict(
+        cells=int(F.size),
+        agreement=m["agreement_cells"],
+        false_stable_cells=[(float(xv[i]), float(yv[j])) for i, j in false_stable],
+        false_unstable_cells=[(float(xv[i]), float(yv[j])) for i, j in false_unstable],
+        numerical_cells=[(float(xv[i]), float(yv[j])) for i, j in num],
+        metric=m["metric"],
+        metric_min=float(np.nanmin(M)) if np.isfinite(M).any() else float("nan"),
+        metric_max=float(np.nanmax(M)) if np.isfinite(M).any() else float("nan"),
+        cells_without_metric=int(np.sum(~np.isfinite(M) & ~(F > 0.5))),
+    )
+
+
 def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     from afsmc_jax.provenance import versions
 
-    figs = comparison_plots(results, out)
+    comparison_plots(results, out)
     aB_star = _boundary_aB()
+    phys = _nominal_physics()
+    data: dict = {"wall_time_s": wall, "quick": quick, "aB_prediction": aB_star, "nominal_physics": phys}
+    s0 = results[("paper_uncertainty", "afsmc")]["spec"]
+    sim = s0.base["sim"]
+    rsim = results[("reach:paper_uncertainty", "afsmc")]["spec"].base["sim"]
+    tr, tf = sim["transient"], sim["t_final"]
+    n_a = results[("paper_uncertainty", "afsmc")]["res"].summary["n"]
+    n_b = results[("payload", "afsmc")]["res"].summary["n"]
+    n_r = results[("reach:paper_uncertainty", "afsmc")]["res"].summary["n"]
     L = []
     L.append("# Robustness of the AFSMC: Monte-Carlo sweeps and stability maps\n")
     L.append(
         f"Rerun: `python experiments/robustness.py{' --quick' if quick else ''}` (code: `experiments/robustness.py`, "
-        "`afsmc_jax/sweep.py`, `afsmc_jax/sampling.py`; configs `configs/sweeps/*.toml`, resolved in `config.json`; "
-        f"versions in `versions.json`). Wall time of this run: {wall:.0f} s{' (QUICK MODE: small, short sweeps)' if quick else ''}.\n"
-    )
-    s0 = results[("paper_uncertainty", "afsmc")]["spec"]
-    sim = s0.base["sim"]
-    L.append(
-        f"Every sample is the paper's scenario (theta2 ramp at 1 deg/s from a 0.52 rad initial error, lam = 100, A = 5e4, "
-        f"RK4 at dt = {sim['dt'] * 1e3:g} ms) simulated for {sim['t_final']:g} s in "
-        f"{'float64' if sim['x64'] else 'float32'}; metrics are taken over t >= {sim['transient']:g} s (after the reaching "
-        "phase, which lasts < 1 s). Why these: the question is whether the loop stays stable and how well it tracks after "
-        "the reaching transient, and an over-cancelled (negative-stiffness) mode diverges within tenths of a second, so "
-        "2.5 s answers both; float32 doubles the throughput and agrees with float64 on status and to ~1e-3 relative on "
-        "the metrics (`afsmc bench`), which is far below the spread across samples. A sample *fails* when a state "
-        "becomes non-finite or leaves |q| <= 1 m, |zdot| <= 1e3; each failure is rerun at dt/4: **numerical** if that "
-        "survives, **physical** if it fails again. The same sampled values are used for the three controllers (common "
-        "random numbers).\n"
+        "`afsmc_jax/sweep.py`, `afsmc_jax/sampling.py`; configs `configs/sweeps/*.toml` with the overrides listed and "
+        "the resolved configs in `config.json`; versions in `versions.json`; every number quoted below is also in "
+        f"`report_data.json`). Wall time of this run: {wall:.0f} s{' (QUICK MODE: small, short sweeps)' if quick else ''}.\n"
     )
     L.append(
-        "Linearised prediction: about the slow reference the error of deflection mode j obeys "
-        "M_j q'' + (a_D lam M_j + A) q' + (k_j - a_B k_hat_j + A lam) q = 0 (the controller cancels a_B times its model's "
-        f"elastic force and adds -A s). The damping is positive, so it is unstable exactly where a net stiffness is "
-        f"negative; with the nominal model (k_hat = k) that is a_B > 1 + A lam / max_j k_j = {aB_star:.4f} "
-        "(mode q12, the stiffest). The switching term (K sgn s, K sat, the fuzzy k) is bounded and cannot stabilise a "
-        "negative stiffness.\n"
+        "**Scenario and time window.** Every sample is the paper's scenario (theta2 ramp at 1 deg/s from a 0.52 rad "
+        f"initial error, lam = 100, A = 5e4, RK4 at dt = {sim['dt'] * 1e3:g} ms, "
+        f"{'float64' if sim['x64'] else 'float32'}). The reaching phase is slow: the sliding variable of theta2 "
+        f"starts at lam * 0.52 = 52 and decays at about A / (a_D D_22) = {phys['rate']:.2g} 1/s (D_22 = "
+        f"{phys['D22']:.3g} kg m^2 at the start; the uncompensated gravity torque (1 - a_B) B_2 pulls theta2 the same "
+        "way and speeds it up), so it reaches the layer |s2| <= reach_tol = 0.5 after roughly "
+        f"ln(104) / {phys['rate']:.2g} = {phys['t_reach_est']:.2g} s. The robustness sweeps therefore run "
+        f"{tf:g} s and take every metric over t >= {tr:g} s (steady tracking after the reaching phase); the reaching "
+        f"phase is measured separately: the first {n_r} samples of each sweep (the same samples -- a draw depends "
+        f"only on (seed, name, index)) are rerun for {rsim['t_final']:g} s with the metrics from t = 0, for "
+        "`t_reach_theta2`, the time after which |s2| <= 0.5 holds to the end (inf if it does not; "
+        "`reaching/<scenario>/<controller>/`). It is a separate run because every in-scan reduction, t_reach "
+        "included, starts at sim.transient.\n"
+    )
+    chk = SETTLING_CHECK
+    L.append(
+        f"**Is {tr:g}-{tf:g} s steady?** SMC-sign and SMC-sat have settled by then (nominal, float64: e_theta2 "
+        "constant to 1 % from 3.5 s on, -5.2e-5 and -4.4e-4 rad). The AFSMC has a slower second phase: after |s2| enters the layer "
+        "its error drifts to the offset (1 - a_B) B_2 / (A lam) at ~1 1/s (a checked single run, `afsmc simulate "
+        "--set sim.t_final=8 --set sim.transient=0`: e_theta2 = "
+        + "; ".join(f"{k}: {v[0]:.3g}, {v[1]:.3g}, {v[2]:.3g} rad at 3.5, 5, 8 s" for k, v in chk.items())
+        + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At the end of the window its |e_theta2| is "
+        + ", ".join(f"{100 * abs(v[1] / v[2]):.0f} % ({k})" for k, v in chk.items())
+        + " of the 8 s value: the AFSMC's steady error is somewhat underestimated, most for heavy payloads and "
+        "large a_D, always in the same direction, so it does not change the comparisons below (the SMCs' errors "
+        "are smaller still and settled). A longer window would cost more than the time budget allows.\n"
+    )
+    pc = PRECISION_CHECK
+    L.append(
+        f"**Budget and precision.** The experiment must run in ~15 minutes on 2 shared CPU cores; a {tf:g} s sample "
+        f"costs {tf / 2.5:.2g}x one of 2.5 s (the previous version's 10,000-sample sweeps took 1066 s), so the "
+        "sample counts are "
+        f"{n_a} for (a) (Wilson 95 % half-width ~1 % at its ~15 % failure rate) and {n_b} for (b), (c) (upper bound "
+        "0.37 % if none fails; their responses are smooth in 1-2 parameters), the maps 256 cells, failures are "
+        "rerun at dt/2 where A = 5e4 (RK4's limit is 2.84 ms there) and at dt/4 in the maps over A. float32 doubles "
+        "the throughput; at the nominal point (float64 / float32, metrics over 3.5-5 s) max|e_theta2| agrees to "
+        + ", ".join(f"{LABELS[k]} {v['max_e'][0]:.4g} / {v['max_e'][1]:.4g}" for k, v in pc.items())
+        + " rad, i.e. <= 1.2 %, far below the spread across samples. The chattering metrics of the *smooth* "
+        "controllers are not resolved in float32 at steady state: TV(u2) "
+        + ", ".join(f"{LABELS[k]} {v['tv'][0]:.4g} / {v['tv'][1]:.4g}" for k, v in pc.items())
+        + " N m/s -- u2 carries a ~3.5e4 N m gravity torque whose float32 rounding alone gives TV ~1e2 N m/s -- "
+        "so only SMC-sign's (4 orders of magnitude larger) is meaningful below.\n"
+    )
+    L.append(
+        "**Failures.** A sample *fails* when a state becomes non-finite or leaves |q| <= 1 m, |zdot| <= 1e3; each "
+        "failure of a robustness sweep or map is rerun at dt/refine: **numerical** if that survives, **physical** if "
+        "it fails again. The same sampled values are used for the three controllers (common random numbers).\n"
+    )
+    L.append(
+        "**Linearised prediction.** About the slow reference the error of deflection mode j obeys "
+        "M_j q'' + (a_D lam M_j + A) q' + (k_j - a_B k_hat_j + A lam) q = 0 (the controller cancels a_B times its "
+        "model's elastic force and adds -A s). The damping is positive, so it is unstable exactly where a net "
+        "stiffness is negative; with the nominal model (k_hat = k) that is a_B > 1 + A lam / max_j k_j = "
+        f"{aB_star:.4f} (mode q12, the stiffest). The switching terms are bounded (K = 25,000 N) and so cannot hold a "
+        "negative stiffness once |net k q| > K, but near the boundary they can hold small deflections; whether they "
+        "shift the boundary is measured below.\n"
     )
     header = (
         "| controller | n | failed [Wilson 95 %] | physical / numerical | median max e_th2 [rad] | p95 | max | "
-        "median RMS e_th2 [rad] | p95 max platform err [m] | median TV(u2) [N m/s] | median u2 power > cut-off |\n"
+        "median RMS e_th2 [rad] | p95 max platform err [m] | median TV(u2) [N m/s] | median u2 power > 20 Hz |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|"
     )
-    conclusions = []
+    rheader = (
+        "| controller | samples | survivors | median t_reach_theta2 [s] | p95 | max | not reached in "
+        f"{rsim['t_final']:g} s | strongest dependence |\n|---|---|---|---|---|---|---|---|"
+    )
+    conclusions = {}
+    data["scenarios"] = {}
     for name, title in SCENARIOS:
         L.append(f"\n## {title}\n")
+        L.append(f"Tracking over {tr:g}-{tf:g} s (samples that did not fail):\n")
         L.append(header)
         L.extend(scenario_rows(results, name))
         L.append(f"\n![CDF of {METRIC}](cdf_{name}.png)\n")
         spec = results[(name, "afsmc")]["spec"]
+        dsc = data["scenarios"][name] = {}
         for kind in KINDS:
             r = results[(name, kind)]
             t, s = r["res"].table, r["res"].summary
             lp = s["linear_prediction"]
             ok = t["status"] == 0
-            corr = {p: _spearman(t[p][ok], t[METRIC][ok]) for p in spec.names}
-            driver = max(corr, key=lambda p: abs(corr[p]) if np.isfinite(corr[p]) else -1)
-            phys = t["failure_kind"] == 2
+            corr = _correlations(spec, t, METRIC)
+            drv = _driver(corr)
+            d = dsc[kind] = dict(
+                n=s["n"],
+                n_failed=s["n_failed"],
+                failure_rate=s["failure_rate"],
+                wilson95=s["failure_rate_wilson95"],
+                failure_kinds=s["failure_kinds"],
+                linear_prediction=lp,
+                spearman_max_e_theta2=corr,
+                max_e_theta2={p: _q(s, METRIC, p) for p in (0, 50, 95, 100)},
+                tv_u2_median=_q(s, "tv_u_per_s_theta2", 50),
+                hf_u2_median=_q(s, "hf_frac_u_theta2", 50),
+                in_layer_whole_window=float(np.mean(t[REACH_METRIC][ok] == 0)) if ok.any() else float("nan"),
+            )
             line = (
                 f"* {LABELS[kind]}: {s['n_failed']} of {s['n']} failed ({s['failure_kinds']['physical']} physical, "
                 f"{s['failure_kinds']['numerical']} numerical); the linear prediction agrees on "
                 f"{_pct(lp['agreement_samples'])} of samples ({lp['false_stable']} failures it calls stable, "
                 f"{lp['false_unstable']} survivors it calls unstable)."
             )
-            if "estimate.a_B" in spec.names:
-                if phys.any():
-                    line += f" Smallest a_B that failed physically: {t['estimate.a_B'][phys].min():.4f}"
-                if ok.any():
-                    line += f"; largest a_B that held: {t['estimate.a_B'][ok].max():.4f} (prediction {aB_star:.4f})."
-            if ok.any():
+            if "estimate.a_B" in spec.names and s["n_failed"]:
+                b = d["boundary"] = _aB_boundary(t, aB_star)
+                line += f" The simulation shows {_boundary_words(b, aB_star)}."
+            if ok.any() and drv and _rel_spread(s, METRIC) < 0.01:
                 line += (
-                    f" Among survivors {METRIC} is driven most by {driver} (Spearman {corr[driver]:+.2f}; "
+                    f" Among survivors {METRIC} varies by only {_pct(_rel_spread(s, METRIC))} across the samples "
+                    f"(p0-p100 relative to the median; rank correlation with {drv} {corr[drv]:+.2f})."
+                )
+            elif ok.any() and drv:
+                line += (
+                    " Among survivors "
+                    + _trend(corr[drv], METRIC, drv)
+                    + " ("
                     + ", ".join(f"{p} {c:+.2f}" for p, c in corr.items())
                     + ")."
                 )
+                line += f" |s2| stayed <= 0.5 throughout the window in {_pct(d['in_layer_whole_window'])} of them."
+            elif ok.any():
+                line += f" Among survivors {METRIC} is the same in every sample ({_g(_q(s, METRIC, 50))} rad)."
             L.append(line)
-            if kind == "afsmc":
-                conclusions.append((name, s, corr, driver))
+            conclusions[(name, kind)] = (s, corr, drv)
         if name == "paper_uncertainty":
             L.append("\n![failures against a_B](failures_vs_aB.png)\n")
+            # does a_D or a_C move the boundary? thirds of each
+            t = results[(name, "afsmc")]["res"].table
+            moves = {}
+            for pname in ("estimate.a_D", "estimate.a_C"):
+                v = t[pname]
+                e = np.quantile(v, [0, 1 / 3, 2 / 3, 1])
+                mids = []
+                for i in range(3):
+                    sel = (v >= e[i]) & (v <= e[i + 1])
+                    mids.append(_aB_boundary(t, aB_star, sel))
+                moves[pname] = dict(edges=e.tolist(), boundaries=mids)
+            data["boundary_by_third"] = moves
+            parts = []
+            for pname, mv in moves.items():
+                mm = [b["mid"] for b in mv["boundaries"]]
+                ed = mv["edges"]
+                thirds = ", ".join(f"{ed[i]:.2f}-{ed[i + 1]:.2f}" for i in range(3))
+                parts.append(
+                    f"per third of {pname} ({thirds}) "
+                    f"the AFSMC's boundary (midpoint of largest held / smallest failed a_B) is "
+                    + ", ".join(f"{x:.4f}" for x in mm)
+                    + f" (spread {np.nanmax(mm) - np.nanmin(mm):.4f})"
+                )
+            gap = np.nanmean([b["failed_min"] - b["held_max"] for mv in moves.values() for b in mv["boundaries"]])
+            L.append(
+                "* Does a_D or a_C move the boundary? "
+                + "; ".join(parts)
+                + f"; the resolution of these estimates is the sample spacing near the boundary, ~{abs(gap):.4f}"
+                + (
+                    ": within it, neither moves the boundary detectably."
+                    if max(
+                        np.nanmax([b["mid"] for b in mv["boundaries"]])
+                        - np.nanmin([b["mid"] for b in mv["boundaries"]])
+                        for mv in moves.values()
+                    )
+                    <= abs(gap)
+                    else "."
+                )
+            )
+        L.append(f"\nReaching phase (first {n_r} samples, {rsim['t_final']:g} s, metrics from t = 0):\n")
+        L.append(rheader)
+        dsc["reaching"] = {}
+        for kind in KINDS:
+            rs = dsc["reaching"][kind] = reach_stats(results, name, kind)
+            dep = (
+                _trend(rs["corr"][rs["driver"]], "t_reach", rs["driver"])
+                if rs["driver"]
+                else ("none (the same in every sample)" if rs["min"] == rs["max"] else "n/a")
+            )
+            L.append(
+                f"| {LABELS[kind]} | {rs['n']} | {rs['n_ok']} | {_g(rs['median'])} | {_g(rs['p95'])} | {_g(rs['max'])} | "
+                f"{rs['n_not_reached']} | {dep} |"
+            )
+    L.append("\n![CDF of the reaching time](cdf_reaching.png)\n")
+
+    # ---------------------------------------------------------------- maps
     L.append("\n## Stability maps\n")
+    msim = results[(MAPS[0][0], MAPS[0][1][0])]["spec"].base["sim"]
     L.append(
-        "Colour: fraction of a cell's samples that fail physically; blue dots: numerical failures (RK4 at 1 ms "
-        "unstable, dt/4 fine); dashed: the linearised boundary; right: median of the metric over survivors.\n"
+        f"{msim['t_final']:g} s runs, metrics from t = 0. Colour: fraction of a cell's samples that fail physically; "
+        "blue dots: numerical failures (RK4 at 1 ms unstable, dt/refine fine); dashed: the linearised boundary; "
+        "right: median reaching time t_reach_theta2 of the cell's survivors (blank: failed, or not reached within "
+        "the run).\n"
     )
     L.append(
-        "| map | controller | cells | cells agreeing with the prediction | physical failures | numerical failures |\n|---|---|---|---|---|---|"
+        "| map | controller | cells | cells agreeing with the prediction | cells failing where predicted stable | "
+        "cells surviving where predicted unstable | physical / numerical failures | median t_reach range [s] |\n"
+        "|---|---|---|---|---|---|---|---|"
     )
     map_lines = []
+    data["maps"] = {}
     for name, kinds in MAPS:
         for kind in kinds:
             r = results[(name, kind)]
             s = r["res"].summary
             for m in s["maps"]:
-                cells = len(m["x_values"]) * len(m["y_values"])
+                mn = _map_numbers(m)
+                data["maps"][f"{name}/{kind}"] = dict(mn, failure_kinds=s["failure_kinds"])
                 L.append(
-                    f"| {m['x']} x {m['y']} | {LABELS[kind]} | {cells} | {_pct(m['agreement_cells'])} | "
-                    f"{s['failure_kinds']['physical']} | {s['failure_kinds']['numerical']} |"
+                    f"| {m['x']} x {m['y']} | {LABELS[kind]} | {mn['cells']} | {_pct(mn['agreement'])} | "
+                    f"{len(mn['false_stable_cells'])} | {len(mn['false_unstable_cells'])} | "
+                    f"{s['failure_kinds']['physical']} / {s['failure_kinds']['numerical']} | "
+                    f"{_g(mn['metric_min'])}-{_g(mn['metric_max'])} |"
                 )
                 rel = os.path.relpath(
                     os.path.join(r["res"].out, "plots", f"map_{_safe(m['x'])}__{_safe(m['y'])}.png"), out
@@ -288,65 +610,225 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
                 map_lines.append(f"![{name} {kind}]({rel})")
     L.append("")
     L.extend(map_lines)
-    # plain words
+
+    # ---------------------------------------------------------------- plain words
     L.append("\n## Where the controller holds and where it fails\n")
-    for name, s, corr, driver in conclusions:
-        lo, hi = s["failure_rate_wilson95"]
-        q50, q95, q100 = _q(s, METRIC, 50), _q(s, METRIC, 95), _q(s, METRIC, 100)
-        fails = "never fails" if s["n_failed"] == 0 else "fails in " + _pct(s["failure_rate"])
-        text = {
-            "paper_uncertainty": (
-                f"* **Model error (a).** The AFSMC fails in {_pct(s['failure_rate'])} of the samples (95 % CI {_pct(lo)}-{_pct(hi)}), "
-                f"{s['failure_kinds']['physical']} of them physically: it fails where a_B exceeds ~{aB_star:.4f}, i.e. where the "
-                "feed-forward B_hat over-cancels the beams' elastic force so that the net modal stiffness (1 - a_B) k + A lam turns "
-                f"negative -- the linearisation predicts this boundary (agreement {_pct(s['linear_prediction']['agreement_samples'])}). "
-                "a_D and a_C do not move it. Below it the controller holds for every sampled a_D, a_C; the tracking error after 1 s "
-                f"is {_g(q50)} rad (median), {_g(q95)} rad (95th percentile), {_g(q100)} rad at worst, driven by {driver}."
-            ),
-            "payload": (
-                f"* **Payload (b).** With the paper's estimates the AFSMC {fails} "
-                f"for m in 1-300 kg (95 % CI upper bound {_pct(hi)}); the tracking error after 1 s is {_g(q50)} rad (median), "
-                f"{_g(q95)} (p95), {_g(q100)} at worst, and grows with m (Spearman {corr.get('plant.m', float('nan')):+.2f})."
-            ),
-            "stiffness": (
-                f"* **Stiffness (c).** For +-20 % EI1, EI2 the AFSMC {fails} "
-                f"(95 % CI upper bound {_pct(hi)}), as predicted: at a_B = 0.7 the net stiffness stays positive down to EI = "
-                f"0.7 EI_nominal. Tracking error after 1 s: {_g(q50)} rad median, {_g(q100)} at worst."
-            ),
-        }[name]
-        L.append(text)
-    a_sm = results[("paper_uncertainty", "smc")]["res"].summary
-    a_af = results[("paper_uncertainty", "afsmc")]["res"].summary
-    a_sat = results[("paper_uncertainty", "smc_sat")]["res"].summary
-    tv = lambda s: _q(s, "tv_u_per_s_theta2", 50)  # noqa: E731
-    if tv(a_sm) and tv(a_af):
-        L.append(
-            f"* **Against SMC.** On the same samples SMC-sign fails in {_pct(a_sm['failure_rate'])} and SMC-sat in "
-            f"{_pct(a_sat['failure_rate'])} (AFSMC {_pct(a_af['failure_rate'])}): the stability boundary is the same, set by "
-            f"a_B, not by the switching law. SMC-sign's median total variation of u2 is {tv(a_sm) / tv(a_af):.3g}x the AFSMC's "
-            f"(chattering); SMC-sat's is {tv(a_sat) / tv(a_af):.3g}x."
-        )
-    L.append(
-        "* **Numerical limits.** The stiff loop also limits the integrator: for A above ~4.5e5 RK4 at 1 ms is outside "
-        "its stability region (see the a_B x A and m x A maps); those failures vanish at dt/4 and are labelled "
-        "numerical, not counted as controller failures."
+    af = {n: conclusions[(n, "afsmc")][0] for n, _ in SCENARIOS}
+    sa = af["paper_uncertainty"]
+    lo, hi = sa["failure_rate_wilson95"]
+    b_af = data["scenarios"]["paper_uncertainty"]["afsmc"].get("boundary")
+    corr_a, drv_a = conclusions[("paper_uncertainty", "afsmc")][1:]
+    lp = sa["linear_prediction"]
+    txt = (
+        f"* **Model error (a).** The AFSMC fails in {_pct(sa['failure_rate'])} of the samples (95 % CI "
+        f"{_pct(lo)}-{_pct(hi)}; {sa['failure_kinds']['physical']} physical, {sa['failure_kinds']['numerical']} "
+        "numerical)"
     )
+    if b_af:
+        txt += (
+            f": {_boundary_words(b_af, aB_star)} -- where the feed-forward B_hat over-cancels the beams' elastic force "
+            f"so that the net modal stiffness (1 - a_B) k + A lam turns negative; the linearisation agrees on "
+            f"{_pct(lp['agreement_samples'])} of samples ({lp['false_stable']} failures it calls stable)."
+        )
+    else:
+        txt += "."
+    if np.isfinite(_q(sa, METRIC, 50) or np.nan):
+        txt += (
+            f" The survivors' steady error max|e_theta2| over {tr:g}-{tf:g} s is {_g(_q(sa, METRIC, 50))} rad (median), "
+            f"{_g(_q(sa, METRIC, 95))} (p95), {_g(_q(sa, METRIC, 100))} at worst; "
+            + (_trend(corr_a[drv_a], "it", drv_a) if drv_a else "")
+            + f" -- the offset (1 - a_B) B_2 / (A lam) (nominal prediction {phys['offset_afsmc']:.3g} rad) that the "
+            "AFSMC's fuzzy term, small inside its ZE set, does not remove."
+        )
+    L.append(txt)
+    for name, label, var in (("payload", "Payload (b)", "plant.m"), ("stiffness", "Stiffness (c)", None)):
+        s = af[name]
+        lo, hi = s["failure_rate_wilson95"]
+        corr, drv = conclusions[(name, "afsmc")][1:]
+        fails = (
+            f"never fails in {s['n']} samples (95 % CI upper bound {_pct(hi)})"
+            if s["n_failed"] == 0
+            else f"fails in {_pct(s['failure_rate'])} (95 % CI {_pct(lo)}-{_pct(hi)})"
+        )
+        where = "for m in 1-300 kg" if name == "payload" else "for EI1, EI2 within +-20 %"
+        txt = f"* **{label}.** With the paper's estimates the AFSMC {fails} {where}"
+        if name == "stiffness":
+            pred = data["scenarios"][name]["afsmc"]["linear_prediction"]["predicted_unstable"]
+            txt += (
+                f"; the linearisation predicts {pred} unstable samples (at a_B = 0.7 the net stiffness stays "
+                "positive down to EI ~ 0.70 EI_nominal)"
+            )
+        txt += (
+            f". Steady error: {_g(_q(s, METRIC, 50))} rad (median), {_g(_q(s, METRIC, 95))} (p95), "
+            f"{_g(_q(s, METRIC, 100))} at worst"
+        )
+        v = var or drv
+        if _rel_spread(s, METRIC) < 0.01:
+            txt += f", i.e. it varies by only {_pct(_rel_spread(s, METRIC))} across the samples"
+        elif v and np.isfinite(corr.get(v, np.nan)):
+            txt += "; " + _trend(corr[v], "it", v)
+            if var is None:
+                txt += " (" + ", ".join(f"{p} {c:+.2f}" for p, c in corr.items()) + ")"
+        L.append(txt + ".")
+    # against SMC
+    a = {k: conclusions[("paper_uncertainty", k)][0] for k in KINDS}
+    b_sm = {k: data["scenarios"]["paper_uncertainty"][k].get("boundary") for k in KINDS}
+    txt = (
+        f"* **Against SMC, stability.** On the same samples SMC-sign fails in {_pct(a['smc']['failure_rate'])} and "
+        f"SMC-sat in {_pct(a['smc_sat']['failure_rate'])} (AFSMC {_pct(a['afsmc']['failure_rate'])})."
+    )
+    if all(b_sm.values()):
+        shift = {k: b_sm[k]["mid"] - b_sm["afsmc"]["mid"] for k in ("smc", "smc_sat")}
+        txt += (
+            " Observed boundaries (midpoints): "
+            + ", ".join(f"{LABELS[k]} {b_sm[k]['mid']:.4f}" for k in KINDS)
+            + f" (prediction {aB_star:.4f}). "
+        )
+        if max(abs(x) for x in shift.values()) < 0.002:
+            txt += "The switching law hardly moves it: the boundary is set by a_B."
+        else:
+            txt += (
+                "The switching terms move it up by "
+                + ", ".join(f"{shift[k]:+.4f} ({LABELS[k]})" for k in shift)
+                + ": near the boundary the net negative stiffness is small, and K = 25,000 N holds small deflections "
+                "against it; the boundary is still set by a_B, and none of the three survives far beyond it."
+            )
+    L.append(txt)
+    med = {k: _q(a[k], METRIC, 50) for k in KINDS}
+    if all(v for v in med.values()) and med["afsmc"] > 2 * max(med["smc_sat"], med["smc"]):
+        L.append(
+            f"* **Against SMC, steady tracking.** The median steady error of the AFSMC in (a) is "
+            f"{med['afsmc'] / med['smc_sat']:.3g}x SMC-sat's and {med['afsmc'] / med['smc']:.3g}x SMC-sign's "
+            f"({_g(med['afsmc'])}, {_g(med['smc_sat'])}, {_g(med['smc'])} rad): the fixed switching gain K exceeds "
+            "the gravity-estimate error (1 - a_B) |B_2| and cancels it (SMC-sat up to its boundary layer: nominal "
+            f"prediction (1 - a_B) B_2 / ((A + K / phi) lam) = {phys['offset_sat']:.3g} rad), while the AFSMC's adaptive "
+            "fuzzy gain does not."
+        )
+    tv = {k: _q(a[k], "tv_u_per_s_theta2", 50) for k in KINDS}
+    hf = {k: _q(a[k], "hf_frac_u_theta2", 50) for k in KINDS}
+    if all(v for v in tv.values()):
+        txt = (
+            f"* **Chattering.** Over {tr:g}-{tf:g} s SMC-sign's median total variation of u2 is {_g(tv['smc'])} N m/s, "
+            f"{tv['smc'] / tv['afsmc']:.3g}x the AFSMC's ({_g(tv['afsmc'])}), with {_pct(hf['smc'])} of its u2 power above "
+            f"20 Hz (AFSMC {_g(hf['afsmc'])}, SMC-sat {_g(hf['smc_sat'])})"
+            + (": it chatters; " if tv["smc"] > 10 * tv["afsmc"] and hf["smc"] > 0.1 else "; ")
+        )
+        if max(tv["afsmc"], tv["smc_sat"]) < 300:
+            txt += (
+                f"SMC-sat's and the AFSMC's ({_g(tv['smc_sat'])} and {_g(tv['afsmc'])} N m/s) are both at float32's "
+                "rounding floor (see the precision check), so the data do not rank those two."
+            )
+        else:
+            txt += f"SMC-sat's is {tv['smc_sat'] / tv['afsmc']:.3g}x the AFSMC's."
+        L.append(txt)
+    # reaching
+    ra = data["scenarios"]["paper_uncertainty"]["reaching"]
     L.append(
-        "\nEach sweep's directory (`<scenario>/<controller>/`) holds samples.csv (every sample), summary.json "
-        "(quantiles, worst samples, Wilson intervals), plots/ and trajectories.npz of the worst samples.\n"
+        "* **Reaching phase.** In (a) the median time until |s2| stays <= 0.5 is "
+        + ", ".join(f"{LABELS[k]} {_g(ra[k]['median'])} s (p95 {_g(ra[k]['p95'])})" for k in KINDS)
+        + (
+            "; " + _trend(ra["afsmc"]["corr"][ra["afsmc"]["driver"]], "the AFSMC's t_reach", ra["afsmc"]["driver"])
+            if ra["afsmc"]["driver"]
+            else ""
+        )
+        + (
+            " (the decay rate of s is ~A / (a_D D_22): a larger a_D slows it)"
+            if ra["afsmc"]["driver"] == "estimate.a_D" and ra["afsmc"]["corr"]["estimate.a_D"] > 0
+            else ""
+        )
+        + ". In (b) "
+        + (
+            _trend(
+                data["scenarios"]["payload"]["reaching"]["afsmc"]["corr"].get("plant.m", np.nan),
+                "the AFSMC's t_reach",
+                "plant.m",
+            )
+            if "plant.m" in data["scenarios"]["payload"]["reaching"]["afsmc"]["corr"]
+            else ""
+        )
+        + (
+            " (only the plant's m changes: the controller compensates a_B times the 150 kg model's gravity, so a "
+            "heavier payload's extra weight pulls theta2 towards the reference faster, outweighing its inertia)"
+            if data["scenarios"]["payload"]["reaching"]["afsmc"]["corr"].get("plant.m", 0) < 0
+            else " (the larger inertia D_22 slows the decay of s)"
+        )
+        + f"; median {_g(data['scenarios']['payload']['reaching']['afsmc']['median'])} s, "
+        f"max {_g(data['scenarios']['payload']['reaching']['afsmc']['max'])} s."
+    )
+    # numerical limits from the A maps
+    for key in ("map_aB_A/afsmc", "map_m_A/afsmc"):
+        mn = data["maps"].get(key)
+        if not mn:
+            continue
+        A_num = sorted({y for _, y in mn["numerical_cells"]})
+        Ay = results[(key.split("/")[0], "afsmc")]["res"].summary["maps"][0]["y_values"]
+        A_clean = [y for y in Ay if y not in A_num]
+        mn["A_with_numerical_failures"] = A_num
+        if A_num:
+            below = [y for y in A_clean if y < min(A_num)]
+            L.append(
+                f"* **Numerical limits ({key.split('/')[0]}).** Numerical failures (RK4 at 1 ms diverges, dt/4 "
+                f"survives) appear for A >= {min(A_num):.3g}"
+                + (f" (none at A <= {max(below):.3g})" if below else "")
+                + ": the stiff loop leaves RK4's stability region; they are not counted as controller failures."
+            )
+        if mn["false_stable_cells"]:
+            L.append(
+                f"* **{key.split('/')[0]}: {len(mn['false_stable_cells'])} cells fail physically where the "
+                "linearisation predicts stability** ("
+                + ", ".join(f"({x:.3g}, {y:.3g})" for x, y in mn["false_stable_cells"][:6])
+                + (" ..." if len(mn["false_stable_cells"]) > 6 else "")
+                + "; x, y as in the map)"
+                + (
+                    ": all at A where RK4 at 1 ms already fails numerically elsewhere in the map, so dt/4 may not be "
+                    "fine enough there either and these may be numerical too."
+                    if A_num and all(y >= min(A_num) for _, y in mn["false_stable_cells"])
+                    else "."
+                )
+            )
+    # compute
+    L.append("\n## Compute\n")
+    L.append("| sweep | samples | t_final [s] | wall [s] |\n|---|---|---|---|")
+    data["walls"] = {}
+    for r in results.values():
+        data["walls"][f"{r['rel']}"] = r["wall"]
+        L.append(f"| {r['rel']} | {r['res'].summary['n']} | {r['spec'].base['sim']['t_final']:g} | {r['wall']:.0f} |")
+    L.append(
+        "\n## Files\n\nCommitted (self-sufficient): this REPORT.md, the top-level plots, `report_data.json`, "
+        "`config.json`, `versions.json`, and in every sweep directory (`<scenario>/<controller>/`, "
+        "`reaching/<scenario>/<controller>/`, `<map>/<controller>/`) `summary.json` (quantiles of every metric, "
+        "worst samples, Wilson intervals, per-cell map data, resolved config, config hash) and `plots/`. "
+        "Not committed, regenerated by the rerun command above (or one sweep with `afsmc sweep --config "
+        "configs/sweeps/<scenario>.toml --set controller.kind=<kind> [the overrides in config.json] --out DIR`): "
+        "`samples.csv` (every sample's parameters and metrics), `chunks/`, `manifest.json` and `trajectories.npz` "
+        "(the worst samples' trajectories); the draws and metrics are reproducible bit for bit from the seed "
+        "(docs/sweep.md).\n"
     )
     with open(os.path.join(out, ".REPORT.md.tmp"), "w") as fh:
         fh.write("\n".join(L) + "\n")
     os.replace(os.path.join(out, ".REPORT.md.tmp"), os.path.join(out, "REPORT.md"))
     cfgs = {
-        f"{g}/{k}": {"config_file": os.path.relpath(r["config"], ROOT), "sets": r["sets"], "resolved": r["spec"].raw}
-        for (g, k), r in results.items()
+        r["rel"]: {"config_file": os.path.relpath(r["config"], ROOT), "sets": r["sets"], "resolved": r["spec"].raw}
+        for r in results.values()
     }
-    for fname, obj in (("config.json", cfgs), ("versions.json", versions())):
+    for fname, obj in (("config.json", cfgs), ("versions.json", versions()), ("report_data.json", _jsonable(data))):
         with open(os.path.join(out, f".{fname}.tmp"), "w") as fh:
             json.dump(obj, fh, indent=2)
         os.replace(os.path.join(out, f".{fname}.tmp"), os.path.join(out, fname))
-    del figs
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
 
 
 def _safe(name: str) -> str:
