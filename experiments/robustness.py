@@ -3,10 +3,10 @@
 Monte-Carlo sweeps (configs/sweeps/*.toml, common random numbers across controllers), each simulated for 5 s with
 the metrics over 3.5-5 s (steady tracking, after the reaching phase):
 
-(a) ``paper_uncertainty`` (4096 samples): the model error (a_D, a_C, a_B) = (0.9, 0.8, 0.7) widened to ranges
+(a) ``paper_uncertainty`` (10,000 samples): the model error (a_D, a_C, a_B) = (0.9, 0.8, 0.7) widened to ranges
     around it, a_B up to 1.1 (over-cancelled elastic forces);
-(b) ``payload`` (1024): real payload m in 1-300 kg, controller model nominal (150 kg);
-(c) ``stiffness`` (1024): real EI1, EI2 within +-20 %, controller model nominal;
+(b) ``payload`` (10,000): real payload m in 1-300 kg, controller model nominal (150 kg);
+(c) ``stiffness`` (10,000): real EI1, EI2 within +-20 %, controller model nominal;
 
 the reaching phase of the first 512 samples of each (same samples: the draws depend on (seed, name, index) only)
 rerun for 4 s with the metrics from t = 0, for ``t_reach`` (the reduction of t_reach starts at sim.transient
@@ -424,11 +424,11 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     )
     pc = PRECISION_CHECK
     L.append(
-        f"**Budget and precision.** The experiment must run in ~15 minutes on 2 shared CPU cores; a {tf:g} s sample "
-        f"costs {tf / 2.5:.2g}x one of 2.5 s (the previous version's 10,000-sample sweeps took 1066 s), so the "
+        f"**Budget and precision.** The experiment runs in ~20-30 minutes on 2 CPU cores; a {tf:g} s sample "
+        f"costs {tf / 2.5:.2g}x one of 2.5 s; the "
         "sample counts are "
-        f"{n_a} for (a) (Wilson 95 % half-width ~1 % at its ~15 % failure rate) and {n_b} for (b), (c) (upper bound "
-        "0.37 % if none fails; their responses are smooth in 1-2 parameters), the maps 256 cells, failures are "
+        f"{n_a} for (a) (Wilson 95 % half-width ~{100 * 1.96 * (0.15 * 0.85 / n_a) ** 0.5:.2g} % at its ~15 % failure "
+        f"rate) and {n_b} for (b), (c) (upper bound {100 * 3.84 / (n_b + 3.84):.2g} % if none fails), the maps 256 cells, failures are "
         "rerun at dt/2 where A = 5e4 (RK4's limit is 2.84 ms there) and at dt/4 in the maps over A. float32 doubles "
         "the throughput; at the nominal point (float64 / float32, metrics over 3.5-5 s) max|e_theta2| agrees to "
         + ", ".join(f"{LABELS[k]} {v['max_e'][0]:.4g} / {v['max_e'][1]:.4g}" for k, v in pc.items())
