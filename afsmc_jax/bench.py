@@ -23,7 +23,6 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 
 # Host devices must be requested before the JAX backend starts (the package import does not start it).
@@ -36,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import model  # noqa: E402
-from .controllers import ControllerSpec, control  # noqa: E402
+from .controllers import control  # noqa: E402
 from .integrators import rk4  # noqa: E402
 from .params import BoomParams, Estimate, Gains, as_dtype  # noqa: E402
 from .reference import paper_initial_state, paper_reference  # noqa: E402

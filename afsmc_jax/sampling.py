@@ -558,18 +558,11 @@ def _param_json(p: ParamSpec) -> dict:
     return d
 
 
-def load_sweep(path: str, sets: list[str] | None = None) -> SweepSpec:
-    """:func:`parse_sweep` of a TOML file."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError("--config", f"--config: file not found: {path}") from None
-    except OSError as exc:
-        raise ConfigError("--config", f"--config: cannot read {path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--config", f"--config: {path} is not valid TOML: {exc}") from None
-    return parse_sweep(data, sets)
+def load_sweep(path: str | list[str], sets: list[str] | None = None) -> SweepSpec:
+    """:func:`parse_sweep` of a TOML file, or of several merged table by table (``config.merge_tomls``)."""
+    from .config import merge_tomls
+
+    return parse_sweep(merge_tomls(path), sets)
 
 
 def config_hash(spec: SweepSpec) -> str:

@@ -873,7 +873,9 @@ def _parser() -> argparse.ArgumentParser:
         "--config",
         metavar="FILE.toml",
         required=True,
-        help='sweep config: the nominal [plant] [controller] [sim] [initial], [sweep], [sample."<target>"]',
+        action="append",
+        help='sweep config: the nominal [plant] [controller] [sim] [initial], [sweep], [sample."<target>"]; '
+        "repeatable, later files override earlier ones table by table (e.g. then the tuned.toml of afsmc tune)",
     )
     ap.add_argument(
         "--set",

@@ -6,6 +6,7 @@ No simulation here (scenario_batch only builds inputs), so these are fast.
 from __future__ import annotations
 
 import math
+import os
 import statistics
 
 import numpy as np
@@ -264,3 +265,15 @@ def test_float32_config_gives_float32_leaves():
     )
     _, sc = sampling.scenario_batch(spec, sampling.draw(spec, np.arange(3)))
     assert sc.z0.dtype == np.float32 and sc.gains.A.dtype == np.float32 and sc.gains.A.shape == (3, 6)
+
+
+def test_sweep_config_accepts_a_tuned_controller_fragment_after_it(tmp_path):
+    from afsmc_jax.sampling import load_sweep, nominal
+
+    frag = tmp_path / "tuned.toml"
+    frag.write_text("[controller]\nlam = 42.0\nA = 7.0e4\n")
+    base = os.path.join(os.path.dirname(os.path.dirname(__file__)), "configs", "sweeps", "paper_uncertainty.toml")
+    spec = load_sweep([base, str(frag)])
+    _, sc = nominal(spec)
+    assert np.allclose(np.asarray(sc.gains.lam), 42.0) and np.allclose(np.asarray(sc.gains.A), 7.0e4)
+    assert spec.n == load_sweep(base).n  # the [sweep] table of the first file is kept
