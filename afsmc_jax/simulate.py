@@ -580,8 +580,8 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
     repeating its final sample) through one compiled function, so the working set stays in cache and memory
     does not grow with B beyond the outputs. ``devices`` (a list of jax devices, e.g. ``jax.devices()``;
     on CPU ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host devices) spreads the chunks
-    over them, round-robin: each device runs the *same* compiled chunk function on its own chunks, and the
-    calls are dispatched asynchronously, so the devices work concurrently. Results are therefore
+    over them, round-robin: each device runs the *same* compiled chunk function on its own chunks, from its own
+    host thread, so the devices work concurrently. Results are therefore
     bit-identical to a one-device run with the same ``chunk_size`` (tested), whatever the number of
     devices. (Splitting one chunk's batch axis with a ``NamedSharding`` instead lets the SPMD partitioner
     compile a different program, whose results differ from the one-device run in the last bits -- measured,
@@ -595,18 +595,34 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
         sc = sc._replace(realism=broadcast_batch(sc.realism, B))
     size = B if chunk_size is None else max(1, min(int(chunk_size), B))
     devs = list(devices) if devices is not None and len(devices) > 1 else [None]
-    pending = []
-    for n_chunk, lo in enumerate(range(0, B, size)):
+    starts = list(range(0, B, size))
+
+    def run_chunk(lo, dev):
         hi = min(lo + size, B)
         part = jax.tree_util.tree_map(lambda x: x[lo:hi], sc)
         if hi - lo < size:  # pad to the compiled chunk size, drop the padding afterwards
             pad = size - (hi - lo)
             part = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), part)
-        dev = devs[n_chunk % len(devs)]
         if dev is not None:
             part = jax.device_put(part, dev)
-        # asynchronous dispatch: the next chunk is queued (on the next device) while this one runs
-        pending.append((_run_batch_last(setup, _to_batch_last(part)), hi - lo))
+        sol = _run_batch_last(setup, _to_batch_last(part))
+        if dev is not None:
+            sol = jax.block_until_ready(sol)
+        return sol, hi - lo
+
+    if devs[0] is None:
+        pending = [run_chunk(lo, None) for lo in starts]
+    else:
+        # One host thread per device, each running its own chunks in order (chunk k on device k mod D): the CPU
+        # client executes a call on the dispatching thread, so only separate threads make the devices overlap.
+        from concurrent.futures import ThreadPoolExecutor
+
+        def run_device(k):
+            return [run_chunk(lo, devs[k]) for lo in starts[k :: len(devs)]]
+
+        with ThreadPoolExecutor(max_workers=len(devs)) as pool:
+            per_device = list(pool.map(run_device, range(len(devs))))
+        pending = [per_device[i % len(devs)][i // len(devs)] for i in range(len(starts))]
     home = devs[0]
     outs = []
     for sol, n in pending:
