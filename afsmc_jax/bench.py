@@ -320,7 +320,8 @@ def main(argv=None) -> int:
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
     devices = jax.devices()
-    res = dict(machine=machine(), dt=DT, workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
+    argv = list(sys.argv[1:] if argv is None else argv)
+    res = dict(command=" ".join(["afsmc", "bench", *argv]), machine=machine(), dt=DT, workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
                "(a_B in [0.5, 1.03]) and lam/A per sample, metrics reduced in the scan", project=[])
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
     for dtype in (jnp.float32, jnp.float64):
@@ -408,7 +409,7 @@ def write_outputs(res, out):
     m = res["machine"]
     text = f"""# Benchmark: batched closed-loop throughput
 
-Rerun: `afsmc bench` (code: `afsmc_jax/bench.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
+Rerun: `{res.get('command', 'afsmc bench')}` (code: `afsmc_jax/bench.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
 {m['cores']} cores, SIMD {', '.join(m['simd'])}; jax {m['jax']}, {len(m['devices'])} host devices. Workload: {res['workload']}.
 Medians over repeats, compile reported apart, `block_until_ready`.
 
