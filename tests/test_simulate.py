@@ -180,6 +180,7 @@ def test_simulate_batch_matches_vmap_and_chunking():
     assert np.any(np.asarray(ref.status) != STATUS_OK)  # the workload contains diverging samples
 
 
+@pytest.mark.slow  # ~100 s of compilation; the tuner's reverse-mode FD test covers the gradient by default
 def test_checkpointed_scan_same_forward_and_gradient_matches_finite_differences():
     import dataclasses
 
