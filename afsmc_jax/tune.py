@@ -541,15 +541,9 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
 
 
 def load_tune(path: str, sets: list[str] | None = None) -> TuneSpec:
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError("--config", f"--config: file not found: {path}") from None
-    except OSError as exc:
-        raise ConfigError("--config", f"--config: cannot read {path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--config", f"--config: {path} is not valid TOML: {exc}") from None
+    from .config import read_toml
+
+    data = read_toml(path)
     return parse_tune(data, sets)
 
 
