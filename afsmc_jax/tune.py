@@ -876,19 +876,9 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
     plt.close(fig)
 
 
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _write_json(path: str, obj) -> None:
+    from .sweep import _json_safe  # the same JSON-safe conversion as the sweep outputs
+
     with open(path, "w", encoding="utf-8") as fh:
         json.dump(_json_safe(obj), fh, indent=2, allow_nan=False)
         fh.write("\n")
