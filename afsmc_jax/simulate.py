@@ -569,6 +569,29 @@ def _run_batch_last(setup: SimSetup, sc_last: Scenario) -> Solution:
     return _run(setup, sc_last)
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _pad_batch(sc: Scenario, size: int, n_chunks: int) -> Scenario:
+    """Every leaf padded on its leading axis to n_chunks * size by repeating its last sample."""
+    def pad(x):
+        n = n_chunks * size - x.shape[0]
+        return x if n == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], n, axis=0)])
+
+    return jax.tree_util.tree_map(pad, sc)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _take_chunk(sc: Scenario, lo, size: int) -> Scenario:
+    """Samples lo .. lo + size - 1 of a padded batch, batch on the last axis (one compiled call per chunk)."""
+    return _to_batch_last(jax.tree_util.tree_map(lambda x: jax.lax.dynamic_slice_in_dim(x, lo, size, 0), sc))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _gather_chunks(sols: list, B: int) -> Solution:
+    """The chunk Solutions (batch last) joined, cut to B samples, batch first (one compiled call)."""
+    sol = sols[0] if len(sols) == 1 else jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=-1), *sols)
+    return _to_batch_first(jax.tree_util.tree_map(lambda x: x[..., :B], sol))
+
+
 def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None, devices=None) -> Solution:
     """Simulate a batch: every leaf of ``sc`` has a leading batch axis of the same size B.
 
@@ -595,39 +618,32 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
         sc = sc._replace(realism=broadcast_batch(sc.realism, B))
     size = B if chunk_size is None else max(1, min(int(chunk_size), B))
     devs = list(devices) if devices is not None and len(devices) > 1 else [None]
-    starts = list(range(0, B, size))
+    n_chunks = -(-B // size)
+    # Padding, slicing and the layout change are compiled calls (one per chunk, not one per leaf): with ~30
+    # leaves, per-leaf host dispatch cost several ms per chunk, which short runs of large batches felt.
+    padded = _pad_batch(sc, size, n_chunks)
 
-    def run_chunk(lo, dev):
-        hi = min(lo + size, B)
-        part = jax.tree_util.tree_map(lambda x: x[lo:hi], sc)
-        if hi - lo < size:  # pad to the compiled chunk size, drop the padding afterwards
-            pad = size - (hi - lo)
-            part = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), part)
+    def run_chunk(j, dev):
+        part = _take_chunk(padded, j * size, size)
         if dev is not None:
             part = jax.device_put(part, dev)
-        sol = _run_batch_last(setup, _to_batch_last(part))
+        sol = _run_batch_last(setup, part)
         if dev is not None:
             sol = jax.block_until_ready(sol)
-        return sol, hi - lo
+        return sol
 
     if devs[0] is None:
-        pending = [run_chunk(lo, None) for lo in starts]
+        sols = [run_chunk(j, None) for j in range(n_chunks)]
     else:
         # One host thread per device, each running its own chunks in order (chunk k on device k mod D): the CPU
         # client executes a call on the dispatching thread, so only separate threads make the devices overlap.
         from concurrent.futures import ThreadPoolExecutor
 
         def run_device(k):
-            return [run_chunk(lo, devs[k]) for lo in starts[k :: len(devs)]]
+            return [run_chunk(j, devs[k]) for j in range(k, n_chunks, len(devs))]
 
         with ThreadPoolExecutor(max_workers=len(devs)) as pool:
             per_device = list(pool.map(run_device, range(len(devs))))
-        pending = [per_device[i % len(devs)][i // len(devs)] for i in range(len(starts))]
-    home = devs[0]
-    outs = []
-    for sol, n in pending:
-        if home is not None:
-            sol = jax.device_put(sol, home)
-        outs.append(jax.tree_util.tree_map(lambda x, n=n: x[..., :n], sol))
-    sol = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=-1), *outs)
-    return _to_batch_first(sol)
+        sols = [per_device[j % len(devs)][j // len(devs)] for j in range(n_chunks)]
+        sols = [jax.device_put(sol, devs[0]) for sol in sols]
+    return _gather_chunks(sols, B)
