@@ -198,13 +198,21 @@ from afsmc_jax.bench import workload, DT
 from afsmc_jax.simulate import SimSetup, _run, _to_batch_last
 B, n, ck, mode = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 sc = _to_batch_last(workload(B, jnp.float64))
-setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode == "reverse" else 0)
+setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0)
 def loss(lam, A):
     import dataclasses
     g = dataclasses.replace(sc.gains, lam=lam, A=A)
     sol = _run(setup, sc._replace(gains=g))
     ok = (sol.status == 0)
     return jnp.sum(jnp.where(ok, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0)) / B
+if mode == "memory":  # compile only: XLA's buffer sizes of the reverse-mode gradient at this size
+    args = (sc.gains.lam, sc.gains.A)
+    t0 = time.perf_counter()
+    mem = jax.jit(jax.grad(loss, argnums=(0, 1))).lower(*args).compile().memory_analysis()
+    print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, compile_s=time.perf_counter() - t0,
+                          xla_temp_plus_output_mb=None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20,
+                          peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+    sys.exit(0)
 if mode == "reverse":  # d loss / d (every sample's lam and A): 12 B parameters, reverse mode
     args = (sc.gains.lam, sc.gains.A)
     fwd = jax.jit(loss)
@@ -234,6 +242,99 @@ def bench_grad(B, n_steps, checkpoint, mode="reverse"):
     out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint), mode],
                          capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _time_one_device(run, sc, repeats):
+    """(compile + first, median) of ``run(sc)`` on the default device."""
+    first, med, _ = _time(lambda: run(sc), repeats)
+    return first, med
+
+
+def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
+    """The levers of the issue, one at a time, on one device and one compiled chunk of B (same run, same workload).
+
+    Each row changes one thing against the shipped configuration (batch on the last axis, Schur solve, scan
+    unroll 1, AFSMC): scan unroll, batch-first layout (``vmap`` of the per-sample code; the plain-JAX baseline
+    adds the generic ``jnp.linalg.solve`` on the assembled D to it), no fuzzy basis (SMC-sat has the same
+    loop without it: the difference is the basis's cost), and batches where every sample diverges early or none
+    does (frozen samples keep computing finite numbers: they should cost the same, not more).
+    """
+    from dataclasses import replace
+
+    from . import simulate as sim
+    from .controllers import ControllerSpec
+
+    base = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    sc = workload(B, dtype)
+    last = sim._to_batch_last(sc)
+    rows = []
+
+    def measure(name, run, arg, note=""):
+        first, med = _time_one_device(run, arg, repeats)
+        rows.append(dict(lever=name, B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
+                         compile_s=max(first - med, 0.0), sample_steps_per_s=B * n_steps / med, note=note))
+        print(f"  lever   {name:<34} {rows[-1]['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
+
+    fresh = lambda setup: jax.jit(lambda a: sim._run(setup, a))  # noqa: E731  (a new cache entry per lever)
+    measure("shipped (batch last, Schur, unroll 1)", fresh(base), last)
+    for u in (2, 4):
+        measure(f"scan unroll {u}", fresh(replace(base, unroll=u)), last)
+    measure("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc)
+    measure("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))), last)
+    for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
+        est = sc.estimate
+        sc2 = sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB)))
+        run = fresh(base)
+        sol = run(sim._to_batch_last(sc2))
+        n_failed = int(np.sum(np.asarray(sol.status) != 0))
+        measure(label, run, sim._to_batch_last(sc2), note=f"{n_failed} of {B} diverged")
+    return rows
+
+
+def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
+    """Where the time of one compiled chunk goes: XLA's per-kernel times (jax.profiler) summed by named scope.
+
+    Each kernel of the compiled loop is attributed to the ``jax.named_scope`` of its root operation (from the
+    compiled HLO's metadata): fuzzy basis, controller (the rest of the law), plant (dynamics and solve), metrics,
+    status checks, and the rest (RK4 stage arithmetic, state freezing, loop). Returns None if the trace cannot
+    be read on this JAX build.
+    """
+    import glob
+    import gzip
+    import re
+    import tempfile
+
+    from . import simulate as sim
+
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    last = sim._to_batch_last(workload(B, dtype))
+    run = jax.jit(lambda a: sim._run(setup, a))
+    jax.block_until_ready(run(last))
+    hlo = run.lower(last).compile().as_text()
+    scope_of = {}
+    for m in re.finditer(r"%([\w.\-]+) = [^\n]*?metadata=\{op_name=\"([^\"]*)\"", hlo):
+        op = m.group(2)
+        scope = next((k for k in ("fuzzy_basis", "controller", "plant", "metrics", "status") if k in op), "rest")
+        scope_of[m.group(1)] = scope
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            with jax.profiler.trace(d, create_perfetto_trace=True):
+                jax.block_until_ready(run(last))
+            (path,) = glob.glob(os.path.join(d, "**", "*.trace.json.gz"), recursive=True)
+            with gzip.open(path) as fh:
+                trace = json.load(fh)
+    except Exception as exc:  # the profiler is optional for the benchmark's other figures
+        print(f"  profile: not available ({exc})", flush=True)
+        return None
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    totals = {}
+    for e in events:
+        if e.get("ph") == "X" and e.get("name") in scope_of:
+            totals[scope_of[e["name"]]] = totals.get(scope_of[e["name"]], 0.0) + e["dur"] * 1e-6
+    total = sum(totals.values())
+    n_kernels = len({e.get("name") for e in events if e.get("ph") == "X" and e.get("name") in scope_of})
+    return dict(B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, kernels_per_step=n_kernels,
+                seconds_by_scope=totals, share_by_scope={k: v / total for k, v in totals.items()} if total else {})
 
 
 def machine():
@@ -314,11 +415,15 @@ def main(argv=None) -> int:
     ap.add_argument("--plain-batch", type=int, default=256, help="batch of the plain vmap+solve baseline")
     ap.add_argument("--grad-samples", type=int, default=256)
     ap.add_argument("--grad-steps", type=int, default=10_000)
+    ap.add_argument("--memory-samples", type=int, default=256, help="size of the compile-only gradient memory check")
+    ap.add_argument("--memory-steps", type=int, default=10_000)
+    ap.add_argument("--lever-batch", type=int, default=2048, help="batch (one chunk, one device) of the lever table")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
+        args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256
     devices = jax.devices()
     argv = list(sys.argv[1:] if argv is None else argv)
     res = dict(command=" ".join(["afsmc", "bench", *argv]), machine=machine(), dt=DT, workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
@@ -345,6 +450,12 @@ def main(argv=None) -> int:
     print(f"  grad    {res['grad']}", flush=True)
     res["grad_forward"] = bench_grad(args.grad_samples, args.grad_steps, ck, "forward")
     print(f"  grad fwd {res['grad_forward']}", flush=True)
+    ckm = int(round(np.sqrt(args.memory_steps)))
+    res["grad_memory"] = bench_grad(args.memory_samples, args.memory_steps, ckm, "memory")
+    print(f"  grad memory {res['grad_memory']}", flush=True)
+    res["levers"] = bench_levers(args.lever_batch, max(10, min(args.steps, 300)), jnp.float32, args.repeats)
+    res["profile"] = profile_by_scope(args.lever_batch, 50)
+    print(f"  profile {res['profile']}", flush=True)
     fl, tr = flops_per_sample_step()
     res["roofline"] = dict(flops_per_sample_step=fl, transcendentals_per_sample_step=tr,
                            fma_peak_flops_f32=fma_peak(jnp.float32), fma_peak_flops_f64=fma_peak(jnp.float64))
@@ -357,13 +468,50 @@ def main(argv=None) -> int:
     return 0
 
 
+def _grad_memory_text(res) -> str:
+    gm = res.get("grad_memory")
+    if not gm:
+        return ""
+    return (f"Gradient memory at the issue's size ({gm['B']} samples x {gm['n_steps']} steps = {gm['n_steps'] * DT:g} s, "
+            f"reverse mode, nested checkpointing with blocks of {gm['checkpoint']}; compiled, not run): XLA's buffers "
+            f"{_fmt_mb(gm.get('xla_temp_plus_output_mb'))} (target <= 2 GB); compile {gm['compile_s']:.0f} s, peak RSS of "
+            f"that process {gm['peak_rss_mb']:.0f} MB. Scheme: sqrt(n) blocks, each block and each step inside it "
+            "rematerialised, so the backward pass keeps n/k block carries and k step carries.")
+
+
+def _lever_text(res) -> str:
+    rows = res.get("levers") or []
+    if not rows:
+        return "(not measured)"
+    base = rows[0]["sample_steps_per_s"]
+    body = "\n".join(f"| {r['lever']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
+                      f"{r['compile_s']:.1f} | {r['note']} |" for r in rows)
+    return ("| lever | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|\n" + body + "\n\n"
+            f"B = {rows[0]['B']}, {rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
+            "the plain-JAX row above (batch first + `jnp.linalg.solve`) against the batch-first row here.")
+
+
+def _profile_text(res) -> str:
+    pr = res.get("profile")
+    if not pr:
+        return ""
+    order = sorted(pr["share_by_scope"].items(), key=lambda kv: -kv[1])
+    names = dict(fuzzy_basis="fuzzy basis xi(s) (30 Gaussians per stage)", controller="rest of the control law",
+                 plant="plant dynamics and Schur solve", metrics="in-scan metrics", status="divergence checks",
+                 rest="RK4 stage sums, state freezing, loop")
+    body = "\n".join(f"| {names.get(k, k)} | {100 * v:.0f} % |" for k, v in order)
+    return (f"Where the time goes (XLA's per-kernel times from `jax.profiler`, summed by `jax.named_scope`; B = {pr['B']}, "
+            f"{pr['n_steps']} steps, {pr['dtype']}, {pr['kernels_per_step']} distinct kernels in the loop body):\n\n"
+            "| part | share |\n|---|---|\n" + body)
+
+
 def _best(res, dtype):
     rows = [r for r in res["project"] if r["dtype"] == dtype]
     return max(rows, key=lambda r: r["sample_steps_per_s"])
 
 
 def _fmt_mb(x):
-    return "n/a" if x is None else f"{x:.0f} MB"
+    return "n/a" if x is None else f"{x:.3g} MB"
 
 
 def write_outputs(res, out):
@@ -442,6 +590,27 @@ transcendentals per sample-step; at the best float32 rate that is {rf['flops_per
 GFLOP/s against {rf['fma_peak_flops_f32'] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
 ({100 * rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / rf['fma_peak_flops_f32']:.2g} %); float64
 {rf['flops_per_sample_step'] * b64['sample_steps_per_s'] / 1e9:.2g} of {rf['fma_peak_flops_f64'] / 1e9:.3g} GFLOP/s.
+
+{_grad_memory_text(res)}
+
+## Levers (one at a time; one device, one compiled chunk, float32, same run)
+
+{_lever_text(res)}
+
+{_profile_text(res)}
+
+## Accuracy kept
+
+RK4 at dt = 1 ms against dt = 0.1 ms (paper scenario, metrics over 1-3 s): RMS and peak tracking error, peak
+deflection and RMS u agree within 1 % in float64 and float32 (`tests/test_simulate.py::test_default_dt_agrees_with_a_tenth_of_it`;
+measured 0.12 % / 0.5 %). float32 against float64: `test_float32_matches_float64` (RMS angle error within 1 %) and
+the line below.
+
+## Accelerators
+
+{res.get('accelerator') or 'No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. Nothing in the hot path is CPU-specific (chunks are dealt to whatever `jax.devices()` lists), but it has not been run on a GPU.'}
+
+## Devices and bit-identity
 
 Chunks spread over {len(m['devices'])} host devices vs one device (same chunk size), bit-identical: {res['sharding_bit_identical']}
 (`chunks_over_devices` is what `simulate_batch(devices=...)` does; `spmd_named_sharding`, one chunk split with a

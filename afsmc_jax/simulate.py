@@ -178,6 +178,11 @@ def _metrics_init(dtype, batch=()) -> Metrics:
 
 
 def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
+    with jax.named_scope("metrics"):
+        return _metrics_step(setup, m, use, first, p, t, z, u, s)
+
+
+def _metrics_step(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     zd, _, _ = paper_reference(t)
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd
@@ -219,6 +224,7 @@ def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z
     )
 
 
+@jax.named_scope("status")
 def _healthy(x) -> jax.Array:
     z, zdot, theta = x
     return (
@@ -226,6 +232,7 @@ def _healthy(x) -> jax.Array:
     )
 
 
+@jax.named_scope("status")
 def _in_bounds(setup: SimSetup, x) -> jax.Array:
     z, zdot, _ = x
     return (jnp.max(jnp.abs(z[2:]), axis=0) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot), axis=0) <= setup.max_rate)
