@@ -267,27 +267,38 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     base = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
     sc = workload(B, dtype)
     last = sim._to_batch_last(sc)
-    rows = []
-
-    def measure(name, run, arg, note=""):
-        first, med = _time_one_device(run, arg, repeats)
-        rows.append(dict(lever=name, B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
-                         compile_s=max(first - med, 0.0), sample_steps_per_s=B * n_steps / med, note=note))
-        print(f"  lever   {name:<34} {rows[-1]['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
-
     fresh = lambda setup: jax.jit(lambda a: sim._run(setup, a))  # noqa: E731  (a new cache entry per lever)
-    measure("shipped (batch last, Schur, unroll 1)", fresh(base), last)
+    cases = [("shipped (batch last, Schur, unroll 1)", fresh(base), last, "")]
     for u in (2, 4):
-        measure(f"scan unroll {u}", fresh(replace(base, unroll=u)), last)
-    measure("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc)
-    measure("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))), last)
+        cases.append((f"scan unroll {u}", fresh(replace(base, unroll=u)), last, ""))
+    cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc, ""))
+    cases.append(("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))),
+                  last, ""))
     for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
         est = sc.estimate
-        sc2 = sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB)))
-        run = fresh(base)
-        sol = run(sim._to_batch_last(sc2))
-        n_failed = int(np.sum(np.asarray(sol.status) != 0))
-        measure(label, run, sim._to_batch_last(sc2), note=f"{n_failed} of {B} diverged")
+        sc2 = sim._to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
+        cases.append((label, fresh(base), sc2, ""))
+    # compile everything first, then time the cases round-robin, so a slow drift of the machine's speed over the
+    # run is shared by every row instead of biasing the later ones
+    first = []
+    for i, (label, run, arg, _) in enumerate(cases):
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(run(arg))
+        first.append(time.perf_counter() - t0)
+        if "diverges" in label:
+            cases[i] = (label, run, arg, f"{int(np.sum(np.asarray(sol.status) != 0))} of {B} diverged")
+    times = [[] for _ in cases]
+    for _ in range(max(1, repeats)):
+        for i, (_, run, arg, _) in enumerate(cases):
+            t0 = time.perf_counter()
+            jax.block_until_ready(run(arg))
+            times[i].append(time.perf_counter() - t0)
+    rows = []
+    for (label, _, _, note), f, ts in zip(cases, first, times, strict=True):
+        med = float(np.median(ts))
+        rows.append(dict(lever=label, B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
+                         compile_s=max(f - med, 0.0), sample_steps_per_s=B * n_steps / med, note=note))
+        print(f"  lever   {label:<38} {rows[-1]['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
     return rows
 
 
@@ -624,8 +635,9 @@ max relative difference of RMS angle error over samples ok in both {res['f32_vs_
         fh.write(text)
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text.replace("# Benchmark: batched closed-loop throughput", "# Performance benchmark"))
-    with open(os.path.join(out, "bench.json"), "w") as fh:
-        json.dump(res, fh, indent=2, default=str)
+    from .fileio import write_json
+
+    write_json(os.path.join(out, "bench.json"), res, default=str)
     print(f"wrote {out}/bench.json, BENCHMARKS.md, throughput.png")
 
 

@@ -21,9 +21,7 @@ import json
 import math
 import os
 import platform
-import shutil
 import sys
-import tempfile
 import time
 
 from . import __version__
@@ -106,17 +104,6 @@ def _finite_or_none(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _json_safe(obj):
-    """Non-finite floats (strict JSON has none) -> None, recursively."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _simulate(args: argparse.Namespace) -> int:
     from .config import ConfigError, build_run, load_config
 
@@ -181,40 +168,22 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _write_atomic(out: str, arrays: dict, summary: dict) -> None:
-    """Write both files into a temporary directory next to ``out``, then move them into place."""
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.tmp-", dir=parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the renamed DIR should look like mkdir's
-        import numpy as np
+    """Write both files into a temporary directory next to ``out``, then move them into place (summary last)."""
+    import numpy as np
 
-        np_path = os.path.join(tmp, TRAJECTORY)
-        with open(np_path, "wb") as fh:
+    from .fileio import json_safe, publish_dir, staging_dir
+
+    with staging_dir(out) as tmp:
+        with open(os.path.join(tmp, TRAJECTORY), "wb") as fh:
             np.savez(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
         with open(os.path.join(tmp, SUMMARY), "w", encoding="utf-8") as fh:
-            json.dump(_json_safe(summary), fh, indent=2, allow_nan=False)
+            json.dump(json_safe(summary), fh, indent=2, allow_nan=False)
             fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
-        if not os.path.isdir(out):
-            try:
-                os.rename(tmp, out)  # the whole directory appears at once
-                tmp = None
-                return
-            except OSError:
-                if not os.path.isdir(out):  # created by someone else meanwhile: fall through and replace
-                    raise
-        # Existing directory: replace each file atomically, the summary last (it marks a complete run).
-        os.replace(os.path.join(tmp, TRAJECTORY), os.path.join(out, TRAJECTORY))
-        os.replace(os.path.join(tmp, SUMMARY), os.path.join(out, SUMMARY))
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+        publish_dir(tmp, out, last=SUMMARY)
 
 
 if __name__ == "__main__":  # pragma: no cover

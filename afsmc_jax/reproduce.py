@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time
 
 import numpy as np
+
+from .fileio import publish_dir, staging_dir
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
 LABELS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
@@ -234,12 +234,9 @@ def main(argv=None) -> int:
     from .provenance import versions
 
     out = os.path.abspath(args.out)
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
     print(f"afsmc reproduce: 4 controllers x 10 s of the paper's scenario -> {args.out}", flush=True)
     runs = run_all()
-    tmp = tempfile.mkdtemp(prefix=".paper.tmp-", dir=parent)
-    try:
+    with staging_dir(out) as tmp:
         make_figures(runs, tmp)
         write_report(runs, tmp)
         with open(os.path.join(tmp, "metrics.json"), "w") as fh:
@@ -248,12 +245,7 @@ def main(argv=None) -> int:
             json.dump({k: r["cfg"] for k, r in runs.items()}, fh, indent=2)
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=2)
-        if os.path.isdir(out):
-            shutil.rmtree(out)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        publish_dir(tmp, out, prune=True)  # stale files of an older layout go
     print(f"wrote {len(os.listdir(out))} files to {args.out}")
     from . import report
 

@@ -238,6 +238,41 @@ def _in_bounds(setup: SimSetup, x) -> jax.Array:
     return (jnp.max(jnp.abs(z[2:]), axis=0) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot), axis=0) <= setup.max_rate)
 
 
+def _check_and_freeze(setup: SimSetup, status, t_fail, t, x_next, x, aux_next=None, aux=None):
+    """Status and t_fail after the step from x to x_next; a sample that has failed keeps its last good state.
+
+    The first failure (non-finite, or |q| / |zdot| beyond the bounds) sets status and t_fail = t + dt and freezes
+    (x, aux), so a diverged sample goes on producing finite numbers and never spreads NaN through a batch.
+    """
+    finite = _healthy(x_next)
+    ok = finite & _in_bounds(setup, x_next)
+    fail_now = (status == STATUS_OK) & ~ok
+    status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
+    t_fail = jnp.where(fail_now, t + setup.dt, t_fail)
+    keep = status == STATUS_OK
+    x, aux = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), (x_next, aux_next), (x, aux))
+    return x, aux, status, t_fail
+
+
+def _scan_metrics_only(setup: SimSetup, step, carry):
+    """Run ``step(carry, i) -> carry`` over every step, keeping no trajectory; checkpointed if asked (SimSetup)."""
+    if setup.checkpoint > 0:
+        k = setup.checkpoint
+        n_blocks, n_tail = divmod(setup.n_steps, k)
+        step_ckpt = jax.checkpoint(lambda c, i: (step(c, i), None))
+
+        @jax.checkpoint
+        def ck_block(c, j):
+            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
+
+        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
+        if n_tail:
+            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
+        return carry
+    carry, _ = jax.lax.scan(lambda c, i: (step(c, i), None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll)
+    return carry
+
+
 def closed_loop_rhs(setup: SimSetup, sc: Scenario):
     """f(t, (z, zdot, theta)) -> (d/dt state, ControlOutput): the continuous closed loop."""
 
@@ -299,13 +334,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         use = alive & (t >= setup.transient)
         first = met.n == 0
         met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
-        finite = _healthy(x_next)
-        ok = finite & _in_bounds(setup, x_next)
-        fail_now = alive & ~ok
-        status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
-        t_fail = jnp.where(fail_now, t + dt, t_fail)
-        keep = status == STATUS_OK
-        x = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_next, x)
+        x, _, status, t_fail = _check_and_freeze(setup, status, t_fail, t, x_next, x)
         return x, status, t_fail, met, held
 
     zero_out = ControlOutput(
@@ -320,23 +349,8 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         zero_out,
     )
 
-    if setup.save_every == 0 and setup.checkpoint > 0:
-        k = setup.checkpoint
-        n_blocks, n_tail = divmod(setup.n_steps, k)
-        step_ckpt = jax.checkpoint(lambda c, i: (one_step(c, i), None))
-
-        @jax.checkpoint
-        def ck_block(c, j):
-            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
-
-        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
-        if n_tail:
-            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
-        traj = None
-    elif setup.save_every == 0:
-        carry, _ = jax.lax.scan(
-            lambda c, i: (one_step(c, i), None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll
-        )
+    if setup.save_every == 0:
+        carry = _scan_metrics_only(setup, one_step, carry)
         traj = None
     else:
         n_blocks = setup.n_steps // setup.save_every
@@ -485,13 +499,7 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
         use = alive & (t >= setup.transient)
         first = met.n == 0
         met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
-        finite = _healthy(x_next)
-        ok = finite & _in_bounds(setup, x_next)
-        fail_now = alive & ~ok
-        status = jnp.where(fail_now, jnp.where(finite, STATUS_BOUND, STATUS_NONFINITE), status)
-        t_fail = jnp.where(fail_now, t + dt, t_fail)
-        keep = status == STATUS_OK
-        x, aux = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), (x_next, aux_next), (x, aux))
+        x, aux, status, t_fail = _check_and_freeze(setup, status, t_fail, t, x_next, x, aux_next, aux)
         return (x, aux, status, t_fail, met, held), out
 
     theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
@@ -514,21 +522,8 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
     carry = (x0, aux0, jnp.full(batch, STATUS_OK, jnp.int32), jnp.full(batch, jnp.inf, dtype), _metrics_init(dtype, batch), zero_out)
     no_out = lambda c, i: (one_step(c, i)[0], None)  # noqa: E731
 
-    if setup.save_every == 0 and setup.checkpoint > 0:
-        k = setup.checkpoint
-        n_blocks, n_tail = divmod(setup.n_steps, k)
-        step_ckpt = jax.checkpoint(no_out)
-
-        @jax.checkpoint
-        def ck_block(c, j):
-            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
-
-        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
-        if n_tail:
-            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
-        traj = None
-    elif setup.save_every == 0:
-        carry, _ = jax.lax.scan(no_out, carry, jnp.arange(setup.n_steps), unroll=setup.unroll)
+    if setup.save_every == 0:
+        carry = _scan_metrics_only(setup, lambda c, i: one_step(c, i)[0], carry)
         traj = None
     else:
         n_blocks = setup.n_steps // setup.save_every

@@ -38,13 +38,14 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 from typing import NamedTuple
 
 import numpy as np
 
+from . import fileio
 from .config import ConfigError
+from .sweep_plots import _safe, make_plots  # noqa: F401  (_safe: file names, used by experiments)
 
 MANIFEST = "manifest.json"
 CHUNKS = "chunks"
@@ -57,16 +58,6 @@ KIND_NAMES = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
 REFINE_CHUNK = 256  # batch size of the fine-step reruns of failed samples (fixed: one compile)
 TILE = 512  # samples per compiled call; a chunk of more is split into tiles spread over the devices
 TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
-HEADLINE = (
-    "rms_e_theta2",
-    "max_platform_norm",
-    "max_q_q11",
-    "max_q_end_q11",
-    "tv_u_per_s_theta2",
-    "hf_frac_u_theta2",
-    "t_reach_theta2",
-    "rms_u_theta2",
-)
 
 
 class SweepResult(NamedTuple):
@@ -225,38 +216,8 @@ def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, 
 # files
 
 
-def _atomic_write(path: str, write) -> None:
-    """Write via ``write(fh)`` into a temporary file next to ``path``, fsync, then ``os.replace``."""
-    d = os.path.dirname(path) or "."
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.tmp-", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_json(path: str, obj) -> None:
-    text = json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n"
-    _atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+_atomic_write = fileio.atomic_write
+_write_json = fileio.write_json
 
 
 def chunk_path(out: str, c: int) -> str:
@@ -696,175 +657,6 @@ def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr) -> SweepRes
             flush=True,
         )
     return SweepResult(out, summary, cols)
-
-
-# --------------------------------------------------------------------------------------------------
-# plots (matplotlib Agg)
-
-
-def _safe(name: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in name).strip("_")
-
-
-def _savefig(fig, path: str) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    _atomic_write(path, lambda fh: fh.write(buf.getvalue()))
-
-
-def _edges(values, log: bool) -> np.ndarray:
-    v = np.log(values) if log else np.asarray(values, np.float64)
-    if v.size == 1:
-        e = np.array([v[0] - 0.5, v[0] + 0.5])
-    else:
-        mid = 0.5 * (v[1:] + v[:-1])
-        e = np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
-    return np.exp(e) if log else e
-
-
-def plot_metrics(spec, man: dict) -> list[str]:
-    chosen = spec.options["plot_metrics"] or [spec.options["worst_by"], *HEADLINE]
-    return [m for m in dict.fromkeys(chosen) if m in man["metric_names"]]
-
-
-def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    os.makedirs(pdir, exist_ok=True)
-    ok = cols["status"] == 0
-    failed = ~ok
-    names = plot_metrics(spec, man)
-
-    # 1. histograms of the headline metrics over the samples that did not fail
-    k = len(names)
-    ncol = min(3, k)
-    nrow = -(-k // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
-    for ax, m in zip(axes.flat, names, strict=False):
-        x = cols[m][ok & np.isfinite(cols[m])]
-        if x.size and np.all(x > 0) and x.max() > 10 * x.min():
-            ax.hist(x, bins=np.geomspace(x.min(), x.max(), 40))
-            ax.set_xscale("log")
-        elif x.size:
-            ax.hist(x, bins=40)
-        ax.set(title=m, xlabel=m, ylabel="samples")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[k:]:
-        ax.axis("off")
-    fig.suptitle(f"{spec.name}: metrics of the {int(ok.sum())} samples that did not fail ({int(failed.sum())} failed)")
-    fig.tight_layout()
-    _savefig(fig, os.path.join(pdir, "histograms.png"))
-    plt.close(fig)
-
-    # 2. the worst-by metric against each sampled (non-fixed) parameter; failures as crosses on the top edge
-    by = spec.options["worst_by"]
-    varied = [p for p in spec.params if p.dist != "fixed"]
-    if varied:
-        ncol = min(3, len(varied))
-        nrow = -(-len(varied) // ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
-        y = cols[by]
-        good = ok & np.isfinite(y)
-        top = np.max(y[good]) * 1.5 if good.any() else 1.0
-        for ax, p in zip(axes.flat, varied, strict=False):
-            x = cols[p.target]
-            ax.scatter(x[good], y[good], s=4, alpha=0.5, label="ok")
-            if failed.any():
-                phys = cols["failure_kind"] == 2
-                ax.scatter(
-                    x[failed & phys],
-                    np.full(int((failed & phys).sum()), top),
-                    marker="x",
-                    s=12,
-                    color="C3",
-                    label="failed (physical)",
-                )
-                ax.scatter(
-                    x[failed & ~phys],
-                    np.full(int((failed & ~phys).sum()), top),
-                    marker="+",
-                    s=12,
-                    color="C1",
-                    label="failed (numerical / unclassified)",
-                )
-            if good.any() and np.all(y[good] > 0):
-                ax.set_yscale("log")
-            if p.dist in ("log-uniform", "log-normal") or p.args.get("log"):
-                ax.set_xscale("log")
-            ax.set(xlabel=p.target, ylabel=by)
-            ax.grid(alpha=0.3)
-        axes.flat[0].legend(fontsize=7)
-        for ax in list(axes.flat)[len(varied) :]:
-            ax.axis("off")
-        fig.suptitle(f"{spec.name}: {by} against each sampled parameter")
-        fig.tight_layout()
-        _savefig(fig, os.path.join(pdir, "metric_vs_params.png"))
-        plt.close(fig)
-
-    # 3. stability maps of grid pairs, with the linearised prediction's boundary
-    for m in summary["maps"]:
-        plot_map(m, os.path.join(pdir, f"map_{_safe(m['x'])}__{_safe(m['y'])}.png"), spec.name)
-
-
-def plot_map(m: dict, path: str, title: str = "") -> None:
-    """Physical-failure fraction per cell (colour), numerical failures (dots), predicted boundary (dashed), and
-    the median metric of the cells' surviving samples."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    xv, yv = np.asarray(m["x_values"]), np.asarray(m["y_values"])
-    F = np.asarray(m["physical_failure_fraction"], np.float64)
-    N = np.asarray(m["numerical_failure_fraction"], np.float64)
-    P = np.asarray(m["predicted_unstable_fraction"], np.float64)
-    M = np.asarray(m["metric_median"], np.float64)
-    ex, ey = _edges(xv, m["x_log"]), _edges(yv, m["y_log"])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
-    ax = axes[0]
-    pc = ax.pcolormesh(ex, ey, F.T, cmap="Reds", vmin=0, vmax=1, shading="flat")
-    fig.colorbar(pc, ax=ax, label="fraction of samples failing physically")
-    gx, gy = np.meshgrid(xv, yv, indexing="ij")
-    sel = N > 0
-    if sel.any():
-        ax.scatter(gx[sel], gy[sel], s=10, color="C0", marker="o", label="numerical failure (dt/refine survives)")
-    if np.nanmin(P) < 0.5 < np.nanmax(P) and len(xv) > 1 and len(yv) > 1:
-        ax.contour(gx, gy, P, levels=[0.5], colors="k", linestyles="--", linewidths=1.2)
-        ax.plot([], [], "k--", label="linearised boundary (net modal stiffness = 0)")
-    else:
-        ax.plot(
-            [], [], " ", label="linearised prediction: " + ("all unstable" if np.nanmin(P) >= 0.5 else "all stable")
-        )
-    ax.legend(fontsize=7, loc="upper left")
-    ax.set(
-        xlabel=m["x"],
-        ylabel=m["y"],
-        title=f"{title}: failures, agreement with prediction {100 * m['agreement_cells']:.3g} % of cells",
-    )
-    ax2 = axes[1]
-    Mm = np.ma.masked_invalid(M.T)
-    pos = np.isfinite(M) & (M > 0)
-    norm = None
-    if pos.any() and np.nanmax(M) > 10 * np.nanmin(M[pos]):
-        norm = matplotlib.colors.LogNorm(vmin=np.nanmin(M[pos]), vmax=np.nanmax(M))
-    pc2 = ax2.pcolormesh(ex, ey, Mm, cmap="viridis", norm=norm, shading="flat")
-    fig.colorbar(pc2, ax=ax2, label=f"median {m['metric']} (samples that did not fail)")
-    ax2.set(xlabel=m["x"], ylabel=m["y"], title=f"median {m['metric']}")
-    for a in axes:
-        if m["x_log"]:
-            a.set_xscale("log")
-        if m["y_log"]:
-            a.set_yscale("log")
-    fig.tight_layout()
-    _savefig(fig, path)
-    plt.close(fig)
-
-
-# --------------------------------------------------------------------------------------------------
-# command line
 
 
 def _parser() -> argparse.ArgumentParser:

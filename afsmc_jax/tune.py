@@ -53,9 +53,7 @@ import functools
 import json
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
 import tomllib
 from typing import Any, NamedTuple
@@ -66,6 +64,7 @@ import numpy as np
 import optax
 
 from . import config as cfgmod
+from . import fileio
 from . import objective as objmod
 from .config import ConfigError
 from .objective import Objective, Scales
@@ -877,38 +876,7 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
 
 
 def _write_json(path: str, obj) -> None:
-    from .sweep import _json_safe  # the same JSON-safe conversion as the sweep outputs
-
-    with open(path, "w", encoding="utf-8") as fh:
-        json.dump(_json_safe(obj), fh, indent=2, allow_nan=False)
-        fh.write("\n")
-
-
-def _move_into_place(tmp: str, out: str) -> None:
-    """Whole directory at once if DIR is new; else each entry replaced, tune.json last (marks completion)."""
-    if not os.path.isdir(out):
-        try:
-            os.rename(tmp, out)
-            return
-        except OSError:
-            if not os.path.isdir(out):
-                raise
-    names = sorted(os.listdir(tmp), key=lambda n: n == "tune.json")
-    for name in names:
-        src, dst = os.path.join(tmp, name), os.path.join(out, name)
-        if os.path.isdir(src):
-            if os.path.isdir(dst):
-                old = dst + f".old-{os.getpid()}"
-                os.rename(dst, old)
-                os.rename(src, dst)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                if os.path.exists(dst):
-                    os.unlink(dst)
-                os.rename(src, dst)
-        else:
-            os.replace(src, dst)
-    shutil.rmtree(tmp, ignore_errors=True)
+    fileio.write_json(path, obj)  # the same strict JSON as the sweep outputs
 
 
 def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
@@ -919,13 +887,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     if os.path.exists(out) and not os.path.isdir(out):
         raise ConfigError("--out", f"--out: {out} exists and is not a directory")
     res = optimise(ts, progress)
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.tmp-", dir=parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)
+    with fileio.staging_dir(out) as tmp:
         ctrl = controller_table(ts, res.raw_best)
         cfgmod.validate({**ts.train.base, "controller": ctrl})  # the fragment must be a valid [controller]
         with open(os.path.join(tmp, "tuned.toml"), "w") as fh:
@@ -951,11 +913,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             "config": ts.data, "base": ts.train.base, "versions": provenance.versions(),
         }
         _write_json(os.path.join(tmp, "tune.json"), summary)
-        _move_into_place(tmp, out)
-        tmp = None
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+        fileio.publish_dir(tmp, out, last="tune.json")  # tune.json marks a complete output
     return res, comp
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -49,17 +48,6 @@ CASES = {
 # Ablation of the combined setting ("realistic"): one option removed (or changed) at a time. Each group is one
 # compiled batch (its static options); the variants change leaves (values) only. A lag of 1 ms stands in for
 # "no lag" (the lag actuator needs tau >= dt), u_max = inf for "no torque limit".
-def _json_strict(obj):
-    """Non-finite floats -> "inf" / "-inf" / "nan" strings, recursively (strict JSON has none)."""
-    if isinstance(obj, dict):
-        return {k: _json_strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_strict(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    return obj
-
-
 ABLATION = [
     # (group label, config overrides on top of "realistic", [(variant label, {leaf: value})])
     ("all options (joints + K_qd, 10 ms lag + u_max, sampled 1 ms + noise + delay 1)", {}, [
@@ -318,6 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.pyplot as plt
 
     from afsmc_jax import realism
+    from afsmc_jax.fileio import json_safe
     from afsmc_jax.provenance import versions
 
     t_start = time.perf_counter()
@@ -411,8 +400,8 @@ def main(argv: list[str] | None = None) -> int:
     total = time.perf_counter() - t_start
     with open(os.path.join(args.out, "config.json"), "w") as fh:
         # strict JSON: an unlimited torque (u_max = inf, a leaf value of the ablation) is written as "inf"
-        json.dump(_json_strict({"cases": CASES, "settings": realism.SETTINGS, "ablation": ABLATION,
-                                "drift_base": DRIFT_BASE, "drift": DRIFT, "sweeps": SWEEPS, "configs": configs}),
+        json.dump(json_safe({"cases": CASES, "settings": realism.SETTINGS, "ablation": ABLATION,
+                             "drift_base": DRIFT_BASE, "drift": DRIFT, "sweeps": SWEEPS, "configs": configs}, "string"),
                   fh, indent=1, default=str, allow_nan=False)
     with open(os.path.join(args.out, "versions.json"), "w") as fh:
         json.dump(versions(), fh, indent=1)

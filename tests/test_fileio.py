@@ -1,0 +1,63 @@
+"""Outputs appear whole or not at all; strict JSON."""
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from afsmc_jax.fileio import json_safe, publish_dir, staging_dir, write_json
+
+
+def test_json_safe_maps_non_finite_and_numpy_scalars():
+    obj = {"a": float("inf"), 1: [np.float32(2.5), -math.inf, float("nan")], "n": np.int64(3)}
+    assert json_safe(obj) == {"a": None, "1": [2.5, None, None], "n": 3}
+    assert json_safe(obj, "string") == {"a": "inf", "1": [2.5, "-inf", "nan"], "n": 3}
+    with pytest.raises(ValueError, match="nonfinite"):
+        json_safe(obj, "zero")
+
+
+def test_write_json_is_strict_and_leaves_no_temporary(tmp_path):
+    path = tmp_path / "x.json"
+    write_json(str(path), {"v": float("nan")})
+    assert json.loads(path.read_text()) == {"v": None}
+    assert os.listdir(tmp_path) == ["x.json"]
+
+
+def _stage(out, files, prune=False):
+    with staging_dir(str(out)) as tmp:
+        for name, text in files.items():
+            os.makedirs(os.path.dirname(os.path.join(tmp, name)), exist_ok=True)
+            with open(os.path.join(tmp, name), "w") as fh:
+                fh.write(text)
+        publish_dir(tmp, str(out), last="summary.json", prune=prune)
+
+
+
+
+def test_publish_new_then_replace_and_prune(tmp_path):
+    out = tmp_path / "run"
+    _stage(out, {"a.txt": "1", "summary.json": "{}", "sub/b.txt": "2"})
+    assert sorted(os.listdir(out)) == ["a.txt", "sub", "summary.json"]
+    # replacing: entries updated, a stale entry kept unless pruned
+    (out / "stale.txt").write_text("old")
+    _stage(out, {"a.txt": "new", "summary.json": "{\"v\": 1}", "sub/b.txt": "3"})
+    assert (out / "a.txt").read_text() == "new" and (out / "sub" / "b.txt").read_text() == "3"
+    assert (out / "stale.txt").exists()
+    _stage(out, {"a.txt": "x", "summary.json": "{}"}, prune=True)
+    assert sorted(os.listdir(out)) == ["a.txt", "summary.json"]
+    # nothing staged is left beside the output
+    assert sorted(os.listdir(tmp_path)) == ["run"]
+
+
+def test_failure_while_staging_leaves_previous_output(tmp_path):
+    out = tmp_path / "run"
+    _stage(out, {"summary.json": "{\"ok\": true}"})
+    with pytest.raises(RuntimeError):
+        with staging_dir(str(out)) as tmp:
+            with open(os.path.join(tmp, "summary.json"), "w") as fh:
+                fh.write("half")
+            raise RuntimeError("late bad input")
+    assert (out / "summary.json").read_text() == "{\"ok\": true}"
+    assert sorted(os.listdir(tmp_path)) == ["run"]
