@@ -409,8 +409,12 @@ def check_f32_vs_f64(B=256, n_steps=1000):
     a = simulate_batch(setup, workload(B, jnp.float64))
     b = simulate_batch(setup, workload(B, jnp.float32))
     ok = (np.asarray(a.status) == 0) & (np.asarray(b.status) == 0)
-    rms = lambda s: np.sqrt(np.asarray(s.metrics.sum_e2)[:, :2] / np.asarray(s.metrics.n)[:, None])  # noqa: E731
-    rel = np.abs(rms(b) - rms(a)) / rms(a)
+    def rms(s):  # samples that failed before the transient reduced no step (n = 0): nan, excluded below by ok
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(np.asarray(s.metrics.sum_e2)[:, :2] / np.asarray(s.metrics.n)[:, None])
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.abs(rms(b) - rms(a)) / rms(a)
     return dict(samples=B, both_ok=int(ok.sum()), status_agree=int(np.sum(np.asarray(a.status) == np.asarray(b.status))),
                 max_rel_diff_rms_e_theta=float(rel[ok].max()) if ok.any() else None)
 
