@@ -350,7 +350,10 @@ def validate(cfg: dict) -> dict:
     po["model"] = _enum("plant.model", p["model"], model.VARIANTS)
     for name in _PLANT_FIELDS:
         if name == "zeta" and isinstance(p[name], list):
-            po[name] = [_positive(f"plant.zeta[{j}]", x, allow_zero=True) for j, x in enumerate(_numbers("plant.zeta", p[name], 4))]
+            po[name] = [
+                _positive(f"plant.zeta[{j}]", x, allow_zero=True)
+                for j, x in enumerate(_numbers("plant.zeta", p[name], 4))
+            ]
         else:
             po[name] = _positive(f"plant.{name}", p[name], allow_zero=name in params.DAMPING_FIELDS)
     try:
@@ -360,7 +363,10 @@ def validate(cfg: dict) -> dict:
 
     po["payload_step"] = _number("plant.payload_step", p["payload_step"])
     if po["m"] + po["payload_step"] <= 0:
-        raise ConfigError("plant.payload_step", f"plant.payload_step must leave a positive tip mass m + payload_step, got {po['payload_step']!r}")
+        raise ConfigError(
+            "plant.payload_step",
+            f"plant.payload_step must leave a positive tip mass m + payload_step, got {po['payload_step']!r}",
+        )
     po["payload_time"] = _positive("plant.payload_time", p["payload_time"], allow_zero=True)
 
     # [controller]
@@ -386,9 +392,14 @@ def validate(cfg: dict) -> dict:
     if co["qdot_feedback"] > 0 and co["actuated"] != "joints":
         raise ConfigError("controller.qdot_feedback", 'controller.qdot_feedback needs controller.actuated = "joints"')
     ad = c["adaptation"]
-    if not isinstance(ad, list) or any(not isinstance(x, str) or x not in ADAPTATION_MODS for x in ad) or len(set(ad)) != len(ad):
+    if (
+        not isinstance(ad, list)
+        or any(not isinstance(x, str) or x not in ADAPTATION_MODS for x in ad)
+        or len(set(ad)) != len(ad)
+    ):
         raise ConfigError(
-            "controller.adaptation", f"controller.adaptation must be a list of distinct names from {list(ADAPTATION_MODS)}, got {ad!r}"
+            "controller.adaptation",
+            f"controller.adaptation must be a list of distinct names from {list(ADAPTATION_MODS)}, got {ad!r}",
         )
     co["adaptation"] = list(ad)
     for name in ("sigma", "theta_max", "deadzone"):
@@ -397,7 +408,9 @@ def validate(cfg: dict) -> dict:
             _positive(f"controller.{name}" + (f"[{j}]" if isinstance(v, list) else ""), x, allow_zero=True)
         co[name] = v
     if "projection" in ad and min(co["theta_max"] if isinstance(co["theta_max"], list) else [co["theta_max"]]) <= 0:
-        raise ConfigError("controller.theta_max", "controller.theta_max must be > 0 with the projection in controller.adaptation")
+        raise ConfigError(
+            "controller.theta_max", "controller.theta_max must be > 0 with the projection in controller.adaptation"
+        )
 
     # [sim]
     s, so = cfg["sim"], out["sim"]
@@ -450,7 +463,10 @@ def validate(cfg: dict) -> dict:
     for name in ("u_max", "tau", "rate_max"):
         ao[name] = _nonneg_vector(f"actuator.{name}", a[name])
     if ao["kind"] == "lag" and min(_as_list(ao["tau"])) < so["dt"]:
-        raise ConfigError("actuator.tau", f"actuator.tau must be >= sim.dt = {so['dt']!r} for the lag actuator (explicit step), got {ao['tau']!r}")
+        raise ConfigError(
+            "actuator.tau",
+            f"actuator.tau must be >= sim.dt = {so['dt']!r} for the lag actuator (explicit step), got {ao['tau']!r}",
+        )
     se_, seo = cfg["sensor"], out["sensor"]
     seo["noise_z"] = _nonneg_vector("sensor.noise_z", se_["noise_z"])
     seo["noise_zdot"] = _nonneg_vector("sensor.noise_zdot", se_["noise_zdot"])
@@ -460,12 +476,18 @@ def validate(cfg: dict) -> dict:
             raise ConfigError(f"sensor.{name}", f"sensor.{name} must be an integer >= 0, got {_describe(v)}")
         seo[name] = int(v)
     if seo["delay"] > 0 and so["control_period"] == 0:
-        raise ConfigError("sensor.delay", "sensor.delay (in controller samples) needs a sampled controller: set sim.control_period > 0")
+        raise ConfigError(
+            "sensor.delay",
+            "sensor.delay (in controller samples) needs a sampled controller: set sim.control_period > 0",
+        )
     d, do = cfg["disturbance"], out["disturbance"]
     do["kind"] = _enum("disturbance.kind", d["kind"], DISTURBANCES)
     do["force"] = _numbers("disturbance.force", d["force"], 2)
     do["t_on"] = _positive("disturbance.t_on", d["t_on"], allow_zero=True)
-    do["wind_std"] = [_positive(f"disturbance.wind_std[{j}]", x, allow_zero=True) for j, x in enumerate(_numbers("disturbance.wind_std", d["wind_std"], 2))]
+    do["wind_std"] = [
+        _positive(f"disturbance.wind_std[{j}]", x, allow_zero=True)
+        for j, x in enumerate(_numbers("disturbance.wind_std", d["wind_std"], 2))
+    ]
     do["wind_cutoff"] = _positive("disturbance.wind_cutoff", d["wind_cutoff"])
     return out
 
@@ -514,10 +536,16 @@ def build_run(cfg: dict):
         actuator=ActuatorParams(u_max=off_inf(a["u_max"]), tau=vec(a["tau"]), rate_max=off_inf(a["rate_max"])),
         sensor=SensorParams(noise_z=vec(se["noise_z"]), noise_zdot=vec(se["noise_zdot"]), seed=se["seed"], stream=0),
         disturbance=DisturbanceParams(
-            force=np.asarray(d["force"]), t_on=d["t_on"], wind_std=np.asarray(d["wind_std"]), wind_cutoff=d["wind_cutoff"]
+            force=np.asarray(d["force"]),
+            t_on=d["t_on"],
+            wind_std=np.asarray(d["wind_std"]),
+            wind_cutoff=d["wind_cutoff"],
         ),
         control=ControllerOptions(
-            sigma=vec(c["sigma"]), theta_max=off_inf(c["theta_max"]), deadzone=vec(c["deadzone"]), qdot_gain=c["qdot_feedback"]
+            sigma=vec(c["sigma"]),
+            theta_max=off_inf(c["theta_max"]),
+            deadzone=vec(c["deadzone"]),
+            qdot_gain=c["qdot_feedback"],
         ),
         payload_step=p["payload_step"],
         payload_time=p["payload_time"],
@@ -525,7 +553,9 @@ def build_run(cfg: dict):
     try:
         setup = SimSetup(
             plant_model=p["model"],
-            controller=ControllerSpec(kind=c["kind"], model=c["model"], actuated=c["actuated"], adaptation=tuple(c["adaptation"])),
+            controller=ControllerSpec(
+                kind=c["kind"], model=c["model"], actuated=c["actuated"], adaptation=tuple(c["adaptation"])
+            ),
             realism=spec,
             method=s["method"],
             dt=s["dt"],

@@ -176,7 +176,6 @@ def _metrics_init(dtype, batch=()) -> Metrics:
     )
 
 
-
 def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     with jax.named_scope("metrics"):
         return _metrics_step(setup, m, use, first, p, t, z, u, s)
@@ -215,7 +214,9 @@ def _metrics_step(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, 
         u_prev=jnp.where(use, u, m.u_prev),
         max_q=mx(m.max_q, jnp.abs(z[2:])),
         sum_q2=m.sum_q2 + w * z[2:] ** 2,
-        max_q_end=jnp.where(use & (t >= t_end - setup.residual_window), jnp.maximum(m.max_q_end, jnp.abs(z[2:])), m.max_q_end),
+        max_q_end=jnp.where(
+            use & (t >= t_end - setup.residual_window), jnp.maximum(m.max_q_end, jnp.abs(z[2:])), m.max_q_end
+        ),
         hp=jnp.where(use, jnp.stack([u, x1, y, y1]), m.hp),
         sum_hp2=m.sum_hp2 + w * y**2,
         mean_u=mean_u,
@@ -228,14 +229,18 @@ def _metrics_step(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, 
 def _healthy(x) -> jax.Array:
     z, zdot, theta = x
     return (
-        jnp.all(jnp.isfinite(z), axis=0) & jnp.all(jnp.isfinite(zdot), axis=0) & jnp.all(jnp.isfinite(theta), axis=(0, 1))
+        jnp.all(jnp.isfinite(z), axis=0)
+        & jnp.all(jnp.isfinite(zdot), axis=0)
+        & jnp.all(jnp.isfinite(theta), axis=(0, 1))
     )
 
 
 @jax.named_scope("status")
 def _in_bounds(setup: SimSetup, x) -> jax.Array:
     z, zdot, _ = x
-    return (jnp.max(jnp.abs(z[2:]), axis=0) <= setup.max_deflection) & (jnp.max(jnp.abs(zdot), axis=0) <= setup.max_rate)
+    return (jnp.max(jnp.abs(z[2:]), axis=0) <= setup.max_deflection) & (
+        jnp.max(jnp.abs(zdot), axis=0) <= setup.max_rate
+    )
 
 
 def _check_and_freeze(setup: SimSetup, status, t_fail, t, x_next, x, aux_next=None, aux=None):
@@ -288,7 +293,14 @@ def closed_loop_rhs(setup: SimSetup, sc: Scenario):
 def _record(setup, sc, t, x, out: ControlOutput):
     z, zdot, theta = x
     return dict(
-        t=t + jnp.zeros_like(z[0]), z=z, zdot=zdot, u=out.u, s=out.s, k=out.k, theta_k=theta, platform=model.platform_position(sc.plant, z)
+        t=t + jnp.zeros_like(z[0]),
+        z=z,
+        zdot=zdot,
+        u=out.u,
+        s=out.s,
+        k=out.k,
+        theta_k=theta,
+        platform=model.platform_position(sc.plant, z),
     )
 
 
@@ -338,7 +350,9 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         return x, status, t_fail, met, held
 
     zero_out = ControlOutput(
-        u=jnp.zeros((N_DOF, *batch), dtype), s=jnp.zeros((N_DOF, *batch), dtype), k=jnp.zeros((N_DOF, *batch), dtype),
+        u=jnp.zeros((N_DOF, *batch), dtype),
+        s=jnp.zeros((N_DOF, *batch), dtype),
+        k=jnp.zeros((N_DOF, *batch), dtype),
         theta_dot=theta0,
     )
     carry = (
@@ -376,9 +390,9 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         xs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), x_starts, carry[0])
         steps = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
         ts = steps.astype(dtype) * dt
-        outs = jax.vmap(lambda t, z, zd, th: control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zd, th))(
-            ts, *xs
-        )
+        outs = jax.vmap(
+            lambda t, z, zd, th: control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zd, th)
+        )(ts, *xs)
         traj = jax.vmap(lambda t, z, zd, th, o: _record(setup, sc, t, (z, zd, th), o))(ts, *xs, outs)
 
     x, status, t_fail, met, _ = carry
@@ -392,7 +406,10 @@ def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
     r = sc.realism if sc.realism is not None else Realism()
     nd = jax.tree_util.tree_leaves(jax.tree_util.tree_map(np.ndim, Realism()))
     leaves, treedef = jax.tree_util.tree_flatten(r)
-    fix = [jnp.reshape(x, np.shape(x) + (1,) * len(batch)) if (batch and np.ndim(x) == n) else x for x, n in zip(leaves, nd, strict=True)]
+    fix = [
+        jnp.reshape(x, np.shape(x) + (1,) * len(batch)) if (batch and np.ndim(x) == n) else x
+        for x, n in zip(leaves, nd, strict=True)
+    ]
     return jax.tree_util.tree_unflatten(treedef, fix)
 
 
@@ -516,10 +533,19 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
         # before t = 0 the arm rested at (z0, zdot0): the buffer starts full of that measurement
         aux0["buf"] = jnp.broadcast_to(jnp.stack([sc.z0, sc.zdot0]), (spec.delay, 2, N_DOF, *batch))
     zero_out = ControlOutput(
-        u=jnp.zeros((N_DOF, *batch), dtype), s=jnp.zeros((N_DOF, *batch), dtype), k=jnp.zeros((N_DOF, *batch), dtype),
+        u=jnp.zeros((N_DOF, *batch), dtype),
+        s=jnp.zeros((N_DOF, *batch), dtype),
+        k=jnp.zeros((N_DOF, *batch), dtype),
         theta_dot=theta0,
     )
-    carry = (x0, aux0, jnp.full(batch, STATUS_OK, jnp.int32), jnp.full(batch, jnp.inf, dtype), _metrics_init(dtype, batch), zero_out)
+    carry = (
+        x0,
+        aux0,
+        jnp.full(batch, STATUS_OK, jnp.int32),
+        jnp.full(batch, jnp.inf, dtype),
+        _metrics_init(dtype, batch),
+        zero_out,
+    )
     no_out = lambda c, i: (one_step(c, i)[0], None)  # noqa: E731
 
     if setup.save_every == 0:
@@ -532,7 +558,9 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
         def block(c, j):
             # record the state at the block start with the controller output of its first step
             x_start = c[0]
-            c, outs = jax.lax.scan(one_step, c, j * setup.save_every + jnp.arange(setup.save_every), unroll=setup.unroll)
+            c, outs = jax.lax.scan(
+                one_step, c, j * setup.save_every + jnp.arange(setup.save_every), unroll=setup.unroll
+            )
             return c, (x_start, jax.tree_util.tree_map(lambda a: a[0], outs))
 
         carry, (x_starts, outs) = jax.lax.scan(block, carry, jnp.arange(n_blocks))
@@ -540,7 +568,9 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
             carry, _ = jax.lax.scan(no_out, carry, n_blocks * setup.save_every + jnp.arange(n_tail))
         # the output at the final state: that of the (not applied) step n_steps
         x_end, aux_end, *_, held_end = carry
-        _, _, out_end, _ = plant_step(x_end, aux_end, jnp.asarray(setup.n_steps, dtype) * dt, jnp.asarray(setup.n_steps), held_end)
+        _, _, out_end, _ = plant_step(
+            x_end, aux_end, jnp.asarray(setup.n_steps, dtype) * dt, jnp.asarray(setup.n_steps), held_end
+        )
         cat = lambda a, b: jnp.concatenate([a, b[None]])  # noqa: E731
         xs = jax.tree_util.tree_map(cat, x_starts, x_end)
         outs = jax.tree_util.tree_map(cat, outs, out_end)
@@ -574,6 +604,7 @@ def _run_batch_last(setup: SimSetup, sc_last: Scenario) -> Solution:
 @functools.partial(jax.jit, static_argnums=(1, 2))
 def _pad_batch(sc: Scenario, size: int, n_chunks: int) -> Scenario:
     """Every leaf padded on its leading axis to n_chunks * size by repeating its last sample."""
+
     def pad(x):
         n = n_chunks * size - x.shape[0]
         return x if n == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], n, axis=0)])

@@ -23,7 +23,6 @@ HEADLINE = (
 )
 
 
-
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in name).strip("_")
 
