@@ -419,6 +419,25 @@ def check_f32_vs_f64(B=256, n_steps=1000):
                 max_rel_diff_rms_e_theta=float(rel[ok].max()) if ok.any() else None)
 
 
+def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
+    """The batch sizes; every bad option is reported (naming it) before anything is compiled or written."""
+    try:
+        batches = [int(b) for b in args.batches.split(",")]
+    except ValueError:
+        ap.error(f"--batches must be a comma-separated list of positive integers, got {args.batches!r}")
+    if not batches or min(batches) < 1:
+        ap.error(f"--batches must be a comma-separated list of positive integers, got {args.batches!r}")
+    for name in ("steps", "chunk", "repeats", "plain_batch", "grad_samples", "grad_steps", "memory_samples",
+                 "memory_steps", "lever_batch"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not args.max_sample_steps >= 1:
+        ap.error(f"--max-sample-steps must be >= 1, got {args.max_sample_steps}")
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        ap.error(f"--out: {args.out} exists and is not a directory")
+    return batches
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afsmc bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/bench")
@@ -435,7 +454,7 @@ def main(argv=None) -> int:
     ap.add_argument("--lever-batch", type=int, default=2048, help="batch (one chunk, one device) of the lever table")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = ap.parse_args(argv)
-    batches = [int(b) for b in args.batches.split(",")]
+    batches = _check_args(ap, args)
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
         args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256

@@ -145,3 +145,25 @@ def test_passthrough_dispatch(monkeypatch, name):
     argv = ["--out", "somewhere", "positional", "--help"]
     assert cli.main([name, *argv]) == 3
     assert seen["argv"] == argv
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (["--batches", "abc"], "--batches"),
+        (["--batches", "64,0"], "--batches"),
+        (["--chunk", "0"], "--chunk"),
+        (["--steps", "-1"], "--steps"),
+        (["--repeats", "0"], "--repeats"),
+        (["--max-sample-steps", "nan"], "--max-sample-steps"),
+    ],
+)
+def test_bench_rejects_bad_options_before_any_work(tmp_path, capsys, args, field):
+    from afsmc_jax import bench
+
+    out = tmp_path / "bench"
+    with pytest.raises(SystemExit) as exc:
+        bench.main([*args, "--out", str(out)])
+    assert exc.value.code == 2
+    assert field in capsys.readouterr().err
+    assert not out.exists()
