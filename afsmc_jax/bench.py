@@ -256,8 +256,10 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     Each row changes one thing against the shipped configuration (batch on the last axis, Schur solve, scan
     unroll 1, AFSMC): scan unroll, batch-first layout (``vmap`` of the per-sample code; the plain-JAX baseline
     adds the generic ``jnp.linalg.solve`` on the assembled D to it), no fuzzy basis (SMC-sat has the same
-    loop without it: the difference is the basis's cost), and batches where every sample diverges early or none
-    does (frozen samples keep computing finite numbers: they should cost the same, not more).
+    loop without it: the difference is the basis's cost), the controller sampled once per step with zero-order
+    hold (``control_every = 1``: a different closed loop, for digital controllers at 1/dt), the chunk size of
+    ``simulate_batch`` on a batch of 4 B (cache), and batches where every sample diverges early or none does
+    (frozen samples keep computing finite numbers: they should cost the same, not more).
     """
     from dataclasses import replace
 
@@ -274,6 +276,12 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc, ""))
     cases.append(("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))),
                   last, ""))
+    cases.append(("controller sampled every step (ZOH at dt)", fresh(replace(base, control_every=1)), last,
+                  "a different closed loop: u held over each step"))
+    big = workload(4 * B, dtype)
+    for c in (B // 4, B, 4 * B):
+        cases.append((f"chunk {c} of a batch of {4 * B}", lambda a, c=c: simulate_batch(base, a, chunk_size=c), big,
+                      "simulate_batch, one device"))
     for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
         est = sc.estimate
         sc2 = sim._to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
@@ -294,10 +302,11 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
             jax.block_until_ready(run(arg))
             times[i].append(time.perf_counter() - t0)
     rows = []
-    for (label, _, _, note), f, ts in zip(cases, first, times, strict=True):
+    for (label, _, arg, note), f, ts in zip(cases, first, times, strict=True):
         med = float(np.median(ts))
-        rows.append(dict(lever=label, B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
-                         compile_s=max(f - med, 0.0), sample_steps_per_s=B * n_steps / med, note=note))
+        n = 4 * B if arg is big else B
+        rows.append(dict(lever=label, B=n, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
+                         compile_s=max(f - med, 0.0), sample_steps_per_s=n * n_steps / med, note=note))
         print(f"  lever   {label:<38} {rows[-1]['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
     return rows
 
@@ -518,10 +527,11 @@ def _lever_text(res) -> str:
     if not rows:
         return "(not measured)"
     base = rows[0]["sample_steps_per_s"]
-    body = "\n".join(f"| {r['lever']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
+    body = "\n".join(f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
                       f"{r['compile_s']:.1f} | {r['note']} |" for r in rows)
-    return ("| lever | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|\n" + body + "\n\n"
-            f"B = {rows[0]['B']}, {rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
+    return ("| lever | batch | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|---|\n" + body
+            + "\n\n"
+            f"{rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
             "the plain-JAX row above (batch first + `jnp.linalg.solve`) against the batch-first row here.")
 
 
