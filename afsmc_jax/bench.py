@@ -197,6 +197,9 @@ import afsmc_jax, jax, jax.numpy as jnp, numpy as np
 from afsmc_jax.bench import workload, DT
 from afsmc_jax.simulate import SimSetup, _run, _to_batch_last
 B, n, ck, mode = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+def buffers_mb(compiled):  # XLA's temporary + output buffers of a compiled function
+    mem = compiled.memory_analysis()
+    return None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20
 sc = _to_batch_last(workload(B, jnp.float64))
 setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0)
 def loss(lam, A):
@@ -208,9 +211,9 @@ def loss(lam, A):
 if mode == "memory":  # compile only: XLA's buffer sizes of the reverse-mode gradient at this size
     args = (sc.gains.lam, sc.gains.A)
     t0 = time.perf_counter()
-    mem = jax.jit(jax.grad(loss, argnums=(0, 1))).lower(*args).compile().memory_analysis()
+    mb = buffers_mb(jax.jit(jax.grad(loss, argnums=(0, 1))).lower(*args).compile())
     print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, compile_s=time.perf_counter() - t0,
-                          xla_temp_plus_output_mb=None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20,
+                          xla_temp_plus_output_mb=mb,
                           peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
     sys.exit(0)
 if mode == "reverse":  # d loss / d (every sample's lam and A): 12 B parameters, reverse mode
@@ -227,8 +230,7 @@ t0 = time.perf_counter(); jax.block_until_ready(fwd(*args)); tf = time.perf_coun
 t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg0 = time.perf_counter() - t0
 t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg = time.perf_counter() - t0
 finite = bool(all(np.all(np.isfinite(np.asarray(x))) for x in g))
-mem = grad.lower(*args).compile().memory_analysis()
-temp_mb = None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20
+temp_mb = buffers_mb(grad.lower(*args).compile())
 print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, forward_s=tf, grad_s=tg,
                       grad_over_forward=tg / tf, grad_compile_plus_first_s=tg0, finite=finite,
                       xla_temp_plus_output_mb=temp_mb,
@@ -242,12 +244,6 @@ def bench_grad(B, n_steps, checkpoint, mode="reverse"):
     out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint), mode],
                          capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
-
-
-def _time_one_device(run, sc, repeats):
-    """(compile + first, median) of ``run(sc)`` on the default device."""
-    first, med, _ = _time(lambda: run(sc), repeats)
-    return first, med
 
 
 def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
@@ -270,7 +266,8 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     sc = workload(B, dtype)
     last = sim._to_batch_last(sc)
     fresh = lambda setup: jax.jit(lambda a: sim._run(setup, a))  # noqa: E731  (a new cache entry per lever)
-    cases = [("shipped (batch last, Schur, unroll 1)", fresh(base), last, "")]
+    shipped = fresh(base)
+    cases = [("shipped (batch last, Schur, unroll 1)", shipped, last, "")]
     for u in (2, 4):
         cases.append((f"scan unroll {u}", fresh(replace(base, unroll=u)), last, ""))
     cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc, ""))
@@ -285,7 +282,7 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
         est = sc.estimate
         sc2 = sim._to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
-        cases.append((label, fresh(base), sc2, ""))
+        cases.append((label, shipped, sc2, ""))  # new values only: the same compiled function
     # compile everything first, then time the cases round-robin, so a slow drift of the machine's speed over the
     # run is shared by every row instead of biasing the later ones
     first = []
@@ -413,6 +410,33 @@ def check_sharding_bit_identical(B=512, n_steps=100):
     return out
 
 
+def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: float = 1.0) -> dict:
+    """RMS and peak tracking error, peak deflection and RMS u of one run (metrics over t >= transient)."""
+    from .simulate import simulate
+
+    m = simulate(SimSetup(dt=dt, n_steps=int(round(t_final / dt)), save_every=0, transient=transient), sc).metrics
+    n = np.asarray(m.n)
+    return dict(
+        rms_e=np.sqrt(np.asarray(m.sum_e2) / n), max_e=np.asarray(m.max_e), max_q=np.asarray(m.max_q),
+        rms_u=np.sqrt(np.asarray(m.sum_u2) / n),
+    )
+
+
+def check_dt_accuracy() -> dict:
+    """{dtype: largest relative difference of :func:`reduced_metrics` between dt = 1 ms and dt / 10} (paper run)."""
+    from .reference import paper_initial_state
+
+    out = {}
+    for dtype in (jnp.float64, jnp.float32):
+        p = as_dtype(BoomParams(), dtype)
+        z0, zd0 = paper_initial_state(dtype)
+        sc = Scenario(plant=p, model=p, gains=as_dtype(Gains.create(), dtype), estimate=as_dtype(Estimate(), dtype),
+                      z0=z0, zdot0=zd0)
+        coarse, fine = reduced_metrics(sc, DT), reduced_metrics(sc, DT / 10)
+        out[jnp.dtype(dtype).name] = max(float(np.max(np.abs(coarse[k] / fine[k] - 1))) for k in coarse)
+    return out
+
+
 def check_f32_vs_f64(B=256, n_steps=1000):
     setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, transient=0.5)
     a = simulate_batch(setup, workload(B, jnp.float64))
@@ -504,6 +528,8 @@ def main(argv=None) -> int:
                            fma_peak_flops_f32=fma_peak(jnp.float32), fma_peak_flops_f64=fma_peak(jnp.float64))
     res["sharding_bit_identical"] = check_sharding_bit_identical()
     res["f32_vs_f64"] = check_f32_vs_f64()
+    res["dt_accuracy"] = check_dt_accuracy()
+    print(f"  dt vs dt/10: {res['dt_accuracy']}", flush=True)
     write_outputs(res, args.out)
     from . import report
 
@@ -552,6 +578,11 @@ def _profile_text(res) -> str:
 def _best(res, dtype):
     rows = [r for r in res["project"] if r["dtype"] == dtype]
     return max(rows, key=lambda r: r["sample_steps_per_s"])
+
+
+def _dt_text(res) -> str:
+    acc = res.get("dt_accuracy") or {}
+    return ", ".join(f"{100 * v:.2g} % ({k})" for k, v in acc.items()) or "not measured"
 
 
 def _fmt_mb(x):
@@ -646,8 +677,8 @@ GFLOP/s against {rf['fma_peak_flops_f32'] / 1e9:.3g} GFLOP/s that XLA reaches on
 ## Accuracy kept
 
 RK4 at dt = 1 ms against dt = 0.1 ms (paper scenario, metrics over 1-3 s): RMS and peak tracking error, peak
-deflection and RMS u agree within 1 % in float64 and float32 (`tests/test_simulate.py::test_default_dt_agrees_with_a_tenth_of_it`;
-measured 0.12 % / 0.5 %). float32 against float64: `test_float32_matches_float64` (RMS angle error within 1 %) and
+deflection and RMS u agree within 1 % in float64 and float32 (`tests/test_simulate.py::test_default_dt_agrees_with_a_tenth_of_it`);
+largest relative difference in this run: {_dt_text(res)}. float32 against float64: `test_float32_matches_float64` (RMS angle error within 1 %) and
 the line below.
 
 ## Accelerators

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 _CLIP_WIDTHS = 1.0e4
 
 
+@jax.named_scope("fuzzy_basis")
 def fuzzy_basis(s: jax.Array, centers: jax.Array, widths: jax.Array) -> jax.Array:
     """xi(s): (6, 5), rows non-negative and summing to one, finite for any finite s.
 
@@ -27,11 +28,6 @@ def fuzzy_basis(s: jax.Array, centers: jax.Array, widths: jax.Array) -> jax.Arra
     widths are pi/24) every exp(-((s - alpha)/sigma)^2) underflows and the textbook ratio is 0/0.
     Subtracting the largest logit before exponentiating (a softmax) gives the same ratio exactly.
     """
-    with jax.named_scope("fuzzy_basis"):
-        return _basis(s, centers, widths)
-
-
-def _basis(s, centers, widths):
     wmax = widths.max(axis=1, keepdims=True)
     sc = jnp.clip(s[:, None], centers[:, :1] - _CLIP_WIDTHS * wmax, centers[:, -1:] + _CLIP_WIDTHS * wmax)
     logits = -jnp.square((sc - centers) / widths)

@@ -59,6 +59,7 @@ import numpy as np
 from . import config as cfgmod
 from .config import ConfigError
 from .params import N_DOF, BoomParams, Estimate, Gains
+from .realism import Realism, as_arrays
 
 DISTS = ("fixed", "uniform", "normal", "log-uniform", "log-normal", "choice", "grid")
 DESIGNS = ("random", "lhs")
@@ -712,8 +713,6 @@ def nominal(spec: SweepSpec):
     A sampled option whose static switch follows from its value (actuator.u_max: saturation, sensor.noise_*:
     noise, plant.payload_step: payload) switches it on here, and a Scenario without options gets a neutral
     :class:`~afsmc_jax.realism.Realism` to carry the sampled values."""
-    from .realism import Realism, as_arrays
-
     setup, sc = cfgmod.build_run(spec.base)
     setup = dataclasses.replace(setup, save_every=0)
     rt = {f"{p.section}.{p.field}" for p in _realism_targets(spec)}
@@ -729,6 +728,14 @@ def nominal(spec: SweepSpec):
         if sc.realism is None:
             sc = sc._replace(realism=as_arrays(Realism(), sc.z0.dtype))
     return setup, sc
+
+
+def _assign(arr: np.ndarray, v: np.ndarray, index: int | None) -> None:
+    """Write the (B,) sampled values into a (B, ...) leaf: every entry of a sample, or entry ``index``."""
+    if index is None:
+        arr[...] = v.reshape(v.shape + (1,) * (arr.ndim - 1))
+    else:
+        arr[:, index] = v
 
 
 def _batched(x, B: int) -> np.ndarray:
@@ -773,24 +780,15 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
             holder = realism
             for part in path[:-1]:
                 holder = getattr(holder, part)
-            arr = getattr(holder, path[-1])
-            if p.index is None:
-                arr[...] = v.reshape((B,) + (1,) * (arr.ndim - 1))
-            else:
-                arr[:, p.index] = v
+            _assign(getattr(holder, path[-1]), v, p.index)
         elif p.section == "plant":
             for which in ("plant", "model"):
                 if p.feed not in (which, "both"):
                     continue
-                if p.index is None:
-                    arr = leaves[which][p.field]
-                    arr[...] = v.reshape((B,) + (1,) * (arr.ndim - 1))
-                else:  # one mode of zeta
-                    arr = leaves[which][p.field]
-                    if arr.ndim == 1:
-                        arr = np.repeat(arr[:, None], _N_MODES, axis=1)
-                    arr[:, p.index] = v
-                    leaves[which][p.field] = arr
+                arr = leaves[which][p.field]
+                if p.index is not None and arr.ndim == 1:  # one mode of a scalar zeta: one value per mode
+                    arr = leaves[which][p.field] = np.repeat(arr[:, None], _N_MODES, axis=1)
+                _assign(arr, v, p.index)
         elif p.section == "estimate":
             leaves["estimate"][p.field] = v.copy()
         elif p.section == "gains":
@@ -809,12 +807,6 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         gains=Gains(**{k: cast(v) for k, v in leaves["gains"].items()}),
         z0=cast(leaves["z0"]),
         zdot0=cast(leaves["zdot0"]),
-        realism=None if realism is None else _realism_arrays(realism, dtype),
+        realism=None if realism is None else as_arrays(realism, dtype),
     )
     return setup, scenario
-
-
-def _realism_arrays(r, dtype):
-    from .realism import as_arrays
-
-    return as_arrays(r, dtype)

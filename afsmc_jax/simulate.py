@@ -176,12 +176,8 @@ def _metrics_init(dtype, batch=()) -> Metrics:
     )
 
 
+@jax.named_scope("metrics")
 def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
-    with jax.named_scope("metrics"):
-        return _metrics_step(setup, m, use, first, p, t, z, u, s)
-
-
-def _metrics_step(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     zd, _, _ = paper_reference(t)
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd
@@ -278,6 +274,12 @@ def _scan_metrics_only(setup: SimSetup, step, carry):
     return carry
 
 
+def _zero_output(theta0) -> ControlOutput:
+    """The held controller output before the first sample: zeros shaped like (u, s, k, theta_dot)."""
+    z6 = jnp.zeros_like(theta0[:, 0])
+    return ControlOutput(u=z6, s=z6, k=z6, theta_dot=theta0)
+
+
 def closed_loop_rhs(setup: SimSetup, sc: Scenario):
     """f(t, (z, zdot, theta)) -> (d/dt state, ControlOutput): the continuous closed loop."""
 
@@ -349,12 +351,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         x, _, status, t_fail = _check_and_freeze(setup, status, t_fail, t, x_next, x)
         return x, status, t_fail, met, held
 
-    zero_out = ControlOutput(
-        u=jnp.zeros((N_DOF, *batch), dtype),
-        s=jnp.zeros((N_DOF, *batch), dtype),
-        k=jnp.zeros((N_DOF, *batch), dtype),
-        theta_dot=theta0,
-    )
+    zero_out = _zero_output(theta0)
     carry = (
         x0,
         jnp.full(batch, STATUS_OK, jnp.int32),
@@ -532,12 +529,7 @@ def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
     if spec.delay > 0:
         # before t = 0 the arm rested at (z0, zdot0): the buffer starts full of that measurement
         aux0["buf"] = jnp.broadcast_to(jnp.stack([sc.z0, sc.zdot0]), (spec.delay, 2, N_DOF, *batch))
-    zero_out = ControlOutput(
-        u=jnp.zeros((N_DOF, *batch), dtype),
-        s=jnp.zeros((N_DOF, *batch), dtype),
-        k=jnp.zeros((N_DOF, *batch), dtype),
-        theta_dot=theta0,
-    )
+    zero_out = _zero_output(theta0)
     carry = (
         x0,
         aux0,

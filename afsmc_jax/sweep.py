@@ -45,7 +45,7 @@ import numpy as np
 
 from . import fileio
 from .config import ConfigError
-from .sweep_plots import _safe, make_plots  # noqa: F401  (_safe: file names, used by experiments)
+from .sweep_plots import make_plots
 
 MANIFEST = "manifest.json"
 CHUNKS = "chunks"
@@ -216,10 +216,6 @@ def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, 
 # files
 
 
-_atomic_write = fileio.atomic_write
-_write_json = fileio.write_json
-
-
 def chunk_path(out: str, c: int) -> str:
     return os.path.join(out, CHUNKS, f"chunk_{c:06d}.npz")
 
@@ -348,7 +344,7 @@ def run_sweep(
     _clean_tmp(out)
     mpath = os.path.join(out, MANIFEST)
     if not os.path.isfile(mpath):
-        _write_json(mpath, man)
+        fileio.write_json(mpath, man)
     chunk, n, n_chunks = man["chunk_size"], man["n"], man["n_chunks"]
     devs = _devices(chunk)
     if (len(devs) if devs else 1) != man["devices"] and progress:
@@ -377,7 +373,7 @@ def run_sweep(
             raise RuntimeError("metric columns changed during the sweep")
         buf = io.BytesIO()
         np.savez(buf, **data)
-        _atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
+        fileio.atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
         done += 1
         ran += hi - lo
         fails += int(np.sum(data["status"] != 0))
@@ -461,7 +457,7 @@ def write_csv(path: str, cols: dict, man: dict) -> None:
                 row.append(_fmt(numeric[k][i]))
         w.writerow(row)
     data = sio.getvalue().encode()
-    _atomic_write(path, lambda fh: fh.write(data))
+    fileio.atomic_write(path, lambda fh: fh.write(data))
 
 
 def read_csv(path: str) -> dict[str, np.ndarray]:
@@ -633,7 +629,7 @@ def write_trajectories(spec, out: str, indices: list[int]) -> None:
     arrays.update(index=np.asarray(indices, np.int64), status=np.asarray(sol.status), t_fail=np.asarray(sol.t_fail))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    _atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+    fileio.atomic_write(path, lambda fh: fh.write(buf.getvalue()))
 
 
 def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr) -> SweepResult:
@@ -646,7 +642,7 @@ def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr) -> SweepRes
     if idx:
         write_trajectories(spec, out, idx)
     summary["trajectories"] = idx
-    _write_json(os.path.join(out, SUMMARY), summary)
+    fileio.write_json(os.path.join(out, SUMMARY), summary)
     if progress:
         lo, hi = summary["failure_rate_wilson95"]
         print(

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from .fileio import atomic_write as _atomic_write
+from .fileio import atomic_write
 
 # metrics plotted when the config names none (beside sweep.worst_by)
 HEADLINE = (
@@ -30,7 +30,7 @@ def _safe(name: str) -> str:
 def _savefig(fig, path: str) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    _atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+    atomic_write(path, lambda fh: fh.write(buf.getvalue()))
 
 
 def _edges(values, log: bool) -> np.ndarray:

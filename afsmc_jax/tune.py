@@ -875,10 +875,6 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
     plt.close(fig)
 
 
-def _write_json(path: str, obj) -> None:
-    fileio.write_json(path, obj)  # the same strict JSON as the sweep outputs
-
-
 def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     """Optimise, compare on held-out samples and write every output into ``out`` atomically."""
     from . import provenance
@@ -899,7 +895,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
         comp_s = time.perf_counter() - t0
         with open(os.path.join(tmp, "heldout.toml"), "w") as fh:
             fh.write(sweep_toml(_heldout_spec(ts, ctrl, 1, "after")))
-        _write_json(os.path.join(tmp, "comparison.json"), comp)
+        fileio.write_json(os.path.join(tmp, "comparison.json"), comp)
         plot_comparison(os.path.join(tmp, "comparison.png"), tables, comp)
         summary = {
             "best_iteration": res.best_iteration, "iterations_run": len(res.rows),
@@ -912,7 +908,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             "timings": {**res.timings, "heldout_comparison_s": comp_s},
             "config": ts.data, "base": ts.train.base, "versions": provenance.versions(),
         }
-        _write_json(os.path.join(tmp, "tune.json"), summary)
+        fileio.write_json(os.path.join(tmp, "tune.json"), summary)
         fileio.publish_dir(tmp, out, last="tune.json")  # tune.json marks a complete output
     return res, comp
 

@@ -832,7 +832,7 @@ def _jsonable(obj):
 
 
 def _safe(name: str) -> str:
-    from afsmc_jax.sweep import _safe as safe
+    from afsmc_jax.sweep_plots import _safe as safe
 
     return safe(name)
 

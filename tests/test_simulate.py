@@ -150,15 +150,6 @@ def test_float32_matches_float64():
     np.testing.assert_allclose(rms32[:2], rms64[:2], rtol=1e-2)
 
 
-def _run_metrics(sc, dt, t_final=3.0, transient=1.0):
-    m = simulate(SimSetup(dt=dt, n_steps=int(round(t_final / dt)), save_every=0, transient=transient), sc).metrics
-    n = np.asarray(m.n)
-    return dict(
-        rms_e=np.sqrt(np.asarray(m.sum_e2) / n), max_e=np.asarray(m.max_e), max_q=np.asarray(m.max_q),
-        rms_u=np.sqrt(np.asarray(m.sum_u2) / n),
-    )
-
-
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
 def test_default_dt_agrees_with_a_tenth_of_it(dtype):
     """The accuracy the speed rests on: RK4 at the default dt = 1 ms against dt = 0.1 ms, paper scenario, 1-3 s.
@@ -166,8 +157,10 @@ def test_default_dt_agrees_with_a_tenth_of_it(dtype):
     Stated tolerance (docs/performance.md): the reduced metrics (RMS and peak tracking error, peak deflection,
     RMS u) agree within 1 % (measured: 0.12 % in float64, 0.5 % in float32).
     """
+    from afsmc_jax.bench import reduced_metrics
+
     sc = make_scenario(dtype)
-    coarse, fine = _run_metrics(sc, 1e-3), _run_metrics(sc, 1e-4)
+    coarse, fine = reduced_metrics(sc, 1e-3), reduced_metrics(sc, 1e-4)
     for key in coarse:
         np.testing.assert_allclose(coarse[key], fine[key], rtol=1e-2, err_msg=key)
 
