@@ -11,11 +11,13 @@ The state is (z, zdot, theta_k). After every step the new state is checked (fini
 bounds); the first failure sets ``status`` and ``t_fail`` and freezes the state, so a diverged sample
 keeps producing finite numbers and never spreads NaN through a batch.
 
-Options beyond the paper (docs/realism.md): ``SimSetup.realism`` (static: actuator model, sensor noise on/off,
-measurement delay, disturbance kind) and ``Scenario.realism`` (their arrays, :class:`~afsmc_jax.realism.Realism`;
-None, the default, is the paper's code path untouched). With options the state carries the actuator output
-(``"lag"``), the wind filter and the delay ring buffer beside (z, zdot, theta_k); ``Solution.u`` and the metrics
-of u are then the generalised forces applied to the plant (after saturation and lag), not the command.
+There is one loop for every configuration. Options beyond the paper (docs/realism.md): ``SimSetup.realism``
+(static: actuator model, sensor noise on/off, measurement delay, disturbance kind) and ``Scenario.realism``
+(their arrays, :class:`~afsmc_jax.realism.Realism`; None, the default, means all neutral). The loop composes them
+as a chain of :class:`~afsmc_jax.options.Option` pieces, each over its own part of the carry (the actuator lag's
+output, the wind filter, the delay ring buffer beside (z, zdot, theta_k)); the paper is the empty chain.
+``Solution.u`` and the metrics of u are the generalised forces applied to the plant (after saturation and lag),
+not the command.
 """
 
 from __future__ import annotations
@@ -28,11 +30,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import actuators, disturbance, integrators, model, sensors
-from .filters import highpass_coefficients
+from . import integrators, model
 from .controllers import ControllerSpec, ControlOutput, control, project_theta
-from .realism import Realism, RealismSpec, broadcast_batch, plant_at
-from .params import BoomParams, Estimate, Gains, N_DOF, N_RULES
+from .filters import highpass_coefficients
+from .options import Context, Option, options_of
+from .params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from .realism import Realism, RealismSpec, broadcast_batch
 from .reference import paper_reference
 
 STATUS_OK = 0
@@ -280,124 +283,6 @@ def _zero_output(theta0) -> ControlOutput:
     return ControlOutput(u=z6, s=z6, k=z6, theta_dot=theta0)
 
 
-def closed_loop_rhs(setup: SimSetup, sc: Scenario):
-    """f(t, (z, zdot, theta)) -> (d/dt state, ControlOutput): the continuous closed loop."""
-
-    def f(t, x):
-        z, zdot, theta = x
-        out = control(setup.controller, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
-        zddot = model.acceleration(sc.plant, z, zdot, out.u, setup.plant_model)
-        return (zdot, zddot, out.theta_dot), out
-
-    return f
-
-
-def _record(setup, sc, t, x, out: ControlOutput):
-    z, zdot, theta = x
-    return dict(
-        t=t + jnp.zeros_like(z[0]),
-        z=z,
-        zdot=zdot,
-        u=out.u,
-        s=out.s,
-        k=out.k,
-        theta_k=theta,
-        platform=model.platform_position(sc.plant, z),
-    )
-
-
-def _run(setup: SimSetup, sc: Scenario) -> Solution:
-    """The simulation of one sample, or of a batch on the trailing axes of every leaf."""
-    # Every option is switched on statically; with all of them off the paper's path below runs (and the
-    # Realism leaves, whatever their values, are not used): the paper's results bit for bit.
-    if not setup.realism.neutral or setup.controller.actuated != "all" or setup.controller.adaptation:
-        return _run_realism(setup, sc)
-    dtype = sc.z0.dtype
-    batch = sc.z0.shape[1:]
-    step_method = integrators.METHODS[setup.method]
-    f = closed_loop_rhs(setup, sc)
-    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
-    x0 = (sc.z0, sc.zdot0, theta0)
-    dt = jnp.asarray(setup.dt, dtype)
-    ctrl = setup.controller
-
-    def plant_step(x, t, i, held):
-        """One step; returns (x_next, ControlOutput at the step start, new held control)."""
-        if setup.control_every == 0:
-            x_next, out = step_method(f, t, x, dt)
-            return x_next, out, held
-        # Sampled controller: evaluate at the sample instants, hold u in between (zero-order hold).
-        z, zdot, theta = x
-        new = control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
-        sample = (i % setup.control_every) == 0
-        held = jax.tree_util.tree_map(lambda a, b: jnp.where(sample, a, b), new, held)
-        ts = dt * setup.control_every
-        theta = jnp.where(sample, theta + ts * new.theta_dot, theta)
-
-        def g(tt, y):
-            return (y[1], model.acceleration(sc.plant, y[0], y[1], held.u, setup.plant_model)), None
-
-        (z1, zd1), _ = step_method(g, t, (z, zdot), dt)
-        return (z1, zd1, theta), held, held
-
-    def one_step(carry, i):
-        x, status, t_fail, met, held = carry
-        t = i.astype(dtype) * dt
-        x_next, out, held = plant_step(x, t, i, held)
-        alive = status == STATUS_OK
-        use = alive & (t >= setup.transient)
-        first = met.n == 0
-        met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
-        x, _, status, t_fail = _check_and_freeze(setup, status, t_fail, t, x_next, x)
-        return x, status, t_fail, met, held
-
-    zero_out = _zero_output(theta0)
-    carry = (
-        x0,
-        jnp.full(batch, STATUS_OK, jnp.int32),
-        jnp.full(batch, jnp.inf, dtype),
-        _metrics_init(dtype, batch),
-        zero_out,
-    )
-
-    if setup.save_every == 0:
-        carry = _scan_metrics_only(setup, one_step, carry)
-        traj = None
-    else:
-        n_blocks = setup.n_steps // setup.save_every
-        n_tail = setup.n_steps - n_blocks * setup.save_every
-
-        def block(c, j):
-            idx = j * setup.save_every + jnp.arange(setup.save_every)
-
-            def inner(cc, i):
-                return one_step(cc, i), None
-
-            # record the state at the block start together with the controller output there
-            x_start = c[0]
-            c, _ = jax.lax.scan(inner, c, idx, unroll=setup.unroll)
-            return c, x_start
-
-        carry, x_starts = jax.lax.scan(block, carry, jnp.arange(n_blocks))
-        if n_tail:
-            carry, _ = jax.lax.scan(
-                lambda c, i: (one_step(c, i), None), carry, n_blocks * setup.save_every + jnp.arange(n_tail)
-            )
-        # Recompute the (cheap) controller output at the recorded states, and append the final state.
-        xs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), x_starts, carry[0])
-        steps = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
-        ts = steps.astype(dtype) * dt
-        outs = jax.vmap(
-            lambda t, z, zd, th: control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zd, th)
-        )(ts, *xs)
-        traj = jax.vmap(lambda t, z, zd, th, o: _record(setup, sc, t, (z, zd, th), o))(ts, *xs, outs)
-
-    x, status, t_fail, met, _ = carry
-    if traj is None:
-        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
-    return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
-
-
 def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
     """sc.realism, or neutral defaults; leaves without the batch axes get trailing unit axes (batch-last)."""
     r = sc.realism if sc.realism is not None else Realism()
@@ -410,169 +295,180 @@ def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
     return jax.tree_util.tree_unflatten(treedef, fix)
 
 
-def _run_realism(setup: SimSetup, sc: Scenario) -> Solution:
-    """The simulation with the options beyond the paper (same layout rules and outputs as the paper's path)."""
-    dtype = sc.z0.dtype
+class _Loop(NamedTuple):
+    """The pieces of one run, built once from (setup, scenario) and shared by the loop and the step-size estimate.
+
+    ctl(t, z_meas, zdot_meas, theta) -> ControlOutput: the control law with its options;
+    opt: the chain of options beyond the paper (:mod:`afsmc_jax.options`; the empty chain for the paper);
+    rhs(i, opt_state) -> f(t, y) with y = (z, zdot, theta, ode): the continuous closed loop during step i;
+    project(theta): theta after a step (the projection's clip; the identity without it).
+    """
+
+    ctl: object
+    opt: Option
+    rhs: object
+    project: object
+    realism: Realism
+
+
+def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
     batch = sc.z0.shape[1:]
     r = _realism_leaves(sc, batch)
-    spec = setup.realism
     ctrl = setup.controller
-    opts = r.control
-    step_method = integrators.METHODS[setup.method]
-    dt = jnp.asarray(setup.dt, dtype)
-    lag = spec.actuator == "lag"
-    windy = spec.disturbance == "wind"
+    copts = r.control
+    opt = options_of(setup.realism, r, setup.control_every, jnp.asarray(setup.dt, sc.z0.dtype))
 
     def ctl(t, z, zdot, theta):
-        return control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta, opts)
+        return control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta, copts)
 
-    def noise(i, z):
-        """(n_z, n_zdot) offsets of the measurement at step i, or None when the sensors are ideal."""
-        if not spec.noise:
-            return None
-        n = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_SENSOR, i, (2, N_DOF), dtype)
-        return r.sensor.noise_z * n[0], r.sensor.noise_zdot * n[1]
+    def accel(t, z, zdot, u, state):
+        F = opt.force(state, t, sc.plant, z)
+        f = u if F is None else u + F
+        return model.acceleration(opt.plant(sc.plant, t), z, zdot, f, setup.plant_model)
 
-    def accel(t, z, zdot, u_app, wind):
-        f = u_app
-        if spec.disturbance != "none":
-            F = disturbance.platform_force(spec.disturbance, r.disturbance, t, wind)
-            f = f + disturbance.platform_jacobian_T(sc.plant, z, F)
-        p = plant_at(sc.plant, r, t) if spec.payload else sc.plant
-        return model.acceleration(p, z, zdot, f, setup.plant_model)
+    def rhs(i, state):
+        def f(t, y):
+            z, zdot, theta, ode = y
+            # a continuous controller measures at every stage; the noise of step i is held over its stages
+            zm, zdm, _ = opt.measure(state, i, True, z, zdot)
+            out = ctl(t, zm, zdm, theta)
+            u, dode = opt.actuate(ode, out.u)
+            return (zdot, accel(t, z, zdot, u, state), out.theta_dot, dode), out._replace(u=u)
 
-    def applied(u_cmd, ua):
-        if lag:
-            return ua
-        return actuators.saturate(r.actuator, u_cmd) if spec.saturate else u_cmd
+        return f, accel
 
-    def plant_step(x, aux, t, i, held):
-        """One step: (x_next, aux_next, ControlOutput at the step start with u = the applied u, held)."""
+    return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r)
+
+
+def closed_loop_rhs(setup: SimSetup, sc: Scenario):
+    """f(t, (z, zdot, theta, ode)) -> (d/dt state, ControlOutput): the continuous closed loop of the run at step 0,
+    with every option of ``setup`` (ode: the options' continuous states, e.g. the actuator lag's output), and
+    x0(): the initial (z, zdot, theta, ode). The step-size estimate linearises it."""
+    lp = _loop_pieces(setup, sc)
+    dtype = sc.z0.dtype
+    batch = sc.z0.shape[1:]
+    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
+    ctx = Context(sc.z0, sc.zdot0, lambda: lp.ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u, batch, dtype)
+    state0 = lp.opt.init(ctx)
+    f, _ = lp.rhs(jnp.asarray(0), state0)
+    return f, (sc.z0, sc.zdot0, theta0, lp.opt.ode_init(ctx))
+
+
+def _record(sc, t, x, out):
+    z, zdot, theta = x
+    u, s, k = out
+    return dict(
+        t=t + jnp.zeros_like(z[0]),
+        z=z,
+        zdot=zdot,
+        u=u,
+        s=s,
+        k=k,
+        theta_k=theta,
+        platform=model.platform_position(sc.plant, z),
+    )
+
+
+def _run(setup: SimSetup, sc: Scenario) -> Solution:
+    """The simulation of one sample, or of a batch on the trailing axes of every leaf.
+
+    One loop for every configuration: a step is measure -> control -> actuate -> integrate the plant (with the
+    options' forces and plant changes) -> update the options' states -> metrics -> status and freeze. The options
+    beyond the paper are the chain :func:`afsmc_jax.options.options_of` (static choices in ``setup.realism`` and
+    ``setup.controller``); with all of them off it is the empty chain and the step is the paper's closed loop.
+    """
+    dtype = sc.z0.dtype
+    batch = sc.z0.shape[1:]
+    lp = _loop_pieces(setup, sc)
+    opt, ctl = lp.opt, lp.ctl
+    step_method = integrators.METHODS[setup.method]
+    dt = jnp.asarray(setup.dt, dtype)
+
+    def sample(x, state, t, i, held):
+        """A sampled controller's (held output, option state, theta) after step i's sample instant, if it is one:
+        the measurement is taken and the controller evaluated there only (zero-order hold in between), and
+        theta is updated there by Euler over the sample period."""
         z, zdot, theta = x
-        nz = noise(i, z)
-        wind = aux.get("wind")
+        now = (i % setup.control_every) == 0
+        zm, zdm, state = opt.measure(state, i, now, z, zdot)
+        new = ctl(t, zm, zdm, theta)
+        held = jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), new, held)
+        theta = jnp.where(now, lp.project(theta + dt * setup.control_every * new.theta_dot), theta)
+        return held, state, theta
+
+    def plant_step(x, ode, state, t, i, held):
+        """One step from (x, ode, state) at t = i dt: (x_next, ode_next, state_next, output at the step start, held).
+
+        The output's u is the u applied to the plant (after the actuator)."""
+        z, zdot, theta = x
+        f, accel = lp.rhs(i, state)
         if setup.control_every == 0:
-            # Continuous controller inside the right-hand side; the noise of step i is held over its stages.
-            def f(tt, y):
-                zm, zdm = (y[0], y[1]) if nz is None else (y[0] + nz[0], y[1] + nz[1])
-                out = ctl(tt, zm, zdm, y[2])
-                u_app = applied(out.u, y[3] if lag else None)
-                d = (y[1], accel(tt, y[0], y[1], u_app, wind), out.theta_dot)
-                if lag:
-                    d = d + (actuators.lag_rate(r.actuator, out.u, y[3], spec.saturate),)
-                return d, out._replace(u=u_app)
+            # Continuous controller inside the right-hand side (as in Simulink).
+            (z1, zd1, th1, ode1), out = step_method(f, t, (z, zdot, theta, ode), dt)
+            return (z1, zd1, lp.project(th1)), ode1, opt.update(state, i), out, held
+        held, state, theta = sample(x, state, t, i, held)
 
-            y = (z, zdot, theta) + ((aux["ua"],) if lag else ())
-            y1, out = step_method(f, t, y, dt)
-            x_next = (y1[0], y1[1], project_theta(ctrl, opts, y1[2]))
-            aux_next = dict(aux)
-            if lag:
-                aux_next["ua"] = y1[3]
-        else:
-            # Sampled controller with zero-order hold; the (noisy, possibly delayed) measurement is taken at
-            # the sample instants only.
-            sample = (i % setup.control_every) == 0
-            zm, zdm = (z, zdot) if nz is None else (z + nz[0], zdot + nz[1])
-            aux_next = dict(aux)
-            if spec.delay > 0:
-                slot = (i // setup.control_every) % spec.delay
-                buf = aux["buf"]
-                # the slot written spec.delay samples ago is read before it is overwritten
-                old = jax.lax.dynamic_index_in_dim(buf, slot, 0, keepdims=False)
-                new_buf = jax.lax.dynamic_update_index_in_dim(buf, jnp.stack([zm, zdm]), slot, 0)
-                aux_next["buf"] = jnp.where(sample, new_buf, buf)
-                zm, zdm = old[0], old[1]
-            new = ctl(t, zm, zdm, theta)
-            held = jax.tree_util.tree_map(lambda a, b: jnp.where(sample, a, b), new, held)
-            ts = dt * setup.control_every
-            theta = jnp.where(sample, project_theta(ctrl, opts, theta + ts * new.theta_dot), theta)
+        def g(tt, y):
+            u, dode = opt.actuate(y[2], held.u)
+            return (y[1], accel(tt, y[0], y[1], u, state), dode), u
 
-            def g(tt, y):
-                u_app = applied(held.u, y[2] if lag else None)
-                d = (y[1], accel(tt, y[0], y[1], u_app, wind))
-                if lag:
-                    d = d + (actuators.lag_rate(r.actuator, held.u, y[2], spec.saturate),)
-                return d, u_app
+        (z1, zd1, ode1), u = step_method(g, t, (z, zdot, ode), dt)
+        return (z1, zd1, theta), ode1, opt.update(state, i), held._replace(u=u), held
 
-            y = (z, zdot) + ((aux["ua"],) if lag else ())
-            y1, u_app = step_method(g, t, y, dt)
-            x_next = (y1[0], y1[1], theta)
-            if lag:
-                aux_next["ua"] = y1[2]
-            out = held._replace(u=u_app)
-        if windy:
-            n = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_WIND, i, (2,), dtype)
-            aux_next["wind"] = disturbance.wind_update(r.disturbance, wind, n, dt)
-        return x_next, aux_next, out, held
+    def output_at(t, i, x, ode, state, held):
+        """The output of step i at its start (what the loop applies), recomputed from a recorded carry."""
+        if setup.control_every == 0:
+            f, _ = lp.rhs(i, state)
+            return f(t, (*x, ode))[1]
+        held, _, _ = sample(x, state, t, i, held)
+        return held._replace(u=opt.actuate(ode, held.u)[0])
 
     def one_step(carry, i):
-        x, aux, status, t_fail, met, held = carry
+        x, ode, state, status, t_fail, met, held = carry
         t = i.astype(dtype) * dt
-        x_next, aux_next, out, held = plant_step(x, aux, t, i, held)
-        alive = status == STATUS_OK
-        use = alive & (t >= setup.transient)
-        first = met.n == 0
-        met = _metrics_update(setup, met, use, first, sc.plant, t, x[0], out.u, out.s)
-        x, aux, status, t_fail = _check_and_freeze(setup, status, t_fail, t, x_next, x, aux_next, aux)
-        return (x, aux, status, t_fail, met, held), out
+        x_next, ode_next, state_next, out, held = plant_step(x, ode, state, t, i, held)
+        use = (status == STATUS_OK) & (t >= setup.transient)
+        met = _metrics_update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
+        x, (ode, state), status, t_fail = _check_and_freeze(
+            setup, status, t_fail, t, x_next, x, (ode_next, state_next), (ode, state)
+        )
+        return x, ode, state, status, t_fail, met, held
 
     theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
-    x0 = (sc.z0, sc.zdot0, theta0)
-    aux0 = {}
-    if lag:
-        # the actuator starts in steady state with the first (noise-free) command: it holds the arm at t = 0
-        u_first = ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u
-        aux0["ua"] = actuators.saturate(r.actuator, u_first) if spec.saturate else u_first
-    if windy:
-        n0 = sensors.standard_normals(r.sensor.seed, r.sensor.stream, sensors.PURPOSE_WIND_INIT, 0, (2,), dtype)
-        aux0["wind"] = r.disturbance.wind_std * n0
-    if spec.delay > 0:
-        # before t = 0 the arm rested at (z0, zdot0): the buffer starts full of that measurement
-        aux0["buf"] = jnp.broadcast_to(jnp.stack([sc.z0, sc.zdot0]), (spec.delay, 2, N_DOF, *batch))
-    zero_out = _zero_output(theta0)
+    ctx = Context(sc.z0, sc.zdot0, lambda: ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u, batch, dtype)
     carry = (
-        x0,
-        aux0,
+        (sc.z0, sc.zdot0, theta0),
+        opt.ode_init(ctx),
+        opt.init(ctx),
         jnp.full(batch, STATUS_OK, jnp.int32),
         jnp.full(batch, jnp.inf, dtype),
         _metrics_init(dtype, batch),
-        zero_out,
+        _zero_output(theta0),
     )
-    no_out = lambda c, i: (one_step(c, i)[0], None)  # noqa: E731
 
     if setup.save_every == 0:
-        carry = _scan_metrics_only(setup, lambda c, i: one_step(c, i)[0], carry)
-        traj = None
+        carry = _scan_metrics_only(setup, one_step, carry)
+        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
     else:
-        n_blocks = setup.n_steps // setup.save_every
-        n_tail = setup.n_steps - n_blocks * setup.save_every
+        n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)
+        steps = lambda c, idx: jax.lax.scan(lambda cc, i: (one_step(cc, i), None), c, idx, unroll=setup.unroll)[0]  # noqa: E731
+        recorded = lambda c: (c[0], c[1], c[2], c[6])  # noqa: E731  (x, ode, state, held)
 
         def block(c, j):
-            # record the state at the block start with the controller output of its first step
-            x_start = c[0]
-            c, outs = jax.lax.scan(
-                one_step, c, j * setup.save_every + jnp.arange(setup.save_every), unroll=setup.unroll
-            )
-            return c, (x_start, jax.tree_util.tree_map(lambda a: a[0], outs))
+            # record the carry at the block start; the outputs there are recomputed from it below (cheap)
+            return steps(c, j * setup.save_every + jnp.arange(setup.save_every)), recorded(c)
 
-        carry, (x_starts, outs) = jax.lax.scan(block, carry, jnp.arange(n_blocks))
+        carry, starts = jax.lax.scan(block, carry, jnp.arange(n_blocks))
         if n_tail:
-            carry, _ = jax.lax.scan(no_out, carry, n_blocks * setup.save_every + jnp.arange(n_tail))
-        # the output at the final state: that of the (not applied) step n_steps
-        x_end, aux_end, *_, held_end = carry
-        _, _, out_end, _ = plant_step(
-            x_end, aux_end, jnp.asarray(setup.n_steps, dtype) * dt, jnp.asarray(setup.n_steps), held_end
-        )
-        cat = lambda a, b: jnp.concatenate([a, b[None]])  # noqa: E731
-        xs = jax.tree_util.tree_map(cat, x_starts, x_end)
-        outs = jax.tree_util.tree_map(cat, outs, out_end)
-        steps = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
-        ts = steps.astype(dtype) * dt
-        traj = jax.vmap(lambda t, z, zd, th, o: _record(setup, sc, t, (z, zd, th), o))(ts, *xs, outs)
+            carry = steps(carry, n_blocks * setup.save_every + jnp.arange(n_tail))
+        # append the final state, with the output of the (not applied) step n_steps
+        rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), starts, recorded(carry))
+        idx = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
+        ts = idx.astype(dtype) * dt
+        outs = jax.vmap(output_at)(ts, idx, *rec)
+        traj = jax.vmap(lambda t, x, o: _record(sc, t, x, (o.u, o.s, o.k)))(ts, rec[0], outs)
 
-    x, _, status, t_fail, met, _ = carry
-    if traj is None:
-        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
+    x, _, _, status, t_fail, met, _ = carry
     return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
 
 

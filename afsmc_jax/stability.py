@@ -17,16 +17,14 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .integrators import stability_polynomial
-from .params import N_DOF, N_RULES
 from .simulate import STATUS_OK, Scenario, SimSetup, closed_loop_rhs
 
 
 @functools.partial(jax.jit, static_argnums=0)
 def _jacobian(setup: SimSetup, sc: Scenario, t):
     dtype = sc.z0.dtype
-    x0 = (sc.z0, sc.zdot0, jnp.zeros((N_DOF, N_RULES), dtype))
+    f, x0 = closed_loop_rhs(setup, sc)
     flat, unravel = ravel_pytree(x0)
-    f = closed_loop_rhs(setup, sc)
 
     def g(v):
         dx, _ = f(t.astype(dtype), unravel(v))
@@ -36,7 +34,9 @@ def _jacobian(setup: SimSetup, sc: Scenario, t):
 
 
 def closed_loop_jacobian(setup: SimSetup, sc: Scenario, t: float = 0.0) -> np.ndarray:
-    """(42, 42) Jacobian of the continuous closed loop in (z, zdot, theta_k) at the initial state."""
+    """Jacobian of the continuous closed loop at the initial state: (42, 42) in (z, zdot, theta_k), plus the
+    options' continuous states (the actuator lag's output u_a: 48) -- the same right-hand side the loop integrates,
+    with every option of the run (sensor noise: the measurement of step 0)."""
     return np.asarray(_jacobian(setup, sc, jnp.asarray(t)), dtype=np.float64)
 
 
