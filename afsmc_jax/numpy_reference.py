@@ -1,6 +1,6 @@
 """NumPy and SciPy reference implementations of the AFSMC closed loop (the baselines of the benchmarks).
 
-Two independent re-implementations of what :func:`afsmc_jax.simulate.simulate` computes for
+Two independent re-implementations of what :func:`afsmc_jax.core.simulate.simulate` computes for
 
     SimSetup(plant_model="consistent", controller=ControllerSpec("afsmc", "consistent"), method="rk4",
              control_every=0, save_every=0)
@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from .filters import highpass_coefficients
+from afsmc_jax.core.filters import highpass_coefficients
 
 N_DOF = 6
 N_RULES = 5
@@ -484,7 +484,7 @@ def simulate_numpy(
 ) -> dict[str, np.ndarray]:
     """Batched fixed-step RK4 run of the AFSMC closed loop, the NumPy twin of ``vmap(simulate)``.
 
-    Same semantics as :func:`afsmc_jax.simulate.simulate` with the setup in the module docstring: at step i,
+    Same semantics as :func:`afsmc_jax.core.simulate.simulate` with the setup in the module docstring: at step i,
     t = i dt; the metrics reduce the state and u at the step start over t >= ``transient`` while the sample
     is alive; after the step the new state is checked (all finite, max |q| <= ``max_deflection``, max |zdot|
     <= ``max_rate``) and the first failure sets ``status`` (1 non-finite, 2 bound exceeded), ``t_fail`` =
@@ -577,7 +577,7 @@ def _simulate_batch(
     used_any = False  # whether a step has been reduced yet (all alive samples share met["n"])
 
     def update_metrics(t, alive):
-        """The :func:`simulate._metrics_update` of the step starting at t, from the stage-1 work arrays."""
+        """The :func:`metrics.update` of the step starting at t, from the stage-1 work arrays."""
         nonlocal used_any
         if not t >= transient_:
             return
@@ -664,7 +664,7 @@ def _simulate_batch(
         used_any = True
 
     def _extra_metrics(t, alive):
-        """sum_q2, max_q_end, the high-pass of u (sum_hp2) and t_reach, as in simulate._metrics_update."""
+        """sum_q2, max_q_end, the high-pass of u (sum_hp2) and t_reach, as in metrics.update."""
         use = np.ones(B, bool) if alive is None else alive
         wgt = use.astype(dtype)
         first = met["n"] == 0  # before this step's increment of n

@@ -6,7 +6,7 @@ Run: ``python experiments/paper.py [--out DIR]``.
 
 import sys
 
-from afsmc_jax.reproduce import main
+from afsmc_jax.app.reproduce import main
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

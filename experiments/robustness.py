@@ -100,7 +100,7 @@ def plan(quick: bool) -> list[tuple[tuple[str, str], str, list[str], str]]:
         for kind in kinds:
             sets = [f"controller.kind={kind}"]
             if quick:
-                from afsmc_jax.sampling import load_sweep
+                from afsmc_jax.studies.sampling import load_sweep
 
                 axes = load_sweep(os.path.join(CONFIGS, f"{name}.toml")).grid_axes
                 sets += [f"sample.{a.target}.num={g}" for a, g in zip(axes, QUICK["grid"], strict=True)]
@@ -111,8 +111,8 @@ def plan(quick: bool) -> list[tuple[tuple[str, str], str, list[str], str]]:
 
 
 def run_all(out: str, quick: bool, fresh: bool) -> dict:
-    from afsmc_jax.sampling import load_sweep
-    from afsmc_jax.sweep import run_sweep
+    from afsmc_jax.studies.sampling import load_sweep
+    from afsmc_jax.studies.sweep import run_sweep
 
     results = {}
     for key, path, sets, rel in plan(quick):
@@ -181,8 +181,8 @@ def _driver(corr: dict) -> str | None:
 
 
 def _boundary_aB() -> float:
-    from afsmc_jax.model import modal_stiffness
-    from afsmc_jax.params import BoomParams
+    from afsmc_jax.core.model import modal_stiffness
+    from afsmc_jax.core.params import BoomParams
 
     k = np.asarray(modal_stiffness(BoomParams()))
     return float(1 + 5e4 * 100 / k.max())
@@ -192,8 +192,8 @@ def _nominal_physics() -> dict:
     """Reaching rate and steady offsets of the nominal loop from the model (no simulation)."""
     import jax.numpy as jnp
 
-    from afsmc_jax.model import mass_matrix, potential_forces
-    from afsmc_jax.params import BoomParams
+    from afsmc_jax.core.model import mass_matrix, potential_forces
+    from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
     D22 = float(np.asarray(mass_matrix(p, jnp.array([2 * np.pi / 3, 0.52, 0, 0, 0, 0.0])))[1, 1])
@@ -373,7 +373,7 @@ def _map_numbers(m: dict) -> dict:
 
 
 def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
-    from afsmc_jax.provenance import versions
+    from afsmc_jax.runtime.provenance import versions
 
     comparison_plots(results, out)
     aB_star = _boundary_aB()
@@ -390,7 +390,7 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     L.append("# Robustness of the AFSMC: Monte-Carlo sweeps and stability maps\n")
     L.append(
         f"Rerun: `python experiments/robustness.py{' --quick' if quick else ''}` (code: `experiments/robustness.py`, "
-        "`afsmc_jax/sweep.py`, `afsmc_jax/sampling.py`; configs `configs/sweeps/*.toml` with the overrides listed and "
+        "`afsmc_jax/studies/sweep.py`, `afsmc_jax/studies/sampling.py`; configs `configs/sweeps/*.toml` with the overrides listed and "
         "the resolved configs in `config.json`; versions in `versions.json`; every number quoted below is also in "
         f"`report_data.json`). Wall time of this run: {wall:.0f} s{' (QUICK MODE: small, short sweeps)' if quick else ''}.\n"
     )
@@ -605,7 +605,7 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
                     f"{_g(mn['metric_min'])}-{_g(mn['metric_max'])} |"
                 )
                 rel = os.path.relpath(
-                    os.path.join(r["res"].out, "plots", f"map_{_safe(m['x'])}__{_safe(m['y'])}.png"), out
+                    os.path.join(r["res"].out, "plots", f"map_{safe_name(m['x'])}__{safe_name(m['y'])}.png"), out
                 )
                 map_lines.append(f"![{name} {kind}]({rel})")
     L.append("")
@@ -831,8 +831,8 @@ def _jsonable(obj):
     return obj
 
 
-def _safe(name: str) -> str:
-    from afsmc_jax.sweep_plots import _safe as safe
+def safe_name(name: str) -> str:
+    from afsmc_jax.studies.sweep_plots import safe_name as safe
 
     return safe(name)
 

@@ -37,8 +37,8 @@ DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "robust.toml")
 GRAD_CHILD = r"""
 import json, resource, sys, time
 import numpy as np, jax
-from afsmc_jax import tune, objective as om
-from afsmc_jax.sampling import nominal
+from afsmc_jax.studies import tune, objective as om
+from afsmc_jax.studies.sampling import nominal
 cfg, B, n, mode, run_it = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5] == "1"
 ts = tune.load_tune(cfg, [f"sim.t_final={n * 1e-3!r}", f"tune.train={B}", f'tune.mode="{mode}"'])
 sc = tune.batch(ts.train, np.arange(B))
@@ -88,7 +88,7 @@ def landscape(ts, res, raw_centre, factors):
     """Training loss on a grid lam x f_lam, A x f_A (all entries of each scaled together) around raw_centre."""
     import jax.numpy as jnp
 
-    from afsmc_jax import tune
+    from afsmc_jax.studies import tune
 
     phys = tune.physical(ts.space, raw_centre)
     spec = {p.name: p for p in ts.space.params}
@@ -101,7 +101,7 @@ def landscape(ts, res, raw_centre, factors):
                 p = spec[name]
                 x = np.asarray(phys[name], np.float64) * f
                 inside &= bool(np.all((x > p.low) & (x < p.high)))
-                raw[name] = jnp.asarray(tune._from_bounded(np.clip(x, p.low * (1 + 1e-12), p.high * (1 - 1e-12)),
+                raw[name] = jnp.asarray(tune.from_bounded(np.clip(x, p.low * (1 + 1e-12), p.high * (1 - 1e-12)),
                                                            p.low, p.high))
             if inside:
                 v, _ = tune.evaluate(ts.setup, ts.space, ts.objective, raw, res.train_batch, res.scales)
@@ -140,7 +140,7 @@ def _fmt(x, d=4):
 
 
 def write_report(out, ts, res, comp, maps, timings, quick, config_path):
-    from afsmc_jax import tune
+    from afsmc_jax.studies import tune
 
     init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
     gains_rows = "\n".join(f"| {k} | {_fmt(init[k], 6)} | {_fmt(best[k], 6)} | {_fmt(best[k] / init[k], 3)} |"
@@ -180,7 +180,7 @@ Uncertainty: {", ".join(f"{p.target} ~ {p.dist}[{p.args.get('low', '')}, {p.args
 {ts.setup.n_steps * ts.setup.dt:g} s. Tuned: {", ".join(f"{p.name} ({p.share}, bounds [{p.low:g}, {p.high:g}])"
                                                      for p in ts.space.params)}.
 
-Objective (`afsmc_jax/objective.py`): per sample w_platform platform + w_angles angles + w_effort effort +
+Objective (`afsmc_jax/studies/objective.py`): per sample w_platform platform + w_angles angles + w_effort effort +
 w_chattering chattering + w_vibration vibration with weights {o['weights']}, each term divided by its mean at
 the paper's gains on the training set (so the start is ~{sum(o['weights'].values()):g}): scales platform
 {_fmt(float(sc.platform))} m^2, angles {_fmt(float(sc.angles))} rad^2, vibration {_fmt(float(sc.vibration))} J, effort
@@ -266,7 +266,8 @@ def main(argv=None) -> int:
         measure_gradients(args.config, args.out, cases)
         return 0
 
-    from afsmc_jax import provenance, tune
+    from afsmc_jax.runtime import provenance
+    from afsmc_jax.studies import tune
 
     sets = (QUICK_SETS if args.quick else []) + args.sets
     ts = tune.load_tune(args.config, sets)

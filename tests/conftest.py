@@ -1,11 +1,11 @@
-import afsmc_jax  # noqa: F401  (enables float64 before any array is built)
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from afsmc_jax.params import BoomParams, Estimate, Gains, as_dtype
-from afsmc_jax.reference import paper_initial_state
-from afsmc_jax.simulate import Scenario
+import afsmc_jax  # noqa: F401  (enables float64 before any array is built)
+from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype
+from afsmc_jax.core.reference import paper_initial_state
+from afsmc_jax.core.simulate import Scenario
 
 
 def make_scenario(dtype=jnp.float64, plant=None, gains=None, estimate=None, z0=None):

@@ -9,7 +9,7 @@ import types
 import numpy as np
 import pytest
 
-from afsmc_jax import cli
+from afsmc_jax.app import cli
 
 T_FINAL = 0.05  # 50 steps of 1 ms: 5 saved blocks + the final state
 N_SAVED = 6
@@ -65,7 +65,7 @@ def test_simulate_writes_outputs(first_run, capsys):
 
 def test_config_file_and_replace_existing(first_run, tmp_path, monkeypatch, capsys):
     """--config works; an existing DIR gets both files replaced; dt beyond the stable estimate warns."""
-    import afsmc_jax.stability as stability
+    import afsmc_jax.core.stability as stability
 
     _, out = first_run
     (out / "keep.txt").write_text("unrelated")
@@ -134,14 +134,15 @@ def test_missing_out_is_a_usage_error(capsys):
 @pytest.mark.parametrize("name", ["reproduce", "report", "bench", "sweep", "tune"])
 def test_passthrough_dispatch(monkeypatch, name):
     seen = {}
-    fake = types.ModuleType(f"afsmc_jax.{name}")
+    module = cli.PASSTHROUGH[name][0]
+    fake = types.ModuleType(module)
 
     def fake_main(argv):
         seen["argv"] = argv
         return 3
 
     fake.main = fake_main
-    monkeypatch.setitem(sys.modules, f"afsmc_jax.{name}", fake)
+    monkeypatch.setitem(sys.modules, module, fake)
     argv = ["--out", "somewhere", "positional", "--help"]
     assert cli.main([name, *argv]) == 3
     assert seen["argv"] == argv
@@ -159,7 +160,7 @@ def test_passthrough_dispatch(monkeypatch, name):
     ],
 )
 def test_bench_rejects_bad_options_before_any_work(tmp_path, capsys, args, field):
-    from afsmc_jax import bench
+    from afsmc_jax.bench import main as bench
 
     out = tmp_path / "bench"
     with pytest.raises(SystemExit) as exc:

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from afsmc_jax import params
 from afsmc_jax.config import DEFAULTS, ConfigError, build_run, load_config, parse_set, validate
+from afsmc_jax.core import params
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TOML = ROOT / "configs" / "paper.toml"

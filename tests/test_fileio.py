@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from afsmc_jax.fileio import json_safe, publish_dir, staging_dir, write_json
+from afsmc_jax.runtime.fileio import json_safe, publish_dir, staging_dir, write_json
 
 
 def test_json_safe_maps_non_finite_and_numpy_scalars():

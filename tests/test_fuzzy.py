@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from afsmc_jax.fuzzy import fuzzy_basis
-from afsmc_jax.params import Gains
+from afsmc_jax.core.fuzzy import fuzzy_basis
+from afsmc_jax.core.params import Gains
 
 G = Gains.create()
 

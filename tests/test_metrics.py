@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
-
-from afsmc_jax.filters import highpass_coefficients
-from afsmc_jax.metrics import metric_arrays, summarize
-from afsmc_jax.params import Estimate
-from afsmc_jax.simulate import SimSetup, simulate
 from conftest import make_scenario
+
+from afsmc_jax.core.filters import highpass_coefficients
+from afsmc_jax.core.metrics import metric_arrays, summarize
+from afsmc_jax.core.params import Estimate
+from afsmc_jax.core.simulate import SimSetup, simulate
 
 
 @pytest.mark.parametrize("cutoff, dt", [(20.0, 1e-3), (5.0, 1e-4), (200.0, 1e-3)])
@@ -37,7 +37,7 @@ def test_highpass_rejects_cutoff_beyond_nyquist():
 @pytest.fixture(scope="module")
 def run():
     # smc_sat chatters a little and exercises every reduction; a short run with a transient window
-    from afsmc_jax.controllers import ControllerSpec
+    from afsmc_jax.core.controllers import ControllerSpec
 
     setup = SimSetup(
         controller=ControllerSpec("smc_sat"), dt=1e-3, n_steps=1500, save_every=1, transient=0.2, residual_window=0.3
@@ -73,8 +73,8 @@ def test_hf_fraction_of_a_known_signal():
     """u = a + b sin(2 pi 2 t) + c sin(2 pi 100 t): the fraction above 20 Hz is c^2/2 |H(100)|^2 / var(u)."""
     import jax
 
-    from afsmc_jax.params import BoomParams
-    from afsmc_jax.simulate import _metrics_init, _metrics_update
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
 
     setup = SimSetup(dt=1e-3, n_steps=4000, chatter_cutoff=20.0)
     a, b, c = 3.0, 2.0, 0.5
@@ -83,9 +83,9 @@ def test_hf_fraction_of_a_known_signal():
 
     def body(m, t):
         u = (a + b * jnp.sin(2 * jnp.pi * 2 * t) + c * jnp.sin(2 * jnp.pi * 100 * t)) * jnp.ones(6)
-        return _metrics_update(setup, m, True, m.n == 0, BoomParams(), t, z, u, jnp.zeros(6)), None
+        return metrics.update(setup, m, True, m.n == 0, BoomParams(), t, z, u, jnp.zeros(6)), None
 
-    met, _ = jax.lax.scan(body, _metrics_init(jnp.float64), ts)
+    met, _ = jax.lax.scan(body, metrics.init(jnp.float64), ts)
     frac = metric_arrays(met, setup.dt)["hf_frac_u"]
     (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
     _, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[100.0, 2.0], fs=1.0 / setup.dt)

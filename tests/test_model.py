@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import random_states
 
-from afsmc_jax import integrators, model
-from afsmc_jax.params import BoomParams, as_dtype
+from afsmc_jax.core import integrators, model
+from afsmc_jax.core.params import BoomParams, as_dtype
 
 P = as_dtype(BoomParams(), jnp.float64)
 P_ALT = as_dtype(BoomParams(m1=500.0, m2=700.0, m=80.0, l1=6.0, l2=9.0, g=9.81, EI1=3e8, EI2=2e8), jnp.float64)

@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 import afsmc_jax  # noqa: F401  (enables float64 before any jax array is built)
-from afsmc_jax.controllers import ControllerSpec
+from afsmc_jax.core.controllers import ControllerSpec
+from afsmc_jax.core.params import PAPER_CENTERS, BoomParams, Estimate, Gains
+from afsmc_jax.core.reference import paper_initial_state
+from afsmc_jax.core.simulate import Scenario, SimSetup, simulate
+from afsmc_jax.core.solution import STATUS_BOUND, STATUS_OK
 from afsmc_jax.numpy_reference import METRIC_KEYS, simulate_numpy, simulate_scipy
-from afsmc_jax.params import PAPER_CENTERS, BoomParams, Estimate, Gains
-from afsmc_jax.reference import paper_initial_state
-from afsmc_jax.simulate import STATUS_BOUND, STATUS_OK, Scenario, SimSetup, simulate
 
 DT = 1.0e-3
 N_STEPS = 500  # 0.5 s

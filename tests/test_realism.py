@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from afsmc_jax import actuators, disturbance, model, sensors
 from afsmc_jax.config import ConfigError, build_run, load_config
-from afsmc_jax.controllers import ControllerOptions, ControllerSpec
-from afsmc_jax.params import BoomParams, as_dtype
-from afsmc_jax.realism import Realism, RealismSpec, as_arrays, overrides
-from afsmc_jax.simulate import STATUS_OK, SimSetup, simulate, simulate_batch
+from afsmc_jax.core import actuators, disturbance, model, sensors
+from afsmc_jax.core.batch import simulate_batch
+from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
+from afsmc_jax.core.params import BoomParams, as_dtype
+from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays, overrides
+from afsmc_jax.core.simulate import SimSetup, simulate
+from afsmc_jax.core.solution import STATUS_OK
 
 N = 60  # steps of the short closed-loop runs (compile time dominates: share setups, combine cases)
 REF_SETUP = SimSetup(n_steps=N, save_every=10)
@@ -179,7 +181,7 @@ def test_noise_reproducible_from_seed_and_different_across_samples():
 def test_delay_ring_buffer_shifts_the_measurement():
     """With a delay of d samples the controller at step k sees the state of step k - d (z0 before the start):
     s_k = (zdot[k-d] - zdot_d(t_k)) + lam (z[k-d] - z_d(t_k)) exactly."""
-    from afsmc_jax.reference import paper_reference
+    from afsmc_jax.core.reference import paper_reference
 
     sc = make_scenario()
     d, n = 3, 12
@@ -230,7 +232,7 @@ def test_projection_keeps_theta_in_its_bound(paper_ref):
 
 
 def test_sigma_and_deadzone_rates():
-    from afsmc_jax.controllers import modify_adaptation
+    from afsmc_jax.core.controllers import modify_adaptation
 
     theta = jnp.full((6, 5), 2.0)
     td = jnp.ones((6, 5))

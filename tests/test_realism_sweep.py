@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from afsmc_jax import sampling, sweep
 from afsmc_jax.config import ConfigError
-from afsmc_jax.simulate import STATUS_OK
+from afsmc_jax.core.solution import STATUS_OK
+from afsmc_jax.studies import sampling, sweep
 
 N = 6
 U_LOW, U_HIGH = 4.0e4, 8.0e4  # below the unsaturated peak of u2 in 0.05 s, so the limit is active

@@ -2,7 +2,7 @@
 
 import os
 
-from afsmc_jax import report
+from afsmc_jax.app import report
 
 
 def test_assemble_orders_sections_and_rewrites_links(tmp_path):

@@ -12,10 +12,10 @@ import statistics
 import numpy as np
 import pytest
 
-from afsmc_jax import sampling
 from afsmc_jax.config import ConfigError
-from afsmc_jax.model import modal_stiffness
-from afsmc_jax.sweep import net_modal_stiffness
+from afsmc_jax.core.model import modal_stiffness
+from afsmc_jax.studies import sampling
+from afsmc_jax.studies.sweep import net_modal_stiffness
 
 N = 20_000
 
@@ -268,7 +268,7 @@ def test_float32_config_gives_float32_leaves():
 
 
 def test_sweep_config_accepts_a_tuned_controller_fragment_after_it(tmp_path):
-    from afsmc_jax.sampling import load_sweep, nominal
+    from afsmc_jax.studies.sampling import load_sweep, nominal
 
     frag = tmp_path / "tuned.toml"
     frag.write_text("[controller]\nlam = 42.0\nA = 7.0e4\n")

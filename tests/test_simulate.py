@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from afsmc_jax import model
-from afsmc_jax.controllers import ControllerSpec
-from afsmc_jax.params import BoomParams, Estimate, Gains
-from afsmc_jax.simulate import STATUS_OK, SimSetup, simulate
-from afsmc_jax.stability import classify_failure, stable_dt_estimate
+from afsmc_jax.core import model
+from afsmc_jax.core.controllers import ControllerSpec
+from afsmc_jax.core.params import BoomParams, Estimate, Gains
+from afsmc_jax.core.simulate import SimSetup, simulate
+from afsmc_jax.core.solution import STATUS_OK
+from afsmc_jax.core.stability import classify_failure, stable_dt_estimate
 
 
 def _final(setup, sc):
@@ -157,7 +158,7 @@ def test_default_dt_agrees_with_a_tenth_of_it(dtype):
     Stated tolerance (docs/performance.md): the reduced metrics (RMS and peak tracking error, peak deflection,
     RMS u) agree within 1 % (measured: 0.12 % in float64, 0.5 % in float32).
     """
-    from afsmc_jax.bench import reduced_metrics
+    from afsmc_jax.bench.main import reduced_metrics
 
     sc = make_scenario(dtype)
     coarse, fine = reduced_metrics(sc, 1e-3), reduced_metrics(sc, 1e-4)
@@ -177,10 +178,10 @@ def test_zero_order_hold_converges_to_continuous():
 
 
 def test_simulate_batch_matches_vmap_and_chunking():
-    from afsmc_jax.bench import workload
-    from afsmc_jax.simulate import simulate_batch
-
     import dataclasses
+
+    from afsmc_jax.bench.main import workload
+    from afsmc_jax.core.batch import simulate_batch
 
     sc = workload(10, jnp.float64, seed=3)
     sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[2].set(1.03)))
@@ -228,8 +229,9 @@ def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
     script = textwrap.dedent(
         """
         import afsmc_jax, jax, jax.numpy as jnp, numpy as np
-        from afsmc_jax.bench import workload
-        from afsmc_jax.simulate import SimSetup, simulate_batch
+        from afsmc_jax.bench.main import workload
+        from afsmc_jax.core.simulate import SimSetup
+        from afsmc_jax.core.batch import simulate_batch
         assert len(jax.devices()) == 2, jax.devices()
         sc = workload(10, jnp.float64, seed=5)
         setup = SimSetup(n_steps=60, save_every=0)

@@ -16,8 +16,9 @@ import time
 import numpy as np
 import pytest
 
-from afsmc_jax import sampling, simulate, sweep
 from afsmc_jax.config import ConfigError
+from afsmc_jax.core import batch
+from afsmc_jax.studies import sampling, sweep
 
 TOML = """
 [sim]
@@ -58,9 +59,9 @@ def ref(tmp_path_factory):
     root = tmp_path_factory.mktemp("sweep")
     cfg = write_cfg(root / "tiny.toml")
     spec = sampling.load_sweep(cfg)
-    before = simulate._run_batch_last._cache_size()
+    before = batch.simulate_batch_last._cache_size()
     res = sweep.run_sweep(spec, str(root / "ref"), progress=None)
-    compiles = simulate._run_batch_last._cache_size() - before
+    compiles = batch.simulate_batch_last._cache_size() - before
     return dict(root=root, cfg=cfg, spec=spec, res=res, compiles=compiles)
 
 
@@ -113,9 +114,9 @@ def test_chunk_size_does_not_change_samples_or_metrics(ref, tmp_path):
 def test_rerun_skips_finished_chunks_and_other_config_is_refused(ref, capsys):
     out = ref["res"].out
     mtimes = {p: os.stat(os.path.join(out, "chunks", p)).st_mtime_ns for p in os.listdir(os.path.join(out, "chunks"))}
-    before = simulate._run_batch_last._cache_size()
+    before = batch.simulate_batch_last._cache_size()
     assert sweep.main(["--config", ref["cfg"], "--out", out, "--quiet"]) == 0
-    assert simulate._run_batch_last._cache_size() == before  # nothing simulated
+    assert batch.simulate_batch_last._cache_size() == before  # nothing simulated
     assert mtimes == {p: os.stat(os.path.join(out, "chunks", p)).st_mtime_ns for p in mtimes}
     # a different config into the same directory: exit 2 naming --out, nothing touched
     csv_before = open(os.path.join(out, "samples.csv")).read()
@@ -178,7 +179,7 @@ def test_failure_classification_and_trajectories(tmp_path):
 
 
 def _cli(*args):
-    return [sys.executable, "-m", "afsmc_jax.sweep", *args]
+    return [sys.executable, "-m", "afsmc_jax.studies.sweep", *args]
 
 
 def test_sigkill_and_resume_gives_identical_results(ref, tmp_path):

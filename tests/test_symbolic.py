@@ -1,4 +1,4 @@
-"""Independent symbolic (sympy) derivation of the folding-boom dynamics, checked against ``afsmc_jax.model``.
+"""Independent symbolic (sympy) derivation of the folding-boom dynamics, checked against ``afsmc_jax.core.model``.
 
 Nothing here is taken from the code's formulas: the "full" model is derived from the kinematics of the
 assumed-mode discretisation (paper Section II), the "paper"/"consistent" matrices are typed in from the
@@ -34,8 +34,8 @@ import sympy as sp
 from sympy.simplify.fu import TR8, TR10i
 
 import afsmc_jax  # noqa: F401  (enables float64 in JAX)
-from afsmc_jax import model as _model
-from afsmc_jax.params import BoomParams
+from afsmc_jax.core import model as _model
+from afsmc_jax.core.params import BoomParams
 
 
 class _Jitted:

@@ -1,4 +1,4 @@
-"""Gradient-based tuning (afsmc_jax.tune, afsmc_jax.objective): finite-difference checks of the gradient through
+"""Gradient-based tuning (afsmc_jax.studies.tune, afsmc_jax.studies.objective): finite-difference checks of the gradient through
 the simulation for every tunable parameter, divergence handling, the objective's aggregates, and ``afsmc tune``.
 
 Compile time dominates (35-80 s for the reverse-mode gradient on 2 shared cores, twice that with the nested
@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from afsmc_jax import config as cfgmod
-from afsmc_jax import objective as om
-from afsmc_jax import tune
-from afsmc_jax.sampling import load_sweep, nominal
+from afsmc_jax.studies import objective as om
+from afsmc_jax.studies import tune
+from afsmc_jax.studies.sampling import load_sweep, nominal
 
 TINY = """
 [sim]
@@ -110,11 +110,11 @@ def test_failed_samples_never_give_nan_gradients():
     """A sample that failed at its first step (n = 0: the textbook x / n is 0 / 0) and one with huge frozen metrics:
     the loss and its gradient stay finite (the double-where of objective.sample_terms / failure_cost), and a
     failure costs penalty (1 + (T - t_fail) / T)."""
-    from afsmc_jax.params import BoomParams
-    from afsmc_jax.simulate import _metrics_init
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
 
     B = 3
-    met = _metrics_init(jnp.float64, (B,))
+    met = metrics.init(jnp.float64, (B,))
     big = jnp.array([1.0, 1e300, 1.0])
     met = met._replace(n=jnp.array([10.0, 10.0, 0.0]), sum_pe2=jnp.stack([big, big]), sum_e2=jnp.ones((6, B)) * big,
                        sum_u2=jnp.ones((6, B)) * big, tv_u=jnp.ones((6, B)) * big, sum_q2=jnp.ones((4, B)) * big)
@@ -148,7 +148,7 @@ def test_transforms_honour_bounds_and_order():
         assert np.all(np.asarray(ex["lam"]) >= 10.0) and np.all(np.asarray(ex["lam"]) <= 500.0)
         assert np.all(np.diff(np.asarray(ex["centers"]), axis=1) > 0)
         assert ex["widths"].shape == (6, 5) and np.all(np.asarray(ex["widths"]) <= 2.0)
-    gains = nominal(tune._sample_spec(  # the paper's gains round-trip exactly
+    gains = nominal(tune.sample_spec(  # the paper's gains round-trip exactly
         cfgmod.defaults() | {"sample": {"estimate.a_B": {"dist": "fixed", "value": 0.7}}}, 1, 0, "x"))[1].gains
     raw = tune.init_raw(space, gains)
     ex = tune.expanded(space, raw)
@@ -171,9 +171,9 @@ def test_reverse_gradient_matches_finite_differences(tiny_path):
     _, aux = tune.evaluate(ts.setup, ts.space, ts.objective, raw, sc, om.unit_scales())
     assert list(np.asarray(aux.ok)) == [False, True, True]
     # the simulator freezes the diverged sample, so its metrics (and final state) stay finite
-    from afsmc_jax.simulate import _run_batch_last
+    from afsmc_jax.core.batch import simulate_batch_last
 
-    sol = _run_batch_last(ts.setup, sc)  # same compiled function as the CLI test's held-out sweeps
+    sol = simulate_batch_last(ts.setup, sc)  # same compiled function as the CLI test's held-out sweeps
     assert int(sol.status[0]) != 0 and 0 < float(sol.t_fail[0]) < 0.05
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves((sol.metrics, sol.final)))
     scales = tune.calibrate(aux)
@@ -224,7 +224,7 @@ def test_forward_mode_gradient_of_K_matches_finite_differences(tiny_path):
 
 
 def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
-    from afsmc_jax import cli
+    from afsmc_jax.app import cli
 
     out = tmp_path / "run"
     assert cli.main(["tune", "--config", tiny_path, "--out", str(out)]) == 0

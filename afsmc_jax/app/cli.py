@@ -24,7 +24,7 @@ import platform
 import sys
 import time
 
-from . import __version__
+from afsmc_jax import __version__
 
 EXIT_CONFIG = 2
 TRAJECTORY = "trajectory.npz"
@@ -33,11 +33,11 @@ TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
 
 # Subcommands implemented elsewhere, imported only when used; argv after the name is passed through as is.
 PASSTHROUGH = {
-    "reproduce": ("afsmc_jax.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
-    "report": ("afsmc_jax.report", "write the report from stored results (see afsmc report --help)"),
-    "bench": ("afsmc_jax.bench", "benchmark the simulator (see afsmc bench --help)"),
-    "sweep": ("afsmc_jax.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
-    "tune": ("afsmc_jax.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
+    "reproduce": ("afsmc_jax.app.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
+    "report": ("afsmc_jax.app.report", "write the report from stored results (see afsmc report --help)"),
+    "bench": ("afsmc_jax.bench.main", "benchmark the simulator (see afsmc bench --help)"),
+    "sweep": ("afsmc_jax.studies.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
+    "tune": ("afsmc_jax.studies.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
 }
 
 
@@ -105,7 +105,7 @@ def _finite_or_none(x) -> float | None:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .config import ConfigError, build_run, load_config
+    from afsmc_jax.config import ConfigError, build_run, load_config
 
     try:
         cfg = load_config(args.config, args.sets)
@@ -119,9 +119,10 @@ def _simulate(args: argparse.Namespace) -> int:
     import jax
     import numpy as np
 
-    from .metrics import summarize
-    from .simulate import STATUS_NAMES, simulate
-    from .stability import classify_failure, stable_dt_estimate
+    from afsmc_jax.core.metrics import summarize
+    from afsmc_jax.core.simulate import simulate
+    from afsmc_jax.core.solution import STATUS_NAMES
+    from afsmc_jax.core.stability import classify_failure, stable_dt_estimate
 
     dt_stable = float(stable_dt_estimate(setup, scenario))
     if setup.dt > dt_stable:
@@ -171,7 +172,7 @@ def _write_atomic(out: str, arrays: dict, summary: dict) -> None:
     """Write both files into a temporary directory next to ``out``, then move them into place (summary last)."""
     import numpy as np
 
-    from .fileio import json_safe, publish_dir, staging_dir
+    from afsmc_jax.runtime.fileio import json_safe, publish_dir, staging_dir
 
     with staging_dir(out) as tmp:
         with open(os.path.join(tmp, TRAJECTORY), "wb") as fh:

@@ -1,16 +1,16 @@
 """Options beyond the paper, gathered for the simulator: one static spec and one pytree of arrays.
 
-* :class:`RealismSpec` (static, a field of :class:`~afsmc_jax.simulate.SimSetup`): which actuator model, whether
+* :class:`RealismSpec` (static, a field of :class:`~afsmc_jax.core.simulate.SimSetup`): which actuator model, whether
   the sensors are noisy, the measurement delay in controller samples, which disturbance.
-* :class:`Realism` (arrays, the optional last field of :class:`~afsmc_jax.simulate.Scenario`): the parameters of
+* :class:`Realism` (arrays, the optional last field of :class:`~afsmc_jax.core.simulate.Scenario`): the parameters of
   the actuators (actuators.py), sensors (sensors.py), platform disturbance (disturbance.py), the controller
   options (``controllers.ControllerOptions``: adaptive-law modifications, deflection-rate feedback) and a
   payload step. Every leaf can be sampled, batched (leading axis for ``simulate_batch``) and vmapped.
 
 Scenario.realism = None (the default) runs the paper's code path unchanged; a :class:`Realism` with every
 value neutral reproduces it bit for bit (tests/test_realism.py). The controller-side switches (``actuated``,
-``adaptation``) are in :class:`~afsmc_jax.controllers.ControllerSpec`; the structural damping (per-mode zeta,
-Rayleigh alpha, beta) is in :class:`~afsmc_jax.params.BoomParams`. See docs/realism.md.
+``adaptation``) are in :class:`~afsmc_jax.core.controllers.ControllerSpec`; the structural damping (per-mode zeta,
+Rayleigh alpha, beta) is in :class:`~afsmc_jax.core.params.BoomParams`. See docs/realism.md.
 
 Payload step: the tip mass is m + payload_step [kg] for t >= payload_time [s] (a parameter step of the plant
 only; the controller keeps its model, and the load is picked up without impulse).
@@ -25,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .actuators import ACTUATORS, ActuatorParams
-from .controllers import ControllerOptions
-from .disturbance import DISTURBANCES, DisturbanceParams
-from .params import BoomParams, _pytree_dataclass
-from .sensors import SensorParams
+from afsmc_jax.core.actuators import ACTUATORS, ActuatorParams
+from afsmc_jax.core.controllers import ControllerOptions
+from afsmc_jax.core.disturbance import DISTURBANCES, DisturbanceParams
+from afsmc_jax.core.params import BoomParams, pytree_dataclass
+from afsmc_jax.core.sensors import SensorParams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,7 @@ class RealismSpec:
         return self == RealismSpec()
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class Realism:
     """Array parameters of every option beyond the paper (defaults: all neutral)."""
 

@@ -23,7 +23,7 @@ N_DOF = 6
 N_RULES = 5
 
 
-def _pytree_dataclass(cls):
+def pytree_dataclass(cls):
     """Frozen dataclass registered as a pytree whose fields are all leaves."""
     cls = dataclasses.dataclass(frozen=True)(cls)
     names = [f.name for f in dataclasses.fields(cls)]
@@ -45,7 +45,7 @@ def _check_finite_positive(name: str, value: Any, *, allow_zero: bool = False) -
 DAMPING_FIELDS = ("zeta", "rayleigh_alpha", "rayleigh_beta")
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class BoomParams:
     """Physical parameters of the two-beam arm (paper Section IV defaults).
 
@@ -53,7 +53,7 @@ class BoomParams:
     l1, l2: beam lengths [m]; g: gravity [m/s^2]; EI1, EI2: bending stiffness [N m^2];
     zeta: modal damping ratio of the deflection modes [-] (0 in the paper): a scalar for all four modes or
     (4,) one per mode (q11, q12, q21, q22); rayleigh_alpha [1/s], rayleigh_beta [s]: Rayleigh damping
-    alpha M + beta K of the deflection block (0 in the paper), see :func:`afsmc_jax.model.damping_forces`.
+    alpha M + beta K of the deflection block (0 in the paper), see :func:`afsmc_jax.core.model.damping_forces`.
     """
 
     m1: Any = 650.0
@@ -84,7 +84,7 @@ class BoomParams:
         return out
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class Estimate:
     """Model-error factors of the controller: D_hat = a_D D, C_hat = a_C C, B_hat = a_B B [-]."""
 
@@ -110,7 +110,7 @@ DEFAULT_K = 2.5e4
 DEFAULT_PHI = math.pi / 24
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class Gains:
     """Controller gains, one value per axis after :meth:`create` broadcasts them.
 

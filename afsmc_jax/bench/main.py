@@ -25,21 +25,18 @@ import subprocess
 import sys
 import time
 
-# Host devices must be requested before the JAX backend starts (the package import does not start it).
-from .hostdevices import use_all_cores  # noqa: E402
-
-use_all_cores()
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import model  # noqa: E402
-from .controllers import control  # noqa: E402
-from .integrators import rk4  # noqa: E402
-from .params import BoomParams, Estimate, Gains, as_dtype  # noqa: E402
-from .reference import paper_initial_state, paper_reference  # noqa: E402
-from .simulate import Scenario, SimSetup, simulate_batch  # noqa: E402
+from afsmc_jax.core import model  # noqa: E402
+from afsmc_jax.core.batch import simulate_batch, to_batch_last  # noqa: E402
+from afsmc_jax.core.controllers import control  # noqa: E402
+from afsmc_jax.core.integrators import rk4  # noqa: E402
+from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype  # noqa: E402
+from afsmc_jax.core.reference import paper_initial_state, paper_reference  # noqa: E402
+from afsmc_jax.core.simulate import Scenario, SimSetup  # noqa: E402
+from afsmc_jax.runtime.hostdevices import use_all_cores
 
 DT = 1e-3
 
@@ -134,7 +131,7 @@ def _numpy_leaves(sc):
 
 
 def bench_numpy(B, n_steps, dtype, repeats):
-    from .numpy_reference import simulate_numpy
+    from afsmc_jax.numpy_reference import simulate_numpy
 
     leaves = _numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
@@ -143,7 +140,7 @@ def bench_numpy(B, n_steps, dtype, repeats):
 
 
 def bench_scipy(n_samples, t_final):
-    from .numpy_reference import simulate_scipy
+    from afsmc_jax.numpy_reference import simulate_scipy
 
     sc = workload(n_samples, jnp.float64)
     per = []
@@ -163,11 +160,12 @@ def bench_scipy(n_samples, t_final):
 
 def flops_per_sample_step(B=1024, dtype=jnp.float32):
     """XLA's cost analysis of one compiled RK4 step of the batched loop, divided by the batch size."""
-    from .simulate import _run, _to_batch_last
+    from afsmc_jax.core.batch import to_batch_last
+    from afsmc_jax.core.simulate import run
 
-    sc = _to_batch_last(workload(B, dtype))
+    sc = to_batch_last(workload(B, dtype))
     setup = SimSetup(dt=DT, n_steps=1, save_every=0)
-    c = jax.jit(lambda s: _run(setup, s)).lower(sc).compile()
+    c = jax.jit(lambda s: run(setup, s)).lower(sc).compile()
     ca = c.cost_analysis()
     ca = ca[0] if isinstance(ca, (list, tuple)) else ca
     return float(ca.get("flops", float("nan"))) / B, float(ca.get("transcendentals", 0.0)) / B
@@ -191,57 +189,12 @@ def fma_peak(dtype=jnp.float32, n=1 << 14, iters=4000):
     return 2.0 * n * iters * len(devs) / dt
 
 
-GRAD_SCRIPT = r"""
-import json, resource, sys, time
-import afsmc_jax, jax, jax.numpy as jnp, numpy as np
-from afsmc_jax.bench import workload, DT
-from afsmc_jax.simulate import SimSetup, _run, _to_batch_last
-B, n, ck, mode = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-def buffers_mb(compiled):  # XLA's temporary + output buffers of a compiled function
-    mem = compiled.memory_analysis()
-    return None if mem is None else (mem.temp_size_in_bytes + mem.output_size_in_bytes) / 2**20
-sc = _to_batch_last(workload(B, jnp.float64))
-setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0)
-def loss(lam, A):
-    import dataclasses
-    g = dataclasses.replace(sc.gains, lam=lam, A=A)
-    sol = _run(setup, sc._replace(gains=g))
-    ok = (sol.status == 0)
-    return jnp.sum(jnp.where(ok, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0)) / B
-if mode == "memory":  # compile only: XLA's buffer sizes of the reverse-mode gradient at this size
-    args = (sc.gains.lam, sc.gains.A)
-    t0 = time.perf_counter()
-    mb = buffers_mb(jax.jit(jax.grad(loss, argnums=(0, 1))).lower(*args).compile())
-    print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, compile_s=time.perf_counter() - t0,
-                          xla_temp_plus_output_mb=mb,
-                          peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
-    sys.exit(0)
-if mode == "reverse":  # d loss / d (every sample's lam and A): 12 B parameters, reverse mode
-    args = (sc.gains.lam, sc.gains.A)
-    fwd = jax.jit(loss)
-    grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
-else:  # d loss / d (common factors on lam and A): 2 parameters, forward mode (jacfwd: 2 tangents)
-    args = (jnp.float64(1.0), jnp.float64(1.0))
-    scaled = lambda f_lam, f_A: loss(f_lam * sc.gains.lam, f_A * sc.gains.A)
-    fwd = jax.jit(scaled)
-    grad = jax.jit(jax.jacfwd(scaled, argnums=(0, 1)))
-t0 = time.perf_counter(); jax.block_until_ready(fwd(*args)); tf0 = time.perf_counter() - t0
-t0 = time.perf_counter(); jax.block_until_ready(fwd(*args)); tf = time.perf_counter() - t0
-t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg0 = time.perf_counter() - t0
-t0 = time.perf_counter(); g = jax.block_until_ready(grad(*args)); tg = time.perf_counter() - t0
-finite = bool(all(np.all(np.isfinite(np.asarray(x))) for x in g))
-temp_mb = buffers_mb(grad.lower(*args).compile())
-print(json.dumps(dict(B=B, n_steps=n, mode=mode, checkpoint=setup.checkpoint, forward_s=tf, grad_s=tg,
-                      grad_over_forward=tg / tf, grad_compile_plus_first_s=tg0, finite=finite,
-                      xla_temp_plus_output_mb=temp_mb,
-                      peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
-"""
 
 
 def bench_grad(B, n_steps, checkpoint, mode="reverse"):
     """Gradient cost in a fresh process (so its peak RSS is its own); mode "reverse" or "forward"."""
     env = dict(os.environ, XLA_FLAGS="")
-    out = subprocess.run([sys.executable, "-c", GRAD_SCRIPT, str(B), str(n_steps), str(checkpoint), mode],
+    out = subprocess.run([sys.executable, "-m", "afsmc_jax.bench.grad_memory", str(B), str(n_steps), str(checkpoint), mode],
                          capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -259,18 +212,18 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     """
     from dataclasses import replace
 
-    from . import simulate as sim
-    from .controllers import ControllerSpec
+    from afsmc_jax.core import simulate as sim
+    from afsmc_jax.core.controllers import ControllerSpec
 
     base = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
     sc = workload(B, dtype)
-    last = sim._to_batch_last(sc)
-    fresh = lambda setup: jax.jit(lambda a: sim._run(setup, a))  # noqa: E731  (a new cache entry per lever)
+    last = to_batch_last(sc)
+    fresh = lambda setup: jax.jit(lambda a: sim.run(setup, a))  # noqa: E731  (a new cache entry per lever)
     shipped = fresh(base)
     cases = [("shipped (batch last, Schur, unroll 1)", shipped, last, "")]
     for u in (2, 4):
         cases.append((f"scan unroll {u}", fresh(replace(base, unroll=u)), last, ""))
-    cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim._run(base, a))), sc, ""))
+    cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim.run(base, a))), sc, ""))
     cases.append(("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))),
                   last, ""))
     cases.append(("controller sampled every step (ZOH at dt)", fresh(replace(base, control_every=1)), last,
@@ -281,7 +234,7 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
                       "simulate_batch, one device"))
     for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
         est = sc.estimate
-        sc2 = sim._to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
+        sc2 = to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
         cases.append((label, shipped, sc2, ""))  # new values only: the same compiled function
     # compile everything first, then time the cases round-robin, so a slow drift of the machine's speed over the
     # run is shared by every row instead of biasing the later ones
@@ -321,11 +274,11 @@ def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
     import re
     import tempfile
 
-    from . import simulate as sim
+    from afsmc_jax.core import simulate as sim
 
     setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
-    last = sim._to_batch_last(workload(B, dtype))
-    run = jax.jit(lambda a: sim._run(setup, a))
+    last = to_batch_last(workload(B, dtype))
+    run = jax.jit(lambda a: sim.run(setup, a))
     jax.block_until_ready(run(last))
     hlo = run.lower(last).compile().as_text()
     scope_of = {}
@@ -366,7 +319,7 @@ def machine():
                     model_name = line.split(":", 1)[1].strip()
     except OSError:
         pass
-    from .provenance import versions
+    from afsmc_jax.runtime.provenance import versions
 
     return dict(cpu=model_name, cores=os.cpu_count(),
                 simd=sorted(f for f in flags if f in {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16"}),
@@ -386,7 +339,7 @@ def check_sharding_bit_identical(B=512, n_steps=100):
     """
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from .simulate import _run_batch_last, _to_batch_first, _to_batch_last
+    from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
 
     devs = jax.devices()
     if len(devs) < 2:
@@ -401,9 +354,9 @@ def check_sharding_bit_identical(B=512, n_steps=100):
         mesh = Mesh(np.array(devs), ("batch",))
         last = jax.tree_util.tree_map(
             lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec(*([None] * (x.ndim - 1)), "batch"))),
-            _to_batch_last(sc),
+            to_batch_last(sc),
         )
-        spmd = _to_batch_first(_run_batch_last(setup, last))
+        spmd = to_batch_first(simulate_batch_last(setup, last))
         full = simulate_batch(setup, sc, chunk_size=B, devices=None)
         out[jnp.dtype(dtype).name] = dict(chunks_over_devices=_identical(one, spread),
                                           spmd_named_sharding=_identical(full, spmd))
@@ -412,7 +365,7 @@ def check_sharding_bit_identical(B=512, n_steps=100):
 
 def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: float = 1.0) -> dict:
     """RMS and peak tracking error, peak deflection and RMS u of one run (metrics over t >= transient)."""
-    from .simulate import simulate
+    from afsmc_jax.core.simulate import simulate
 
     m = simulate(SimSetup(dt=dt, n_steps=int(round(t_final / dt)), save_every=0, transient=transient), sc).metrics
     n = np.asarray(m.n)
@@ -424,7 +377,7 @@ def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: fl
 
 def check_dt_accuracy() -> dict:
     """{dtype: largest relative difference of :func:`reduced_metrics` between dt = 1 ms and dt / 10} (paper run)."""
-    from .reference import paper_initial_state
+    from afsmc_jax.core.reference import paper_initial_state
 
     out = {}
     for dtype in (jnp.float64, jnp.float32):
@@ -472,6 +425,8 @@ def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
 
 
 def main(argv=None) -> int:
+    # one host device per core, requested before the JAX backend starts (importing this module does not start it)
+    use_all_cores()
     ap = argparse.ArgumentParser(prog="afsmc bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--batches", default="1,64,1024,4096,16384,65536")
@@ -531,7 +486,7 @@ def main(argv=None) -> int:
     res["dt_accuracy"] = check_dt_accuracy()
     print(f"  dt vs dt/10: {res['dt_accuracy']}", flush=True)
     write_outputs(res, args.out)
-    from . import report
+    from afsmc_jax.app import report
 
     print(f"wrote {report.write(os.path.dirname(os.path.abspath(args.out)))}")
     return 0
@@ -632,7 +587,7 @@ def write_outputs(res, out):
     m = res["machine"]
     text = f"""# Benchmark: batched closed-loop throughput
 
-Rerun: `{res.get('command', 'afsmc bench')}` (code: `afsmc_jax/bench.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
+Rerun: `{res.get('command', 'afsmc bench')}` (code: `afsmc_jax/bench/main.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
 {m['cores']} cores, SIMD {', '.join(m['simd'])}; jax {m['jax']}, {len(m['devices'])} host devices. Workload: {res['workload']}.
 Medians over repeats, compile reported apart, `block_until_ready`.
 
@@ -699,7 +654,7 @@ max relative difference of RMS angle error over samples ok in both {res['f32_vs_
         fh.write(text)
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text.replace("# Benchmark: batched closed-loop throughput", "# Performance benchmark"))
-    from .fileio import write_json
+    from afsmc_jax.runtime.fileio import write_json
 
     write_json(os.path.join(out, "bench.json"), res, default=str)
     print(f"wrote {out}/bench.json, BENCHMARKS.md, throughput.png")

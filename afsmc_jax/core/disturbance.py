@@ -27,12 +27,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import BoomParams, _pytree_dataclass
+from afsmc_jax.core.params import BoomParams, pytree_dataclass
 
 DISTURBANCES = ("none", "constant", "step", "wind")
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class DisturbanceParams:
     """force (2,) [N] (constant value, step height or mean wind); t_on () [s]; wind_std (2,) [N];
     wind_cutoff () [Hz]."""

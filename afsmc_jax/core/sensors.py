@@ -20,14 +20,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import N_DOF, _pytree_dataclass
+from afsmc_jax.core.params import N_DOF, pytree_dataclass
 
 PURPOSE_SENSOR = 0
 PURPOSE_WIND = 1
 PURPOSE_WIND_INIT = 2
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class SensorParams:
     """noise_z (6,), noise_zdot (6,): noise standard deviations; seed, stream (): random stream of the sample."""
 

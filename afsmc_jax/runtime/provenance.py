@@ -8,7 +8,7 @@ import platform
 import jax
 import numpy as np
 
-from . import __version__
+from afsmc_jax import __version__
 
 
 def versions() -> dict:

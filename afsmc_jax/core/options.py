@@ -15,8 +15,8 @@ State: ``init`` gives the option's discrete state (carried between steps and fro
 fails); ``ode_init`` its continuous state (integrated with the plant by the integrator's stages, e.g. the lag's
 output u_a). Either may be ``()``. Shapes follow the loop: one sample, or a batch on the trailing axes.
 
-:func:`options_of` builds the chain of a run from the static :class:`~afsmc_jax.realism.RealismSpec` and the
-array :class:`~afsmc_jax.realism.Realism`; the order is fixed (noise before delay: the delayed measurement is the
+:func:`options_of` builds the chain of a run from the static :class:`~afsmc_jax.core.realism.RealismSpec` and the
+array :class:`~afsmc_jax.core.realism.Realism`; the order is fixed (noise before delay: the delayed measurement is the
 noisy one).
 """
 
@@ -27,9 +27,9 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuators, disturbance, sensors
-from .params import N_DOF, BoomParams
-from .realism import Realism, RealismSpec, plant_at
+from afsmc_jax.core import actuators, disturbance, sensors
+from afsmc_jax.core.params import N_DOF
+from afsmc_jax.core.realism import Realism, RealismSpec, plant_at
 
 
 class Context(NamedTuple):

@@ -23,12 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import N_DOF, _pytree_dataclass
+from afsmc_jax.core.params import N_DOF, pytree_dataclass
 
 ACTUATORS = ("ideal", "lag")
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class ActuatorParams:
     """u_max (6,) torque / force limit (inf: none); tau (6,) lag time constant [s] (only for "lag");
     rate_max (6,) slew-rate limit [u / s] (inf: none; only for "lag")."""

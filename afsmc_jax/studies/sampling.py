@@ -56,10 +56,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import config as cfgmod
-from .config import ConfigError
-from .params import N_DOF, BoomParams, Estimate, Gains
-from .realism import Realism, as_arrays
+from afsmc_jax import config as cfgmod
+from afsmc_jax.config import ConfigError
+from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
+from afsmc_jax.core.realism import Realism, as_arrays
 
 DISTS = ("fixed", "uniform", "normal", "log-uniform", "log-normal", "choice", "grid")
 DESIGNS = ("random", "lhs")
@@ -561,7 +561,7 @@ def _param_json(p: ParamSpec) -> dict:
 
 def load_sweep(path: str | list[str], sets: list[str] | None = None) -> SweepSpec:
     """:func:`parse_sweep` of a TOML file, or of several merged table by table (``config.merge_tomls``)."""
-    from .config import merge_tomls
+    from afsmc_jax.config import merge_tomls
 
     return parse_sweep(merge_tomls(path), sets)
 
@@ -712,7 +712,7 @@ def nominal(spec: SweepSpec):
 
     A sampled option whose static switch follows from its value (actuator.u_max: saturation, sensor.noise_*:
     noise, plant.payload_step: payload) switches it on here, and a Scenario without options gets a neutral
-    :class:`~afsmc_jax.realism.Realism` to carry the sampled values."""
+    :class:`~afsmc_jax.core.realism.Realism` to carry the sampled values."""
     setup, sc = cfgmod.build_run(spec.base)
     setup = dataclasses.replace(setup, save_every=0)
     rt = {f"{p.section}.{p.field}" for p in _realism_targets(spec)}

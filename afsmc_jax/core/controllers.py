@@ -42,9 +42,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import model
-from .fuzzy import fuzzy_basis
-from .params import N_DOF, BoomParams, Estimate, Gains, _pytree_dataclass
+from afsmc_jax.core import model
+from afsmc_jax.core.fuzzy import fuzzy_basis
+from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains, pytree_dataclass
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
 ACTUATED = ("all", "joints")
@@ -77,7 +77,7 @@ class ControllerSpec:
         return self.kind == "afsmc"
 
 
-@_pytree_dataclass
+@pytree_dataclass
 class ControllerOptions:
     """Array parameters of the options beyond the paper (each used only when its static switch is on).
 

@@ -16,7 +16,7 @@ Three model variants, chosen by a static name (see docs/model.md for the derivat
 
 Every function takes one sample and is pure. Coordinates are on the leading axis and the code is written
 entry by entry, so a batch may also be laid out with samples on trailing axes (z of shape (6, B), parameter
-leaves of shape (B,)): that is how :func:`afsmc_jax.simulate.simulate_batch` runs the hot path as vector
+leaves of shape (B,)): that is how :func:`afsmc_jax.core.simulate.simulate_batch` runs the hot path as vector
 arithmetic across samples.
 """
 
@@ -27,7 +27,7 @@ from typing import Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .params import BoomParams
+from afsmc_jax.core.params import BoomParams
 
 Variant = Literal["paper", "consistent", "full"]
 VARIANTS = ("paper", "consistent", "full")

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .fileio import publish_dir, staging_dir
+from afsmc_jax.runtime.fileio import publish_dir, staging_dir
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
 LABELS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
@@ -36,9 +36,9 @@ FIGS = [
 
 
 def run_all(kinds=KINDS):
-    from .config import build_run, load_config
-    from .metrics import summarize
-    from .simulate import simulate
+    from afsmc_jax.config import build_run, load_config
+    from afsmc_jax.core.metrics import summarize
+    from afsmc_jax.core.simulate import simulate
 
     runs = {}
     for kind in kinds:
@@ -72,7 +72,7 @@ def desired(traj):
     t = traj["t"]
     th2d = np.pi * t / 180
     th1d = np.full_like(t, 2 * np.pi / 3)
-    from .params import BoomParams
+    from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
     xd = p.l1 * np.cos(th1d) + p.l2 * np.cos(th2d)
@@ -164,7 +164,7 @@ def write_report(runs, out):
     th2d, _, _ = desired(traj)
     e2 = traj["z"][:, 1] - th2d
     e2_end = e2[-1]
-    from .params import BoomParams
+    from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
     e2_pred = 0.3 * (p.m2 / 2 + p.m) * p.g * p.l2 * np.cos(th2d[-1]) / (5e4 * 100)
@@ -177,7 +177,7 @@ def write_report(runs, out):
     s2_rms_late = float(np.sqrt(np.mean(s2[t >= 2.0] ** 2)))
     text = f"""# Reproduction of the paper's simulation (Hu et al., Section IV, Figs. 1-8)
 
-Rerun: `afsmc reproduce` (code: `afsmc_jax/reproduce.py`; resolved configs in `config.json`, versions in
+Rerun: `afsmc reproduce` (code: `afsmc_jax/app/reproduce.py`; resolved configs in `config.json`, versions in
 `versions.json`). Paper scenario: m1 = 650 kg, m2 = 550 kg, m = 150 kg, l1 = 7.5 m, l2 = 8.5 m, EI1 = 6e8, EI2 = 5e8 N m^2,
 theta(0) = (2 pi/3, 0.52) rad, z_d = [2 pi/3, pi t/180, 0, 0, 0, 0], lam = 100, A = 5e4, estimates 0.9 D, 0.8 C,
 0.7 B, five Gaussian sets (centres 0, +-pi/12, +-pi/6; width pi/24); plant and controller model "consistent"
@@ -231,7 +231,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afsmc reproduce", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/paper", help="output directory (default: results/paper)")
     args = ap.parse_args(argv)
-    from .provenance import versions
+    from afsmc_jax.runtime.provenance import versions
 
     out = os.path.abspath(args.out)
     print(f"afsmc reproduce: 4 controllers x 10 s of the paper's scenario -> {args.out}", flush=True)
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
             json.dump(versions(), fh, indent=2)
         publish_dir(tmp, out, prune=True)  # stale files of an older layout go
     print(f"wrote {len(os.listdir(out))} files to {args.out}")
-    from . import report
+    from afsmc_jax.app import report
 
     print(f"wrote {report.write(os.path.dirname(out))}")
     return 0

@@ -2,8 +2,8 @@
 
 ``afsmc sweep --config FILE.toml [--set key=value ...] [--out DIR] [--fresh] [--chunk-size N] [--worker I/N]``
 
-The samples of a :class:`~afsmc_jax.sampling.SweepSpec` are run in chunks of ``chunk_size`` through one compiled
-function (:func:`~afsmc_jax.simulate.simulate_batch`; the last chunk is padded to the same size, so nothing
+The samples of a :class:`~afsmc_jax.studies.sampling.SweepSpec` are run in chunks of ``chunk_size`` through one compiled
+function (:func:`~afsmc_jax.core.simulate.simulate_batch`; the last chunk is padded to the same size, so nothing
 recompiles), its tiles spread over all local devices when there are several. Only the metrics reduced inside
 the scan come back. A failed sample is rerun at dt / refine (same t_final): it is a *numerical* failure if the
 finer step survives (the integrator, not the plant, blew up) and a *physical* one if it fails again.
@@ -43,9 +43,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import fileio
-from .config import ConfigError
-from .sweep_plots import make_plots
+from afsmc_jax.config import ConfigError
+from afsmc_jax.core.metrics import metric_columns
+from afsmc_jax.core.solution import FAILURE_KINDS
+from afsmc_jax.runtime import fileio
+from afsmc_jax.studies.sweep_plots import make_plots
 
 MANIFEST = "manifest.json"
 CHUNKS = "chunks"
@@ -54,7 +56,6 @@ SUMMARY = "summary.json"
 TRAJECTORIES = "trajectories.npz"
 PLOTS = "plots"
 FORMAT = 1
-KIND_NAMES = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
 REFINE_CHUNK = 256  # batch size of the fine-step reruns of failed samples (fixed: one compile)
 TILE = 512  # samples per compiled call; a chunk of more is split into tiles spread over the devices
 TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
@@ -70,39 +71,12 @@ class SweepResult(NamedTuple):
 # metrics and the linear prediction
 
 
-def _coord_names(m: int):
-    from .metrics import COORDS
-
-    return {6: COORDS, 4: COORDS[2:], 2: ("x", "y")}.get(m, tuple(str(j) for j in range(m)))
-
-
-def metric_columns(met, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
-    """Every array of ``metrics.metric_arrays`` as (B,) columns; trailing axes become suffixes (rms_e_theta2).
-
-    transient: the SimSetup's (``t_reach`` is an absolute time and is inf only if |s| > reach_tol at the end of
-    the reduced window, which starts at the transient)."""
-    from .metrics import metric_arrays
-
-    with np.errstate(all="ignore"):
-        arrs = metric_arrays(met, dt, transient)
-    cols: dict[str, np.ndarray] = {}
-    for key, a in arrs.items():
-        a = np.asarray(a, np.float64)
-        if a.ndim <= 1:
-            cols[key] = a.reshape(-1)
-            continue
-        flat = a.reshape(a.shape[0], -1)
-        for j, c in enumerate(_coord_names(flat.shape[1])):
-            cols[f"{key}_{c}"] = flat[:, j]
-    return cols
-
-
 def metric_names(spec) -> list[str]:
     """The metric columns a sweep will produce, found by tracing (no compute) so bad names fail up front."""
     import jax
 
-    from .sampling import nominal
-    from .simulate import simulate
+    from afsmc_jax.core.simulate import simulate
+    from afsmc_jax.studies.sampling import nominal
 
     setup, sc = nominal(spec)
     setup = dataclasses.replace(setup, n_steps=1)
@@ -114,7 +88,7 @@ def metric_names(spec) -> list[str]:
 def net_modal_stiffness(sc) -> np.ndarray:
     """(B, 4) net stiffness [N/m] of q11, q12, q21, q22 in the closed loop linearised about the reference:
     k_plant - a_B k_model + A lam (the controller cancels a_B times its model's elastic force, -A s adds A lam)."""
-    from . import model
+    from afsmc_jax.core import model
 
     kp = np.asarray(model.modal_stiffness(sc.plant), np.float64).T
     km = np.asarray(model.modal_stiffness(sc.model), np.float64).T
@@ -153,8 +127,8 @@ def _simulate(spec, setup, values: dict, size: int, devices):
     """Simulate the samples in ``values`` in batches of exactly ``size`` (one compiled shape) -> (Solution, sc)."""
     import jax
 
-    from .sampling import scenario_batch
-    from .simulate import simulate_batch
+    from afsmc_jax.core.batch import simulate_batch
+    from afsmc_jax.studies.sampling import scenario_batch
 
     values, B = _pad(values, size)
     _, sc = scenario_batch(spec, values)
@@ -179,8 +153,8 @@ def _refine_size(chunk: int, devices) -> int:
 
 def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, devices) -> dict:
     """Results of samples lo..hi-1 as a dict of arrays (the content of one chunk file)."""
-    from .sampling import draw
-    from .simulate import STATUS_OK
+    from afsmc_jax.core.solution import STATUS_OK
+    from afsmc_jax.studies.sampling import draw
 
     idx = np.arange(lo, hi)
     values = draw(spec, idx)
@@ -275,7 +249,7 @@ def _manifest(spec, chash: str, chunk: int, refine_chunk: int, mnames: list[str]
 
 def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = None) -> dict:
     """Check ``out`` against the spec and return the manifest to use; raises ConfigError (nothing written)."""
-    from .sampling import config_hash
+    from afsmc_jax.studies.sampling import config_hash
 
     mnames = metric_names(spec)
     for key, name in (
@@ -334,7 +308,7 @@ def run_sweep(
     assemble: bool = True,
 ) -> SweepResult:
     """Run (or resume) the sweep into ``out``; returns the assembled results once every chunk is done."""
-    from .sampling import nominal
+    from afsmc_jax.studies.sampling import nominal
 
     out = os.path.abspath(out)
     man = prepare(spec, out, fresh=fresh, chunk_size=chunk_size)
@@ -427,7 +401,7 @@ def _fmt(x) -> str:
 
 
 def write_csv(path: str, cols: dict, man: dict) -> None:
-    from .simulate import STATUS_NAMES
+    from afsmc_jax.core.solution import STATUS_NAMES
 
     order = [
         "index",
@@ -441,7 +415,7 @@ def write_csv(path: str, cols: dict, man: dict) -> None:
         "predicted_unstable",
     ]
     status = [STATUS_NAMES[int(s)] for s in cols["status"]]
-    kind = [KIND_NAMES[int(k)] for k in cols["failure_kind"]]
+    kind = [FAILURE_KINDS[int(k)] for k in cols["failure_kind"]]
     sio = io.StringIO()
     w = csv.writer(sio, lineterminator="\n")
     w.writerow(order)
@@ -487,7 +461,7 @@ def _quantiles(x: np.ndarray) -> dict:
 
 def grid_maps(spec, cols: dict, metric: str) -> list[dict]:
     """For each pair of grid axes: per-cell fractions (physical failure, numerical, predicted) and metric median."""
-    from .sampling import grid_cells
+    from afsmc_jax.studies.sampling import grid_cells
 
     axes = spec.grid_axes
     if len(axes) < 2:
@@ -538,8 +512,8 @@ def grid_maps(spec, cols: dict, metric: str) -> list[dict]:
 
 
 def summarize(spec, cols: dict, man: dict) -> dict:
-    from . import provenance
-    from .simulate import STATUS_NAMES
+    from afsmc_jax.core.solution import STATUS_NAMES
+    from afsmc_jax.runtime import provenance
 
     n = len(cols["index"])
     status = cols["status"]
@@ -563,7 +537,7 @@ def summarize(spec, cols: dict, man: dict) -> dict:
             by: float(met[i]),
             "status": STATUS_NAMES[int(status[i])],
             "t_fail": float(cols["t_fail"][i]),
-            "failure_kind": KIND_NAMES[int(kinds[i])] or None,
+            "failure_kind": FAILURE_KINDS[int(kinds[i])] or None,
         }
 
     return {
@@ -578,7 +552,7 @@ def summarize(spec, cols: dict, man: dict) -> dict:
         "failure_rate": k_fail / n if n else 0.0,
         "failure_rate_wilson95": [lo, hi],
         "status_counts": {STATUS_NAMES[s]: int(np.sum(status == s)) for s in STATUS_NAMES},
-        "failure_kinds": {KIND_NAMES[k]: int(np.sum(kinds == k)) for k in (1, 2, 3)},
+        "failure_kinds": {FAILURE_KINDS[k]: int(np.sum(kinds == k)) for k in (1, 2, 3)},
         "physical_failure_rate": float(sim_unstable.mean()) if n else 0.0,
         "physical_failure_rate_wilson95": list(wilson_interval(int(sim_unstable.sum()), n)),
         "linear_prediction": {
@@ -612,7 +586,7 @@ def trajectory_indices(spec, cols: dict) -> list[int]:
 
 def write_trajectories(spec, out: str, indices: list[int]) -> None:
     """Rerun ``indices`` with trajectories saved (every sim.save_every-th step) -> trajectories.npz."""
-    from .sampling import draw, nominal
+    from afsmc_jax.studies.sampling import draw, nominal
 
     path = os.path.join(out, TRAJECTORIES)
     if os.path.isfile(path):
@@ -696,11 +670,11 @@ def _error(msg: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .hostdevices import use_all_cores
+    from afsmc_jax.runtime.hostdevices import use_all_cores
 
     use_all_cores()  # before JAX starts: one host device per core
     args = _parser().parse_args(argv)
-    from .sampling import load_sweep
+    from afsmc_jax.studies.sampling import load_sweep
 
     try:
         if args.chunk_size is not None and args.chunk_size < 1:

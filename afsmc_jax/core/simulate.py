@@ -13,8 +13,8 @@ keeps producing finite numbers and never spreads NaN through a batch.
 
 There is one loop for every configuration. Options beyond the paper (docs/realism.md): ``SimSetup.realism``
 (static: actuator model, sensor noise on/off, measurement delay, disturbance kind) and ``Scenario.realism``
-(their arrays, :class:`~afsmc_jax.realism.Realism`; None, the default, means all neutral). The loop composes them
-as a chain of :class:`~afsmc_jax.options.Option` pieces, each over its own part of the carry (the actuator lag's
+(their arrays, :class:`~afsmc_jax.core.realism.Realism`; None, the default, means all neutral). The loop composes them
+as a chain of :class:`~afsmc_jax.core.options.Option` pieces, each over its own part of the carry (the actuator lag's
 output, the wind filter, the delay ring buffer beside (z, zdot, theta_k)); the paper is the empty chain.
 ``Solution.u`` and the metrics of u are the generalised forces applied to the plant (after saturation and lag),
 not the command.
@@ -23,25 +23,19 @@ not the command.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import integrators, model
-from .controllers import ControllerSpec, ControlOutput, control, project_theta
-from .filters import highpass_coefficients
-from .options import Context, Option, options_of
-from .params import N_DOF, N_RULES, BoomParams, Estimate, Gains
-from .realism import Realism, RealismSpec, broadcast_batch
-from .reference import paper_reference
-
-STATUS_OK = 0
-STATUS_NONFINITE = 1
-STATUS_BOUND = 2
-STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite", STATUS_BOUND: "bound exceeded"}
+from afsmc_jax.core import integrators, metrics, model
+from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
+from afsmc_jax.core.options import Context, Option, options_of
+from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.realism import Realism, RealismSpec
+from afsmc_jax.core.reference import paper_reference
+from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +47,7 @@ class SimSetup:
     every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
     max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
     transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
-    realism: static choices of the options beyond the paper (:class:`~afsmc_jax.realism.RealismSpec`);
+    realism: static choices of the options beyond the paper (:class:`~afsmc_jax.core.realism.RealismSpec`);
     residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
     chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
     reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
@@ -115,113 +109,6 @@ class Scenario(NamedTuple):
     z0: jax.Array  # (6,)
     zdot0: jax.Array  # (6,)
     realism: Realism | None = None  # arrays of the options beyond the paper; None: the paper (all off)
-
-
-class Metrics(NamedTuple):
-    """Reductions over t >= transient of the steps before the first failure."""
-
-    n: jax.Array  # () number of steps reduced
-    sum_e2: jax.Array  # (6,) sum of squared tracking error
-    max_e: jax.Array  # (6,) max |e|
-    sum_pe2: jax.Array  # (2,) platform position error (x, y), squared
-    max_pe: jax.Array  # (2,) max |platform error|
-    max_pe_norm: jax.Array  # () max Euclidean platform error [m]
-    sum_u2: jax.Array  # (6,)
-    max_u: jax.Array  # (6,)
-    tv_u: jax.Array  # (6,) total variation of u
-    u_prev: jax.Array  # (6,) u of the previous step (for tv_u)
-    max_q: jax.Array  # (4,) peak |deflection|
-    sum_q2: jax.Array  # (4,) sum of squared deflection
-    max_q_end: jax.Array  # (4,) peak |deflection| over the last residual_window
-    hp: jax.Array  # (4, 6) high-pass filter memory: u[n-1], u[n-2], y[n-1], y[n-2]
-    sum_hp2: jax.Array  # (6,) sum of the squared high-passed u (power above chatter_cutoff)
-    mean_u: jax.Array  # (6,) running mean of u (Welford; the variance below has no cancellation in float32)
-    m2_u: jax.Array  # (6,) sum of (u - mean)^2: the power of u about its mean, the chattering index's total
-    t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
-
-
-class Solution(NamedTuple):
-    t: jax.Array | None  # (n,)
-    z: jax.Array | None  # (n, 6)
-    zdot: jax.Array | None  # (n, 6)
-    u: jax.Array | None  # (n, 6)
-    s: jax.Array | None  # (n, 6)
-    k: jax.Array | None  # (n, 6)
-    theta_k: jax.Array | None  # (n, 6, 5)
-    platform: jax.Array | None  # (n, 2)
-    status: jax.Array  # () int32, see STATUS_NAMES
-    t_fail: jax.Array  # () time of the first failure [s], inf if none
-    final: tuple  # (z, zdot, theta_k) at the end (or frozen at the failure)
-    metrics: Metrics
-
-
-def _metrics_init(dtype, batch=()) -> Metrics:
-    z6 = jnp.zeros((N_DOF, *batch), dtype)
-    return Metrics(
-        n=jnp.zeros(batch, dtype),
-        sum_e2=z6,
-        max_e=z6,
-        sum_pe2=jnp.zeros((2, *batch), dtype),
-        max_pe=jnp.zeros((2, *batch), dtype),
-        max_pe_norm=jnp.zeros(batch, dtype),
-        sum_u2=z6,
-        max_u=z6,
-        tv_u=z6,
-        u_prev=z6,
-        max_q=jnp.zeros((4, *batch), dtype),
-        sum_q2=jnp.zeros((4, *batch), dtype),
-        max_q_end=jnp.zeros((4, *batch), dtype),
-        hp=jnp.zeros((4, N_DOF, *batch), dtype),
-        sum_hp2=z6,
-        mean_u=z6,
-        m2_u=z6,
-        t_reach=z6,
-    )
-
-
-@jax.named_scope("metrics")
-def _metrics_update(setup: SimSetup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
-    zd, _, _ = paper_reference(t)
-    zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
-    e = z - zd
-    pe = model.platform_position(p, z) - model.platform_position(p, zd)
-    w = jnp.asarray(use).astype(e.dtype)
-    n_new = m.n + w
-    delta = u - m.mean_u
-    mean_u = m.mean_u + w * delta / jnp.maximum(n_new, 1.0)
-    du = jnp.where(first, 0.0, jnp.abs(u - m.u_prev))
-    mx = lambda old, new: jnp.where(use, jnp.maximum(old, new), old)  # noqa: E731
-    t_end = setup.n_steps * setup.dt
-    # High-pass of u (direct form I). At the first reduced step the memory is set as if u had been constant
-    # before, so the start of the window is not counted as a jump.
-    (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
-    x1 = jnp.where(first, u, m.hp[0])
-    x2 = jnp.where(first, u, m.hp[1])
-    y1 = jnp.where(first, 0.0, m.hp[2])
-    y2 = jnp.where(first, 0.0, m.hp[3])
-    y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
-    return Metrics(
-        n=n_new,
-        sum_e2=m.sum_e2 + w * e**2,
-        max_e=mx(m.max_e, jnp.abs(e)),
-        sum_pe2=m.sum_pe2 + w * pe**2,
-        max_pe=mx(m.max_pe, jnp.abs(pe)),
-        max_pe_norm=mx(m.max_pe_norm, jnp.sqrt(jnp.sum(pe**2, axis=0))),
-        sum_u2=m.sum_u2 + w * u**2,
-        max_u=mx(m.max_u, jnp.abs(u)),
-        tv_u=m.tv_u + w * du,
-        u_prev=jnp.where(use, u, m.u_prev),
-        max_q=mx(m.max_q, jnp.abs(z[2:])),
-        sum_q2=m.sum_q2 + w * z[2:] ** 2,
-        max_q_end=jnp.where(
-            use & (t >= t_end - setup.residual_window), jnp.maximum(m.max_q_end, jnp.abs(z[2:])), m.max_q_end
-        ),
-        hp=jnp.where(use, jnp.stack([u, x1, y, y1]), m.hp),
-        sum_hp2=m.sum_hp2 + w * y**2,
-        mean_u=mean_u,
-        m2_u=m.m2_u + w * delta * (u - mean_u),
-        t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
-    )
 
 
 @jax.named_scope("status")
@@ -299,7 +186,7 @@ class _Loop(NamedTuple):
     """The pieces of one run, built once from (setup, scenario) and shared by the loop and the step-size estimate.
 
     ctl(t, z_meas, zdot_meas, theta) -> ControlOutput: the control law with its options;
-    opt: the chain of options beyond the paper (:mod:`afsmc_jax.options`; the empty chain for the paper);
+    opt: the chain of options beyond the paper (:mod:`afsmc_jax.core.options`; the empty chain for the paper);
     rhs(i, opt_state) -> f(t, y) with y = (z, zdot, theta, ode): the continuous closed loop during step i;
     project(theta): theta after a step (the projection's clip; the identity without it).
     """
@@ -369,12 +256,12 @@ def _record(sc, t, x, out):
     )
 
 
-def _run(setup: SimSetup, sc: Scenario) -> Solution:
+def run(setup: SimSetup, sc: Scenario) -> Solution:
     """The simulation of one sample, or of a batch on the trailing axes of every leaf.
 
     One loop for every configuration: a step is measure -> control -> actuate -> integrate the plant (with the
     options' forces and plant changes) -> update the options' states -> metrics -> status and freeze. The options
-    beyond the paper are the chain :func:`afsmc_jax.options.options_of` (static choices in ``setup.realism`` and
+    beyond the paper are the chain :func:`afsmc_jax.core.options.options_of` (static choices in ``setup.realism`` and
     ``setup.controller``); with all of them off it is the empty chain and the step is the paper's closed loop.
     """
     dtype = sc.z0.dtype
@@ -428,7 +315,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         t = i.astype(dtype) * dt
         x_next, ode_next, state_next, out, held = plant_step(x, ode, state, t, i, held)
         use = (status == STATUS_OK) & (t >= setup.transient)
-        met = _metrics_update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
+        met = metrics.update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
         x, (ode, state), status, t_fail = _check_and_freeze(
             setup, status, t_fail, t, x_next, x, (ode_next, state_next), (ode, state)
         )
@@ -442,7 +329,7 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
         opt.init(ctx),
         jnp.full(batch, STATUS_OK, jnp.int32),
         jnp.full(batch, jnp.inf, dtype),
-        _metrics_init(dtype, batch),
+        metrics.init(dtype, batch),
         _zero_output(theta0),
     )
 
@@ -472,99 +359,10 @@ def _run(setup: SimSetup, sc: Scenario) -> Solution:
     return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
 
 
-simulate = jax.jit(_run, static_argnums=0)
-simulate.__doc__ = """Run one closed-loop simulation (jit-compiled; ``vmap`` it, or use :func:`simulate_batch`)."""
+simulate = jax.jit(run, static_argnums=0)
+simulate.__doc__ = """Run one closed-loop simulation: :func:`run` jit-compiled with ``setup`` static.
+
+``vmap`` it over a batched Scenario, or use :func:`afsmc_jax.core.batch.simulate_batch` (chunked, batch-last,
+spread over devices). Scenario leaves with trailing batch axes (the batch-last layout) also work as they are."""
 
 
-def _to_batch_last(tree):
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), tree)
-
-
-def _to_batch_first(tree):
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), tree)
-
-
-@functools.partial(jax.jit, static_argnums=0)
-def _run_batch_last(setup: SimSetup, sc_last: Scenario) -> Solution:
-    return _run(setup, sc_last)
-
-
-@functools.partial(jax.jit, static_argnums=(1, 2))
-def _pad_batch(sc: Scenario, size: int, n_chunks: int) -> Scenario:
-    """Every leaf padded on its leading axis to n_chunks * size by repeating its last sample."""
-
-    def pad(x):
-        n = n_chunks * size - x.shape[0]
-        return x if n == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], n, axis=0)])
-
-    return jax.tree_util.tree_map(pad, sc)
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _take_chunk(sc: Scenario, lo, size: int) -> Scenario:
-    """Samples lo .. lo + size - 1 of a padded batch, batch on the last axis (one compiled call per chunk)."""
-    return _to_batch_last(jax.tree_util.tree_map(lambda x: jax.lax.dynamic_slice_in_dim(x, lo, size, 0), sc))
-
-
-@functools.partial(jax.jit, static_argnums=1)
-def _gather_chunks(sols: list, B: int) -> Solution:
-    """The chunk Solutions (batch last) joined, cut to B samples, batch first (one compiled call)."""
-    sol = sols[0] if len(sols) == 1 else jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=-1), *sols)
-    return _to_batch_first(jax.tree_util.tree_map(lambda x: x[..., :B], sol))
-
-
-def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None, devices=None) -> Solution:
-    """Simulate a batch: every leaf of ``sc`` has a leading batch axis of the same size B.
-
-    Same results as ``vmap(simulate)`` (tested), laid out for speed: inside the compiled function the
-    batch is the last axis of every array, so each model and controller entry is a contiguous vector
-    over samples and XLA emits plain vector arithmetic instead of loops of 6x6 matrix products.
-
-    ``chunk_size`` (default B) is the compiled unit: the batch runs as equal chunks (the last one padded by
-    repeating its final sample) through one compiled function, so the working set stays in cache and memory
-    does not grow with B beyond the outputs. ``devices`` (a list of jax devices, e.g. ``jax.devices()``;
-    on CPU ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host devices) spreads the chunks
-    over them, round-robin: each device runs the *same* compiled chunk function on its own chunks, from its own
-    host thread, so the devices work concurrently. Results are therefore
-    bit-identical to a one-device run with the same ``chunk_size`` (tested), whatever the number of
-    devices. (Splitting one chunk's batch axis with a ``NamedSharding`` instead lets the SPMD partitioner
-    compile a different program, whose results differ from the one-device run in the last bits -- measured,
-    see the benchmark -- so the chunk, not the device, is the unit of work.) Give at least one chunk per
-    device, e.g. ``chunk_size = B // len(devices)``, to use them all. Across hosts, run one process per host
-    on its own share of the samples (the sweep's ``--worker I/N``).
-    Returns a Solution whose leaves have the batch on the leading axis (on the first device).
-    """
-    B = sc.z0.shape[0]
-    if sc.realism is not None:  # a nominal Realism beside batched plant / gain leaves gets the batch axis here
-        sc = sc._replace(realism=broadcast_batch(sc.realism, B))
-    size = B if chunk_size is None else max(1, min(int(chunk_size), B))
-    devs = list(devices) if devices is not None and len(devices) > 1 else [None]
-    n_chunks = -(-B // size)
-    # Padding, slicing and the layout change are compiled calls (one per chunk, not one per leaf): with ~30
-    # leaves, per-leaf host dispatch cost several ms per chunk, which short runs of large batches felt.
-    padded = _pad_batch(sc, size, n_chunks)
-
-    def run_chunk(j, dev):
-        part = _take_chunk(padded, j * size, size)
-        if dev is not None:
-            part = jax.device_put(part, dev)
-        sol = _run_batch_last(setup, part)
-        if dev is not None:
-            sol = jax.block_until_ready(sol)
-        return sol
-
-    if devs[0] is None:
-        sols = [run_chunk(j, None) for j in range(n_chunks)]
-    else:
-        # One host thread per device, each running its own chunks in order (chunk k on device k mod D): the CPU
-        # client executes a call on the dispatching thread, so only separate threads make the devices overlap.
-        from concurrent.futures import ThreadPoolExecutor
-
-        def run_device(k):
-            return [run_chunk(j, devs[k]) for j in range(k, n_chunks, len(devs))]
-
-        with ThreadPoolExecutor(max_workers=len(devs)) as pool:
-            per_device = list(pool.map(run_device, range(len(devs))))
-        sols = [per_device[j % len(devs)][j // len(devs)] for j in range(n_chunks)]
-        sols = [jax.device_put(sol, devs[0]) for sol in sols]
-    return _gather_chunks(sols, B)

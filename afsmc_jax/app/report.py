@@ -19,7 +19,7 @@ import time
 
 ORDER = ("paper", "bench", "robustness", "tuning", "realism")
 EXPERIMENTS = ("paper", "robustness", "tuning", "realism")
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
 def assemble(results_dir: str = "results") -> str:

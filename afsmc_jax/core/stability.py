@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .integrators import stability_polynomial
-from .simulate import STATUS_OK, Scenario, SimSetup, closed_loop_rhs
+from afsmc_jax.core.integrators import stability_polynomial
+from afsmc_jax.core.simulate import Scenario, SimSetup, closed_loop_rhs
+from afsmc_jax.core.solution import STATUS_OK
 
 
 @functools.partial(jax.jit, static_argnums=0)

@@ -1,5 +1,5 @@
 """Plots of a sweep (matplotlib, Agg): metric histograms, metric against each sampled parameter, 2-D maps of a
-grid with the linearised stability boundary. Written by :func:`afsmc_jax.sweep.assemble_outputs`."""
+grid with the linearised stability boundary. Written by :func:`afsmc_jax.studies.sweep.assemble_outputs`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from .fileio import atomic_write
+from afsmc_jax.runtime.fileio import atomic_write
 
 # metrics plotted when the config names none (beside sweep.worst_by)
 HEADLINE = (
@@ -23,7 +23,7 @@ HEADLINE = (
 )
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in name).strip("_")
 
 
@@ -127,7 +127,7 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
 
     # 3. stability maps of grid pairs, with the linearised prediction's boundary
     for m in summary["maps"]:
-        plot_map(m, os.path.join(pdir, f"map_{_safe(m['x'])}__{_safe(m['y'])}.png"), spec.name)
+        plot_map(m, os.path.join(pdir, f"map_{safe_name(m['x'])}__{safe_name(m['y'])}.png"), spec.name)
 
 
 def plot_map(m: dict, path: str, title: str = "") -> None:

@@ -1,6 +1,6 @@
 """The tuning objective: per-sample cost from the in-scan metrics, a divergence penalty, and a risk aggregate.
 
-Per sample (all from :class:`~afsmc_jax.simulate.Metrics`, i.e. over t >= ``sim.transient`` and before any
+Per sample (all from :class:`~afsmc_jax.core.simulate.Metrics`, i.e. over t >= ``sim.transient`` and before any
 failure; ``n`` the number of reduced steps, ``dt`` [s])::
 
     platform   = (sum_pe2_x + sum_pe2_y) / n               mean squared platform position error [m^2]
@@ -41,7 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import model
+from afsmc_jax.core import model
 
 TERMS = ("platform", "angles", "effort", "chattering", "vibration")
 AGGREGATES = ("mean", "cvar", "smoothmax")

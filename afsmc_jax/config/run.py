@@ -15,8 +15,8 @@ returning. Every problem raises :class:`ConfigError` whose message starts with t
 (``controller.lam must be ...``). The returned dict is complete (every key present) and JSON-serialisable,
 so it can be stored next to the results it produced and loaded again.
 
-:func:`build_run` turns a resolved config into the static :class:`~afsmc_jax.simulate.SimSetup` and the
-array :class:`~afsmc_jax.simulate.Scenario` of :func:`~afsmc_jax.simulate.simulate`.
+:func:`build_run` turns a resolved config into the static :class:`~afsmc_jax.core.simulate.SimSetup` and the
+array :class:`~afsmc_jax.core.simulate.Scenario` of :func:`~afsmc_jax.core.simulate.simulate`.
 """
 
 from __future__ import annotations
@@ -30,12 +30,12 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from . import integrators, model, params
-from .actuators import ACTUATORS, ActuatorParams
-from .controllers import ACTUATED, ADAPTATION_MODS, KINDS, ControllerOptions, ControllerSpec
-from .disturbance import DISTURBANCES, DisturbanceParams
-from .sensors import SensorParams
-from .params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core import integrators, model, params
+from afsmc_jax.core.actuators import ACTUATORS, ActuatorParams
+from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS, ControllerOptions, ControllerSpec
+from afsmc_jax.core.disturbance import DISTURBANCES, DisturbanceParams
+from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.sensors import SensorParams
 
 DEFAULTS: dict[str, dict[str, Any]] = {
     "plant": {
@@ -514,8 +514,8 @@ def build_run(cfg: dict):
     The controller's model parameters are the plant parameters (the nominal model); its model error is
     the estimate factors. Scenario leaves are float64 if ``sim.x64`` else float32.
     """
-    from .realism import Realism, RealismSpec, as_arrays
-    from .simulate import Scenario, SimSetup
+    from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
+    from afsmc_jax.core.simulate import Scenario, SimSetup
 
     merged = defaults()
     _overlay(merged, cfg, "config")

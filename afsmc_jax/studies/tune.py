@@ -5,7 +5,7 @@
 A tune config is a sweep config (``[plant] [controller] [sim] [initial]``: the nominal scenario and the
 starting gains; one ``[sample."<target>"]`` table per uncertain scalar, see ``docs/sweep.md``; optionally
 ``[sweep]`` for design / classify / refine) plus a ``[tune]`` table (``docs/tune.md``,
-``configs/tune/*.toml``). Samples are drawn by :mod:`afsmc_jax.sampling` from three independent streams:
+``configs/tune/*.toml``). Samples are drawn by :mod:`afsmc_jax.studies.sampling` from three independent streams:
 held-out = sweep seed ``tune.seed``, validation = ``tune.seed + 1``, training = ``tune.seed + 2``; so
 ``afsmc sweep --config DIR/heldout.toml`` reruns exactly the held-out samples.
 
@@ -63,13 +63,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import config as cfgmod
-from . import fileio
-from . import objective as objmod
-from .config import ConfigError
-from .objective import Objective, Scales
-from .params import N_DOF, N_RULES, Gains
-from .simulate import SimSetup, _run, _to_batch_last
+from afsmc_jax import config as cfgmod
+from afsmc_jax.config import ConfigError
+from afsmc_jax.core import simulate as loop
+from afsmc_jax.core.batch import to_batch_last
+from afsmc_jax.core.params import N_DOF, N_RULES, Gains
+from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.runtime import fileio
+from afsmc_jax.studies import objective as objmod
+from afsmc_jax.studies.objective import Objective, Scales
 
 TUNABLE = ("lam", "A", "widths", "gamma", "centers", "K")
 SHARES = ("shared", "group", "axis", "full")
@@ -147,12 +149,12 @@ class ParamSpace:
         return tuple(p.name for p in self.params)
 
 
-def _to_bounded(u, lo: float, hi: float):
+def to_bounded(u, lo: float, hi: float):
     a, b = math.log(lo), math.log(hi)
     return jnp.exp(a + (b - a) * jax.nn.sigmoid(u))
 
 
-def _from_bounded(x, lo: float, hi: float) -> np.ndarray:
+def from_bounded(x, lo: float, hi: float) -> np.ndarray:
     a, b = math.log(lo), math.log(hi)
     f = (np.log(np.asarray(x, np.float64)) - a) / (b - a)
     return np.log(f) - np.log1p(-f)
@@ -165,10 +167,10 @@ def physical(space: ParamSpace, raw: dict) -> dict:
         u = raw[p.name]
         if p.name == "centers":
             first = u[..., :1]
-            spacing = _to_bounded(u[..., 1:], p.low, p.high)
+            spacing = to_bounded(u[..., 1:], p.low, p.high)
             out[p.name] = jnp.concatenate([first, first + jnp.cumsum(spacing, axis=-1)], axis=-1)
         else:
-            out[p.name] = _to_bounded(u, p.low, p.high)
+            out[p.name] = to_bounded(u, p.low, p.high)
     return out
 
 
@@ -227,12 +229,12 @@ def init_raw(space: ParamSpace, gains: Gains) -> dict:
                 raise ConfigError(f"{key}.low", f"{key}: the spacing of the starting centres "
                                   f"({spacing.min():g} .. {spacing.max():g}) must lie strictly inside [low, high] = "
                                   f"[{p.low:g}, {p.high:g}]")
-            raw[p.name] = np.concatenate([v[..., :1], _from_bounded(spacing, p.low, p.high)], axis=-1)
+            raw[p.name] = np.concatenate([v[..., :1], from_bounded(spacing, p.low, p.high)], axis=-1)
         else:
             if np.any(v <= p.low) or np.any(v >= p.high):
                 raise ConfigError(f"{key}.low", f"{key}: the starting value ({v.min():g} .. {v.max():g}, from "
                                   f"[controller]) must lie strictly inside [low, high] = [{p.low:g}, {p.high:g}]")
-            raw[p.name] = _from_bounded(v, p.low, p.high)
+            raw[p.name] = from_bounded(v, p.low, p.high)
     return {k: jnp.asarray(v, jnp.float64) for k, v in raw.items()}
 
 
@@ -264,7 +266,7 @@ class Aux(NamedTuple):
 
 def loss_fn(setup: SimSetup, space: ParamSpace, obj: Objective, raw: dict, sc, scales: Scales):
     """(aggregate loss (), Aux) of the raw parameters on the batch ``sc`` (batch on the last axis)."""
-    sol = _run(setup, sc._replace(gains=apply_params(space, raw, sc.gains)))
+    sol = loop.run(setup, sc._replace(gains=apply_params(space, raw, sc.gains)))
     L, terms, ok = objmod.per_sample_loss(obj, sol, sc.plant, setup.dt, setup.n_steps * setup.dt, scales)
     return objmod.aggregate(obj, L), Aux(L, terms, ok, sol.t_fail)
 
@@ -472,9 +474,9 @@ def apply_sets(data: dict, sets: list[str] | None) -> dict:
     return data
 
 
-def _sample_spec(data: dict, n: int, seed: int, name: str):
+def sample_spec(data: dict, n: int, seed: int, name: str):
     """A SweepSpec of ``data`` (no [tune]) with n, seed and name set by tune."""
-    from .sampling import parse_sweep
+    from afsmc_jax.studies.sampling import parse_sweep
 
     d = copy.deepcopy(data)
     sw = d.get("sweep", {})
@@ -502,9 +504,9 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     name = data.get("sweep", {}).get("name", "tune") if isinstance(data.get("sweep"), dict) else "tune"
     seed = opts["seed"]
     n_train = opts["train"] * (opts["iterations"] + 1 if opts["resample"] else 1)
-    heldout = _sample_spec(data, opts["heldout"], seed, f"{name}-heldout")
-    validation = _sample_spec(data, opts["validation"], seed + 1, f"{name}-validation")
-    train = _sample_spec(data, n_train, seed + 2, f"{name}-train")
+    heldout = sample_spec(data, opts["heldout"], seed, f"{name}-heldout")
+    validation = sample_spec(data, opts["validation"], seed + 1, f"{name}-validation")
+    train = sample_spec(data, n_train, seed + 2, f"{name}-train")
     base = train.base
     try:
         obj = Objective(
@@ -524,7 +526,7 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
             raise ConfigError(f"tune.params.{name}", f"tune.params.{name}: controller.kind = {kind!r} does not use "
                               f"{name} (it uses {', '.join(sorted(USES[kind]))})")
     space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"]) for k, v in opts["params"].items()))
-    from .sampling import nominal
+    from afsmc_jax.studies.sampling import nominal
 
     setup, sc0 = nominal(train)
     if opts["mode"] == "reverse" and opts["checkpoint"] != "off":
@@ -540,7 +542,7 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
 
 
 def load_tune(path: str, sets: list[str] | None = None) -> TuneSpec:
-    from .config import read_toml
+    from afsmc_jax.config import read_toml
 
     data = read_toml(path)
     return parse_tune(data, sets)
@@ -552,10 +554,10 @@ def load_tune(path: str, sets: list[str] | None = None) -> TuneSpec:
 
 def batch(spec, indices):
     """Scenario of samples ``indices`` of a SweepSpec, batch on the LAST axis (the layout of ``_run``)."""
-    from .sampling import draw, scenario_batch
+    from afsmc_jax.studies.sampling import draw, scenario_batch
 
     _, sc = scenario_batch(spec, draw(spec, np.asarray(indices)))
-    return _to_batch_last(sc)
+    return to_batch_last(sc)
 
 
 def make_optimizer(op: dict, iterations: int) -> tuple[optax.GradientTransformation, Any]:
@@ -599,7 +601,7 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     setup, space, obj = ts.setup, ts.space, ts.objective
     train0 = batch(ts.train, np.arange(B))
     val = batch(ts.validation, np.arange(o["validation"]))
-    from .sampling import nominal
+    from afsmc_jax.studies.sampling import nominal
 
     raw = init_raw(space, nominal(ts.train)[1].gains)
     raw_init = raw
@@ -715,7 +717,7 @@ def _toml_table(header: str, table: dict) -> str:
 
 def tuned_toml(ts: TuneSpec, res: TuneResult, ctrl: dict) -> str:
     head = (
-        "# Gains tuned by `afsmc tune` (afsmc_jax.tune): the best-validation iteration "
+        "# Gains tuned by `afsmc tune` (afsmc_jax.studies.tune): the best-validation iteration "
         f"{res.best_iteration} of {len(res.rows) - 1}.\n"
         f"# Tuned: {', '.join(f'{p.name} ({p.share})' for p in ts.space.params)}; "
         "the other keys are the base config's.\n"
@@ -781,13 +783,13 @@ def _heldout_spec(ts: TuneSpec, ctrl: dict | None, dt_factor: int, label: str):
     sw = dict(data.get("sweep", {}))
     sw.pop("name", None)
     data["sweep"] = sw
-    spec = _sample_spec(data, ts.options["heldout"], ts.options["seed"], f"heldout-{label}")
+    spec = sample_spec(data, ts.options["heldout"], ts.options["seed"], f"heldout-{label}")
     return spec
 
 
 def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str) -> tuple[dict, dict]:
     """Run the held-out samples through the sweep machinery before / after, at dt and dt / dt_check."""
-    from . import sweep
+    from afsmc_jax.studies import sweep
 
     runs, tables = {}, {}
     k = ts.options["dt_check"]
@@ -877,7 +879,7 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
 
 def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     """Optimise, compare on held-out samples and write every output into ``out`` atomically."""
-    from . import provenance
+    from afsmc_jax.runtime import provenance
 
     out = os.path.abspath(out)
     if os.path.exists(out) and not os.path.isdir(out):
@@ -938,7 +940,7 @@ def main(argv: list[str] | None = None) -> int:
         out = os.path.abspath(args.out)
         if os.path.exists(out) and not os.path.isdir(out):
             raise ConfigError("--out", f"--out: {args.out} exists and is not a directory")
-        from . import sweep
+        from afsmc_jax.studies import sweep
 
         sweep.prepare(ts.heldout, os.path.join(out, "heldout", "_check"), fresh=True)  # metric names etc.
         res, comp = run(ts, out, progress=None if args.quiet else sys.stderr)

@@ -1,0 +1,171 @@
+"""The metrics of a run: reduced inside the scan (:func:`init`, :func:`update`), then named (:func:`metric_arrays`,
+:func:`metric_columns`, :func:`summarize`). The one place a metric is defined.
+
+In the scan the reductions act on one sample or a batch on the trailing axes; afterwards every function works on
+one sample or, elementwise, on a batch (leading axes of the Metrics leaves). Units: errors in rad / m, u in
+N m / N, total variation of u per second of reduced time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from afsmc_jax.core import model
+from afsmc_jax.core.filters import highpass_coefficients
+from afsmc_jax.core.params import N_DOF, BoomParams
+from afsmc_jax.core.reference import paper_reference
+from afsmc_jax.core.solution import STATUS_NAMES, Metrics, Solution
+
+COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
+
+
+def init(dtype, batch=()) -> Metrics:
+    """Zero reductions of one sample, or of a batch on the trailing axes ``batch``."""
+    z6 = jnp.zeros((N_DOF, *batch), dtype)
+    return Metrics(
+        n=jnp.zeros(batch, dtype),
+        sum_e2=z6,
+        max_e=z6,
+        sum_pe2=jnp.zeros((2, *batch), dtype),
+        max_pe=jnp.zeros((2, *batch), dtype),
+        max_pe_norm=jnp.zeros(batch, dtype),
+        sum_u2=z6,
+        max_u=z6,
+        tv_u=z6,
+        u_prev=z6,
+        max_q=jnp.zeros((4, *batch), dtype),
+        sum_q2=jnp.zeros((4, *batch), dtype),
+        max_q_end=jnp.zeros((4, *batch), dtype),
+        hp=jnp.zeros((4, N_DOF, *batch), dtype),
+        sum_hp2=z6,
+        mean_u=z6,
+        m2_u=z6,
+        t_reach=z6,
+    )
+
+
+@jax.named_scope("metrics")
+def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
+    """The reductions after one step at time t [s] from state z with applied u and sliding variable s.
+
+    use: the step counts (alive and t >= setup.transient); first: no step has been reduced yet."""
+    zd, _, _ = paper_reference(t)
+    zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
+    e = z - zd
+    pe = model.platform_position(p, z) - model.platform_position(p, zd)
+    w = jnp.asarray(use).astype(e.dtype)
+    n_new = m.n + w
+    delta = u - m.mean_u
+    mean_u = m.mean_u + w * delta / jnp.maximum(n_new, 1.0)
+    du = jnp.where(first, 0.0, jnp.abs(u - m.u_prev))
+    mx = lambda old, new: jnp.where(use, jnp.maximum(old, new), old)  # noqa: E731
+    t_end = setup.n_steps * setup.dt
+    # High-pass of u (direct form I). At the first reduced step the memory is set as if u had been constant
+    # before, so the start of the window is not counted as a jump.
+    (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
+    x1 = jnp.where(first, u, m.hp[0])
+    x2 = jnp.where(first, u, m.hp[1])
+    y1 = jnp.where(first, 0.0, m.hp[2])
+    y2 = jnp.where(first, 0.0, m.hp[3])
+    y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
+    return Metrics(
+        n=n_new,
+        sum_e2=m.sum_e2 + w * e**2,
+        max_e=mx(m.max_e, jnp.abs(e)),
+        sum_pe2=m.sum_pe2 + w * pe**2,
+        max_pe=mx(m.max_pe, jnp.abs(pe)),
+        max_pe_norm=mx(m.max_pe_norm, jnp.sqrt(jnp.sum(pe**2, axis=0))),
+        sum_u2=m.sum_u2 + w * u**2,
+        max_u=mx(m.max_u, jnp.abs(u)),
+        tv_u=m.tv_u + w * du,
+        u_prev=jnp.where(use, u, m.u_prev),
+        max_q=mx(m.max_q, jnp.abs(z[2:])),
+        sum_q2=m.sum_q2 + w * z[2:] ** 2,
+        max_q_end=jnp.where(
+            use & (t >= t_end - setup.residual_window), jnp.maximum(m.max_q_end, jnp.abs(z[2:])), m.max_q_end
+        ),
+        hp=jnp.where(use, jnp.stack([u, x1, y, y1]), m.hp),
+        sum_hp2=m.sum_hp2 + w * y**2,
+        mean_u=mean_u,
+        m2_u=m.m2_u + w * delta * (u - mean_u),
+        t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
+    )
+
+
+def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
+    """Named metric arrays; per-coordinate ones get a trailing axis of 6 (or 4 for the deflections).
+
+    dt, transient [s]: those of the SimSetup. A sample whose |s_i| still exceeded reach_tol at its last reduced
+    step (the end of the run, or its failure) gets t_reach = inf: it never reached the layer for good.
+    """
+    n = np.maximum(np.asarray(met.n), 1.0)
+    dur = n * dt
+    first_step = math.ceil(transient / dt - 1e-9)
+    t_end = (first_step + np.asarray(met.n)) * dt  # end of the last reduced step
+    return {
+        "rms_e": np.sqrt(np.asarray(met.sum_e2) / n[..., None]),
+        "max_e": np.asarray(met.max_e),
+        "rms_platform_x": np.sqrt(np.asarray(met.sum_pe2)[..., 0] / n),
+        "rms_platform_y": np.sqrt(np.asarray(met.sum_pe2)[..., 1] / n),
+        "max_platform_x": np.asarray(met.max_pe)[..., 0],
+        "max_platform_y": np.asarray(met.max_pe)[..., 1],
+        "max_platform_norm": np.asarray(met.max_pe_norm),
+        "rms_platform_norm": np.sqrt(np.sum(np.asarray(met.sum_pe2), axis=-1) / n),
+        "rms_u": np.sqrt(np.asarray(met.sum_u2) / n[..., None]),
+        "max_u": np.asarray(met.max_u),
+        "tv_u_per_s": np.asarray(met.tv_u) / dur[..., None],
+        "max_q": np.asarray(met.max_q),
+        "rms_q": np.sqrt(np.asarray(met.sum_q2) / n[..., None]),
+        "max_q_end": np.asarray(met.max_q_end),
+        # fraction of the power of u - mean(u) above SimSetup.chatter_cutoff (as a periodogram of u - mean(u))
+        "hf_frac_u": np.asarray(met.sum_hp2) / np.maximum(np.asarray(met.m2_u), np.finfo(np.float64).tiny),
+        # t_reach == end of the reduced window: |s| was above reach_tol at the last step -> not reached (inf)
+        "t_reach": np.where(np.asarray(met.t_reach) >= t_end[..., None] - 0.5 * dt, np.inf, np.asarray(met.t_reach)),
+    }
+
+
+def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:
+    """JSON-ready metrics of one run: per-coordinate metrics as {coord: value}."""
+    arrs = metric_arrays(sol.metrics, dt, transient)
+    out: dict = {}
+    for key, val in arrs.items():
+        val = np.asarray(val)
+        if val.ndim == 1 and val.shape[0] == 6:
+            out[key] = {c: float(v) for c, v in zip(COORDS, val, strict=True)}
+        elif val.ndim == 1 and val.shape[0] == 4:
+            out[key] = {c: float(v) for c, v in zip(COORDS[2:], val, strict=True)}
+        else:
+            out[key] = float(val)
+    z_final = np.asarray(sol.final[0])
+    out["residual_q"] = {c: float(abs(v)) for c, v in zip(COORDS[2:], z_final[2:], strict=True)}
+    out["status"] = STATUS_NAMES[int(sol.status)]
+    t_fail = float(sol.t_fail)
+    out["t_fail"] = None if not np.isfinite(t_fail) else t_fail
+    return out
+
+
+def _coord_names(m: int):
+    return {6: COORDS, 4: COORDS[2:], 2: ("x", "y")}.get(m, tuple(str(j) for j in range(m)))
+
+
+def metric_columns(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
+    """Every array of :func:`metric_arrays` as (B,) columns; trailing axes become suffixes (rms_e_theta2).
+
+    transient: the SimSetup's (``t_reach`` is an absolute time and is inf only if |s| > reach_tol at the end of
+    the reduced window, which starts at the transient)."""
+    with np.errstate(all="ignore"):
+        arrs = metric_arrays(met, dt, transient)
+    cols: dict[str, np.ndarray] = {}
+    for key, a in arrs.items():
+        a = np.asarray(a, np.float64)
+        if a.ndim <= 1:
+            cols[key] = a.reshape(-1)
+            continue
+        flat = a.reshape(a.shape[0], -1)
+        for j, c in enumerate(_coord_names(flat.shape[1])):
+            cols[f"{key}_{c}"] = flat[:, j]
+    return cols

@@ -1,0 +1,71 @@
+"""What a run returns: the status codes, the in-scan reductions (:class:`Metrics`) and the :class:`Solution`.
+
+Divergence is data: a run carries a status code and the time of its first failure, and a failed sample is
+frozen at its last good state (the loop, :mod:`afsmc_jax.core.simulate`). A failed run is then classified by the
+step-size limit of the linearised loop (:func:`afsmc_jax.core.stability.classify_failure`) as a numerical
+blow-up or a physical instability; :data:`FAILURE_KINDS` names the codes the sweeps store.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_BOUND = 2
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite", STATUS_BOUND: "bound exceeded"}
+
+# Failure kinds of a sweep's samples (column failure_kind): 0 none, then the classification of the failure.
+FAILURE_KINDS = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
+
+
+def is_successful(status) -> np.ndarray:
+    """True where a run (or each sample of a batch) ended without failing."""
+    return np.asarray(status) == STATUS_OK
+
+
+class Metrics(NamedTuple):
+    """Reductions over t >= transient of the steps before the first failure (see :mod:`afsmc_jax.core.metrics`).
+
+    Shapes for one sample; a batch adds its axes (trailing inside the loop, leading in the returned Solution).
+    """
+
+    n: jax.Array  # () number of steps reduced
+    sum_e2: jax.Array  # (6,) sum of squared tracking error
+    max_e: jax.Array  # (6,) max |e|
+    sum_pe2: jax.Array  # (2,) platform position error (x, y), squared
+    max_pe: jax.Array  # (2,) max |platform error|
+    max_pe_norm: jax.Array  # () max Euclidean platform error [m]
+    sum_u2: jax.Array  # (6,)
+    max_u: jax.Array  # (6,)
+    tv_u: jax.Array  # (6,) total variation of u
+    u_prev: jax.Array  # (6,) u of the previous step (for tv_u)
+    max_q: jax.Array  # (4,) peak |deflection|
+    sum_q2: jax.Array  # (4,) sum of squared deflection
+    max_q_end: jax.Array  # (4,) peak |deflection| over the last residual_window
+    hp: jax.Array  # (4, 6) high-pass filter memory: u[n-1], u[n-2], y[n-1], y[n-2]
+    sum_hp2: jax.Array  # (6,) sum of the squared high-passed u (power above chatter_cutoff)
+    mean_u: jax.Array  # (6,) running mean of u (Welford; the variance below has no cancellation in float32)
+    m2_u: jax.Array  # (6,) sum of (u - mean)^2: the power of u about its mean, the chattering index's total
+    t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
+
+
+
+class Solution(NamedTuple):
+    """One run: the recorded trajectory (None when only metrics were kept), status, final state and metrics."""
+
+    t: jax.Array | None  # (n,)
+    z: jax.Array | None  # (n, 6)
+    zdot: jax.Array | None  # (n, 6)
+    u: jax.Array | None  # (n, 6)
+    s: jax.Array | None  # (n, 6)
+    k: jax.Array | None  # (n, 6)
+    theta_k: jax.Array | None  # (n, 6, 5)
+    platform: jax.Array | None  # (n, 2)
+    status: jax.Array  # () int32, see STATUS_NAMES
+    t_fail: jax.Array  # () time of the first failure [s], inf if none
+    final: tuple  # (z, zdot, theta_k) at the end (or frozen at the failure)
+    metrics: Metrics

@@ -1,0 +1,1 @@
+"""Files, provenance and host devices: what the studies and the app share outside JAX."""
