@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from afsmc_jax.app import sweep as sweep_cli
 from afsmc_jax.config import ConfigError
 from afsmc_jax.core import batch
 from afsmc_jax.studies import sampling, sweep
@@ -115,17 +116,17 @@ def test_rerun_skips_finished_chunks_and_other_config_is_refused(ref, capsys):
     out = ref["res"].out
     mtimes = {p: os.stat(os.path.join(out, "chunks", p)).st_mtime_ns for p in os.listdir(os.path.join(out, "chunks"))}
     before = batch.simulate_batch_last._cache_size()
-    assert sweep.main(["--config", ref["cfg"], "--out", out, "--quiet"]) == 0
+    assert sweep_cli.main(["--config", ref["cfg"], "--out", out, "--quiet"]) == 0
     assert batch.simulate_batch_last._cache_size() == before  # nothing simulated
     assert mtimes == {p: os.stat(os.path.join(out, "chunks", p)).st_mtime_ns for p in mtimes}
     # a different config into the same directory: exit 2 naming --out, nothing touched
     csv_before = open(os.path.join(out, "samples.csv")).read()
-    rc = sweep.main(["--config", ref["cfg"], "--set", "sweep.seed=8", "--out", out, "--quiet"])
+    rc = sweep_cli.main(["--config", ref["cfg"], "--set", "sweep.seed=8", "--out", out, "--quiet"])
     assert rc == 2
     assert capsys.readouterr().err.startswith("afsmc: error: --out")
     assert open(os.path.join(out, "samples.csv")).read() == csv_before
     # resuming with another chunk size is refused (the manifest fixes the chunking)
-    assert sweep.main(["--config", ref["cfg"], "--out", out, "--chunk-size", "8", "--quiet"]) == 2
+    assert sweep_cli.main(["--config", ref["cfg"], "--out", out, "--chunk-size", "8", "--quiet"]) == 2
     assert "--chunk-size" in capsys.readouterr().err
 
 
@@ -144,7 +145,7 @@ def test_bad_config_exit_2_and_nothing_written(ref, tmp_path, capsys, sets, key)
     argv = ["--config", ref["cfg"], "--out", str(out)]
     for s in sets:
         argv += ["--set", s]
-    assert sweep.main(argv) == 2
+    assert sweep_cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"afsmc: error: {key}"), err
     assert not out.exists() and os.listdir(tmp_path) == []
@@ -179,7 +180,7 @@ def test_failure_classification_and_trajectories(tmp_path):
 
 
 def _cli(*args):
-    return [sys.executable, "-m", "afsmc_jax.studies.sweep", *args]
+    return [sys.executable, "-m", "afsmc_jax.app.sweep", *args]
 
 
 def test_sigkill_and_resume_gives_identical_results(ref, tmp_path):

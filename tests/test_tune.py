@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from afsmc_jax import config as cfgmod
+from afsmc_jax.app import tune as tune_cli
 from afsmc_jax.studies import objective as om
 from afsmc_jax.studies import tune
 from afsmc_jax.studies.sampling import load_sweep, nominal
@@ -275,7 +276,7 @@ def test_bad_config_exits_2_and_writes_nothing(tiny_path, tmp_path, capsys, sets
     argv = ["--config", tiny_path, "--out", str(out)]
     for s in sets:
         argv += ["--set", s]
-    assert tune.main(argv) == 2
+    assert tune_cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"afsmc: error: {key}"), err
     assert not out.exists() and os.listdir(tmp_path) == []

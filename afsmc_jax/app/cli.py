@@ -1,4 +1,4 @@
-"""Command line: ``afsmc simulate | reproduce | report | bench | sweep | tune``.
+"""Command line: ``afsmc simulate | config | reproduce | report | bench | sweep | tune``.
 
 ``afsmc simulate [--config FILE.toml] [--set key=value ...] --out DIR`` runs one closed-loop simulation
 of the configured scenario (defaults: the seed paper, Section IV) and writes
@@ -10,7 +10,8 @@ of the configured scenario (defaults: the seed paper, Section IV) and writes
 A bad config is reported on stderr (naming the key) with exit code 2 and nothing is written. Output is
 never half-written: the files are made in a temporary directory next to DIR and moved into place at the
 end. ``reproduce``, ``report``, ``bench``, ``sweep`` and ``tune`` hand their remaining arguments to the
-``main(argv)`` of the module of the same name in ``afsmc_jax``.
+``main(argv)`` of their modules (:data:`PASSTHROUGH`). ``afsmc config`` prints every documented key at its
+default (``configs/paper.toml`` is its output).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ import sys
 import time
 
 from afsmc_jax import __version__
+from afsmc_jax.app.common import add_config_arguments, error
 
-EXIT_CONFIG = 2
 TRAJECTORY = "trajectory.npz"
 SUMMARY = "summary.json"
 TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
@@ -36,8 +37,8 @@ PASSTHROUGH = {
     "reproduce": ("afsmc_jax.app.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
     "report": ("afsmc_jax.app.report", "write the report from stored results (see afsmc report --help)"),
     "bench": ("afsmc_jax.bench.main", "benchmark the simulator (see afsmc bench --help)"),
-    "sweep": ("afsmc_jax.studies.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
-    "tune": ("afsmc_jax.studies.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
+    "sweep": ("afsmc_jax.app.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
+    "tune": ("afsmc_jax.app.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
 }
 
 
@@ -53,23 +54,18 @@ def _parser() -> argparse.ArgumentParser:
         help="run one closed-loop simulation and write trajectory.npz + summary.json",
         description="Run one closed-loop simulation (defaults: the paper's scenario, Section IV).",
     )
-    sim.add_argument(
-        "--config",
-        metavar="FILE.toml",
-        action="append",
-        help="TOML config (sections plant, controller, sim, initial, ...); repeatable: later files override "
-        "earlier ones table by table, e.g. a full config then the [controller] fragment written by afsmc tune",
-    )
-    sim.add_argument(
-        "--set",
-        dest="sets",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one key, value in TOML syntax, e.g. --set controller.lam=50 --set plant.model=full "
-        "(repeatable; applied after --config, in order)",
+    add_config_arguments(
+        sim,
+        required=False,
+        config_help="TOML config (sections plant, controller, sim, initial, actuator, sensor, disturbance)",
+        set_help="override one key, e.g. --set controller.lam=50 --set plant.model=full",
     )
     sim.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
+    sub.add_parser(
+        "config",
+        help="print every documented config key at its default, with units (configs/paper.toml)",
+        description="Print every documented config key at its default (the paper's scenario), with units.",
+    )
     for name, (_, help_text) in PASSTHROUGH.items():
         sub.add_parser(name, help=help_text, add_help=False)
     return ap
@@ -91,12 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "simulate":
         return _simulate(args)
+    if args.command == "config":
+        from afsmc_jax.config.schema import paper_toml
+
+        sys.stdout.write(paper_toml())
+        return 0
     raise AssertionError(args.command)  # pragma: no cover - argparse rejects anything else
-
-
-def _error(msg: str) -> int:
-    print(f"afsmc: error: {msg}", file=sys.stderr)
-    return EXIT_CONFIG
 
 
 def _finite_or_none(x) -> float | None:
@@ -111,10 +107,10 @@ def _simulate(args: argparse.Namespace) -> int:
         cfg = load_config(args.config, args.sets)
         setup, scenario = build_run(cfg)
     except ConfigError as exc:
-        return _error(str(exc))
+        return error(str(exc))
     out = os.path.abspath(args.out)
     if os.path.exists(out) and not os.path.isdir(out):
-        return _error(f"--out: {args.out} exists and is not a directory")
+        return error(f"--out: {args.out} exists and is not a directory")
 
     import jax
     import numpy as np

@@ -41,14 +41,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import difflib
 import functools
 import hashlib
 import json
 import math
 import re
 import statistics
-import tomllib
 import zlib
 from typing import Any
 
@@ -57,7 +55,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax import config as cfgmod
-from afsmc_jax.config import ConfigError
+from afsmc_jax.config import schema
+from afsmc_jax.config.checks import ConfigError, check_keys, did_you_mean, integer, number
 from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, as_arrays
 
@@ -71,31 +70,15 @@ _PLANT = tuple(f.name for f in dataclasses.fields(BoomParams))
 _ESTIMATE = ("a_D", "a_C", "a_B")
 _GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
 _LOWER = {
-    **{f"plant.{k}": (0.0, k == "zeta") for k in _PLANT},
+    **{f"plant.{k}": schema.BY_NAME[f"plant.{k}"].lower for k in _PLANT},
     "estimate.a_D": (0.0, False),
     "estimate.a_C": (0.0, True),
     "estimate.a_B": (0.0, True),
-    **{f"gains.{k}": (0.0, k in ("K", "gamma")) for k in _GAIN_VECTORS},
-    "gains.widths": (0.0, False),
+    **{f"gains.{k}": schema.BY_NAME[f"controller.{k}"].lower for k in (*_GAIN_VECTORS, "widths")},
 }
-# Options beyond the paper: target -> (path of the leaf in realism.Realism, entries (0: scalar), lower bound or None).
-_REALISM = {
-    "actuator.u_max": (("actuator", "u_max"), N_DOF, (0.0, False)),
-    "actuator.tau": (("actuator", "tau"), N_DOF, (0.0, False)),
-    "actuator.rate_max": (("actuator", "rate_max"), N_DOF, (0.0, False)),
-    "sensor.noise_z": (("sensor", "noise_z"), N_DOF, (0.0, True)),
-    "sensor.noise_zdot": (("sensor", "noise_zdot"), N_DOF, (0.0, True)),
-    "disturbance.force": (("disturbance", "force"), 2, None),
-    "disturbance.t_on": (("disturbance", "t_on"), 0, (0.0, True)),
-    "disturbance.wind_std": (("disturbance", "wind_std"), 2, (0.0, True)),
-    "disturbance.wind_cutoff": (("disturbance", "wind_cutoff"), 0, (0.0, False)),
-    "controller.sigma": (("control", "sigma"), N_DOF, (0.0, True)),
-    "controller.theta_max": (("control", "theta_max"), N_DOF, (0.0, False)),
-    "controller.deadzone": (("control", "deadzone"), N_DOF, (0.0, True)),
-    "controller.qdot_feedback": (("control", "qdot_gain"), 0, (0.0, True)),
-    "plant.payload_step": (("payload_step",), 0, None),  # checked against the tip mass: m + payload_step > 0
-    "plant.payload_time": (("payload_time",), 0, (0.0, True)),
-}
+# Options beyond the paper: target -> (path of the leaf in realism.Realism, entries (0: scalar), lower bound or None),
+# from the documented keys (config/schema.py). plant.payload_step is checked against the tip mass: m + step > 0.
+_REALISM = {k.name: (k.leaf, k.size, k.lower) for k in schema.KEYS if k.leaf is not None}
 _LOWER.update({k: v[2] for k, v in _REALISM.items() if v[2] is not None})
 _N_MODES = 4  # plant.zeta[j], j = 0..3 (q11, q12, q21, q22)
 _TARGET_RE = re.compile(
@@ -180,21 +163,6 @@ class SweepSpec:
 # parsing and validation
 
 
-def _num(key: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(key, f"{key} must be a number, got {v!r}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise ConfigError(key, f"{key} must be finite, got {v!r}")
-    return x
-
-
-def _int(key: str, v: Any, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise ConfigError(key, f"{key} must be an integer >= {lo}, got {v!r}")
-    return int(v)
-
-
 def _target(key: str, name: str) -> tuple[str, str, int | None]:
     """Check a target name; returns (section, field, index)."""
     m = _TARGET_RE.match(name)
@@ -207,8 +175,7 @@ def _target(key: str, name: str) -> tuple[str, str, int | None]:
     )
 
     def unknown():
-        hint = difflib.get_close_matches(name if not m else f"{m.group(1)}.{m.group(2)}", known, n=1)
-        tip = f" (did you mean '{hint[0]}'?)" if hint else ""
+        tip = did_you_mean(name if not m else f"{m.group(1)}.{m.group(2)}", known)
         return ConfigError(key, f"{key}: unknown sample target {name!r}; allowed: {', '.join(known)}{tip}")
 
     if not m:
@@ -290,23 +257,8 @@ def _check_physical(key: str, p: ParamSpec, base: dict) -> None:
 def _check_realism(key: str, p: ParamSpec, base: dict, lo: float, hi: float) -> None:
     """The static switch a sampled option needs (the value alone cannot turn a code path on or off)."""
     name = f"{p.section}.{p.field}"
-    ctrl, act, dist = base["controller"], base["actuator"]["kind"], base["disturbance"]["kind"]
-    need = None
-    if name in ("actuator.tau", "actuator.rate_max") and act != "lag":
-        need = 'actuator.kind = "lag"'
-    elif name in ("disturbance.force",) and dist == "none":
-        need = 'a disturbance.kind other than "none"'
-    elif name == "disturbance.t_on" and dist not in ("step", "wind"):
-        need = 'disturbance.kind = "step" or "wind"'
-    elif name in ("disturbance.wind_std", "disturbance.wind_cutoff") and dist != "wind":
-        need = 'disturbance.kind = "wind"'
-    elif name == "controller.qdot_feedback" and ctrl["actuated"] != "joints":
-        need = 'controller.actuated = "joints"'
-    else:
-        mods = {"controller.sigma": "sigma", "controller.theta_max": "projection", "controller.deadzone": "deadzone"}
-        mod = mods.get(name)
-        if mod is not None and mod not in ctrl["adaptation"]:
-            need = f'"{mod}" in controller.adaptation'
+    needs = schema.BY_NAME[name].needs
+    need = needs[0] if needs is not None and not needs[1](base) else None
     if need is not None:
         raise ConfigError(key, f"{key}: sampling {name} needs {need} in the nominal config")
     if name == "actuator.tau" and lo < base["sim"]["dt"]:
@@ -330,8 +282,7 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
         raise ConfigError(key, f"{key} must be a table with a 'dist' key, got {table!r}")
     dist = table.get("dist")
     if dist not in DISTS:
-        hint = difflib.get_close_matches(str(dist), DISTS, n=1)
-        tip = f" (did you mean '{hint[0]}'?)" if hint else ""
+        tip = did_you_mean(dist, DISTS)
         raise ConfigError(f"{key}.dist", f"{key}.dist must be one of {', '.join(DISTS)}, got {dist!r}{tip}")
     required, optional = _DIST_KEYS[dist]
     allowed = required | optional | {"dist", "feed"}
@@ -358,7 +309,7 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
     weights: tuple = ()
     for k in ("value", "low", "high", "mean", "sigma", "median"):
         if k in table:
-            args[k] = _num(f"{key}.{k}", table[k])
+            args[k] = number(f"{key}.{k}", table[k])
     if "low" in args and "high" in args and not args["low"] < args["high"]:
         raise ConfigError(
             f"{key}.low",
@@ -383,12 +334,12 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
         vals = table["values"]
         if not isinstance(vals, list) or not vals:
             raise ConfigError(f"{key}.values", f"{key}.values must be a non-empty list of numbers, got {vals!r}")
-        values = tuple(_num(f"{key}.values[{i}]", v) for i, v in enumerate(vals))
+        values = tuple(number(f"{key}.values[{i}]", v) for i, v in enumerate(vals))
     if dist == "choice" and "weights" in table:
         w = table["weights"]
         if not isinstance(w, list) or len(w) != len(values):
             raise ConfigError(f"{key}.weights", f"{key}.weights must be a list of {len(values)} numbers, got {w!r}")
-        weights = tuple(_num(f"{key}.weights[{i}]", v) for i, v in enumerate(w))
+        weights = tuple(number(f"{key}.weights[{i}]", v) for i, v in enumerate(w))
         if any(x < 0 for x in weights) or sum(weights) <= 0:
             raise ConfigError(f"{key}.weights", f"{key}.weights must be >= 0 with a positive sum, got {w!r}")
     if dist == "grid":
@@ -401,7 +352,7 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
             for k in ("low", "high", "num"):
                 if k not in table:
                     raise ConfigError(f"{key}.{k}", f"{key}.{k} is missing (a grid needs values, or low, high, num)")
-            num = _int(f"{key}.num", table["num"], 2)
+            num = integer(f"{key}.num", table["num"], 2)
             log = table.get("log", False)
             if not isinstance(log, bool):
                 raise ConfigError(f"{key}.log", f"{key}.log must be true or false, got {log!r}")
@@ -416,31 +367,25 @@ def _param(name: str, table: Any, base: dict) -> ParamSpec:
 
 
 def _options(table: Any) -> dict:
-    if not isinstance(table, dict):
-        raise ConfigError("sweep", f"sweep must be a table ([sweep]), got {table!r}")
-    for k in table:
-        if k not in _SWEEP_KEYS:
-            hint = difflib.get_close_matches(k, list(_SWEEP_KEYS), n=1)
-            tip = f" (did you mean 'sweep.{hint[0]}'?)" if hint else ""
-            raise ConfigError(f"sweep.{k}", f"unknown config key 'sweep.{k}'; allowed: {', '.join(_SWEEP_KEYS)}{tip}")
+    check_keys("sweep", table, _SWEEP_KEYS)
     o = {**copy.deepcopy(_SWEEP_KEYS), **copy.deepcopy(table)}
     if not isinstance(o["name"], str) or not _NAME_RE.match(o["name"]):
         raise ConfigError(
             "sweep.name", f"sweep.name must be a non-empty name of letters, digits, '_', '.', '-', got {o['name']!r}"
         )
     if o["n"] is not None:
-        o["n"] = _int("sweep.n", o["n"], 1)
-    o["seed"] = _int("sweep.seed", o["seed"], 0)
+        o["n"] = integer("sweep.n", o["n"], 1)
+    o["seed"] = integer("sweep.seed", o["seed"], 0)
     if o["seed"] >= 2**63:
         raise ConfigError("sweep.seed", f"sweep.seed must be < 2**63, got {o['seed']}")
     if o["design"] not in DESIGNS:
         raise ConfigError("sweep.design", f"sweep.design must be one of {', '.join(DESIGNS)}, got {o['design']!r}")
-    o["chunk_size"] = _int("sweep.chunk_size", o["chunk_size"], 1)
+    o["chunk_size"] = integer("sweep.chunk_size", o["chunk_size"], 1)
     if o["classify"] not in CLASSIFY:
         raise ConfigError(
             "sweep.classify", f"sweep.classify must be one of {', '.join(CLASSIFY)}, got {o['classify']!r}"
         )
-    o["refine"] = _int("sweep.refine", o["refine"], 2)
+    o["refine"] = integer("sweep.refine", o["refine"], 2)
     if not isinstance(o["worst_by"], str):
         raise ConfigError("sweep.worst_by", f"sweep.worst_by must be a metric column name, got {o['worst_by']!r}")
     pm = o["plot_metrics"]
@@ -457,7 +402,7 @@ def _options(table: Any) -> dict:
                 f"sweep.save_trajectories.{k}", f"sweep.save_trajectories.{k}: unknown key; allowed: worst, by, indices"
             )
     st = {**_TRAJ_KEYS, **st}
-    st["worst"] = _int("sweep.save_trajectories.worst", st["worst"], 0)
+    st["worst"] = integer("sweep.save_trajectories.worst", st["worst"], 0)
     st["by"] = o["worst_by"] if st["by"] is None else st["by"]
     if not isinstance(st["by"], str):
         raise ConfigError(
@@ -467,7 +412,7 @@ def _options(table: Any) -> dict:
         raise ConfigError(
             "sweep.save_trajectories.indices", "sweep.save_trajectories.indices must be a list of sample indices"
         )
-    st["indices"] = [_int(f"sweep.save_trajectories.indices[{i}]", v, 0) for i, v in enumerate(st["indices"])]
+    st["indices"] = [integer(f"sweep.save_trajectories.indices[{i}]", v, 0) for i, v in enumerate(st["indices"])]
     o["save_trajectories"] = st
     return o
 
@@ -477,38 +422,11 @@ def parse_sweep(data: dict, sets: list[str] | None = None) -> SweepSpec:
     nominal config, ``sweep.key=value``, ``sample.<target>.<key>=value``). Raises ConfigError naming the key."""
     if not isinstance(data, dict):
         raise ConfigError("config", "a sweep config must be a table of sections")
-    data = copy.deepcopy(data)
+    data = cfgmod.apply_sets(data, sets, tables=("sweep", "sample"))
     sweep_t = data.pop("sweep", {})
     sample_t = data.pop("sample", {})
     if not isinstance(sample_t, dict):
         raise ConfigError("sample", 'sample must be tables [sample."<target>"], e.g. [sample."estimate.a_B"]')
-    for item in sets or []:
-        dotted, _, raw = item.partition("=")
-        dotted = dotted.strip()
-        if dotted.startswith("sweep.") or dotted.startswith("sample."):
-            if "=" not in item:
-                raise ConfigError("--set", f"--set expects key=value, got {item!r}")
-            try:
-                value = tomllib.loads(f"v = {raw.strip()}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = raw.strip()
-            if dotted.startswith("sweep."):
-                if not isinstance(sweep_t, dict):
-                    raise ConfigError("sweep", "sweep must be a table")
-                sweep_t[dotted[len("sweep.") :]] = value
-            else:
-                target, _, field = dotted[len("sample.") :].rpartition(".")
-                if not target or not field:
-                    raise ConfigError(
-                        dotted, f"--set {dotted}: expected sample.<target>.<key>=value, e.g. sample.plant.m.high=300"
-                    )
-                sample_t.setdefault(target, {})[field] = value
-            continue
-        section, key, value = cfgmod.parse_set(item)
-        data.setdefault(section, {})
-        if not isinstance(data[section], dict):
-            raise ConfigError(section, f"{section} must be a table")
-        data[section][key] = value
 
     merged = cfgmod.defaults()
     for section, table in data.items():

@@ -70,7 +70,10 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
             ax.hist(x, bins=np.geomspace(x.min(), x.max(), 40))
             ax.set_xscale("log")
         elif x.size:
-            ax.hist(x, bins=40)
+            # values equal to the last bits (e.g. max |u| at a torque limit) cannot be split into 40 bins
+            lo, hi = float(x.min()), float(x.max())
+            pad = 1e-6 * max(abs(lo), abs(hi), 1e-300)
+            ax.hist(x, bins=40) if hi - lo > pad else ax.hist(x, bins=1, range=(lo - pad, hi + pad))
         ax.set(title=m, xlabel=m, ylabel="samples")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[k:]:

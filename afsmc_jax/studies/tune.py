@@ -44,18 +44,15 @@ is written.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import csv
 import dataclasses
-import difflib
 import functools
 import json
 import math
 import os
 import sys
 import time
-import tomllib
 from typing import Any, NamedTuple
 
 import jax
@@ -64,7 +61,7 @@ import numpy as np
 import optax
 
 from afsmc_jax import config as cfgmod
-from afsmc_jax.config import ConfigError
+from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
 from afsmc_jax.core import simulate as loop
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.params import N_DOF, N_RULES, Gains
@@ -328,80 +325,47 @@ class TuneSpec:
     setup: SimSetup  # training setup (save_every 0, checkpoint set)
 
 
-def _num(key, v, lo=None, hi=None, *, lo_open=False, hi_open=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(key, f"{key} must be a finite number, got {v!r}")
-    x = float(v)
-    if lo is not None and (x < lo or (lo_open and x == lo)):
-        raise ConfigError(key, f"{key} must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
-    if hi is not None and (x > hi or (hi_open and x == hi)):
-        raise ConfigError(key, f"{key} must be {'<' if hi_open else '<='} {hi:g}, got {v!r}")
-    return x
-
-
-def _int(key, v, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise ConfigError(key, f"{key} must be an integer >= {lo}, got {v!r}")
-    return int(v)
-
-
-def _check_keys(prefix: str, table: Any, allowed) -> None:
-    if not isinstance(table, dict):
-        raise ConfigError(prefix, f"{prefix} must be a table, got {table!r}")
-    for k in table:
-        if k not in allowed:
-            hint = difflib.get_close_matches(str(k), list(allowed), n=1)
-            tip = f" (did you mean '{prefix}.{hint[0]}'?)" if hint else ""
-            raise ConfigError(f"{prefix}.{k}", f"unknown config key '{prefix}.{k}'; allowed: {', '.join(allowed)}{tip}")
-
-
-def _enum(key, v, choices) -> str:
-    if v not in choices:
-        raise ConfigError(key, f"{key} must be one of {', '.join(map(repr, choices))}, got {v!r}")
-    return v
-
-
 def _options(t: dict) -> dict:
-    _check_keys("tune", t, _TUNE_KEYS)
+    check_keys("tune", t, _TUNE_KEYS)
     o = {**copy.deepcopy(_TUNE_KEYS), **copy.deepcopy(t)}
     for k in ("train", "validation", "heldout"):
-        o[k] = _int(f"tune.{k}", o[k], 1)
-    o["iterations"] = _int("tune.iterations", o["iterations"], 0)
-    o["seed"] = _int("tune.seed", o["seed"], 0)
+        o[k] = integer(f"tune.{k}", o[k], 1)
+    o["iterations"] = integer("tune.iterations", o["iterations"], 0)
+    o["seed"] = integer("tune.seed", o["seed"], 0)
     if o["seed"] + 2 >= 2**63:
         raise ConfigError("tune.seed", f"tune.seed must be < 2**63 - 2, got {o['seed']}")
-    o["patience"] = _int("tune.patience", o["patience"], 1)
+    o["patience"] = integer("tune.patience", o["patience"], 1)
     if o["checkpoint"] not in ("auto", "off"):
         if isinstance(o["checkpoint"], str):
             raise ConfigError("tune.checkpoint", f"tune.checkpoint must be \"auto\", \"off\" or an integer >= 1, "
                               f"got {o['checkpoint']!r}")
-        o["checkpoint"] = _int("tune.checkpoint", o["checkpoint"], 1)
-    o["dt_check"] = _int("tune.dt_check", o["dt_check"], 2)
+        o["checkpoint"] = integer("tune.checkpoint", o["checkpoint"], 1)
+    o["dt_check"] = integer("tune.dt_check", o["dt_check"], 2)
     if not isinstance(o["resample"], bool):
         raise ConfigError("tune.resample", f"tune.resample must be true or false, got {o['resample']!r}")
-    o["mode"] = _enum("tune.mode", o["mode"], ("reverse", "forward"))
-    o["aggregate"] = _enum("tune.aggregate", o["aggregate"], objmod.AGGREGATES)
-    o["alpha"] = _num("tune.alpha", o["alpha"], 0.0, 1.0, hi_open=True)
-    o["temperature"] = _num("tune.temperature", o["temperature"], 0.0, lo_open=True)
-    o["penalty"] = _num("tune.penalty", o["penalty"], 0.0, lo_open=True)
-    _check_keys("tune.weights", o["weights"], _WEIGHT_KEYS)
+    o["mode"] = enum("tune.mode", o["mode"], ("reverse", "forward"))
+    o["aggregate"] = enum("tune.aggregate", o["aggregate"], objmod.AGGREGATES)
+    o["alpha"] = number("tune.alpha", o["alpha"], 0.0, 1.0, hi_open=True)
+    o["temperature"] = number("tune.temperature", o["temperature"], 0.0, lo_open=True)
+    o["penalty"] = number("tune.penalty", o["penalty"], 0.0, lo_open=True)
+    check_keys("tune.weights", o["weights"], _WEIGHT_KEYS)
     w = {**_WEIGHT_KEYS, **o["weights"]}
-    o["weights"] = {k: _num(f"tune.weights.{k}", v, 0.0) for k, v in w.items()}
+    o["weights"] = {k: number(f"tune.weights.{k}", v, 0.0) for k, v in w.items()}
     if not any(o["weights"].values()):
         raise ConfigError("tune.weights", "tune.weights: at least one weight must be > 0")
-    _check_keys("tune.optimizer", o["optimizer"], _OPT_KEYS)
+    check_keys("tune.optimizer", o["optimizer"], _OPT_KEYS)
     op = {**_OPT_KEYS, **o["optimizer"]}
-    op["name"] = _enum("tune.optimizer.name", op["name"], _OPTIMIZERS)
-    op["schedule"] = _enum("tune.optimizer.schedule", op["schedule"], _SCHEDULES)
-    op["learning_rate"] = _num("tune.optimizer.learning_rate", op["learning_rate"], 0.0, lo_open=True)
-    op["final_fraction"] = _num("tune.optimizer.final_fraction", op["final_fraction"], 0.0, lo_open=True)
-    op["warmup"] = _int("tune.optimizer.warmup", op["warmup"], 0)
-    op["clip_norm"] = _num("tune.optimizer.clip_norm", op["clip_norm"], 0.0, lo_open=True)
-    op["max_consecutive_errors"] = _int("tune.optimizer.max_consecutive_errors", op["max_consecutive_errors"], 1)
+    op["name"] = enum("tune.optimizer.name", op["name"], _OPTIMIZERS)
+    op["schedule"] = enum("tune.optimizer.schedule", op["schedule"], _SCHEDULES)
+    op["learning_rate"] = number("tune.optimizer.learning_rate", op["learning_rate"], 0.0, lo_open=True)
+    op["final_fraction"] = number("tune.optimizer.final_fraction", op["final_fraction"], 0.0, lo_open=True)
+    op["warmup"] = integer("tune.optimizer.warmup", op["warmup"], 0)
+    op["clip_norm"] = number("tune.optimizer.clip_norm", op["clip_norm"], 0.0, lo_open=True)
+    op["max_consecutive_errors"] = integer("tune.optimizer.max_consecutive_errors", op["max_consecutive_errors"], 1)
     o["optimizer"] = op
     sc = o["scales"]
     if sc != "auto":
-        _check_keys("tune.scales", sc, objmod.TERMS)
+        check_keys("tune.scales", sc, objmod.TERMS)
         missing = [k for k in objmod.TERMS if k not in sc]
         if missing:
             raise ConfigError(f"tune.scales.{missing[0]}", f"tune.scales.{missing[0]} is missing (give all of "
@@ -413,21 +377,21 @@ def _options(t: dict) -> dict:
                 v = v if isinstance(v, list) else [v] * N_DOF
                 if len(v) != N_DOF:
                     raise ConfigError(f"tune.scales.{k}", f"tune.scales.{k} must be a number or a list of {N_DOF}")
-                norm[k] = [_num(f"tune.scales.{k}[{i}]", x, 0.0, lo_open=True) for i, x in enumerate(v)]
+                norm[k] = [number(f"tune.scales.{k}[{i}]", x, 0.0, lo_open=True) for i, x in enumerate(v)]
             else:
-                norm[k] = _num(f"tune.scales.{k}", v, 0.0, lo_open=True)
+                norm[k] = number(f"tune.scales.{k}", v, 0.0, lo_open=True)
         o["scales"] = norm
     params = DEFAULT_PARAMS if o["params"] is None else o["params"]
-    _check_keys("tune.params", params, TUNABLE)
+    check_keys("tune.params", params, TUNABLE)
     if not params:
         raise ConfigError("tune.params", "tune.params: at least one parameter to tune is needed")
     norm_p = {}
     for name, table in params.items():
         key = f"tune.params.{name}"
-        _check_keys(key, table, _PARAM_KEYS)
-        share = _enum(f"{key}.share", table.get("share", "shared"), _ALLOWED_SHARES[name])
-        lo = _num(f"{key}.low", table.get("low", DEFAULT_BOUNDS[name][0]), 0.0, lo_open=True)
-        hi = _num(f"{key}.high", table.get("high", DEFAULT_BOUNDS[name][1]), 0.0, lo_open=True)
+        check_keys(key, table, _PARAM_KEYS)
+        share = enum(f"{key}.share", table.get("share", "shared"), _ALLOWED_SHARES[name])
+        lo = number(f"{key}.low", table.get("low", DEFAULT_BOUNDS[name][0]), 0.0, lo_open=True)
+        hi = number(f"{key}.high", table.get("high", DEFAULT_BOUNDS[name][1]), 0.0, lo_open=True)
         if not lo < hi:
             raise ConfigError(f"{key}.low", f"{key}.low must be < {key}.high, got {lo:g} >= {hi:g}")
         norm_p[name] = {"share": share, "low": lo, "high": hi}
@@ -435,43 +399,10 @@ def _options(t: dict) -> dict:
     return o
 
 
-def _set_nested(d: dict, path: list[str], value) -> None:
-    for k in path[:-1]:
-        nxt = d.setdefault(k, {})
-        if not isinstance(nxt, dict):
-            raise ConfigError(".".join(path), f"--set {'.'.join(path)}: {k} is not a table")
-        d = nxt
-    d[path[-1]] = value
-
-
 def apply_sets(data: dict, sets: list[str] | None) -> dict:
     """The config's tables with every ``--set`` applied: ``tune.<key>[.<sub>]=v``, ``sweep.<key>=v``,
-    ``sample.<target>.<key>=v`` and ``section.key=v`` of the nominal config."""
-    data = copy.deepcopy(data)
-    for item in sets or []:
-        if "=" not in item:
-            raise ConfigError("--set", f"--set expects key=value, got {item!r}")
-        dotted, raw = (s.strip() for s in item.split("=", 1))
-        head = dotted.split(".", 1)[0]
-        if head in ("tune", "sweep", "sample"):
-            try:
-                value = tomllib.loads(f"v = {raw}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = raw
-            if head == "sample":
-                target, _, field = dotted[len("sample."):].rpartition(".")
-                if not target or not field:
-                    raise ConfigError(dotted, f"--set {dotted}: expected sample.<target>.<key>=value")
-                _set_nested(data, ["sample", target, field], value)
-            else:
-                parts = dotted.split(".")
-                if len(parts) < 2 or not all(parts):
-                    raise ConfigError(dotted, f"--set {dotted}: expected {head}.<key>=value")
-                _set_nested(data, parts, value)
-            continue
-        section, key, value = cfgmod.parse_set(item)
-        _set_nested(data, [section, key], value)
-    return data
+    ``sample.<target>.<key>=v`` and ``section.key=v`` of the nominal config (the shared parser)."""
+    return cfgmod.apply_sets(data, sets, tables=("tune", "sweep", "sample"))
 
 
 def sample_spec(data: dict, n: int, seed: int, name: str):
@@ -541,11 +472,9 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     return TuneSpec(data, opts, space, obj, scales, train, validation, heldout, setup)
 
 
-def load_tune(path: str, sets: list[str] | None = None) -> TuneSpec:
-    from afsmc_jax.config import read_toml
-
-    data = read_toml(path)
-    return parse_tune(data, sets)
+def load_tune(path: str | list[str], sets: list[str] | None = None) -> TuneSpec:
+    """:func:`parse_tune` of a TOML file, or of several merged table by table (``config.merge_tomls``)."""
+    return parse_tune(cfgmod.merge_tomls(path), sets)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -913,46 +842,3 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
         fileio.write_json(os.path.join(tmp, "tune.json"), summary)
         fileio.publish_dir(tmp, out, last="tune.json")  # tune.json marks a complete output
     return res, comp
-
-
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="afsmc tune", description=__doc__.splitlines()[0])
-    ap.add_argument("--config", metavar="FILE.toml", required=True,
-                    help="tune config: a sweep config ([plant] [controller] [sim] [initial], [sample.\"<target>\"]) "
-                         "plus [tune]")
-    ap.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
-    ap.add_argument("--set", dest="sets", metavar="KEY=VALUE", action="append", default=[],
-                    help="override a key (TOML value): tune.iterations=10, tune.params.lam.share=\"axis\", "
-                         "sample.estimate.a_B.high=0.9, controller.lam=80, ...")
-    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    return ap
-
-
-def _error(msg: str) -> int:
-    print(f"afsmc: error: {msg}", file=sys.stderr)
-    return 2
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        ts = load_tune(args.config, args.sets)
-        out = os.path.abspath(args.out)
-        if os.path.exists(out) and not os.path.isdir(out):
-            raise ConfigError("--out", f"--out: {args.out} exists and is not a directory")
-        from afsmc_jax.studies import sweep
-
-        sweep.prepare(ts.heldout, os.path.join(out, "heldout", "_check"), fresh=True)  # metric names etc.
-        res, comp = run(ts, out, progress=None if args.quiet else sys.stderr)
-    except ConfigError as exc:
-        return _error(str(exc))
-    fr, ob = comp["failure_rate"], comp["objective"]
-    print(f"afsmc tune: best iteration {res.best_iteration}: val loss {res.rows[0]['val_loss']:.4g} -> "
-          f"{res.rows[res.best_iteration]['val_loss']:.4g}; held-out objective {ob['before']['loss']:.4g} -> "
-          f"{ob['after']['loss']:.4g}, failures {100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} %  -> {args.out}",
-          file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

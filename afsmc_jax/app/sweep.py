@@ -1,0 +1,73 @@
+"""``afsmc sweep``: a Monte-Carlo robustness sweep, chunked and resumable (the study is
+:mod:`afsmc_jax.studies.sweep`; this is its command line)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.config import ConfigError
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="afsmc sweep", description="Monte-Carlo robustness sweep (resumable).")
+    add_config_arguments(
+        ap,
+        required=True,
+        config_help='sweep config: the nominal [plant] [controller] [sim] [initial] ..., [sweep], [sample."<target>"]',
+        set_help="override a key: section.key, sweep.key or sample.<target>.<key>, e.g. "
+        "--set sweep.n=100 --set sample.plant.m.high=200 --set controller.kind=smc",
+    )
+    ap.add_argument("--out", metavar="DIR", help="output directory (default: results/<sweep name>)")
+    ap.add_argument("--fresh", action="store_true", help="discard a previous sweep in DIR instead of resuming it")
+    ap.add_argument(
+        "--chunk-size", type=int, metavar="N", help="samples per compiled chunk (speed only; default sweep.chunk_size)"
+    )
+    ap.add_argument(
+        "--worker",
+        metavar="I/N",
+        default="0/1",
+        help="run only chunks c with c %% N == I (several processes or hosts sharing DIR); the outputs are "
+        "assembled by whichever worker finds every chunk done",
+    )
+    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from afsmc_jax.runtime.hostdevices import use_all_cores
+
+    use_all_cores()  # before JAX starts: one host device per core
+    args = _parser().parse_args(argv)
+    from afsmc_jax.studies.sampling import load_sweep
+    from afsmc_jax.studies.sweep import run_sweep
+
+    try:
+        if args.chunk_size is not None and args.chunk_size < 1:
+            raise ConfigError("--chunk-size", f"--chunk-size must be >= 1, got {args.chunk_size}")
+        try:
+            me, of = (int(x) for x in args.worker.split("/"))
+            assert of >= 1 and 0 <= me < of
+        except (ValueError, AssertionError):
+            raise ConfigError("--worker", f"--worker must be I/N with 0 <= I < N, got {args.worker!r}") from None
+        spec = load_sweep(args.config, args.sets)
+        out = args.out or os.path.join("results", spec.name)
+        res = run_sweep(
+            spec,
+            out,
+            fresh=args.fresh,
+            chunk_size=args.chunk_size,
+            worker=(me, of),
+            progress=None if args.quiet else sys.stderr,
+        )
+    except ConfigError as exc:
+        return error(str(exc))
+    if res.summary is None:
+        print(f"afsmc sweep: worker {args.worker} done; other chunks remain in {res.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

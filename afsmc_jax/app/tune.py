@@ -1,0 +1,54 @@
+"""``afsmc tune``: gradient-based tuning of the gains (the study is :mod:`afsmc_jax.studies.tune`; this is its
+command line)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.config import ConfigError
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="afsmc tune", description="Gradient-based gain tuning with optax.")
+    add_config_arguments(
+        ap,
+        required=True,
+        config_help='tune config: a sweep config ([plant] [controller] [sim] [initial], [sample."<target>"]) plus [tune]',
+        set_help='override a key: tune.iterations=10, tune.params.lam.share="axis", sample.estimate.a_B.high=0.9, '
+        "controller.lam=80, ...",
+    )
+    ap.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from afsmc_jax.runtime.hostdevices import use_all_cores
+
+    use_all_cores()  # before JAX starts: one host device per core (the held-out sweeps use them)
+    args = _parser().parse_args(argv)
+    from afsmc_jax.studies import sweep
+    from afsmc_jax.studies.tune import load_tune, run
+
+    try:
+        ts = load_tune(args.config, args.sets)
+        out = os.path.abspath(args.out)
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise ConfigError("--out", f"--out: {args.out} exists and is not a directory")
+        sweep.prepare(ts.heldout, os.path.join(out, "heldout", "_check"), fresh=True)  # metric names etc.
+        res, comp = run(ts, out, progress=None if args.quiet else sys.stderr)
+    except ConfigError as exc:
+        return error(str(exc))
+    fr, ob = comp["failure_rate"], comp["objective"]
+    print(f"afsmc tune: best iteration {res.best_iteration}: val loss {res.rows[0]['val_loss']:.4g} -> "
+          f"{res.rows[res.best_iteration]['val_loss']:.4g}; held-out objective {ob['before']['loss']:.4g} -> "
+          f"{ob['after']['loss']:.4g}, failures {100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} %  -> {args.out}",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""A validated run config -> the static :class:`~afsmc_jax.core.simulate.SimSetup` and the array
+:class:`~afsmc_jax.core.simulate.Scenario` of :func:`~afsmc_jax.core.simulate.simulate`."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from afsmc_jax.config.files import defaults, overlay
+from afsmc_jax.config.schema import DEFAULTS
+from afsmc_jax.config.validate import GAIN_VECTORS, PLANT_FIELDS, as_config_error, validate
+from afsmc_jax.core import params
+from afsmc_jax.core.actuators import ActuatorParams
+from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
+from afsmc_jax.core.disturbance import DisturbanceParams
+from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
+from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
+from afsmc_jax.core.sensors import SensorParams
+from afsmc_jax.core.simulate import Scenario, SimSetup
+
+
+def build_run(cfg: dict):
+    """(SimSetup, Scenario) of a config (validated again here; partial dicts are merged over DEFAULTS).
+
+    The controller's model parameters are the plant parameters (the nominal model); its model error is
+    the estimate factors. Scenario leaves are float64 if ``sim.x64`` else float32.
+    """
+    merged = defaults()
+    overlay(merged, cfg, "config")
+    cfg = validate(merged)
+    p, c, s, i = cfg["plant"], cfg["controller"], cfg["sim"], cfg["initial"]
+    a, se, d = cfg["actuator"], cfg["sensor"], cfg["disturbance"]
+    vec = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (N_DOF,)).copy()  # noqa: E731
+    off_inf = lambda v: np.where(vec(v) > 0, vec(v), np.inf)  # 0 = no limit  # noqa: E731
+    spec = RealismSpec(
+        actuator=a["kind"],
+        saturate=bool(np.any(vec(a["u_max"]) > 0)),
+        noise=bool(np.any(vec(se["noise_z"]) > 0) or np.any(vec(se["noise_zdot"]) > 0)),
+        delay=se["delay"],
+        disturbance=d["kind"],
+        payload=p["payload_step"] != 0,
+    )
+    realism = Realism(
+        actuator=ActuatorParams(u_max=off_inf(a["u_max"]), tau=vec(a["tau"]), rate_max=off_inf(a["rate_max"])),
+        sensor=SensorParams(noise_z=vec(se["noise_z"]), noise_zdot=vec(se["noise_zdot"]), seed=se["seed"], stream=0),
+        disturbance=DisturbanceParams(
+            force=np.asarray(d["force"]),
+            t_on=d["t_on"],
+            wind_std=np.asarray(d["wind_std"]),
+            wind_cutoff=d["wind_cutoff"],
+        ),
+        control=ControllerOptions(
+            sigma=vec(c["sigma"]),
+            theta_max=off_inf(c["theta_max"]),
+            deadzone=vec(c["deadzone"]),
+            qdot_gain=c["qdot_feedback"],
+        ),
+        payload_step=p["payload_step"],
+        payload_time=p["payload_time"],
+    )
+    try:
+        setup = SimSetup(
+            plant_model=p["model"],
+            controller=ControllerSpec(
+                kind=c["kind"], model=c["model"], actuated=c["actuated"], adaptation=tuple(c["adaptation"])
+            ),
+            realism=spec,
+            method=s["method"],
+            dt=s["dt"],
+            n_steps=round(s["t_final"] / s["dt"]),
+            save_every=s["save_every"],
+            control_every=round(s["control_period"] / s["dt"]),
+            max_deflection=s["max_deflection"],
+            max_rate=s["max_rate"],
+            transient=s["transient"],
+        )
+    except ValueError as exc:  # already checked above; kept so that any slip still names its key
+        raise as_config_error(str(exc).split(".", 1)[0], exc) from None
+    plant = BoomParams.create(**{k: (np.asarray(p[k]) if isinstance(p[k], list) else p[k]) for k in PLANT_FIELDS})
+    gains = Gains.create(**{k: c[k] for k in (*GAIN_VECTORS, "centers", "widths")})
+    estimate = Estimate.create(*c["estimate"])
+    dtype = jnp.float64 if s["x64"] else jnp.float32
+    scenario = Scenario(
+        plant=plant,
+        model=plant,
+        gains=gains,
+        estimate=estimate,
+        z0=np.asarray(i["z0"]),
+        zdot0=np.asarray(i["zdot0"]),
+    )
+    scenario = params.as_dtype(scenario, dtype)
+    # None when every option is off, so the Scenario of the paper's config is exactly what it always was
+    return setup, scenario._replace(realism=None if _all_off(cfg) else as_arrays(realism, dtype))
+
+
+def _all_off(cfg: dict) -> bool:
+    return all(cfg[sec][k] == DEFAULTS[sec][k] for sec, keys in _REALISM_KEYS.items() for k in keys)
+
+
+_REALISM_KEYS = {
+    "plant": ("payload_step", "payload_time"),
+    "controller": ("actuated", "qdot_feedback", "adaptation", "sigma", "theta_max", "deadzone"),
+    "actuator": tuple(DEFAULTS["actuator"]),
+    "sensor": tuple(DEFAULTS["sensor"]),
+    "disturbance": tuple(DEFAULTS["disturbance"]),
+}

@@ -1,0 +1,245 @@
+"""Validation of a complete run config: each key's type, shape and range, and the rules between keys; every
+error is a :class:`~afsmc_jax.config.checks.ConfigError` naming its key. The per-key defaults, bounds and switches
+come from :mod:`afsmc_jax.config.schema`."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from afsmc_jax.config import schema
+from afsmc_jax.config.checks import ConfigError, describe, enum, is_number, number, numbers, positive, scalar_or_vector
+from afsmc_jax.config.schema import DEFAULTS, check_known
+from afsmc_jax.core import integrators, model
+from afsmc_jax.core.actuators import ACTUATORS
+from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS
+from afsmc_jax.core.disturbance import DISTURBANCES
+from afsmc_jax.core.params import DAMPING_FIELDS, N_DOF, N_RULES, BoomParams, Estimate, Gains
+
+# Relative tolerance of "control_period is a multiple of dt".
+_MULTIPLE_RTOL = 1.0e-9
+PLANT_FIELDS = tuple(f.name for f in dataclasses.fields(BoomParams))
+GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
+
+
+def _matrix(key: str, v: list) -> list[list[float]]:
+    """A 6x5 nested list of numbers (v is already a list of 6)."""
+    rows = []
+    for i, row in enumerate(v):
+        if not isinstance(row, list) or len(row) != N_RULES:
+            raise ConfigError(key, f"{key}[{i}] must be a list of {N_RULES} numbers, got {describe(row)}")
+        rows.append([number(f"{key}[{i}][{j}]", x) for j, x in enumerate(row)])
+    return rows
+
+
+def _centers(key: str, v: Any) -> list[float] | list[list[float]]:
+    shape_msg = f"{key} must be a list of {N_RULES} increasing numbers (NB..PB) or {N_DOF} such lists"
+    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+        raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
+    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+        return _matrix(key, v)
+    if len(v) != N_RULES:
+        raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
+    return [number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _widths(key: str, v: Any) -> float | list[float] | list[list[float]]:
+    shape_msg = (
+        f"{key} must be a number, a list of {N_DOF} (one per axis), a list of {N_RULES} (one per set) "
+        f"or {N_DOF} lists of {N_RULES}"
+    )
+    if is_number(v):
+        return number(key, v)
+    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+        raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
+    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+        return _matrix(key, v)
+    return [number(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def as_config_error(section: str, exc: ValueError) -> ConfigError:
+    """A ValueError of the params validators (their messages start with 'section.field') as a ConfigError."""
+    msg = str(exc)
+    key = msg.split(" ", 1)[0] if msg.startswith(section + ".") else section
+    return ConfigError(key, msg)
+
+
+def validate(cfg: dict) -> dict:
+    """Check a complete config (all sections and keys) and return a normalised deep copy.
+
+    Numbers become floats (``sim.save_every`` stays an int), so the result is JSON-serialisable and
+    ``validate(validate(cfg)) == validate(cfg)``.
+    """
+    if not isinstance(cfg, dict):
+        raise ConfigError("config", f"config must be a dict of sections, got {type(cfg).__name__}")
+    for section, table in cfg.items():
+        check_known(section)
+        if not isinstance(table, dict):
+            raise ConfigError(section, f"{section} must be a table of keys, got {type(table).__name__}")
+        for key in table:
+            check_known(section, key)
+    for section, table in DEFAULTS.items():
+        for key in table:
+            if key not in cfg.get(section, {}):
+                raise ConfigError(f"{section}.{key}", f"{section}.{key} is missing")
+
+    out: dict[str, dict[str, Any]] = {s: {} for s in DEFAULTS}
+
+    # [plant]
+    p, po = cfg["plant"], out["plant"]
+    po["model"] = enum("plant.model", p["model"], model.VARIANTS)
+    for name in PLANT_FIELDS:
+        if name == "zeta" and isinstance(p[name], list):
+            po[name] = [
+                positive(f"plant.zeta[{j}]", x, allow_zero=True)
+                for j, x in enumerate(numbers("plant.zeta", p[name], 4))
+            ]
+        else:
+            po[name] = positive(f"plant.{name}", p[name], allow_zero=name in DAMPING_FIELDS)
+    try:
+        BoomParams.create(**{k: po[k] for k in PLANT_FIELDS})
+    except ValueError as exc:
+        raise as_config_error("plant", exc) from None
+
+    po["payload_step"] = number("plant.payload_step", p["payload_step"])
+    if po["m"] + po["payload_step"] <= 0:
+        raise ConfigError(
+            "plant.payload_step",
+            f"plant.payload_step must leave a positive tip mass m + payload_step, got {po['payload_step']!r}",
+        )
+    po["payload_time"] = positive("plant.payload_time", p["payload_time"], allow_zero=True)
+
+    # [controller]
+    c, co = cfg["controller"], out["controller"]
+    co["kind"] = enum("controller.kind", c["kind"], KINDS)
+    co["model"] = enum("controller.model", c["model"], model.VARIANTS)
+    co["estimate"] = numbers("controller.estimate", c["estimate"], 3)
+    try:
+        Estimate.create(*co["estimate"])
+    except ValueError as exc:
+        raise as_config_error("controller", exc) from None
+    for name in GAIN_VECTORS:
+        co[name] = scalar_or_vector(f"controller.{name}", c[name])
+    co["centers"] = _centers("controller.centers", c["centers"])
+    co["widths"] = _widths("controller.widths", c["widths"])
+    try:
+        Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")})
+    except ValueError as exc:
+        raise as_config_error("controller", exc) from None
+
+    co["actuated"] = enum("controller.actuated", c["actuated"], ACTUATED)
+    co["qdot_feedback"] = positive("controller.qdot_feedback", c["qdot_feedback"], allow_zero=True)
+    ad = c["adaptation"]
+    if (
+        not isinstance(ad, list)
+        or any(not isinstance(x, str) or x not in ADAPTATION_MODS for x in ad)
+        or len(set(ad)) != len(ad)
+    ):
+        raise ConfigError(
+            "controller.adaptation",
+            f"controller.adaptation must be a list of distinct names from {list(ADAPTATION_MODS)}, got {ad!r}",
+        )
+    co["adaptation"] = list(ad)
+    for name in ("sigma", "theta_max", "deadzone"):
+        v = scalar_or_vector(f"controller.{name}", c[name])
+        for j, x in enumerate(v if isinstance(v, list) else [v]):
+            positive(f"controller.{name}" + (f"[{j}]" if isinstance(v, list) else ""), x, allow_zero=True)
+        co[name] = v
+    if "projection" in ad and min(co["theta_max"] if isinstance(co["theta_max"], list) else [co["theta_max"]]) <= 0:
+        raise ConfigError(
+            "controller.theta_max", "controller.theta_max must be > 0 with the projection in controller.adaptation"
+        )
+
+    # [sim]
+    s, so = cfg["sim"], out["sim"]
+    so["dt"] = positive("sim.dt", s["dt"])
+    so["t_final"] = positive("sim.t_final", s["t_final"])
+    if so["t_final"] < so["dt"]:
+        raise ConfigError("sim.t_final", f"sim.t_final must be >= sim.dt = {so['dt']!r}, got {so['t_final']!r}")
+    se = s["save_every"]
+    if isinstance(se, bool) or not isinstance(se, int):
+        raise ConfigError("sim.save_every", f"sim.save_every must be an integer >= 1, got {describe(se)}")
+    if se < 1:
+        raise ConfigError("sim.save_every", f"sim.save_every must be an integer >= 1, got {se!r}")
+    so["save_every"] = int(se)
+    so["method"] = enum("sim.method", s["method"], tuple(integrators.METHODS))
+    if not isinstance(s["x64"], bool):
+        raise ConfigError("sim.x64", f"sim.x64 must be true or false, got {describe(s['x64'])}")
+    so["x64"] = s["x64"]
+    cp = positive("sim.control_period", s["control_period"], allow_zero=True)
+    if cp > 0:
+        m = round(cp / so["dt"])
+        if m < 1 or abs(cp - m * so["dt"]) > _MULTIPLE_RTOL * cp:
+            raise ConfigError(
+                "sim.control_period",
+                f"sim.control_period must be 0 (continuous) or a multiple of sim.dt = {so['dt']!r}, "
+                f"got {cp!r} = {cp / so['dt']:.9g} dt",
+            )
+    so["control_period"] = cp
+    so["max_deflection"] = positive("sim.max_deflection", s["max_deflection"])
+    so["max_rate"] = positive("sim.max_rate", s["max_rate"])
+    so["transient"] = positive("sim.transient", s["transient"], allow_zero=True)
+    if so["transient"] >= so["t_final"]:
+        raise ConfigError(
+            "sim.transient", f"sim.transient must be < sim.t_final = {so['t_final']!r}, got {so['transient']!r}"
+        )
+
+    # [initial]
+    i, io = cfg["initial"], out["initial"]
+    io["z0"] = numbers("initial.z0", i["z0"], N_DOF)
+    io["zdot0"] = numbers("initial.zdot0", i["zdot0"], N_DOF)
+    if max(abs(q) for q in io["z0"][2:]) > so["max_deflection"]:
+        raise ConfigError(
+            "initial.z0", f"initial.z0 deflections z0[2:] exceed sim.max_deflection = {so['max_deflection']!r}"
+        )
+    if max(abs(v) for v in io["zdot0"]) > so["max_rate"]:
+        raise ConfigError("initial.zdot0", f"initial.zdot0 exceeds sim.max_rate = {so['max_rate']!r}")
+
+    # [actuator] [sensor] [disturbance]: options beyond the paper
+    a, ao = cfg["actuator"], out["actuator"]
+    ao["kind"] = enum("actuator.kind", a["kind"], ACTUATORS)
+    for name in ("u_max", "tau", "rate_max"):
+        ao[name] = _nonneg_vector(f"actuator.{name}", a[name])
+    if ao["kind"] == "lag" and min(_as_list(ao["tau"])) < so["dt"]:
+        raise ConfigError(
+            "actuator.tau",
+            f"actuator.tau must be >= sim.dt = {so['dt']!r} for the lag actuator (explicit step), got {ao['tau']!r}",
+        )
+    se_, seo = cfg["sensor"], out["sensor"]
+    seo["noise_z"] = _nonneg_vector("sensor.noise_z", se_["noise_z"])
+    seo["noise_zdot"] = _nonneg_vector("sensor.noise_zdot", se_["noise_zdot"])
+    for name in ("seed", "delay"):
+        v = se_[name]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "seed" and v >= 2**31):
+            raise ConfigError(f"sensor.{name}", f"sensor.{name} must be an integer >= 0, got {describe(v)}")
+        seo[name] = int(v)
+    if seo["delay"] > 0 and so["control_period"] == 0:
+        raise ConfigError(
+            "sensor.delay",
+            "sensor.delay (in controller samples) needs a sampled controller: set sim.control_period > 0",
+        )
+    d, do = cfg["disturbance"], out["disturbance"]
+    do["kind"] = enum("disturbance.kind", d["kind"], DISTURBANCES)
+    do["force"] = numbers("disturbance.force", d["force"], 2)
+    do["t_on"] = positive("disturbance.t_on", d["t_on"], allow_zero=True)
+    do["wind_std"] = [
+        positive(f"disturbance.wind_std[{j}]", x, allow_zero=True)
+        for j, x in enumerate(numbers("disturbance.wind_std", d["wind_std"], 2))
+    ]
+    do["wind_cutoff"] = positive("disturbance.wind_cutoff", d["wind_cutoff"])
+    # a value that its static switch would ignore is an error, not a silent no-op (rule in the schema)
+    for key, need in schema.unused_values(out):
+        raise ConfigError(key.name, f"{key.name} = {out[key.section][key.key]!r} needs {need} (else it has no effect)")
+    return out
+
+
+def _as_list(v) -> list:
+    return v if isinstance(v, list) else [v]
+
+
+def _nonneg_vector(key: str, v: Any) -> float | list[float]:
+    """A number or a list of 6 numbers (one per axis), each >= 0."""
+    out = scalar_or_vector(key, v)
+    for j, x in enumerate(_as_list(out)):
+        positive(key + (f"[{j}]" if isinstance(out, list) else ""), x, allow_zero=True)
+    return out

@@ -1,0 +1,118 @@
+"""Every documented config key works in every command: generated from the key table itself (config/schema.py),
+so a newly documented key is tested the moment it is added (and fails until its row gives a valid example).
+
+Each key, at a valid value other than its default (with the keys it needs), runs through ``afsmc simulate`` (a
+short run, which also makes the step-size estimate of the linearised loop) and a one-chunk ``afsmc sweep``. A
+property-based test then throws random ``--set`` overrides, valid and invalid, at the CLI: it either runs, or
+exits 2 with a message naming the key -- never a traceback."""
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_schema import _toml, example_sets
+
+from afsmc_jax.app import cli
+from afsmc_jax.app import sweep as sweep_cli
+from afsmc_jax.config import build_run, load_config
+from afsmc_jax.config.schema import KEYS
+from afsmc_jax.core.stability import stable_dt_estimate
+
+SHORT = "sim.t_final=0.01"  # 10 steps: the compile is the cost
+SWEEP = """[sweep]
+n = 2
+chunk_size = 2
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.7
+high = 0.71
+"""
+
+
+def _argv(sets):
+    return [a for s in sets for a in ("--set", s)]
+
+
+def _sets(key):
+    # sim.t_final's own example replaces the short default
+    return ([] if key.name == "sim.t_final" else [SHORT]) + example_sets(key)
+
+
+@pytest.fixture(scope="module")
+def sweep_toml(tmp_path_factory):
+    path = tmp_path_factory.mktemp("every_key") / "sweep.toml"
+    path.write_text(SWEEP)
+    return str(path)
+
+
+@pytest.mark.parametrize("key", KEYS, ids=[k.name for k in KEYS])
+def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(key, sweep_toml, tmp_path, capsys):
+    sets = _sets(key)
+    cfg = load_config(None, sets)
+    dt_stable = stable_dt_estimate(*build_run(cfg))
+    assert dt_stable > 0 and not math.isnan(dt_stable)
+
+    out = tmp_path / "sim"
+    assert cli.main(["simulate", *_argv(sets), "--out", str(out)]) == 0, capsys.readouterr().err
+    with open(out / "summary.json") as fh:
+        summary = json.load(fh)
+    assert summary["config"][key.section][key.key] == cfg[key.section][key.key]
+    assert summary["status"] == "ok"
+    traj = np.load(out / "trajectory.npz")
+    assert np.all(np.isfinite(traj["z"])) and np.all(np.isfinite(traj["u"]))
+
+    sw = tmp_path / "sweep"
+    assert sweep_cli.main(["--config", sweep_toml, *_argv(sets), "--out", str(sw), "--quiet"]) == 0
+    with open(sw / "summary.json") as fh:
+        s = json.load(fh)
+    assert s["n"] == 2 and s["config"]["base"][key.section][key.key] == cfg[key.section][key.key]
+
+
+# ------------------------------------------------------------------------------------------------ random --set
+
+_GARBAGE = st.one_of(
+    st.just("nonsense"),
+    st.just("-1"),
+    st.just("0"),
+    st.just("nan"),
+    st.just("[1.0, 2.0]"),
+    st.just("[]"),
+    st.just('"joints"'),
+    st.just("true"),
+    st.just("1e400"),
+    st.text(alphabet="abc.=[]\"' 0123456789-", max_size=8),
+)
+_NAMES = st.sampled_from([k.name for k in KEYS]) | st.sampled_from(["plant.mass", "ctrl.lam", "sim", "sim.", "x.y.z"])
+
+
+@st.composite
+def overrides(draw):
+    """1-3 --set items: documented keys at valid examples or garbage values, and unknown keys."""
+    items = []
+    for _ in range(draw(st.integers(1, 3))):
+        name = draw(_NAMES)
+        key = next((k for k in KEYS if k.name == name), None)
+        if key is not None and draw(st.booleans()):
+            items += [*key.example_with, f"{name}={_toml(key.example)}"]
+        else:
+            items.append(f"{name}={draw(_GARBAGE)}")
+    return items
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(items=overrides())
+def test_random_overrides_run_or_exit_2_naming_the_key(items, tmp_path_factory, capsys):
+    out = tmp_path_factory.mktemp("random") / "run"
+    rc = cli.main(["simulate", "--set", SHORT, *_argv(items), "--out", str(out)])  # never raises
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if rc == 0:
+        assert os.path.isfile(out / "summary.json")
+        return
+    assert rc == 2 and not out.exists()
+    named = [s.split("=", 1)[0].strip() for s in items]
+    assert any(n.split(".")[0] in err for n in named if n), (items, err)

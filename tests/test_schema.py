@@ -1,0 +1,51 @@
+"""The documented key table (config/schema.py) is the one source: paper.toml, the defaults, the docs and the rules."""
+
+import os
+
+import pytest
+
+from afsmc_jax.config import DEFAULTS, ConfigError, load_config
+from afsmc_jax.config.schema import KEYS, paper_toml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _toml(v):
+    import json
+
+    return json.dumps(v) if not isinstance(v, bool) else ("true" if v else "false")
+
+
+def example_sets(k) -> list[str]:
+    """The --set strings that put key k at its example value (with the keys it needs)."""
+    return [*k.example_with, f"{k.name}={_toml(k.example)}"]
+
+
+def test_paper_toml_is_generated_from_the_schema():
+    with open(os.path.join(ROOT, "configs", "paper.toml")) as fh:
+        assert fh.read() == paper_toml(), "regenerate it: afsmc config > configs/paper.toml"
+
+
+def test_paper_toml_loads_to_the_defaults():
+    assert load_config(os.path.join(ROOT, "configs", "paper.toml")) == load_config(None) == DEFAULTS
+
+
+def test_every_option_key_is_in_the_realism_docs():
+    with open(os.path.join(ROOT, "docs", "realism.md")) as fh:
+        doc = fh.read()
+    missing = [k.name for k in KEYS if not k.paper and f"`{k.name}`" not in doc]
+    assert not missing, f"keys beyond the paper not documented in docs/realism.md: {missing}"
+
+
+@pytest.mark.parametrize("key", KEYS, ids=[k.name for k in KEYS])
+def test_example_is_valid_and_not_the_default(key):
+    assert key.example != key.default
+    cfg = load_config(None, example_sets(key))
+    assert cfg[key.section][key.key] != DEFAULTS[key.section][key.key]
+
+
+@pytest.mark.parametrize("key", [k for k in KEYS if k.needs], ids=[k.name for k in KEYS if k.needs])
+def test_a_value_its_switch_ignores_is_an_error_naming_the_key(key):
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, [f"{key.name}={_toml(key.example)}"])
+    assert exc.value.key == key.name and key.needs[0] in str(exc.value)
