@@ -508,8 +508,15 @@ def simulate_numpy(
     dtype = np.dtype(dtype)
     leaves, B = _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
     opts = dict(
-        dt=dt, n_steps=n_steps, transient=transient, dtype=dtype, max_deflection=max_deflection, max_rate=max_rate,
-        residual_window=residual_window, chatter_cutoff=chatter_cutoff, reach_tol=reach_tol,
+        dt=dt,
+        n_steps=n_steps,
+        transient=transient,
+        dtype=dtype,
+        max_deflection=max_deflection,
+        max_rate=max_rate,
+        residual_window=residual_window,
+        chatter_cutoff=chatter_cutoff,
+        reach_tol=reach_tol,
     )
     if chunk is None or B <= chunk:
         return _simulate_batch(leaves, B, **opts)

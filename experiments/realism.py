@@ -50,36 +50,63 @@ CASES = {
 # "no lag" (the lag actuator needs tau >= dt), u_max = inf for "no torque limit".
 ABLATION = [
     # (group label, config overrides on top of "realistic", [(variant label, {leaf: value})])
-    ("all options (joints + K_qd, 10 ms lag + u_max, sampled 1 ms + noise + delay 1)", {}, [
-        ("all options", {}),
-        ("K_qd = 0", {"control.qdot_gain": 0.0}),
-        ("K_qd = 30", {"control.qdot_gain": 30.0}),
-        ("K_qd = 100", {"control.qdot_gain": 100.0}),
-        ("no noise", {"sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0}),
-        ("no torque limit", {"actuator.u_max": float("inf")}),
-        ("lag 1 ms", {"actuator.tau": 1e-3}),
-        ("lag 2 ms", {"actuator.tau": 2e-3}),
-        ("lag 5 ms", {"actuator.tau": 5e-3}),
-        ("lag 1 ms, K_qd = 0", {"actuator.tau": 1e-3, "control.qdot_gain": 0.0}),
-    ]),
-    ("no delay (sampled 1 ms + noise)", {"sensor": {"delay": 0}}, [
-        ("K_qd = 300", {}), ("K_qd = 0", {"control.qdot_gain": 0.0}),
-    ]),
-    ("continuous controller (no sampling, no delay; noise)", {"sim": {"control_period": 0.0}, "sensor": {"delay": 0}}, [
-        ("K_qd = 300", {}), ("K_qd = 0", {"control.qdot_gain": 0.0}),
-    ]),
-    ("ideal actuator (sampled 1 ms + noise + delay 1)", {"actuator": {"kind": "ideal", "u_max": 0.0, "tau": 0.0}}, [
-        ("K_qd = 300", {}), ("K_qd = 0", {"control.qdot_gain": 0.0}),
-    ]),
-    ("all six axes actuated (10 ms lag + u_max, sensors)", {"controller": {"actuated": "all", "qdot_feedback": 0.0}}, [
-        ("all actuated", {}),
-    ]),
+    (
+        "all options (joints + K_qd, 10 ms lag + u_max, sampled 1 ms + noise + delay 1)",
+        {},
+        [
+            ("all options", {}),
+            ("K_qd = 0", {"control.qdot_gain": 0.0}),
+            ("K_qd = 30", {"control.qdot_gain": 30.0}),
+            ("K_qd = 100", {"control.qdot_gain": 100.0}),
+            ("no noise", {"sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0}),
+            ("no torque limit", {"actuator.u_max": float("inf")}),
+            ("lag 1 ms", {"actuator.tau": 1e-3}),
+            ("lag 2 ms", {"actuator.tau": 2e-3}),
+            ("lag 5 ms", {"actuator.tau": 5e-3}),
+            ("lag 1 ms, K_qd = 0", {"actuator.tau": 1e-3, "control.qdot_gain": 0.0}),
+        ],
+    ),
+    (
+        "no delay (sampled 1 ms + noise)",
+        {"sensor": {"delay": 0}},
+        [
+            ("K_qd = 300", {}),
+            ("K_qd = 0", {"control.qdot_gain": 0.0}),
+        ],
+    ),
+    (
+        "continuous controller (no sampling, no delay; noise)",
+        {"sim": {"control_period": 0.0}, "sensor": {"delay": 0}},
+        [
+            ("K_qd = 300", {}),
+            ("K_qd = 0", {"control.qdot_gain": 0.0}),
+        ],
+    ),
+    (
+        "ideal actuator (sampled 1 ms + noise + delay 1)",
+        {"actuator": {"kind": "ideal", "u_max": 0.0, "tau": 0.0}},
+        [
+            ("K_qd = 300", {}),
+            ("K_qd = 0", {"control.qdot_gain": 0.0}),
+        ],
+    ),
+    (
+        "all six axes actuated (10 ms lag + u_max, sensors)",
+        {"controller": {"actuated": "all", "qdot_feedback": 0.0}},
+        [
+            ("all actuated", {}),
+        ],
+    ),
 ]
 
 # Persistent disturbance for the drift demonstration: random wind at the platform + measurement noise.
 DRIFT_BASE = {
     "disturbance": {"kind": "wind", "force": [0.0, -2000.0], "wind_std": [3000.0, 3000.0], "wind_cutoff": 2.0},
-    "sensor": {"noise_z": [1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5], "noise_zdot": [2e-2, 2e-2, 1e-3, 1e-3, 1e-3, 1e-3], "seed": 1},
+    "sensor": {
+        "noise_z": [1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5],
+        "noise_zdot": [2e-2, 2e-2, 1e-3, 1e-3, 1e-3, 1e-3],
+        "seed": 1,
+    },
     # one compiled batch: every modification switched on, each variant sets its values (neutral = off)
     "controller": {"adaptation": ["sigma", "deadzone", "projection"], "theta_max": 1e30},
 }
@@ -95,14 +122,23 @@ DRIFT = [
     ("gamma = 1e4, sigma = 0.5 /s", 1e4, {"control.sigma": 0.5}),
     ("gamma = 1e4, projection |theta| <= 5e4", 1e4, {"control.theta_max": 5e4}),
     ("gamma = 1e4, dead zone |s| < 0.2", 1e4, {"control.deadzone": 0.2}),
-    ("gamma = 1, no wind, no noise (the paper's scenario)", 1.0,
-     {"disturbance.force": 0.0, "disturbance.wind_std": 0.0, "sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0}),
-    ("gamma = 1e4, no wind, no noise", 1e4,
-     {"disturbance.force": 0.0, "disturbance.wind_std": 0.0, "sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0}),
+    (
+        "gamma = 1, no wind, no noise (the paper's scenario)",
+        1.0,
+        {"disturbance.force": 0.0, "disturbance.wind_std": 0.0, "sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0},
+    ),
+    (
+        "gamma = 1e4, no wind, no noise",
+        1e4,
+        {"disturbance.force": 0.0, "disturbance.wind_std": 0.0, "sensor.noise_z": 0.0, "sensor.noise_zdot": 0.0},
+    ),
     ("gamma = 1, noise only (no wind)", 1.0, {"disturbance.force": 0.0, "disturbance.wind_std": 0.0}),
     ("gamma = 1e4, noise only (no wind)", 1e4, {"disturbance.force": 0.0, "disturbance.wind_std": 0.0}),
 ]
-SWEEPS = {"paper (ideal, all 6 actuated)": "realism_paper_uncertainty", "joints + limits + sensors (realistic_1ms)": "realism_joints_uncertainty"}
+SWEEPS = {
+    "paper (ideal, all 6 actuated)": "realism_paper_uncertainty",
+    "joints + limits + sensors (realistic_1ms)": "realism_joints_uncertainty",
+}
 
 
 def _set_leaves(r, changes: dict):
@@ -115,7 +151,9 @@ def _set_leaves(r, changes: dict):
         sec, key = path.split(".")
         sub = getattr(r, sec)
         old = jnp.asarray(getattr(sub, key))
-        r = dataclasses.replace(r, **{sec: dataclasses.replace(sub, **{key: jnp.broadcast_to(jnp.asarray(v, old.dtype), old.shape)})})
+        r = dataclasses.replace(
+            r, **{sec: dataclasses.replace(sub, **{key: jnp.broadcast_to(jnp.asarray(v, old.dtype), old.shape)})}
+        )
     return r
 
 
@@ -130,7 +168,9 @@ def run_batch(sets: list[str], variants: list, t_final: float, save_every: int =
     from afsmc_jax.config import build_run, load_config
     from afsmc_jax.core.batch import simulate_batch
 
-    cfg = load_config(None, [f"sim.t_final={t_final}", f"sim.save_every={save_every}", f"sim.transient={transient}", *sets])
+    cfg = load_config(
+        None, [f"sim.t_final={t_final}", f"sim.save_every={save_every}", f"sim.transient={transient}", *sets]
+    )
     setup, sc = build_run(cfg)
     scs = []
     for v in variants:
@@ -273,15 +313,21 @@ def run_sweeps(out: str, quick: bool, progress) -> dict:
             "p95_rms_e_theta2": p95(tab["rms_e_theta2"]),
             "median_max_q": med(q),
             "p95_max_q": p95(q),
-            "median_max_q_end": med(np.max(np.stack([tab[f"max_q_end_{c}"] for c in ("q11", "q12", "q21", "q22")]), axis=0)),
+            "median_max_q_end": med(
+                np.max(np.stack([tab[f"max_q_end_{c}"] for c in ("q11", "q12", "q21", "q22")]), axis=0)
+            ),
             "median_rms_platform": med(tab["rms_platform_norm"]),
             "median_max_u_theta2": med(tab["max_u_theta2"]),
             "wall_s": wall,
             "_ok": ok,
         }
     a, b = (res[k].pop("_ok") for k in SWEEPS)
-    res["_common"] = {"ok_both": int(np.sum(a & b)), "fail_both": int(np.sum(~a & ~b)),
-                      "fail_only_paper": int(np.sum(~a & b)), "fail_only_joints": int(np.sum(a & ~b))}
+    res["_common"] = {
+        "ok_both": int(np.sum(a & b)),
+        "fail_both": int(np.sum(~a & ~b)),
+        "fail_only_paper": int(np.sum(~a & b)),
+        "fail_only_joints": int(np.sum(a & ~b)),
+    }
     return res
 
 
@@ -295,8 +341,18 @@ def main(argv: list[str] | None = None) -> int:
         with open(os.path.join(args.out, "results.json")) as fh:
             d = json.load(fh)
         t = d.get("times", {"t_final": 10.0, "t_abl": 8.0, "t_drift": 60.0, "t_after": 3.0})
-        write_report(args, d["cases"], d["ablation"], d["drift"], d["sweeps"], t["t_final"], t["t_abl"], t["t_drift"],
-                     t["t_after"], d["total_wall_s"])
+        write_report(
+            args,
+            d["cases"],
+            d["ablation"],
+            d["drift"],
+            d["sweeps"],
+            t["t_final"],
+            t["t_abl"],
+            t["t_drift"],
+            t["t_after"],
+            d["total_wall_s"],
+        )
         print(f"rewrote {args.out}/REPORT.md")
         return 0
 
@@ -400,16 +456,42 @@ def main(argv: list[str] | None = None) -> int:
     total = time.perf_counter() - t_start
     with open(os.path.join(args.out, "config.json"), "w") as fh:
         # strict JSON: an unlimited torque (u_max = inf, a leaf value of the ablation) is written as "inf"
-        json.dump(json_safe({"cases": CASES, "settings": realism.SETTINGS, "ablation": ABLATION,
-                             "drift_base": DRIFT_BASE, "drift": DRIFT, "sweeps": SWEEPS, "configs": configs}, "string"),
-                  fh, indent=1, default=str, allow_nan=False)
+        json.dump(
+            json_safe(
+                {
+                    "cases": CASES,
+                    "settings": realism.SETTINGS,
+                    "ablation": ABLATION,
+                    "drift_base": DRIFT_BASE,
+                    "drift": DRIFT,
+                    "sweeps": SWEEPS,
+                    "configs": configs,
+                },
+                "string",
+            ),
+            fh,
+            indent=1,
+            default=str,
+            allow_nan=False,
+        )
     with open(os.path.join(args.out, "versions.json"), "w") as fh:
         json.dump(versions(), fh, indent=1)
     with open(os.path.join(args.out, "results.json"), "w") as fh:
         times = {"t_final": t_final, "t_abl": t_abl, "t_drift": t_drift, "t_after": t_after}
-        json.dump({"cases": results, "ablation": ablation, "drift": drift, "sweeps": sweeps, "wall_s": wall, "total_wall_s": total,
-                   "times": times},
-                  fh, indent=1, default=str)
+        json.dump(
+            {
+                "cases": results,
+                "ablation": ablation,
+                "drift": drift,
+                "sweeps": sweeps,
+                "wall_s": wall,
+                "total_wall_s": total,
+                "times": times,
+            },
+            fh,
+            indent=1,
+            default=str,
+        )
     write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift, t_after, total)
     print(f"wrote {args.out}/REPORT.md ({total:.0f} s)")
     return 0
@@ -450,7 +532,7 @@ def analysis_ablation(ab: dict) -> str:
         "mode matters too. The deflection-rate feedback, which acts through the joints at the mode frequency and needs "
         "actuator bandwidth above it (docs/realism.md), adds exactly that gain and makes it worse. Reasonable settings "
         "that track: a fast (1 ms) actuator "
-        "with the delayed sensors -- `realism.SETTINGS[\"realistic_1ms\"]`, the last row of the first table, used by the sweep "
+        'with the delayed sensors -- `realism.SETTINGS["realistic_1ms"]`, the last row of the first table, used by the sweep '
         "below -- or the 10 ms actuator with an undelayed measurement and K_qd = 0."
     )
 
@@ -462,7 +544,9 @@ def analysis_drift(dr: dict) -> str:
     nf = lambda r: _f(r["theta_norm_final"], "{:.4g}")  # noqa: E731
     e2 = lambda r: _f(r["rms_e_theta2_late"], "{:.4g}")  # noqa: E731
     pct = lambda r: f"{100 * (r['rms_e_theta2_late'] / p4['rms_e_theta2_late'] - 1):+.0f} %"  # noqa: E731
-    inc = lambda r: " / ".join(f"{y - x:.2g}" for x, y in zip(list(r["norm_at"].values())[:-1], list(r["norm_at"].values())[1:]))  # noqa: E731
+    inc = lambda r: " / ".join(
+        f"{y - x:.2g}" for x, y in zip(list(r["norm_at"].values())[:-1], list(r["norm_at"].values())[1:])
+    )  # noqa: E731
     return (
         "**Reading.** *With the paper's adaptation gain gamma = 1 the plain law does drift, steadily (linearly, with no sign "
         "of levelling off in 60 s), but the drift is harmless and no modification changes the closed loop.* ||theta_k|| "
@@ -498,7 +582,9 @@ def analysis_sweep(sw: dict) -> str:
     k = [x for x in sw if not x.startswith("_")]
     a, b = sw[k[0]], sw[k[1]]
     c = sw["_common"]
-    wil = lambda v: f"{v['failure_rate']:.3f} (Wilson 95 % [{v['failure_rate_wilson95'][0]:.3f}, {v['failure_rate_wilson95'][1]:.3f}])"  # noqa: E731
+    wil = lambda v: (
+        f"{v['failure_rate']:.3f} (Wilson 95 % [{v['failure_rate_wilson95'][0]:.3f}, {v['failure_rate_wilson95'][1]:.3f}])"
+    )  # noqa: E731
     if b["n_failed"] == 0:
         boundary = (
             f"with joint-only actuation no sample fails anywhere in the box, up to a_B = {_f(b['a_B']['max_a_B_ok'], '{:.3f}')}: "
@@ -532,9 +618,18 @@ def _f(x, fmt="{:.3g}"):
 
 
 def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift, t_after, total):
-    cols = [("status", "{}"), ("rms_e_theta1_late", "{:.3g}"), ("rms_e_theta2_late", "{:.3g}"), ("peak_q", "{:.3g}"),
-            ("peak_q_after", "{:.3g}"), ("residual_q_last1s", "{:.3g}"), ("max_platform_err", "{:.3g}"),
-            ("tv_u2_per_s", "{:.3g}"), ("hf_frac_u2", "{:.3g}"), ("max_u1", "{:.3g}")]
+    cols = [
+        ("status", "{}"),
+        ("rms_e_theta1_late", "{:.3g}"),
+        ("rms_e_theta2_late", "{:.3g}"),
+        ("peak_q", "{:.3g}"),
+        ("peak_q_after", "{:.3g}"),
+        ("residual_q_last1s", "{:.3g}"),
+        ("max_platform_err", "{:.3g}"),
+        ("tv_u2_per_s", "{:.3g}"),
+        ("hf_frac_u2", "{:.3g}"),
+        ("max_u1", "{:.3g}"),
+    ]
     L = [
         "# Beyond the paper: joint-only actuation, actuators, sensors, parameter drift, robustness",
         "",
@@ -556,59 +651,99 @@ def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift
     ]
     for label, r in results.items():
         L.append(f"| {label} | " + " | ".join(f.format(r[c]) for c, f in cols) + " |")
-    L += ["", "![cases](cases.png)", "",
-          "## Why the combined case fails: one option removed at a time", "",
-          f"Each block is one compiled batch of the combined setting (`realistic`) with the block's change; t_final = {t_abl} s, "
-          f"metrics over t >= {t_after} s. 'lag 1 ms' stands in for no lag. sat u2 = fraction of the late time u2 sits on its "
-          "limit; f_q11 = dominant frequency of q11 over the late window (the first mode of beam 1 is ~73 Hz).", "",
-          "| setting | variant | status | rms e_theta1 | rms e_theta2 | peak q late | residual q | max u2 | sat u2 | f_q11 [Hz] |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+    L += [
+        "",
+        "![cases](cases.png)",
+        "",
+        "## Why the combined case fails: one option removed at a time",
+        "",
+        f"Each block is one compiled batch of the combined setting (`realistic`) with the block's change; t_final = {t_abl} s, "
+        f"metrics over t >= {t_after} s. 'lag 1 ms' stands in for no lag. sat u2 = fraction of the late time u2 sits on its "
+        "limit; f_q11 = dominant frequency of q11 over the late window (the first mode of beam 1 is ~73 Hz).",
+        "",
+        "| setting | variant | status | rms e_theta1 | rms e_theta2 | peak q late | residual q | max u2 | sat u2 | f_q11 [Hz] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for group, vs in ablation.items():
         for v, m in vs.items():
-            L.append(f"| {group} | {v} | {m['status']} | {_f(m['rms_e_theta1_late'])} | {_f(m['rms_e_theta2_late'])} | "
-                     f"{_f(m['peak_q_late'])} | {_f(m['residual_q_last1s'])} | {_f(m['max_u2_late'])} | {_f(m['sat_frac_u2'], '{:.2f}')} | "
-                     f"{_f(m.get('f_q11_Hz'), '{:.0f}')} |")
-    L += ["", "ANALYSIS_ABLATION", "",
-          "## Parameter drift of the adaptive law under persistent disturbance", "",
-          f"Random wind at the platform (mean {DRIFT_BASE['disturbance']['force']} N, std {DRIFT_BASE['disturbance']['wind_std']} N, "
-          f"{DRIFT_BASE['disturbance']['wind_cutoff']} Hz) and measurement noise (noise_zdot 0.02 rad/s on the joints), all six axes "
-          f"actuated, t_final = {t_drift} s, one compiled batch (every modification on; its neutral values give the plain law). "
-          f"slope = least-squares slope of ||theta_k|| (Frobenius norm of the 6 x 5 consequents) over t >= {t_drift / 3:g} s; "
-          f"tracking cost over t >= {t_after} s; k2 = the adaptive term of axis theta2 (N m).", "",
-          "| adaptive law | " + " | ".join(f"norm at {k} s" for k in next(iter(drift.values()))["norm_at"]) +
-          " | slope per 10 s | max abs theta | median abs s2 | rms k2 | rms e_theta2 | rms platform err [m] | tv_u2 per s |",
-          "|---|" + "---|" * (len(next(iter(drift.values()))["norm_at"]) + 7)]
+            L.append(
+                f"| {group} | {v} | {m['status']} | {_f(m['rms_e_theta1_late'])} | {_f(m['rms_e_theta2_late'])} | "
+                f"{_f(m['peak_q_late'])} | {_f(m['residual_q_last1s'])} | {_f(m['max_u2_late'])} | {_f(m['sat_frac_u2'], '{:.2f}')} | "
+                f"{_f(m.get('f_q11_Hz'), '{:.0f}')} |"
+            )
+    L += [
+        "",
+        "ANALYSIS_ABLATION",
+        "",
+        "## Parameter drift of the adaptive law under persistent disturbance",
+        "",
+        f"Random wind at the platform (mean {DRIFT_BASE['disturbance']['force']} N, std {DRIFT_BASE['disturbance']['wind_std']} N, "
+        f"{DRIFT_BASE['disturbance']['wind_cutoff']} Hz) and measurement noise (noise_zdot 0.02 rad/s on the joints), all six axes "
+        f"actuated, t_final = {t_drift} s, one compiled batch (every modification on; its neutral values give the plain law). "
+        f"slope = least-squares slope of ||theta_k|| (Frobenius norm of the 6 x 5 consequents) over t >= {t_drift / 3:g} s; "
+        f"tracking cost over t >= {t_after} s; k2 = the adaptive term of axis theta2 (N m).",
+        "",
+        "| adaptive law | "
+        + " | ".join(f"norm at {k} s" for k in next(iter(drift.values()))["norm_at"])
+        + " | slope per 10 s | max abs theta | median abs s2 | rms k2 | rms e_theta2 | rms platform err [m] | tv_u2 per s |",
+        "|---|" + "---|" * (len(next(iter(drift.values()))["norm_at"]) + 7),
+    ]
     for label, r in drift.items():
-        L.append(f"| {label} | " + " | ".join(_f(v, "{:.4g}") for v in r["norm_at"].values()) +
-                 f" | {_f(r['slope_per_10s'], '{:.3g}')} | {_f(r['theta_abs_max'], '{:.4g}')} | {_f(r['median_abs_s2_late'])} | "
-                 f"{_f(r['k2_rms_late'])} | {_f(r['rms_e_theta2_late'], '{:.4g}')} | {_f(r['rms_platform_late'], '{:.4g}')} | {_f(r['tv_u2_per_s'])} |")
-    L += ["", "![drift](drift.png)", "", "ANALYSIS_DRIFT", "",
-          "## Robustness sweep over the widened model error, idealised vs joint-only realistic", "",
-          "`sweep.run_sweep` over a_D ~ U[0.6, 1.2], a_C ~ U[0.4, 1.2], a_B ~ U[0.5, 1.1] (as configs/sweeps/paper_uncertainty.toml), "
-          "the same samples in both (same seed and target names: common random numbers), float32, t_final 4 s, metrics over "
-          "t >= 3 s (`sim.transient`). Configs: " + ", ".join(f"`{v['config']}`" for k, v in sweeps.items() if not k.startswith("_")) +
-          "; outputs (samples.csv, summary.json, plots) in " + ", ".join(f"`{v['out']}/`" for k, v in sweeps.items() if not k.startswith("_")) + ".", "",
-          "| setting | n | failed | failure rate (Wilson 95 %) | numerical / physical | largest a_B ok | smallest a_B failed | "
-          "first a_B bin >= 50 % failed | median rms e_theta1 | median rms e_theta2 | p95 rms e_theta2 | median max q | p95 max q | "
-          "median residual q | median rms platform err | median max u2 | wall [s] |",
-          "|---|" + "---|" * 16]
+        L.append(
+            f"| {label} | "
+            + " | ".join(_f(v, "{:.4g}") for v in r["norm_at"].values())
+            + f" | {_f(r['slope_per_10s'], '{:.3g}')} | {_f(r['theta_abs_max'], '{:.4g}')} | {_f(r['median_abs_s2_late'])} | "
+            f"{_f(r['k2_rms_late'])} | {_f(r['rms_e_theta2_late'], '{:.4g}')} | {_f(r['rms_platform_late'], '{:.4g}')} | {_f(r['tv_u2_per_s'])} |"
+        )
+    L += [
+        "",
+        "![drift](drift.png)",
+        "",
+        "ANALYSIS_DRIFT",
+        "",
+        "## Robustness sweep over the widened model error, idealised vs joint-only realistic",
+        "",
+        "`sweep.run_sweep` over a_D ~ U[0.6, 1.2], a_C ~ U[0.4, 1.2], a_B ~ U[0.5, 1.1] (as configs/sweeps/paper_uncertainty.toml), "
+        "the same samples in both (same seed and target names: common random numbers), float32, t_final 4 s, metrics over "
+        "t >= 3 s (`sim.transient`). Configs: "
+        + ", ".join(f"`{v['config']}`" for k, v in sweeps.items() if not k.startswith("_"))
+        + "; outputs (samples.csv, summary.json, plots) in "
+        + ", ".join(f"`{v['out']}/`" for k, v in sweeps.items() if not k.startswith("_"))
+        + ".",
+        "",
+        "| setting | n | failed | failure rate (Wilson 95 %) | numerical / physical | largest a_B ok | smallest a_B failed | "
+        "first a_B bin >= 50 % failed | median rms e_theta1 | median rms e_theta2 | p95 rms e_theta2 | median max q | p95 max q | "
+        "median residual q | median rms platform err | median max u2 | wall [s] |",
+        "|---|" + "---|" * 16,
+    ]
     for label, v in sweeps.items():
         if label.startswith("_"):
             continue
         lo, hi = v["failure_rate_wilson95"]
         fk = v["failure_kinds"]
-        L.append(f"| {label} | {v['n']} | {v['n_failed']} | {v['failure_rate']:.3f} [{lo:.3f}, {hi:.3f}] | "
-                 f"{fk.get('numerical', 0)} / {fk.get('physical', 0)} | {_f(v['a_B']['max_a_B_ok'], '{:.4f}')} | "
-                 f"{_f(v['a_B']['min_a_B_failed'], '{:.4f}')} | {_f(v['a_B']['first_bin_50pct_failed'], '{:.2f}')} | "
-                 f"{_f(v['median_rms_e_theta1'])} | {_f(v['median_rms_e_theta2'])} | {_f(v['p95_rms_e_theta2'])} | "
-                 f"{_f(v['median_max_q'])} | {_f(v['p95_max_q'])} | {_f(v['median_max_q_end'])} | {_f(v['median_rms_platform'])} | "
-                 f"{_f(v['median_max_u_theta2'])} | {v['wall_s']:.0f} |")
+        L.append(
+            f"| {label} | {v['n']} | {v['n_failed']} | {v['failure_rate']:.3f} [{lo:.3f}, {hi:.3f}] | "
+            f"{fk.get('numerical', 0)} / {fk.get('physical', 0)} | {_f(v['a_B']['max_a_B_ok'], '{:.4f}')} | "
+            f"{_f(v['a_B']['min_a_B_failed'], '{:.4f}')} | {_f(v['a_B']['first_bin_50pct_failed'], '{:.2f}')} | "
+            f"{_f(v['median_rms_e_theta1'])} | {_f(v['median_rms_e_theta2'])} | {_f(v['p95_rms_e_theta2'])} | "
+            f"{_f(v['median_max_q'])} | {_f(v['p95_max_q'])} | {_f(v['median_max_q_end'])} | {_f(v['median_rms_platform'])} | "
+            f"{_f(v['median_max_u_theta2'])} | {v['wall_s']:.0f} |"
+        )
     c = sweeps["_common"]
-    L += ["", f"Same samples: ok in both {c['ok_both']}, failed in both {c['fail_both']}, failed only in the idealised setting "
-          f"{c['fail_only_paper']}, failed only with joint-only actuation {c['fail_only_joints']}.", "", "ANALYSIS_SWEEP", ""]
+    L += [
+        "",
+        f"Same samples: ok in both {c['ok_both']}, failed in both {c['fail_both']}, failed only in the idealised setting "
+        f"{c['fail_only_paper']}, failed only with joint-only actuation {c['fail_only_joints']}.",
+        "",
+        "ANALYSIS_SWEEP",
+        "",
+    ]
     text = "\n".join(L)
-    for key, fn, arg in (("ANALYSIS_ABLATION", analysis_ablation, ablation), ("ANALYSIS_DRIFT", analysis_drift, drift),
-                         ("ANALYSIS_SWEEP", analysis_sweep, sweeps)):
+    for key, fn, arg in (
+        ("ANALYSIS_ABLATION", analysis_ablation, ablation),
+        ("ANALYSIS_DRIFT", analysis_drift, drift),
+        ("ANALYSIS_SWEEP", analysis_sweep, sweeps),
+    ):
         try:
             body = "" if args.quick else fn(arg)
         except (KeyError, IndexError, ValueError, TypeError):  # a label changed: leave the tables alone

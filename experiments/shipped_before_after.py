@@ -54,8 +54,12 @@ def _time(tree: str, B: int, n: int, repeats: int) -> dict:
     # one host device (the lever's), and the tree's own package first on the path
     env = dict(os.environ, AFSMC_DEVICES="1", XLA_FLAGS="", PYTHONPATH=tree)
     out = subprocess.run(
-        [sys.executable, "-c", SNIPPET, str(B), str(n), str(repeats)], cwd=tree, env=env, check=True,
-        capture_output=True, text=True,
+        [sys.executable, "-c", SNIPPET, str(B), str(n), str(repeats)],
+        cwd=tree,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -80,7 +84,9 @@ def main(argv=None) -> int:
         _git("worktree", "add", "--detach", wt, base)
         try:
             for r in range(args.rounds):
-                for label, tree in (("before", wt), ("after", ROOT)) if r % 2 == 0 else (("after", ROOT), ("before", wt)):
+                for label, tree in (
+                    (("before", wt), ("after", ROOT)) if r % 2 == 0 else (("after", ROOT), ("before", wt))
+                ):
                     res = _time(tree, args.batch, args.steps, args.repeats)
                     rows[label].append(res)
                     print(f"round {r}: {label:<6} {res['sample_steps_per_s']:.4g} sample-steps/s", flush=True)
@@ -97,9 +103,15 @@ def main(argv=None) -> int:
     }
     ratio = summary["after"]["sample_steps_per_s"] / summary["before"]["sample_steps_per_s"]
     result = dict(
-        lever="shipped (batch last, Schur, unroll 1)", B=args.batch, n_steps=args.steps, dtype="float32",
-        devices=1, before_rev=base, after_rev=head + (" + uncommitted changes" if dirty else ""),
-        after_over_before=ratio, command=" ".join(["python", "experiments/shipped_before_after.py", *(argv or sys.argv[1:])]),
+        lever="shipped (batch last, Schur, unroll 1)",
+        B=args.batch,
+        n_steps=args.steps,
+        dtype="float32",
+        devices=1,
+        before_rev=base,
+        after_rev=head + (" + uncommitted changes" if dirty else ""),
+        after_over_before=ratio,
+        command=" ".join(["python", "experiments/shipped_before_after.py", *(argv or sys.argv[1:])]),
         **summary,
     )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)

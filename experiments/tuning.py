@@ -26,8 +26,12 @@ import time
 import numpy as np
 
 QUICK_SETS = [
-    "sim.t_final=0.05", "tune.train=3", "tune.validation=3", "tune.heldout=3", "tune.iterations=2",
-    "sweep.classify=\"none\"",
+    "sim.t_final=0.05",
+    "tune.train=3",
+    "tune.validation=3",
+    "tune.heldout=3",
+    "tune.iterations=2",
+    'sweep.classify="none"',
 ]
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "robust.toml")
@@ -74,8 +78,12 @@ def measure_gradients(config, out, cases):
 
     rows = []
     for B, n, mode, run_it in cases:
-        r = subprocess.run([sys.executable, "-c", GRAD_CHILD, config, str(B), str(n), mode, "1" if run_it else "0"],
-                           capture_output=True, text=True, check=True)
+        r = subprocess.run(
+            [sys.executable, "-c", GRAD_CHILD, config, str(B), str(n), mode, "1" if run_it else "0"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
         print(f"  {rows[-1]}", file=sys.stderr, flush=True)
     os.makedirs(out, exist_ok=True)
@@ -101,16 +109,22 @@ def landscape(ts, res, raw_centre, factors):
                 p = spec[name]
                 x = np.asarray(phys[name], np.float64) * f
                 inside &= bool(np.all((x > p.low) & (x < p.high)))
-                raw[name] = jnp.asarray(tune.from_bounded(np.clip(x, p.low * (1 + 1e-12), p.high * (1 - 1e-12)),
-                                                           p.low, p.high))
+                raw[name] = jnp.asarray(
+                    tune.from_bounded(np.clip(x, p.low * (1 + 1e-12), p.high * (1 - 1e-12)), p.low, p.high)
+                )
             if inside:
                 v, _ = tune.evaluate(ts.setup, ts.space, ts.objective, raw, res.train_batch, res.scales)
                 L[i, j] = float(v)
     k = len(factors) // 2
     imin = np.unravel_index(np.nanargmin(L), L.shape)
-    return {"factors": list(map(float, factors)), "loss": L.tolist(), "centre_loss": float(L[k, k]),
-            "grid_min": float(np.nanmin(L)), "argmin_factors": [float(factors[imin[0]]), float(factors[imin[1]])],
-            "centre_is_grid_min": bool(imin == (k, k))}
+    return {
+        "factors": list(map(float, factors)),
+        "loss": L.tolist(),
+        "centre_loss": float(L[k, k]),
+        "grid_min": float(np.nanmin(L)),
+        "argmin_factors": [float(factors[imin[0]]), float(factors[imin[1]])],
+        "centre_is_grid_min": bool(imin == (k, k)),
+    }
 
 
 def plot_landscape(path, maps):
@@ -143,61 +157,73 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path):
     from afsmc_jax.studies import tune
 
     init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
-    gains_rows = "\n".join(f"| {k} | {_fmt(init[k], 6)} | {_fmt(best[k], 6)} | {_fmt(best[k] / init[k], 3)} |"
-                           for k in init)
+    gains_rows = "\n".join(
+        f"| {k} | {_fmt(init[k], 6)} | {_fmt(best[k], 6)} | {_fmt(best[k] / init[k], 3)} |" for k in init
+    )
     ch = comp["change"]
     change_rows = "\n".join(
         f"| {m} | {_fmt(v['before_median'])} | {_fmt(v['after_median'])} | {_fmt(v['ratio'], 3)} | "
-        f"{_fmt(comp['dt_check']['after'].get(m, {}).get('rel_diff'), 2)} |" for m, v in ch.items())
+        f"{_fmt(comp['dt_check']['after'].get(m, {}).get('rel_diff'), 2)} |"
+        for m, v in ch.items()
+    )
     fr = comp["failure_rate"]
     runs = comp["runs"]
     o = ts.options
     sc = res.scales
     land = "\n".join(
         f"| {k} | {_fmt(m['centre_loss'])} | {_fmt(m['grid_min'])} | {m['argmin_factors'][0]:.3g}, "
-        f"{m['argmin_factors'][1]:.3g} | {'yes' if m['centre_is_grid_min'] else 'no'} |" for k, m in maps.items())
+        f"{m['argmin_factors'][1]:.3g} | {'yes' if m['centre_is_grid_min'] else 'no'} |"
+        for k, m in maps.items()
+    )
     last = res.rows[-1]
     md = comp["max_rel_diff_dt_check_after"]
     same_fail = runs["after"]["n_failed"] == runs["after_dt4"]["n_failed"]
-    verdict = ("below 5 % and the same failures: the tuned gains do not exploit the integration error"
-               if md is not None and md < 0.05 and same_fail else
-               "NOT negligible: part of the improvement may come from the integration error at dt; check before use")
+    verdict = (
+        "below 5 % and the same failures: the tuned gains do not exploit the integration error"
+        if md is not None and md < 0.05 and same_fail
+        else "NOT negligible: part of the improvement may come from the integration error at dt; check before use"
+    )
     grad_s = res.timings.get("grad_median_s")
     n_raw = int(sum(np.size(v) for v in res.raw_init.values()))
-    mode_text = (f"jax.jacfwd, {n_raw} tangents" if o["mode"] == "forward" else
-                 f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps")
+    mode_text = (
+        f"jax.jacfwd, {n_raw} tangents"
+        if o["mode"] == "forward"
+        else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
+    )
     text = f"""# Robust gain tuning by gradient through the simulation
 {"**QUICK SMOKE RUN (--quick): tiny sizes, not a result.**" if quick else ""}
-Rerun: `python experiments/tuning.py{' --quick' if quick else ''}` (config `{os.path.relpath(config_path)}`, copied to
+Rerun: `python experiments/tuning.py{" --quick" if quick else ""}` (config `{os.path.relpath(config_path)}`, copied to
 `config.toml`; versions in `versions.json`; the tuning run itself, with `log.csv`, `loss.png`, `tuned.toml`,
 `comparison.json` and the held-out sweeps, in `run/`).
 
 ## Set-up
 
-Uncertainty: {", ".join(f"{p.target} ~ {p.dist}[{p.args.get('low', '')}, {p.args.get('high', '')}]"
-                        for p in ts.train.params)} (the controller's model-error factors, widened around the paper's
+Uncertainty: {
+        ", ".join(f"{p.target} ~ {p.dist}[{p.args.get('low', '')}, {p.args.get('high', '')}]" for p in ts.train.params)
+    } (the controller's model-error factors, widened around the paper's
 (0.9, 0.8, 0.7)); nominal plant, paper initial state, AFSMC, RK4, dt = {ts.setup.dt:g} s, t_final =
-{ts.setup.n_steps * ts.setup.dt:g} s. Tuned: {", ".join(f"{p.name} ({p.share}, bounds [{p.low:g}, {p.high:g}])"
-                                                     for p in ts.space.params)}.
+{ts.setup.n_steps * ts.setup.dt:g} s. Tuned: {
+        ", ".join(f"{p.name} ({p.share}, bounds [{p.low:g}, {p.high:g}])" for p in ts.space.params)
+    }.
 
 Objective (`afsmc_jax/studies/objective.py`): per sample w_platform platform + w_angles angles + w_effort effort +
-w_chattering chattering + w_vibration vibration with weights {o['weights']}, each term divided by its mean at
-the paper's gains on the training set (so the start is ~{sum(o['weights'].values()):g}): scales platform
+w_chattering chattering + w_vibration vibration with weights {o["weights"]}, each term divided by its mean at
+the paper's gains on the training set (so the start is ~{sum(o["weights"].values()):g}): scales platform
 {_fmt(float(sc.platform))} m^2, angles {_fmt(float(sc.angles))} rad^2, vibration {_fmt(float(sc.vibration))} J, effort
 {np.array2string(np.asarray(sc.effort), precision=3)} (N m)^2 | N^2, chattering
-{np.array2string(np.asarray(sc.chattering), precision=3)} (N m | N)/s. Aggregate: {o['aggregate']}; a diverged
-sample costs {o['penalty']:g} (1 + (t_final - t_fail)/t_final).
+{np.array2string(np.asarray(sc.chattering), precision=3)} (N m | N)/s. Aggregate: {o["aggregate"]}; a diverged
+sample costs {o["penalty"]:g} (1 + (t_final - t_fail)/t_final).
 
-Samples: {o['train']} training (fixed set, common random numbers: every iteration sees the same samples, so the
-objective is deterministic), {o['validation']} validation (early stopping, patience {o['patience']}), {o['heldout']}
-held-out; independent seeded streams ({o['seed']}, {o['seed'] + 1}, {o['seed'] + 2}). Optimiser: {o['optimizer']}.
+Samples: {o["train"]} training (fixed set, common random numbers: every iteration sees the same samples, so the
+objective is deterministic), {o["validation"]} validation (early stopping, patience {o["patience"]}), {o["heldout"]}
+held-out; independent seeded streams ({o["seed"]}, {o["seed"] + 1}, {o["seed"] + 2}). Optimiser: {o["optimizer"]}.
 
-Budget: gradient mode {o['mode']} ({mode_text}); on this 2-core machine a forward run reaches
-3e5-6e5 sample-steps/s, so {o['train']} samples x {ts.setup.n_steps} steps is
-~{o['train'] * ts.setup.n_steps / 4e5:.2g} s forward and, at ~10-30x that per gradient, {o['iterations']}
+Budget: gradient mode {o["mode"]} ({mode_text}); on this 2-core machine a forward run reaches
+3e5-6e5 sample-steps/s, so {o["train"]} samples x {ts.setup.n_steps} steps is
+~{o["train"] * ts.setup.n_steps / 4e5:.2g} s forward and, at ~10-30x that per gradient, {o["iterations"]}
 iterations fit in a few minutes
 next to the compile (measured here: {_fmt(grad_s, 3)} s per gradient after a
-{_fmt(res.timings['grad_first_s'], 3)} s first call that includes the compile).
+{_fmt(res.timings["grad_first_s"], 3)} s first call that includes the compile).
 t_final = {ts.setup.n_steps * ts.setup.dt:g} s covers the first part of the reaching phase, where the gains act
 most (at the paper's gains the sliding variable decays at about A / D_22 = 2.5 1/s, so reaching takes ~3 s; the
 objective therefore rewards a faster reaching phase, and the held-out comparison below uses the same horizon).
@@ -205,34 +231,34 @@ objective therefore rewards a faster reaching phase, and the held-out comparison
 ## Result
 
 Iterations run: {len(res.rows)} (best validation at iteration {res.best_iteration}); training loss
-{_fmt(res.rows[0]['loss'])} -> {_fmt(res.rows[res.best_iteration]['loss'])}, validation loss
-{_fmt(res.rows[0]['val_loss'])} -> {_fmt(res.rows[res.best_iteration]['val_loss'])}; last gradient norm
-{_fmt(last['grad_norm'], 3)}.
+{_fmt(res.rows[0]["loss"])} -> {_fmt(res.rows[res.best_iteration]["loss"])}, validation loss
+{_fmt(res.rows[0]["val_loss"])} -> {_fmt(res.rows[res.best_iteration]["val_loss"])}; last gradient norm
+{_fmt(last["grad_norm"], 3)}.
 
 | gain | paper | tuned | ratio |
 |---|---|---|---|
 {gains_rows}
 
-### Held-out samples ({comp['heldout']['n']}, never seen by the optimiser)
+### Held-out samples ({comp["heldout"]["n"]}, never seen by the optimiser)
 
-Objective {_fmt(comp['objective']['before']['loss'])} -> {_fmt(comp['objective']['after']['loss'])}; failure rate
-{100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} % (95 % Wilson: before
-{[round(100 * x, 2) for x in runs['before']['failure_rate_wilson95']]} %, after
-{[round(100 * x, 2) for x in runs['after']['failure_rate_wilson95']]} %).
+Objective {_fmt(comp["objective"]["before"]["loss"])} -> {_fmt(comp["objective"]["after"]["loss"])}; failure rate
+{100 * fr["before"]:.3g} % -> {100 * fr["after"]:.3g} % (95 % Wilson: before
+{[round(100 * x, 2) for x in runs["before"]["failure_rate_wilson95"]]} %, after
+{[round(100 * x, 2) for x in runs["after"]["failure_rate_wilson95"]]} %).
 
-| metric (median, surviving) | paper gains | tuned | ratio | tuned: rel. diff dt vs dt/{comp['dt_check_factor']} |
+| metric (median, surviving) | paper gains | tuned | ratio | tuned: rel. diff dt vs dt/{comp["dt_check_factor"]} |
 |---|---|---|---|---|
 {change_rows}
 
-Simulator check: the held-out comparison rerun at dt/{comp['dt_check_factor']} changes the tuned gains' medians by
+Simulator check: the held-out comparison rerun at dt/{comp["dt_check_factor"]} changes the tuned gains' medians by
 at most
-{_fmt(comp['max_rel_diff_dt_check_after'], 2)} (relative) and the failure rate from
-{100 * runs['after']['failure_rate']:.3g} % to {100 * runs['after_dt4']['failure_rate']:.3g} % ({verdict}).
+{_fmt(comp["max_rel_diff_dt_check_after"], 2)} (relative) and the failure rate from
+{100 * runs["after"]["failure_rate"]:.3g} % to {100 * runs["after_dt4"]["failure_rate"]:.3g} % ({verdict}).
 ![comparison](run/comparison.png)
 
 ## Loss landscape
 
-Training loss on a {len(next(iter(maps.values()))['factors'])}x{len(next(iter(maps.values()))['factors'])} grid of
+Training loss on a {len(next(iter(maps.values()))["factors"])}x{len(next(iter(maps.values()))["factors"])} grid of
 factors on lam and A (all entries of each scaled together; the width fixed), around the paper's gains and around
 the tuned gains:
 
@@ -256,8 +282,11 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=DEFAULT_CONFIG)
     ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test of the pipeline")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra overrides, as afsmc tune --set")
-    ap.add_argument("--measure-gradients", action="store_true",
-                    help="only measure reverse vs forward gradients (time, XLA memory, peak RSS) -> OUT/gradients.json")
+    ap.add_argument(
+        "--measure-gradients",
+        action="store_true",
+        help="only measure reverse vs forward gradients (time, XLA memory, peak RSS) -> OUT/gradients.json",
+    )
     args = ap.parse_args(argv)
     if args.measure_gradients:
         cases = [(48, 1500, "reverse", True), (48, 1500, "forward", True), (256, 10000, "reverse", False)]
@@ -277,8 +306,10 @@ def main(argv=None) -> int:
     t_tune = time.perf_counter() - t0
     factors = np.geomspace(0.5, 2.0, 3 if args.quick else 7)
     t0 = time.perf_counter()
-    maps = {"around the paper's gains": landscape(ts, res, res.raw_init, factors),
-            "around the tuned gains": landscape(ts, res, res.raw_best, factors)}
+    maps = {
+        "around the paper's gains": landscape(ts, res, res.raw_init, factors),
+        "around the tuned gains": landscape(ts, res, res.raw_best, factors),
+    }
     t_land = time.perf_counter() - t0
     plot_landscape(os.path.join(args.out, "landscape.png"), maps)
     with open(os.path.join(args.out, "landscape.json"), "w") as fh:
@@ -286,9 +317,11 @@ def main(argv=None) -> int:
     shutil.copyfile(args.config, os.path.join(args.out, "config.toml"))
     with open(os.path.join(args.out, "versions.json"), "w") as fh:
         json.dump({**provenance.versions(), "sets": sets}, fh, indent=2)
-    timings = {"tune_run_s (optimise + held-out comparison + outputs)": round(t_tune, 1),
-               "landscape_s": round(t_land, 1), **{k: (round(v, 3) if isinstance(v, float) else v)
-                                                  for k, v in res.timings.items()}}
+    timings = {
+        "tune_run_s (optimise + held-out comparison + outputs)": round(t_tune, 1),
+        "landscape_s": round(t_land, 1),
+        **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.timings.items()},
+    }
     write_report(args.out, ts, res, comp, maps, timings, args.quick, args.config)
     print(f"wrote {args.out}/REPORT.md (tune {t_tune:.0f} s, landscape {t_land:.0f} s)", file=sys.stderr)
     return 0

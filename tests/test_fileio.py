@@ -34,15 +34,13 @@ def _stage(out, files, prune=False):
         publish_dir(tmp, str(out), last="summary.json", prune=prune)
 
 
-
-
 def test_publish_new_then_replace_and_prune(tmp_path):
     out = tmp_path / "run"
     _stage(out, {"a.txt": "1", "summary.json": "{}", "sub/b.txt": "2"})
     assert sorted(os.listdir(out)) == ["a.txt", "sub", "summary.json"]
     # replacing: entries updated, a stale entry kept unless pruned
     (out / "stale.txt").write_text("old")
-    _stage(out, {"a.txt": "new", "summary.json": "{\"v\": 1}", "sub/b.txt": "3"})
+    _stage(out, {"a.txt": "new", "summary.json": '{"v": 1}', "sub/b.txt": "3"})
     assert (out / "a.txt").read_text() == "new" and (out / "sub" / "b.txt").read_text() == "3"
     assert (out / "stale.txt").exists()
     _stage(out, {"a.txt": "x", "summary.json": "{}"}, prune=True)
@@ -53,11 +51,11 @@ def test_publish_new_then_replace_and_prune(tmp_path):
 
 def test_failure_while_staging_leaves_previous_output(tmp_path):
     out = tmp_path / "run"
-    _stage(out, {"summary.json": "{\"ok\": true}"})
+    _stage(out, {"summary.json": '{"ok": true}'})
     with pytest.raises(RuntimeError):
         with staging_dir(str(out)) as tmp:
             with open(os.path.join(tmp, "summary.json"), "w") as fh:
                 fh.write("half")
             raise RuntimeError("late bad input")
-    assert (out / "summary.json").read_text() == "{\"ok\": true}"
+    assert (out / "summary.json").read_text() == '{"ok": true}'
     assert sorted(os.listdir(tmp_path)) == ["run"]

@@ -29,8 +29,9 @@ def test_partition_of_unity_and_finite(s):
 
 def test_matches_textbook_where_defined():
     s = np.linspace(-1.0, 1.0, 6)
-    np.testing.assert_allclose(fuzzy_basis(jnp.asarray(s), G.centers, G.widths), textbook(s, G.centers, G.widths),
-                               rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(
+        fuzzy_basis(jnp.asarray(s), G.centers, G.widths), textbook(s, G.centers, G.widths), rtol=1e-12, atol=1e-300
+    )
 
 
 def test_paper_initial_sliding_variable_is_handled():

@@ -71,8 +71,10 @@ def test_property2_skew_symmetry(variant):
 def test_printed_coriolis_breaks_property2():
     zs, zds = random_states(100, seed=6)
     res = _skew_residuals(P, zs, zds, "paper")
-    print(f"printed C: ||sym(Ddot - 2C)|| / ||Ddot|| over 100 random states: median {np.median(res):.3f}, "
-          f"max {np.max(res):.3f}")
+    print(
+        f"printed C: ||sym(Ddot - 2C)|| / ||Ddot|| over 100 random states: median {np.median(res):.3f}, "
+        f"max {np.max(res):.3f}"
+    )
     assert np.median(res) > 0.1
 
 

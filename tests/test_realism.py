@@ -66,7 +66,10 @@ def test_options_on_with_neutral_values_match_the_paper(paper_ref):
     sc = make_scenario()
     spec = RealismSpec(saturate=True, noise=True, payload=True, disturbance="step")
     ctrl = ControllerSpec(adaptation=("sigma", "deadzone", "projection"))
-    got = simulate(dataclasses.replace(REF_SETUP, realism=spec, controller=ctrl), sc._replace(realism=as_arrays(Realism(), jnp.float64)))
+    got = simulate(
+        dataclasses.replace(REF_SETUP, realism=spec, controller=ctrl),
+        sc._replace(realism=as_arrays(Realism(), jnp.float64)),
+    )
     _leaves_close(paper_ref, got, rtol=1e-10)
 
 
@@ -142,7 +145,10 @@ def test_damping_power_balance_in_the_full_plant():
 def test_saturation_never_exceeded_and_lag_state():
     sc = make_scenario()
     u_max = np.array([9.0e4, 5.0e4, 2.0e3, 2.0e3, 2.0e3, 2.0e3])
-    r = as_arrays(Realism(actuator=actuators.ActuatorParams(u_max=u_max, tau=np.full(6, 5e-3), rate_max=np.full(6, 2e6))), jnp.float64)
+    r = as_arrays(
+        Realism(actuator=actuators.ActuatorParams(u_max=u_max, tau=np.full(6, 5e-3), rate_max=np.full(6, 2e6))),
+        jnp.float64,
+    )
     for spec in (RealismSpec(saturate=True), RealismSpec(actuator="lag", saturate=True)):
         sol = simulate(SimSetup(n_steps=200, save_every=1, realism=spec), sc._replace(realism=r))
         assert int(sol.status) == STATUS_OK
@@ -172,7 +178,12 @@ def test_noise_reproducible_from_seed_and_different_across_samples():
 
     sc = make_scenario()
     setup = SimSetup(n_steps=N, save_every=0, control_every=2, realism=RealismSpec(noise=True, delay=2))
-    noisy = lambda seed: sc._replace(realism=as_arrays(Realism(sensor=sensors.SensorParams(noise_z=np.full(6, 1e-4), noise_zdot=np.full(6, 1e-3), seed=seed)), jnp.float64))  # noqa: E731
+    noisy = lambda seed: sc._replace(
+        realism=as_arrays(
+            Realism(sensor=sensors.SensorParams(noise_z=np.full(6, 1e-4), noise_zdot=np.full(6, 1e-3), seed=seed)),
+            jnp.float64,
+        )
+    )  # noqa: E731
     s1, s1b, s2 = simulate(setup, noisy(1)), simulate(setup, noisy(1)), simulate(setup, noisy(2))
     _leaves_equal(s1, s1b)
     assert not np.array_equal(np.asarray(s1.final[0]), np.asarray(s2.final[0]))
@@ -185,7 +196,10 @@ def test_delay_ring_buffer_shifts_the_measurement():
 
     sc = make_scenario()
     d, n = 3, 12
-    sol = simulate(SimSetup(n_steps=n, save_every=1, control_every=1, realism=RealismSpec(delay=d)), sc._replace(realism=as_arrays(Realism(), jnp.float64)))
+    sol = simulate(
+        SimSetup(n_steps=n, save_every=1, control_every=1, realism=RealismSpec(delay=d)),
+        sc._replace(realism=as_arrays(Realism(), jnp.float64)),
+    )
     z, zd, s = np.asarray(sol.z), np.asarray(sol.zdot), np.asarray(sol.s)
     lam = np.asarray(sc.gains.lam)
     for k in range(n):
@@ -256,11 +270,16 @@ def test_simulate_batch_equals_loop_with_options():
     scs = []
     for j in range(3):
         r = Realism(
-            actuator=actuators.ActuatorParams(u_max=np.full(6, 9e4 - 1e4 * j), tau=np.full(6, 3e-3 + 1e-3 * j), rate_max=np.full(6, 5e6)),
+            actuator=actuators.ActuatorParams(
+                u_max=np.full(6, 9e4 - 1e4 * j), tau=np.full(6, 3e-3 + 1e-3 * j), rate_max=np.full(6, 5e6)
+            ),
             sensor=sensors.SensorParams(noise_z=np.full(6, 1e-4), noise_zdot=np.full(6, 1e-3), seed=7, stream=j),
-            disturbance=disturbance.DisturbanceParams(force=np.array([0.0, -1e3 * j]), wind_std=np.array([500.0, 500.0]), wind_cutoff=2.0),
+            disturbance=disturbance.DisturbanceParams(
+                force=np.array([0.0, -1e3 * j]), wind_std=np.array([500.0, 500.0]), wind_cutoff=2.0
+            ),
             control=ControllerOptions(sigma=np.full(6, 0.1 * j), theta_max=np.full(6, 300.0), qdot_gain=100.0 * j),
-            payload_step=50.0 * j, payload_time=0.01,
+            payload_step=50.0 * j,
+            payload_time=0.01,
         )
         scs.append(make_scenario(plant=BoomParams(m=150.0 + 10 * j))._replace(realism=as_arrays(r, jnp.float64)))
     batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scs)
@@ -309,14 +328,29 @@ def test_bad_realism_keys_name_the_key(item, key):
 
 def test_config_reaches_every_option():
     sets = [
-        'controller.actuated="joints"', "controller.qdot_feedback=200", 'controller.adaptation=["sigma","deadzone"]',
-        "controller.sigma=0.3", "controller.deadzone=0.01", 'actuator.kind="lag"', "actuator.u_max=1e5", "actuator.tau=0.01",
-        "sim.control_period=0.002", "sensor.noise_z=1e-4", "sensor.delay=2", "sensor.seed=5", 'disturbance.kind="wind"',
-        "disturbance.wind_std=[10,20]", "plant.zeta=[0.01,0.02,0.03,0.04]", "plant.payload_step=100", "plant.rayleigh_beta=1e-5",
+        'controller.actuated="joints"',
+        "controller.qdot_feedback=200",
+        'controller.adaptation=["sigma","deadzone"]',
+        "controller.sigma=0.3",
+        "controller.deadzone=0.01",
+        'actuator.kind="lag"',
+        "actuator.u_max=1e5",
+        "actuator.tau=0.01",
+        "sim.control_period=0.002",
+        "sensor.noise_z=1e-4",
+        "sensor.delay=2",
+        "sensor.seed=5",
+        'disturbance.kind="wind"',
+        "disturbance.wind_std=[10,20]",
+        "plant.zeta=[0.01,0.02,0.03,0.04]",
+        "plant.payload_step=100",
+        "plant.rayleigh_beta=1e-5",
     ]
     setup, sc = build_run(load_config(None, sets))
     assert setup.controller == ControllerSpec(actuated="joints", adaptation=("sigma", "deadzone"))
-    assert setup.realism == RealismSpec(actuator="lag", saturate=True, noise=True, delay=2, disturbance="wind", payload=True)
+    assert setup.realism == RealismSpec(
+        actuator="lag", saturate=True, noise=True, delay=2, disturbance="wind", payload=True
+    )
     assert setup.control_every == 2
     r = sc.realism
     assert float(r.control.qdot_gain) == 200 and np.all(np.asarray(r.actuator.u_max) == 1e5)

@@ -135,5 +135,10 @@ def test_bad_realism_targets_name_the_key(sample, msg):
 
 def test_lag_tau_below_dt_is_rejected():
     with pytest.raises(ConfigError, match=r'^sample\."actuator.tau": actuator.tau must be >= sim.dt'):
-        sampling.parse_sweep({"actuator": {"kind": "lag", "tau": 0.01}, "sweep": {"n": 2},
-                              "sample": {"actuator.tau": {"dist": "uniform", "low": 1e-4, "high": 1e-2}}})
+        sampling.parse_sweep(
+            {
+                "actuator": {"kind": "lag", "tau": 0.01},
+                "sweep": {"n": 2},
+                "sample": {"actuator.tau": {"dist": "uniform", "low": 1e-4, "high": 1e-2}},
+            }
+        )

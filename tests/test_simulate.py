@@ -103,8 +103,13 @@ def lyapunov(sol, sc, variant, gamma=1.0):
 @pytest.mark.slow
 def test_lyapunov_non_increasing_with_exact_estimates():
     sc = make_scenario(estimate=Estimate(1.0, 1.0, 1.0))
-    setup = SimSetup(plant_model="consistent", controller=ControllerSpec("afsmc", "consistent"),
-                     dt=2.5e-4, n_steps=8000, save_every=4)
+    setup = SimSetup(
+        plant_model="consistent",
+        controller=ControllerSpec("afsmc", "consistent"),
+        dt=2.5e-4,
+        n_steps=8000,
+        save_every=4,
+    )
     sol = simulate(setup, sc)
     V = np.asarray(lyapunov(sol, sc, "consistent"))
     dV = np.diff(V)
@@ -112,8 +117,9 @@ def test_lyapunov_non_increasing_with_exact_estimates():
     assert np.all(dV <= 1e-9 * V[:-1])
 
     # With the printed C (plant and controller), Property 2 fails and V can rise: report by how much.
-    setup_p = SimSetup(plant_model="paper", controller=ControllerSpec("afsmc", "paper"),
-                       dt=2.5e-4, n_steps=8000, save_every=4)
+    setup_p = SimSetup(
+        plant_model="paper", controller=ControllerSpec("afsmc", "paper"), dt=2.5e-4, n_steps=8000, save_every=4
+    )
     sol_p = simulate(setup_p, sc)
     Vp = np.asarray(lyapunov(sol_p, sc, "paper"))
     rise = np.max(np.diff(Vp) / Vp[:-1])

@@ -82,6 +82,7 @@ def _fd_check(f, raw, grad, h=1e-5, rtol=2e-4):
     for name in raw:
         g = np.asarray(grad[name]).ravel()
         for j in range(g.size):
+
             def at(d, name=name, j=j):
                 r = dict(raw)
                 r[name] = (jnp.ravel(raw[name]).at[j].add(d)).reshape(raw[name].shape)
@@ -117,8 +118,14 @@ def test_failed_samples_never_give_nan_gradients():
     B = 3
     met = metrics.init(jnp.float64, (B,))
     big = jnp.array([1.0, 1e300, 1.0])
-    met = met._replace(n=jnp.array([10.0, 10.0, 0.0]), sum_pe2=jnp.stack([big, big]), sum_e2=jnp.ones((6, B)) * big,
-                       sum_u2=jnp.ones((6, B)) * big, tv_u=jnp.ones((6, B)) * big, sum_q2=jnp.ones((4, B)) * big)
+    met = met._replace(
+        n=jnp.array([10.0, 10.0, 0.0]),
+        sum_pe2=jnp.stack([big, big]),
+        sum_e2=jnp.ones((6, B)) * big,
+        sum_u2=jnp.ones((6, B)) * big,
+        tv_u=jnp.ones((6, B)) * big,
+        sum_q2=jnp.ones((4, B)) * big,
+    )
     plant = jax.tree_util.tree_map(lambda x: jnp.full((B,), x, jnp.float64), BoomParams())
     obj = om.Objective()
 
@@ -141,16 +148,24 @@ def test_failed_samples_never_give_nan_gradients():
 
 
 def test_transforms_honour_bounds_and_order():
-    space = tune.ParamSpace((tune.Tunable("lam", "axis", 10.0, 500.0), tune.Tunable("centers", "group", 0.01, 1.0),
-                             tune.Tunable("widths", "full", 0.01, 2.0)))
+    space = tune.ParamSpace(
+        (
+            tune.Tunable("lam", "axis", 10.0, 500.0),
+            tune.Tunable("centers", "group", 0.01, 1.0),
+            tune.Tunable("widths", "full", 0.01, 2.0),
+        )
+    )
     for u in (-60.0, 0.0, 60.0):
         raw = {"lam": jnp.full(6, u), "centers": jnp.full((2, 5), u), "widths": jnp.full((6, 5), u)}
         ex = tune.expanded(space, raw)
         assert np.all(np.asarray(ex["lam"]) >= 10.0) and np.all(np.asarray(ex["lam"]) <= 500.0)
         assert np.all(np.diff(np.asarray(ex["centers"]), axis=1) > 0)
         assert ex["widths"].shape == (6, 5) and np.all(np.asarray(ex["widths"]) <= 2.0)
-    gains = nominal(tune.sample_spec(  # the paper's gains round-trip exactly
-        cfgmod.defaults() | {"sample": {"estimate.a_B": {"dist": "fixed", "value": 0.7}}}, 1, 0, "x"))[1].gains
+    gains = nominal(
+        tune.sample_spec(  # the paper's gains round-trip exactly
+            cfgmod.defaults() | {"sample": {"estimate.a_B": {"dist": "fixed", "value": 0.7}}}, 1, 0, "x"
+        )
+    )[1].gains
     raw = tune.init_raw(space, gains)
     ex = tune.expanded(space, raw)
     np.testing.assert_allclose(np.asarray(ex["lam"]), np.asarray(gains.lam), rtol=1e-12)
@@ -208,8 +223,10 @@ def test_checkpointed_gradient_is_the_same(tiny_path):
 @pytest.mark.slow
 def test_forward_mode_gradient_of_K_matches_finite_differences(tiny_path):
     """K (used by the fsmc kind; the afsmc kind adapts its gain instead) and lam, by jax.jacfwd."""
-    ts = tune.load_tune(tiny_path, ["controller.kind=\"fsmc\"", "tune.mode=\"forward\"",
-                                    "tune.params={K={share=\"group\"}, lam={share=\"shared\"}}"])
+    ts = tune.load_tune(
+        tiny_path,
+        ['controller.kind="fsmc"', 'tune.mode="forward"', 'tune.params={K={share="group"}, lam={share="shared"}}'],
+    )
     assert ts.setup.checkpoint == 0
     sc = tune.batch(ts.train, np.arange(3))
     raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
@@ -232,8 +249,16 @@ def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "afsmc tune: it 0/2" in err
     names = set(os.listdir(out))
-    assert {"tuned.toml", "heldout.toml", "log.csv", "loss.png", "comparison.json", "comparison.png", "tune.json",
-            "heldout"} <= names
+    assert {
+        "tuned.toml",
+        "heldout.toml",
+        "log.csv",
+        "loss.png",
+        "comparison.json",
+        "comparison.png",
+        "tune.json",
+        "heldout",
+    } <= names
     assert not [n for n in os.listdir(tmp_path) if ".tmp-" in n]
     cfg = cfgmod.load_config(str(out / "tuned.toml"))  # what afsmc simulate --config does
     cfgmod.build_run(cfg)
@@ -245,8 +270,18 @@ def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
     with open(out / "log.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
-    assert {"loss", "val_loss", "grad_norm", "lr", "skipped", "lam_angles", "A", "widths_q11", "gamma",
-            "centers_PB"} <= set(rows[0])
+    assert {
+        "loss",
+        "val_loss",
+        "grad_norm",
+        "lr",
+        "skipped",
+        "lam_angles",
+        "A",
+        "widths_q11",
+        "gamma",
+        "centers_PB",
+    } <= set(rows[0])
     assert all(np.isfinite(float(r["grad_norm"])) for r in rows)
     comp = json.loads((out / "comparison.json").read_text())
     assert set(comp["runs"]) == set(tune.HELDOUT_RUNS)
@@ -261,12 +296,14 @@ def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
     [
         (["tune.iterations=-1"], "tune.iterations"),
         (["tune.itterations=3"], "tune.itterations"),
-        (["tune.params={K={share=\"shared\"}}"], "tune.params.K"),
+        (['tune.params={K={share="shared"}}'], "tune.params.K"),
         (["tune.params.lam.low=200"], "tune.params.lam.low"),
-        (["tune.params.widths.share=\"rows\""], "tune.params.widths.share"),
-        (["tune.aggregate=\"median\""], "tune.aggregate"),
-        (["sample.gains.lam.dist=\"uniform\"", "sample.gains.lam.low=50", "sample.gains.lam.high=60"],
-         'sample."gains.lam"'),
+        (['tune.params.widths.share="rows"'], "tune.params.widths.share"),
+        (['tune.aggregate="median"'], "tune.aggregate"),
+        (
+            ['sample.gains.lam.dist="uniform"', "sample.gains.lam.low=50", "sample.gains.lam.high=60"],
+            'sample."gains.lam"',
+        ),
         (["sweep.n=10"], "sweep.n"),
         (["controller.lam=-1"], "controller.lam"),
     ],

@@ -32,7 +32,9 @@ def assemble(results_dir: str = "results") -> str:
         title = body[0].lstrip("# ").strip() if body and body[0].startswith("#") else n
         rest = "\n".join(body[1:] if body and body[0].startswith("#") else body)
         rest = rest.replace("](", f"]({n}/").replace(f"]({n}/http", "](http")
-        parts.append(f"\n## {title}\n\n(from [`{n}/REPORT.md`]({n}/REPORT.md))\n\n" + rest.replace("\n## ", "\n### ") + "\n")
+        parts.append(
+            f"\n## {title}\n\n(from [`{n}/REPORT.md`]({n}/REPORT.md))\n\n" + rest.replace("\n## ", "\n### ") + "\n"
+        )
     return "\n".join(parts)
 
 
@@ -70,7 +72,10 @@ def main(argv=None) -> int:
         todo = [s.strip() for s in args.only.split(",") if s.strip()]
         bad = [s for s in todo if s not in EXPERIMENTS]
         if bad:
-            print(f"afsmc report: error: --only: unknown experiment(s) {bad}; choose from {list(EXPERIMENTS)}", file=sys.stderr)
+            print(
+                f"afsmc report: error: --only: unknown experiment(s) {bad}; choose from {list(EXPERIMENTS)}",
+                file=sys.stderr,
+            )
             return 2
     mains = {name: _experiment(name) for name in todo}  # all found before any runs
     for name, run in mains.items():

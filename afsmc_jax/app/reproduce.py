@@ -53,8 +53,11 @@ def run_all(kinds=KINDS):
         m["chatter_power_fraction_u2"] = chatter_fraction(traj["t"], traj["u"][:, 1], TRANSIENT)
         m["wall_time_s"] = wall
         runs[kind] = dict(cfg=cfg, traj=traj, metrics=m)
-        print(f"  {LABELS[kind]:<22} status={m['status']}  rms e_theta2={m['rms_e']['theta2']:.3e} rad  "
-              f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({wall:.1f} s)", flush=True)
+        print(
+            f"  {LABELS[kind]:<22} status={m['status']}  rms e_theta2={m['rms_e']['theta2']:.3e} rad  "
+            f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({wall:.1f} s)",
+            flush=True,
+        )
     return runs
 
 
@@ -175,7 +178,8 @@ def write_report(runs, out):
     t_settle_q = t[above[-1]] if above.size else 0.0
     s2 = traj["s"][:, 1]
     s2_rms_late = float(np.sqrt(np.mean(s2[t >= 2.0] ** 2)))
-    text = f"""# Reproduction of the paper's simulation (Hu et al., Section IV, Figs. 1-8)
+    text = (
+        f"""# Reproduction of the paper's simulation (Hu et al., Section IV, Figs. 1-8)
 
 Rerun: `afsmc reproduce` (code: `afsmc_jax/app/reproduce.py`; resolved configs in `config.json`, versions in
 `versions.json`). Paper scenario: m1 = 650 kg, m2 = 550 kg, m = 150 kg, l1 = 7.5 m, l2 = 8.5 m, EI1 = 6e8, EI2 = 5e8 N m^2,
@@ -188,7 +192,9 @@ Sign convention e = z - z_d (the paper's figures use z_d - z, so error curves ar
 
 | controller | status | RMS e_theta1 [rad] | RMS e_theta2 [rad] | max e_theta2 [rad] | RMS platform x err [m] | max platform err [m] | max q11 [m] | final q11 [m] | RMS u2 [N m] | TV(u2) [N m/s] | u2 power > {CHATTER_CUTOFF_HZ:g} Hz |
 |---|---|---|---|---|---|---|---|---|---|---|---|
-""" + "\n".join(rows) + f"""
+"""
+        + "\n".join(rows)
+        + f"""
 
 (max q11 is over t >= {TRANSIENT:g} s; over the whole run the AFSMC's peak |q11| is {np.max(np.abs(q11)):.3g} m, reached
 at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
@@ -200,20 +206,20 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   does not vanish in 10 s: e_theta2(10 s) = {e2_end:.3g} rad. This is the uncompensated 30 % of gravity,
   (1 - a_B) B_2 / (A lam) = {e2_pred:.3g} rad, which the adaptive gain k removes only slowly because its update
   rate is gamma s xi and s = lam e is ~ {100 * abs(e2_end):.2g} rad/s near steady state. The paper says the errors are
-  "very small"; that holds at the level of ~1e-3 rad (the platform error is {a['rms_platform_x']:.2g} m RMS in x),
+  "very small"; that holds at the level of ~1e-3 rad (the platform error is {a["rms_platform_x"]:.2g} m RMS in x),
   not asymptotically within the simulated 10 s.
 * **Vibration (Fig. 5).** q11 is excited by the 2.6e6 N m reaching torque (A s_2(0) with s_2(0) = 52) to
   {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {abs(q11[-1]):.2g} m, a small steady value, as the paper
   describes ("converges to a small steady state value with a transient").
-* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({np.max(np.abs(traj['u'][:, 1])):.3g} N m
+* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({np.max(np.abs(traj["u"][:, 1])):.3g} N m
   peak). k2 moves from 0 to {k2[np.argmax(np.abs(k2))]:.3g} N m during the reaching phase and then drifts slowly
   (k2(10 s) = {k2[-1]:.3g} N m), so the fuzzy term is small next to A s here. s2 falls from 52 to ~0 in the
   reaching phase and stays near zero (RMS {s2_rms_late:.2g} rad/s for t >= 2 s), as in Fig. 8.
 * **Chattering (compare_*.png).** SMC with sign switching (K = 2.5e4, see docs/model.md) drives u2 with a
-  total variation of {s['tv_u_per_s']['theta2']:.3g} N m/s against {a['tv_u_per_s']['theta2']:.3g} N m/s for the AFSMC
-  ({s['tv_u_per_s']['theta2'] / max(a['tv_u_per_s']['theta2'], 1e-300):.3g}x), and puts
-  {100 * s['chatter_power_fraction_u2']:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
-  {100 * a['chatter_power_fraction_u2']:.3g} %. That is the chattering the paper set out to remove; the AFSMC's u is
+  total variation of {s["tv_u_per_s"]["theta2"]:.3g} N m/s against {a["tv_u_per_s"]["theta2"]:.3g} N m/s for the AFSMC
+  ({s["tv_u_per_s"]["theta2"] / max(a["tv_u_per_s"]["theta2"], 1e-300):.3g}x), and puts
+  {100 * s["chatter_power_fraction_u2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
+  {100 * a["chatter_power_fraction_u2"]:.3g} %. That is the chattering the paper set out to remove; the AFSMC's u is
   smooth. The boundary-layer SMC and the fixed fuzzy SMC are smooth too.
 
 ## Differences from the paper's set-up
@@ -223,6 +229,7 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
 * The paper gives no initial deflections; they are zero here. It does not say how Simulink integrated; here RK4
   at 1 ms, checked against dt/10 in the tests.
 """
+    )
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text)
 

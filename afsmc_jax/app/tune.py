@@ -43,10 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         return error(str(exc))
     fr, ob = comp["failure_rate"], comp["objective"]
-    print(f"afsmc tune: best iteration {res.best_iteration}: val loss {res.rows[0]['val_loss']:.4g} -> "
-          f"{res.rows[res.best_iteration]['val_loss']:.4g}; held-out objective {ob['before']['loss']:.4g} -> "
-          f"{ob['after']['loss']:.4g}, failures {100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} %  -> {args.out}",
-          file=sys.stderr)
+    print(
+        f"afsmc tune: best iteration {res.best_iteration}: val loss {res.rows[0]['val_loss']:.4g} -> "
+        f"{res.rows[res.best_iteration]['val_loss']:.4g}; held-out objective {ob['before']['loss']:.4g} -> "
+        f"{ob['after']['loss']:.4g}, failures {100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} %  -> {args.out}",
+        file=sys.stderr,
+    )
     return 0
 
 

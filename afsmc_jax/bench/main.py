@@ -51,14 +51,17 @@ def workload(B: int, dtype, seed: int = 0) -> Scenario:
     A = rng.uniform(2e4, 8e4, (B, 1)) * np.ones((1, 6))
     g = Gains.create()
     gains = Gains(
-        lam=jnp.asarray(lam, dtype), A=jnp.asarray(A, dtype),
-        K=jnp.broadcast_to(jnp.asarray(g.K, dtype), (B, 6)), phi=jnp.broadcast_to(jnp.asarray(g.phi, dtype), (B, 6)),
+        lam=jnp.asarray(lam, dtype),
+        A=jnp.asarray(A, dtype),
+        K=jnp.broadcast_to(jnp.asarray(g.K, dtype), (B, 6)),
+        phi=jnp.broadcast_to(jnp.asarray(g.phi, dtype), (B, 6)),
         gamma=jnp.broadcast_to(jnp.asarray(g.gamma, dtype), (B, 6)),
         centers=jnp.broadcast_to(jnp.asarray(g.centers, dtype), (B, 6, 5)),
         widths=jnp.broadcast_to(jnp.asarray(g.widths, dtype), (B, 6, 5)),
     )
     est = Estimate(
-        a_D=jnp.asarray(rng.uniform(0.6, 1.2, B), dtype), a_C=jnp.asarray(rng.uniform(0.5, 1.2, B), dtype),
+        a_D=jnp.asarray(rng.uniform(0.6, 1.2, B), dtype),
+        a_C=jnp.asarray(rng.uniform(0.5, 1.2, B), dtype),
         a_B=jnp.asarray(rng.uniform(0.5, 1.03, B), dtype),
     )
     bcast = lambda t: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B, *jnp.shape(x))), t)  # noqa: E731
@@ -87,9 +90,17 @@ def bench_project(B, n_steps, dtype, chunk, repeats, devices):
     first, med, ts = _time(fn, repeats)
     sol = fn()
     return dict(
-        B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, chunk=ch, devices=len(devs) if devs else 1,
-        compile_plus_first_s=first, compile_s=max(first - med, 0.0), median_s=med, times_s=ts,
-        sample_steps_per_s=B * n_steps / med, failed=int(np.sum(np.asarray(sol.status) != 0)),
+        B=B,
+        n_steps=n_steps,
+        dtype=jnp.dtype(dtype).name,
+        chunk=ch,
+        devices=len(devs) if devs else 1,
+        compile_plus_first_s=first,
+        compile_s=max(first - med, 0.0),
+        median_s=med,
+        times_s=ts,
+        sample_steps_per_s=B * n_steps / med,
+        failed=int(np.sum(np.asarray(sol.status) != 0)),
     )
 
 
@@ -100,8 +111,10 @@ def _plain_step_fn(setup):
         z, zdot, theta = x
         out = control(setup.controller, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta)
         D = model.mass_matrix(sc.plant, z, "consistent")
-        rhs = out.u - model.coriolis_times(sc.plant, z, zdot, zdot, "consistent") - model.potential_forces(
-            sc.plant, z, "consistent"
+        rhs = (
+            out.u
+            - model.coriolis_times(sc.plant, z, zdot, zdot, "consistent")
+            - model.potential_forces(sc.plant, z, "consistent")
         )
         return (zdot, jnp.linalg.solve(D, rhs), out.theta_dot), out
 
@@ -122,8 +135,14 @@ def bench_plain_jax(B, n_steps, dtype, repeats):
     setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
     run = jax.jit(jax.vmap(_plain_step_fn(setup)))
     first, med, ts = _time(lambda: run(sc), repeats)
-    return dict(B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, compile_plus_first_s=first, median_s=med,
-                sample_steps_per_s=B * n_steps / med)
+    return dict(
+        B=B,
+        n_steps=n_steps,
+        dtype=jnp.dtype(dtype).name,
+        compile_plus_first_s=first,
+        median_s=med,
+        sample_steps_per_s=B * n_steps / med,
+    )
 
 
 def _numpy_leaves(sc):
@@ -146,16 +165,23 @@ def bench_scipy(n_samples, t_final):
     per = []
     nfev = []
     for i in range(n_samples):
-        one = [jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], x) for x in
-               (sc.plant, sc.model, sc.gains, sc.estimate, sc.z0, sc.zdot0)]
+        one = [
+            jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], x)
+            for x in (sc.plant, sc.model, sc.gains, sc.estimate, sc.z0, sc.zdot0)
+        ]
         t0 = time.perf_counter()
         r = simulate_scipy(*one, t_final=t_final, rtol=1e-6)
         per.append(time.perf_counter() - t0)
         nfev.append(int(r.get("nfev", -1)))
     s_per_sample = float(np.median(per))
     # the same simulated time at dt = 1 ms is t_final / DT sample-steps
-    return dict(n_samples=n_samples, t_final=t_final, s_per_sample=s_per_sample, nfev=nfev,
-                equivalent_sample_steps_per_s=(t_final / DT) / s_per_sample)
+    return dict(
+        n_samples=n_samples,
+        t_final=t_final,
+        s_per_sample=s_per_sample,
+        nfev=nfev,
+        equivalent_sample_steps_per_s=(t_final / DT) / s_per_sample,
+    )
 
 
 def flops_per_sample_step(B=1024, dtype=jnp.float32):
@@ -179,6 +205,7 @@ def fma_peak(dtype=jnp.float32, n=1 << 14, iters=4000):
     def k(x):
         def body(i, x):
             return x * 0.999 + 0.001, None
+
         return jax.lax.fori_loop(0, iters, lambda i, x: body(i, x)[0], x)
 
     xs = [jax.device_put(jnp.ones(n, dtype), d) for d in devs]
@@ -189,13 +216,16 @@ def fma_peak(dtype=jnp.float32, n=1 << 14, iters=4000):
     return 2.0 * n * iters * len(devs) / dt
 
 
-
-
 def bench_grad(B, n_steps, checkpoint, mode="reverse"):
     """Gradient cost in a fresh process (so its peak RSS is its own); mode "reverse" or "forward"."""
     env = dict(os.environ, XLA_FLAGS="")
-    out = subprocess.run([sys.executable, "-m", "afsmc_jax.bench.grad_memory", str(B), str(n_steps), str(checkpoint), mode],
-                         capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "afsmc_jax.bench.grad_memory", str(B), str(n_steps), str(checkpoint), mode],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -224,14 +254,32 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     for u in (2, 4):
         cases.append((f"scan unroll {u}", fresh(replace(base, unroll=u)), last, ""))
     cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim.run(base, a))), sc, ""))
-    cases.append(("no fuzzy basis (SMC-sat, same loop)", fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))),
-                  last, ""))
-    cases.append(("controller sampled every step (ZOH at dt)", fresh(replace(base, control_every=1)), last,
-                  "a different closed loop: u held over each step"))
+    cases.append(
+        (
+            "no fuzzy basis (SMC-sat, same loop)",
+            fresh(replace(base, controller=ControllerSpec(kind="smc_sat"))),
+            last,
+            "",
+        )
+    )
+    cases.append(
+        (
+            "controller sampled every step (ZOH at dt)",
+            fresh(replace(base, control_every=1)),
+            last,
+            "a different closed loop: u held over each step",
+        )
+    )
     big = workload(4 * B, dtype)
     for c in (B // 4, B, 4 * B):
-        cases.append((f"chunk {c} of a batch of {4 * B}", lambda a, c=c: simulate_batch(base, a, chunk_size=c), big,
-                      "simulate_batch, one device"))
+        cases.append(
+            (
+                f"chunk {c} of a batch of {4 * B}",
+                lambda a, c=c: simulate_batch(base, a, chunk_size=c),
+                big,
+                "simulate_batch, one device",
+            )
+        )
     for label, aB in (("every sample diverges early", 1.2), ("no sample diverges", 1.0)):
         est = sc.estimate
         sc2 = to_batch_last(sc._replace(estimate=type(est)(a_D=est.a_D, a_C=est.a_C, a_B=jnp.full_like(est.a_B, aB))))
@@ -255,8 +303,18 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     for (label, _, arg, note), f, ts in zip(cases, first, times, strict=True):
         med = float(np.median(ts))
         n = 4 * B if arg is big else B
-        rows.append(dict(lever=label, B=n, n_steps=n_steps, dtype=jnp.dtype(dtype).name, median_s=med,
-                         compile_s=max(f - med, 0.0), sample_steps_per_s=n * n_steps / med, note=note))
+        rows.append(
+            dict(
+                lever=label,
+                B=n,
+                n_steps=n_steps,
+                dtype=jnp.dtype(dtype).name,
+                median_s=med,
+                compile_s=max(f - med, 0.0),
+                sample_steps_per_s=n * n_steps / med,
+                note=note,
+            )
+        )
         print(f"  lever   {label:<38} {rows[-1]['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
     return rows
 
@@ -303,8 +361,14 @@ def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
             totals[scope_of[e["name"]]] = totals.get(scope_of[e["name"]], 0.0) + e["dur"] * 1e-6
     total = sum(totals.values())
     n_kernels = len({e.get("name") for e in events if e.get("ph") == "X" and e.get("name") in scope_of})
-    return dict(B=B, n_steps=n_steps, dtype=jnp.dtype(dtype).name, kernels_per_step=n_kernels,
-                seconds_by_scope=totals, share_by_scope={k: v / total for k, v in totals.items()} if total else {})
+    return dict(
+        B=B,
+        n_steps=n_steps,
+        dtype=jnp.dtype(dtype).name,
+        kernels_per_step=n_kernels,
+        seconds_by_scope=totals,
+        share_by_scope={k: v / total for k, v in totals.items()} if total else {},
+    )
 
 
 def machine():
@@ -321,14 +385,19 @@ def machine():
         pass
     from afsmc_jax.runtime.provenance import versions
 
-    return dict(cpu=model_name, cores=os.cpu_count(),
-                simd=sorted(f for f in flags if f in {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16"}),
-                **versions())
+    return dict(
+        cpu=model_name,
+        cores=os.cpu_count(),
+        simd=sorted(f for f in flags if f in {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16"}),
+        **versions(),
+    )
 
 
 def _identical(a, b) -> bool:
-    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) for x, y in
-               zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True)
+    )
 
 
 def check_sharding_bit_identical(B=512, n_steps=100):
@@ -358,8 +427,9 @@ def check_sharding_bit_identical(B=512, n_steps=100):
         )
         spmd = to_batch_first(simulate_batch_last(setup, last))
         full = simulate_batch(setup, sc, chunk_size=B, devices=None)
-        out[jnp.dtype(dtype).name] = dict(chunks_over_devices=_identical(one, spread),
-                                          spmd_named_sharding=_identical(full, spmd))
+        out[jnp.dtype(dtype).name] = dict(
+            chunks_over_devices=_identical(one, spread), spmd_named_sharding=_identical(full, spmd)
+        )
     return out
 
 
@@ -370,7 +440,9 @@ def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: fl
     m = simulate(SimSetup(dt=dt, n_steps=int(round(t_final / dt)), save_every=0, transient=transient), sc).metrics
     n = np.asarray(m.n)
     return dict(
-        rms_e=np.sqrt(np.asarray(m.sum_e2) / n), max_e=np.asarray(m.max_e), max_q=np.asarray(m.max_q),
+        rms_e=np.sqrt(np.asarray(m.sum_e2) / n),
+        max_e=np.asarray(m.max_e),
+        max_q=np.asarray(m.max_q),
         rms_u=np.sqrt(np.asarray(m.sum_u2) / n),
     )
 
@@ -383,8 +455,14 @@ def check_dt_accuracy() -> dict:
     for dtype in (jnp.float64, jnp.float32):
         p = as_dtype(BoomParams(), dtype)
         z0, zd0 = paper_initial_state(dtype)
-        sc = Scenario(plant=p, model=p, gains=as_dtype(Gains.create(), dtype), estimate=as_dtype(Estimate(), dtype),
-                      z0=z0, zdot0=zd0)
+        sc = Scenario(
+            plant=p,
+            model=p,
+            gains=as_dtype(Gains.create(), dtype),
+            estimate=as_dtype(Estimate(), dtype),
+            z0=z0,
+            zdot0=zd0,
+        )
         coarse, fine = reduced_metrics(sc, DT), reduced_metrics(sc, DT / 10)
         out[jnp.dtype(dtype).name] = max(float(np.max(np.abs(coarse[k] / fine[k] - 1))) for k in coarse)
     return out
@@ -395,14 +473,19 @@ def check_f32_vs_f64(B=256, n_steps=1000):
     a = simulate_batch(setup, workload(B, jnp.float64))
     b = simulate_batch(setup, workload(B, jnp.float32))
     ok = (np.asarray(a.status) == 0) & (np.asarray(b.status) == 0)
+
     def rms(s):  # samples that failed before the transient reduced no step (n = 0): nan, excluded below by ok
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.sqrt(np.asarray(s.metrics.sum_e2)[:, :2] / np.asarray(s.metrics.n)[:, None])
 
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = np.abs(rms(b) - rms(a)) / rms(a)
-    return dict(samples=B, both_ok=int(ok.sum()), status_agree=int(np.sum(np.asarray(a.status) == np.asarray(b.status))),
-                max_rel_diff_rms_e_theta=float(rel[ok].max()) if ok.any() else None)
+    return dict(
+        samples=B,
+        both_ok=int(ok.sum()),
+        status_agree=int(np.sum(np.asarray(a.status) == np.asarray(b.status))),
+        max_rel_diff_rms_e_theta=float(rel[ok].max()) if ok.any() else None,
+    )
 
 
 def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
@@ -413,8 +496,17 @@ def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
         ap.error(f"--batches must be a comma-separated list of positive integers, got {args.batches!r}")
     if not batches or min(batches) < 1:
         ap.error(f"--batches must be a comma-separated list of positive integers, got {args.batches!r}")
-    for name in ("steps", "chunk", "repeats", "plain_batch", "grad_samples", "grad_steps", "memory_samples",
-                 "memory_steps", "lever_batch"):
+    for name in (
+        "steps",
+        "chunk",
+        "repeats",
+        "plain_batch",
+        "grad_samples",
+        "grad_steps",
+        "memory_samples",
+        "memory_steps",
+        "lever_batch",
+    ):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not args.max_sample_steps >= 1:
@@ -448,25 +540,42 @@ def main(argv=None) -> int:
         args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256
     devices = jax.devices()
     argv = list(sys.argv[1:] if argv is None else argv)
-    res = dict(command=" ".join(["afsmc", "bench", *argv]), machine=machine(), dt=DT, workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
-               "(a_B in [0.5, 1.03]) and lam/A per sample, metrics reduced in the scan", project=[])
+    res = dict(
+        command=" ".join(["afsmc", "bench", *argv]),
+        machine=machine(),
+        dt=DT,
+        workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
+        "(a_B in [0.5, 1.03]) and lam/A per sample, metrics reduced in the scan",
+        project=[],
+    )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
             r = bench_project(B, n, dtype, args.chunk, args.repeats, devices)
             res["project"].append(r)
-            print(f"  project {r['dtype']} B={B:>6} steps={n}: {r['sample_steps_per_s']:.3g} sample-steps/s "
-                  f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)", flush=True)
+            print(
+                f"  project {r['dtype']} B={B:>6} steps={n}: {r['sample_steps_per_s']:.3g} sample-steps/s "
+                f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)",
+                flush=True,
+            )
     nb = min(1024, max(batches))
-    res["numpy"] = [bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)]
+    res["numpy"] = [
+        bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)
+    ]
     for r in res["numpy"]:
         print(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
-    res["plain_jax"] = [bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats) for dt in (jnp.float32, jnp.float64)]
+    res["plain_jax"] = [
+        bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats)
+        for dt in (jnp.float32, jnp.float64)
+    ]
     for r in res["plain_jax"]:
         print(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
-    print(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated", flush=True)
+    print(
+        f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated",
+        flush=True,
+    )
     ck = int(round(np.sqrt(args.grad_steps)))
     res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck, "reverse")
     print(f"  grad    {res['grad']}", flush=True)
@@ -479,8 +588,12 @@ def main(argv=None) -> int:
     res["profile"] = profile_by_scope(args.lever_batch, 50)
     print(f"  profile {res['profile']}", flush=True)
     fl, tr = flops_per_sample_step()
-    res["roofline"] = dict(flops_per_sample_step=fl, transcendentals_per_sample_step=tr,
-                           fma_peak_flops_f32=fma_peak(jnp.float32), fma_peak_flops_f64=fma_peak(jnp.float64))
+    res["roofline"] = dict(
+        flops_per_sample_step=fl,
+        transcendentals_per_sample_step=tr,
+        fma_peak_flops_f32=fma_peak(jnp.float32),
+        fma_peak_flops_f64=fma_peak(jnp.float64),
+    )
     res["sharding_bit_identical"] = check_sharding_bit_identical()
     res["f32_vs_f64"] = check_f32_vs_f64()
     res["dt_accuracy"] = check_dt_accuracy()
@@ -496,11 +609,13 @@ def _grad_memory_text(res) -> str:
     gm = res.get("grad_memory")
     if not gm:
         return ""
-    return (f"Gradient memory at the issue's size ({gm['B']} samples x {gm['n_steps']} steps = {gm['n_steps'] * DT:g} s, "
-            f"reverse mode, nested checkpointing with blocks of {gm['checkpoint']}; compiled, not run): XLA's buffers "
-            f"{_fmt_mb(gm.get('xla_temp_plus_output_mb'))} (target <= 2 GB); compile {gm['compile_s']:.0f} s, peak RSS of "
-            f"that process {gm['peak_rss_mb']:.0f} MB. Scheme: sqrt(n) blocks, each block and each step inside it "
-            "rematerialised, so the backward pass keeps n/k block carries and k step carries.")
+    return (
+        f"Gradient memory at the issue's size ({gm['B']} samples x {gm['n_steps']} steps = {gm['n_steps'] * DT:g} s, "
+        f"reverse mode, nested checkpointing with blocks of {gm['checkpoint']}; compiled, not run): XLA's buffers "
+        f"{_fmt_mb(gm.get('xla_temp_plus_output_mb'))} (target <= 2 GB); compile {gm['compile_s']:.0f} s, peak RSS of "
+        f"that process {gm['peak_rss_mb']:.0f} MB. Scheme: sqrt(n) blocks, each block and each step inside it "
+        "rematerialised, so the backward pass keeps n/k block carries and k step carries."
+    )
 
 
 def _lever_text(res) -> str:
@@ -508,12 +623,18 @@ def _lever_text(res) -> str:
     if not rows:
         return "(not measured)"
     base = rows[0]["sample_steps_per_s"]
-    body = "\n".join(f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
-                      f"{r['compile_s']:.1f} | {r['note']} |" for r in rows)
-    return ("| lever | batch | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|---|\n" + body
-            + "\n\n"
-            f"{rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
-            "the plain-JAX row above (batch first + `jnp.linalg.solve`) against the batch-first row here.")
+    body = "\n".join(
+        f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
+        f"{r['compile_s']:.1f} | {r['note']} |"
+        for r in rows
+    )
+    return (
+        "| lever | batch | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|---|\n"
+        + body
+        + "\n\n"
+        f"{rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
+        "the plain-JAX row above (batch first + `jnp.linalg.solve`) against the batch-first row here."
+    )
 
 
 def _profile_text(res) -> str:
@@ -521,13 +642,20 @@ def _profile_text(res) -> str:
     if not pr:
         return ""
     order = sorted(pr["share_by_scope"].items(), key=lambda kv: -kv[1])
-    names = dict(fuzzy_basis="fuzzy basis xi(s) (30 Gaussians per stage)", controller="rest of the control law",
-                 plant="plant dynamics and Schur solve", metrics="in-scan metrics", status="divergence checks",
-                 rest="RK4 stage sums, state freezing, loop")
+    names = dict(
+        fuzzy_basis="fuzzy basis xi(s) (30 Gaussians per stage)",
+        controller="rest of the control law",
+        plant="plant dynamics and Schur solve",
+        metrics="in-scan metrics",
+        status="divergence checks",
+        rest="RK4 stage sums, state freezing, loop",
+    )
     body = "\n".join(f"| {names.get(k, k)} | {100 * v:.0f} % |" for k, v in order)
-    return (f"Where the time goes (XLA's per-kernel times from `jax.profiler`, summed by `jax.named_scope`; B = {pr['B']}, "
-            f"{pr['n_steps']} steps, {pr['dtype']}, {pr['kernels_per_step']} distinct kernels in the loop body):\n\n"
-            "| part | share |\n|---|---|\n" + body)
+    return (
+        f"Where the time goes (XLA's per-kernel times from `jax.profiler`, summed by `jax.named_scope`; B = {pr['B']}, "
+        f"{pr['n_steps']} steps, {pr['dtype']}, {pr['kernels_per_step']} distinct kernels in the loop body):\n\n"
+        "| part | share |\n|---|---|\n" + body
+    )
 
 
 def _best(res, dtype):
@@ -554,7 +682,9 @@ def write_outputs(res, out):
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for dtype, c in (("float32", "C0"), ("float64", "C1")):
         rows = [r for r in res["project"] if r["dtype"] == dtype]
-        ax.loglog([r["B"] for r in rows], [r["sample_steps_per_s"] for r in rows], "o-", color=c, label=f"afsmc_jax {dtype}")
+        ax.loglog(
+            [r["B"] for r in rows], [r["sample_steps_per_s"] for r in rows], "o-", color=c, label=f"afsmc_jax {dtype}"
+        )
     for r, ls in zip(res["numpy"], ("--", ":"), strict=True):
         ax.axhline(r["sample_steps_per_s"], color="C2", ls=ls, label=f"NumPy reference {r['dtype']} (B={r['B']})")
     for r, ls in zip(res["plain_jax"], ("--", ":"), strict=True):
@@ -576,19 +706,24 @@ def write_outputs(res, out):
     rf = res["roofline"]
     rows = "\n".join(
         f"| {r['dtype']} | {r['B']} | {r['n_steps']} | {r['chunk']} | {r['devices']} | {r['sample_steps_per_s']:.3g} | "
-        f"{r['compile_s']:.1f} | {r['failed']} |" for r in res["project"]
+        f"{r['compile_s']:.1f} | {r['failed']} |"
+        for r in res["project"]
     )
     big = [r for r in res["project"] if r["B"] >= 1024]
-    flat = {d: min(r["sample_steps_per_s"] for r in big if r["dtype"] == d) / _best(res, d)["sample_steps_per_s"]
-            for d in ("float32", "float64") if any(r["dtype"] == d for r in big)}
+    flat = {
+        d: min(r["sample_steps_per_s"] for r in big if r["dtype"] == d) / _best(res, d)["sample_steps_per_s"]
+        for d in ("float32", "float64")
+        if any(r["dtype"] == d for r in big)
+    }
     g = res["grad"]
-    gf = res.get("grad_forward") or dict(grad_s=float("nan"), grad_over_forward=float("nan"), finite=None,
-                                          peak_rss_mb=float("nan"))
+    gf = res.get("grad_forward") or dict(
+        grad_s=float("nan"), grad_over_forward=float("nan"), finite=None, peak_rss_mb=float("nan")
+    )
     m = res["machine"]
     text = f"""# Benchmark: batched closed-loop throughput
 
-Rerun: `{res.get('command', 'afsmc bench')}` (code: `afsmc_jax/bench/main.py`; raw numbers and machine in `bench.json`). Machine: {m['cpu']},
-{m['cores']} cores, SIMD {', '.join(m['simd'])}; jax {m['jax']}, {len(m['devices'])} host devices. Workload: {res['workload']}.
+Rerun: `{res.get("command", "afsmc bench")}` (code: `afsmc_jax/bench/main.py`; raw numbers and machine in `bench.json`). Machine: {m["cpu"]},
+{m["cores"]} cores, SIMD {", ".join(m["simd"])}; jax {m["jax"]}, {len(m["devices"])} host devices. Workload: {res["workload"]}.
 Medians over repeats, compile reported apart, `block_until_ready`.
 
 | dtype | batch | steps | chunk | devices | sample-steps/s | compile [s] | diverged |
@@ -599,27 +734,27 @@ Medians over repeats, compile reported apart, `block_until_ready`.
 
 | | float32 | float64 |
 |---|---|---|
-| afsmc_jax, best batch | {b32['sample_steps_per_s']:.3g} (B={b32['B']}) | {b64['sample_steps_per_s']:.3g} (B={b64['B']}) |
-| NumPy reference, batch on last axis (B={res['numpy'][0]['B']}) | {np32:.3g} ({b32['sample_steps_per_s'] / np32:.2g}x) | {np64:.3g} ({b64['sample_steps_per_s'] / np64:.2g}x) |
-| plain JAX, vmap + jnp.linalg.solve (B={res['plain_jax'][0]['B']}) | {pj32:.3g} ({b32['sample_steps_per_s'] / pj32:.2g}x) | {pj64:.3g} ({b64['sample_steps_per_s'] / pj64:.2g}x) |
-| scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64['sample_steps_per_s'] / sp:.3g}x; {res['scipy']['s_per_sample']:.3g} s per sample per {res['scipy']['t_final']} s) |
+| afsmc_jax, best batch | {b32["sample_steps_per_s"]:.3g} (B={b32["B"]}) | {b64["sample_steps_per_s"]:.3g} (B={b64["B"]}) |
+| NumPy reference, batch on last axis (B={res["numpy"][0]["B"]}) | {np32:.3g} ({b32["sample_steps_per_s"] / np32:.2g}x) | {np64:.3g} ({b64["sample_steps_per_s"] / np64:.2g}x) |
+| plain JAX, vmap + jnp.linalg.solve (B={res["plain_jax"][0]["B"]}) | {pj32:.3g} ({b32["sample_steps_per_s"] / pj32:.2g}x) | {pj64:.3g} ({b64["sample_steps_per_s"] / pj64:.2g}x) |
+| scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64["sample_steps_per_s"] / sp:.3g}x; {res["scipy"]["s_per_sample"]:.3g} s per sample per {res["scipy"]["t_final"]} s) |
 
-Throughput over batch sizes 1024-65536, worst as a fraction of best: {', '.join(f'{k} {v:.2f}' for k, v in flat.items())}.
+Throughput over batch sizes 1024-65536, worst as a fraction of best: {", ".join(f"{k} {v:.2f}" for k, v in flat.items())}.
 
-Gradient (reverse mode through the scan, nested checkpointing with blocks of {g['checkpoint']} steps, float64,
-{g['B']} samples x {g['n_steps']} steps): forward {g['forward_s']:.3g} s, gradient {g['grad_s']:.3g} s
-(**{g['grad_over_forward']:.2g}x** the forward), finite: {g['finite']}, peak RSS of the process {g['peak_rss_mb']:.0f} MB
-(compilation included), XLA's buffers of the compiled gradient {_fmt_mb(g.get('xla_temp_plus_output_mb'))}. The gradient is
+Gradient (reverse mode through the scan, nested checkpointing with blocks of {g["checkpoint"]} steps, float64,
+{g["B"]} samples x {g["n_steps"]} steps): forward {g["forward_s"]:.3g} s, gradient {g["grad_s"]:.3g} s
+(**{g["grad_over_forward"]:.2g}x** the forward), finite: {g["finite"]}, peak RSS of the process {g["peak_rss_mb"]:.0f} MB
+(compilation included), XLA's buffers of the compiled gradient {_fmt_mb(g.get("xla_temp_plus_output_mb"))}. The gradient is
 with respect to every sample's own lam and A (12 B parameters), so reverse mode is the only sensible mode.
 Forward mode for two common factors on lam and A (`jax.jacfwd`, 2 tangents, no checkpointing needed), as a tuner
-with few shared gains would use it: gradient {gf['grad_s']:.3g} s (**{gf['grad_over_forward']:.2g}x** the forward),
-finite: {gf['finite']}, peak RSS {gf['peak_rss_mb']:.0f} MB, XLA buffers {_fmt_mb(gf.get('xla_temp_plus_output_mb'))}.
+with few shared gains would use it: gradient {gf["grad_s"]:.3g} s (**{gf["grad_over_forward"]:.2g}x** the forward),
+finite: {gf["finite"]}, peak RSS {gf["peak_rss_mb"]:.0f} MB, XLA buffers {_fmt_mb(gf.get("xla_temp_plus_output_mb"))}.
 
-Roofline: XLA's cost analysis counts {rf['flops_per_sample_step']:.0f} flops and {rf['transcendentals_per_sample_step']:.0f}
-transcendentals per sample-step; at the best float32 rate that is {rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / 1e9:.2g}
-GFLOP/s against {rf['fma_peak_flops_f32'] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
-({100 * rf['flops_per_sample_step'] * b32['sample_steps_per_s'] / rf['fma_peak_flops_f32']:.2g} %); float64
-{rf['flops_per_sample_step'] * b64['sample_steps_per_s'] / 1e9:.2g} of {rf['fma_peak_flops_f64'] / 1e9:.3g} GFLOP/s.
+Roofline: XLA's cost analysis counts {rf["flops_per_sample_step"]:.0f} flops and {rf["transcendentals_per_sample_step"]:.0f}
+transcendentals per sample-step; at the best float32 rate that is {rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / 1e9:.2g}
+GFLOP/s against {rf["fma_peak_flops_f32"] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
+({100 * rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / rf["fma_peak_flops_f32"]:.2g} %); float64
+{rf["flops_per_sample_step"] * b64["sample_steps_per_s"] / 1e9:.2g} of {rf["fma_peak_flops_f64"] / 1e9:.3g} GFLOP/s.
 
 {_grad_memory_text(res)}
 
@@ -638,15 +773,15 @@ the line below.
 
 ## Accelerators
 
-{res.get('accelerator') or 'No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. Nothing in the hot path is CPU-specific (chunks are dealt to whatever `jax.devices()` lists), but it has not been run on a GPU.'}
+{res.get("accelerator") or "No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. Nothing in the hot path is CPU-specific (chunks are dealt to whatever `jax.devices()` lists), but it has not been run on a GPU."}
 
 ## Devices and bit-identity
 
-Chunks spread over {len(m['devices'])} host devices vs one device (same chunk size), bit-identical: {res['sharding_bit_identical']}
+Chunks spread over {len(m["devices"])} host devices vs one device (same chunk size), bit-identical: {res["sharding_bit_identical"]}
 (`chunks_over_devices` is what `simulate_batch(devices=...)` does; `spmd_named_sharding`, one chunk split with a
 NamedSharding, is shown for comparison).
-float32 vs float64 on the same {res['f32_vs_f64']['samples']} samples: status agrees on {res['f32_vs_f64']['status_agree']},
-max relative difference of RMS angle error over samples ok in both {res['f32_vs_f64']['max_rel_diff_rms_e_theta']:.2g}.
+float32 vs float64 on the same {res["f32_vs_f64"]["samples"]} samples: status agrees on {res["f32_vs_f64"]["status_agree"]},
+max relative difference of RMS angle error over samples ok in both {res["f32_vs_f64"]["max_rel_diff_rms_e_theta"]:.2g}.
 
 ![throughput](throughput.png)
 """

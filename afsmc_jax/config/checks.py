@@ -47,7 +47,9 @@ def is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def number(key: str, v: Any, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False) -> float:
+def number(
+    key: str, v: Any, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False
+) -> float:
     """A finite number, optionally within [lo, hi] (open ends with lo_open / hi_open)."""
     if not is_number(v):
         raise ConfigError(key, f"{key} must be a number, got {describe(v)}")
@@ -80,9 +82,7 @@ def numbers(key: str, v: Any, n: int) -> list[float]:
 def scalar_or_vector(key: str, v: Any, n: int = N_DOF) -> float | list[float]:
     if isinstance(v, list):
         if len(v) != n:
-            raise ConfigError(
-                key, f"{key} must be a number or a list of {n} numbers (one per axis), got {describe(v)}"
-            )
+            raise ConfigError(key, f"{key} must be a number or a list of {n} numbers (one per axis), got {describe(v)}")
         return [number(f"{key}[{i}]", x) for i, x in enumerate(v)]
     if not is_number(v):
         raise ConfigError(key, f"{key} must be a number or a list of {n} numbers, got {describe(v)}")
@@ -93,8 +93,6 @@ def enum(key: str, v: Any, choices) -> str:
     if not isinstance(v, str) or v not in choices:
         raise ConfigError(key, f"{key} must be one of {', '.join(map(repr, choices))}, got {describe(v)}")
     return v
-
-
 
 
 def integer(key: str, v: Any, lo: int) -> int:

@@ -102,9 +102,7 @@ class ControlOutput(NamedTuple):
 Reference = Callable[[jax.Array], tuple]
 
 
-def equivalent_control(
-    spec: ControllerSpec, mp: BoomParams, est: Estimate, z, zdot, zdot_r, zddot_r
-) -> jax.Array:
+def equivalent_control(spec: ControllerSpec, mp: BoomParams, est: Estimate, z, zdot, zdot_r, zddot_r) -> jax.Array:
     """u_hat = a_D D zddot_r + a_C C(z, zdot) zdot_r + a_B B(z): (6,)."""
     D = model.mass_entries(mp, z, spec.model)
     Cv = model.coriolis_times(mp, z, zdot, zdot_r, spec.model)
@@ -181,7 +179,11 @@ def control(
         out = _control(spec, gains, est, mp, reference, t, _rigid(z), _rigid(zdot), theta)
         D = model.mass_entries(mp, _rigid(z), spec.model)
         qd = zdot[2:]
-        fb = opts.qdot_gain * est.a_D * jnp.stack([D.a1 * (qd[0] - 0.5 * qd[1]) + D.hc * qd[2], D.a2 * (qd[2] - 0.5 * qd[3])])
+        fb = (
+            opts.qdot_gain
+            * est.a_D
+            * jnp.stack([D.a1 * (qd[0] - 0.5 * qd[1]) + D.hc * qd[2], D.a2 * (qd[2] - 0.5 * qd[3])])
+        )
         u = jnp.concatenate([out.u[:2] + fb, jnp.zeros_like(out.u[2:])])
         out = out._replace(u=u)
     if spec.adaptation:

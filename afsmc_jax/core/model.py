@@ -97,8 +97,14 @@ def mass_entries(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -
         g22 = g22 + p.m2 / 2 * (z[4] ** 2 + z[5] ** 2)
         g12 = g12 + h * s * z[4]
     return Mass(
-        g11=g11, g12=g12, g22=g22, a1=p.m1 * p.l1 / _PI + zero, a2=p.m2 * p.l2 / _PI + zero, hc=h * c,
-        M1=p.m1 / 2 + zero, M2=p.m2 / 2 + zero,
+        g11=g11,
+        g12=g12,
+        g22=g22,
+        a1=p.m1 * p.l1 / _PI + zero,
+        a2=p.m2 * p.l2 / _PI + zero,
+        hc=h * c,
+        M1=p.m1 / 2 + zero,
+        M2=p.m2 / 2 + zero,
     )
 
 

@@ -75,7 +75,9 @@ def as_arrays(r: Realism, dtype) -> Realism:
     """Cast the float leaves to ``dtype`` and the seeds to int32 (a sweep may sample them as floats)."""
     out = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), r)
     sensor = dataclasses.replace(
-        out.sensor, seed=jnp.asarray(r.sensor.seed).astype(jnp.int32), stream=jnp.asarray(r.sensor.stream).astype(jnp.int32)
+        out.sensor,
+        seed=jnp.asarray(r.sensor.seed).astype(jnp.int32),
+        stream=jnp.asarray(r.sensor.stream).astype(jnp.int32),
     )
     return dataclasses.replace(out, sensor=sensor)
 
@@ -94,11 +96,16 @@ def broadcast_batch(r: Realism, B: int) -> Realism:
     nd = jax.tree_util.tree_leaves(_sample_ndims())
     leaves, treedef = jax.tree_util.tree_flatten(r)
     unbatched = [np.ndim(x) == n for x, n in zip(leaves, nd, strict=True)]
-    out = [jnp.broadcast_to(jnp.asarray(x), (B, *np.shape(x))) if u else x for x, u in zip(leaves, unbatched, strict=True)]
+    out = [
+        jnp.broadcast_to(jnp.asarray(x), (B, *np.shape(x))) if u else x for x, u in zip(leaves, unbatched, strict=True)
+    ]
     r2 = jax.tree_util.tree_unflatten(treedef, out)
     if np.ndim(r.sensor.stream) == 0:
         r2 = dataclasses.replace(
-            r2, sensor=dataclasses.replace(r2.sensor, stream=jnp.asarray(r.sensor.stream, jnp.int32) + jnp.arange(B, dtype=jnp.int32))
+            r2,
+            sensor=dataclasses.replace(
+                r2.sensor, stream=jnp.asarray(r.sensor.stream, jnp.int32) + jnp.arange(B, dtype=jnp.int32)
+            ),
         )
     return r2
 
@@ -115,11 +122,17 @@ SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
     "joints": {"controller": {"actuated": "joints"}},
     "joints_qdot": {"controller": {"actuated": "joints", "qdot_feedback": 300.0}},
-    "actuators": {"actuator": {"kind": "lag", "u_max": [1.2e5, 6.0e4, 0.0, 0.0, 0.0, 0.0], "tau": 0.01, "rate_max": 0.0}},
+    "actuators": {
+        "actuator": {"kind": "lag", "u_max": [1.2e5, 6.0e4, 0.0, 0.0, 0.0, 0.0], "tau": 0.01, "rate_max": 0.0}
+    },
     "sensors": {
         "sim": {"control_period": 1.0e-3},
-        "sensor": {"noise_z": [1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5], "noise_zdot": [1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3],
-                   "delay": 1, "seed": 0},
+        "sensor": {
+            "noise_z": [1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5],
+            "noise_zdot": [1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3],
+            "delay": 1,
+            "seed": 0,
+        },
     },
 }
 SETTINGS["realistic"] = {

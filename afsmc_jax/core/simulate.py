@@ -364,5 +364,3 @@ simulate.__doc__ = """Run one closed-loop simulation: :func:`run` jit-compiled w
 
 ``vmap`` it over a batched Scenario, or use :func:`afsmc_jax.core.batch.simulate_batch` (chunked, batch-last,
 spread over devices). Scenario leaves with trailing batch axes (the batch-last layout) also work as they are."""
-
-

@@ -53,7 +53,6 @@ class Metrics(NamedTuple):
     t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
 
 
-
 class Solution(NamedTuple):
     """One run: the recorded trajectory (None when only metrics were kept), status, final state and metrics."""
 

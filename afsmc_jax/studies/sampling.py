@@ -688,9 +688,7 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         realism = jax.tree_util.tree_map(lambda x: _batched(x, B), sc.realism)
         # the noise / wind stream of a sample is its index: its noise does not depend on the chunking
         idx = np.asarray(values[INDEX], np.int64) if INDEX in values else np.arange(B)
-        realism = dataclasses.replace(
-            realism, sensor=dataclasses.replace(realism.sensor, stream=idx.astype(np.int32))
-        )
+        realism = dataclasses.replace(realism, sensor=dataclasses.replace(realism.sensor, stream=idx.astype(np.int32)))
     for p in sorted(spec.params, key=lambda q: q.index is not None):
         v = np.asarray(values[p.target], np.float64)
         if _is_realism(p):

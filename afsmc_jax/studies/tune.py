@@ -73,14 +73,21 @@ from afsmc_jax.studies.objective import Objective, Scales
 TUNABLE = ("lam", "A", "widths", "gamma", "centers", "K")
 SHARES = ("shared", "group", "axis", "full")
 _ALLOWED_SHARES = {
-    "lam": ("shared", "group", "axis"), "A": ("shared", "group", "axis"), "K": ("shared", "group", "axis"),
-    "gamma": ("shared", "group", "axis"), "widths": ("shared", "group", "axis", "full"),
+    "lam": ("shared", "group", "axis"),
+    "A": ("shared", "group", "axis"),
+    "K": ("shared", "group", "axis"),
+    "gamma": ("shared", "group", "axis"),
+    "widths": ("shared", "group", "axis", "full"),
     "centers": ("shared", "group", "axis"),
 }
 # Default bounds [low, high]; for centers they bound the spacing between neighbouring centres [unit of s].
 DEFAULT_BOUNDS = {
-    "lam": (1.0, 1.0e4), "A": (1.0e2, 1.0e7), "K": (1.0, 1.0e7), "gamma": (1.0e-3, 1.0e3),
-    "widths": (1.0e-3, 10.0), "centers": (1.0e-3, 10.0),
+    "lam": (1.0, 1.0e4),
+    "A": (1.0e2, 1.0e7),
+    "K": (1.0, 1.0e7),
+    "gamma": (1.0e-3, 1.0e3),
+    "widths": (1.0e-3, 10.0),
+    "centers": (1.0e-3, 10.0),
 }
 GROUP = np.array([0, 0, 1, 1, 1, 1])  # angles | modes
 GROUP_NAMES = ("angles", "modes")
@@ -88,19 +95,50 @@ COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
 SETS = ("NB", "NS", "ZE", "PS", "PB")
 HELDOUT_RUNS = ("before", "after", "before_dt4", "after_dt4")
 COMPARE_METRICS = (
-    "rms_platform_x", "rms_platform_y", "max_platform_norm", "rms_e_theta1", "rms_e_theta2", "rms_u_theta1",
-    "rms_u_theta2", "tv_u_per_s_theta1", "tv_u_per_s_theta2", "rms_q_q11", "rms_q_q21", "max_q_q11", "max_q_q21",
+    "rms_platform_x",
+    "rms_platform_y",
+    "max_platform_norm",
+    "rms_e_theta1",
+    "rms_e_theta2",
+    "rms_u_theta1",
+    "rms_u_theta2",
+    "tv_u_per_s_theta1",
+    "tv_u_per_s_theta2",
+    "rms_q_q11",
+    "rms_q_q21",
+    "max_q_q11",
+    "max_q_q21",
 )
 
 _TUNE_KEYS: dict[str, Any] = {
-    "train": 32, "validation": 32, "heldout": 64, "iterations": 40, "seed": 0, "resample": False,
-    "mode": "reverse", "checkpoint": "auto", "patience": 10, "aggregate": "mean", "alpha": 0.9, "temperature": 1.0,
-    "penalty": 10.0, "dt_check": 4, "weights": {}, "scales": "auto", "optimizer": {}, "params": None,
+    "train": 32,
+    "validation": 32,
+    "heldout": 64,
+    "iterations": 40,
+    "seed": 0,
+    "resample": False,
+    "mode": "reverse",
+    "checkpoint": "auto",
+    "patience": 10,
+    "aggregate": "mean",
+    "alpha": 0.9,
+    "temperature": 1.0,
+    "penalty": 10.0,
+    "dt_check": 4,
+    "weights": {},
+    "scales": "auto",
+    "optimizer": {},
+    "params": None,
 }
 _WEIGHT_KEYS = {"platform": 1.0, "angles": 0.5, "effort": 0.1, "chattering": 0.1, "vibration": 0.1}
 _OPT_KEYS: dict[str, Any] = {
-    "name": "adam", "learning_rate": 0.05, "schedule": "constant", "final_fraction": 0.1, "warmup": 0,
-    "clip_norm": 1.0, "max_consecutive_errors": 5,
+    "name": "adam",
+    "learning_rate": 0.05,
+    "schedule": "constant",
+    "final_fraction": 0.1,
+    "warmup": 0,
+    "clip_norm": 1.0,
+    "max_consecutive_errors": 5,
 }
 _OPTIMIZERS = ("adam", "sgd")
 _SCHEDULES = ("constant", "cosine", "warmup_cosine", "exponential")
@@ -223,14 +261,20 @@ def init_raw(space: ParamSpace, gains: Gains) -> dict:
         if p.name == "centers":
             spacing = np.diff(v, axis=-1)
             if np.any(spacing <= p.low) or np.any(spacing >= p.high):
-                raise ConfigError(f"{key}.low", f"{key}: the spacing of the starting centres "
-                                  f"({spacing.min():g} .. {spacing.max():g}) must lie strictly inside [low, high] = "
-                                  f"[{p.low:g}, {p.high:g}]")
+                raise ConfigError(
+                    f"{key}.low",
+                    f"{key}: the spacing of the starting centres "
+                    f"({spacing.min():g} .. {spacing.max():g}) must lie strictly inside [low, high] = "
+                    f"[{p.low:g}, {p.high:g}]",
+                )
             raw[p.name] = np.concatenate([v[..., :1], from_bounded(spacing, p.low, p.high)], axis=-1)
         else:
             if np.any(v <= p.low) or np.any(v >= p.high):
-                raise ConfigError(f"{key}.low", f"{key}: the starting value ({v.min():g} .. {v.max():g}, from "
-                                  f"[controller]) must lie strictly inside [low, high] = [{p.low:g}, {p.high:g}]")
+                raise ConfigError(
+                    f"{key}.low",
+                    f"{key}: the starting value ({v.min():g} .. {v.max():g}, from "
+                    f"[controller]) must lie strictly inside [low, high] = [{p.low:g}, {p.high:g}]",
+                )
             raw[p.name] = from_bounded(v, p.low, p.high)
     return {k: jnp.asarray(v, jnp.float64) for k, v in raw.items()}
 
@@ -297,9 +341,12 @@ def calibrate(aux: Aux) -> Scales:
     """Scales = mean of each unnormalised term over the surviving samples (evaluated with unit scales)."""
     ok = np.asarray(aux.ok)
     if not ok.any():
-        raise ConfigError("tune.scales", "tune.scales: every calibration sample diverged at the starting gains, so "
-                          "the terms cannot be normalised automatically; give [tune.scales] explicitly or change "
-                          "the starting gains / sample ranges")
+        raise ConfigError(
+            "tune.scales",
+            "tune.scales: every calibration sample diverged at the starting gains, so "
+            "the terms cannot be normalised automatically; give [tune.scales] explicitly or change "
+            "the starting gains / sample ranges",
+        )
     t = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), aux.terms)
     mean = lambda x: np.maximum(x[..., ok].mean(axis=-1), 1e-300)  # noqa: E731  (floor: a zero term stays finite)
     return Scales(*(jnp.asarray(mean(getattr(t, k))) for k in objmod.TERMS))
@@ -337,8 +384,9 @@ def _options(t: dict) -> dict:
     o["patience"] = integer("tune.patience", o["patience"], 1)
     if o["checkpoint"] not in ("auto", "off"):
         if isinstance(o["checkpoint"], str):
-            raise ConfigError("tune.checkpoint", f"tune.checkpoint must be \"auto\", \"off\" or an integer >= 1, "
-                              f"got {o['checkpoint']!r}")
+            raise ConfigError(
+                "tune.checkpoint", f'tune.checkpoint must be "auto", "off" or an integer >= 1, got {o["checkpoint"]!r}'
+            )
         o["checkpoint"] = integer("tune.checkpoint", o["checkpoint"], 1)
     o["dt_check"] = integer("tune.dt_check", o["dt_check"], 2)
     if not isinstance(o["resample"], bool):
@@ -368,8 +416,10 @@ def _options(t: dict) -> dict:
         check_keys("tune.scales", sc, objmod.TERMS)
         missing = [k for k in objmod.TERMS if k not in sc]
         if missing:
-            raise ConfigError(f"tune.scales.{missing[0]}", f"tune.scales.{missing[0]} is missing (give all of "
-                              f"{', '.join(objmod.TERMS)}, or scales = \"auto\")")
+            raise ConfigError(
+                f"tune.scales.{missing[0]}",
+                f'tune.scales.{missing[0]} is missing (give all of {", ".join(objmod.TERMS)}, or scales = "auto")',
+            )
         norm = {}
         for k in objmod.TERMS:
             v = sc[k]
@@ -415,14 +465,20 @@ def sample_spec(data: dict, n: int, seed: int, name: str):
         raise ConfigError("sweep", "sweep must be a table ([sweep])")
     for k in ("n", "seed"):
         if k in sw:
-            raise ConfigError(f"sweep.{k}", f"sweep.{k} is set by afsmc tune (tune.train / validation / heldout, "
-                              f"tune.seed); remove it from the tune config")
+            raise ConfigError(
+                f"sweep.{k}",
+                f"sweep.{k} is set by afsmc tune (tune.train / validation / heldout, "
+                f"tune.seed); remove it from the tune config",
+            )
     d["sweep"] = {**sw, "n": n, "seed": seed, "name": name}
     spec = parse_sweep(d)
     for p in spec.params:
         if p.section == "gains":
-            raise ConfigError(f'sample."{p.target}"', f'sample."{p.target}": the gains are what afsmc tune '
-                              "optimises; sample plant parameters, estimate factors or the initial state instead")
+            raise ConfigError(
+                f'sample."{p.target}"',
+                f'sample."{p.target}": the gains are what afsmc tune '
+                "optimises; sample plant parameters, estimate factors or the initial state instead",
+            )
     return spec
 
 
@@ -441,21 +497,31 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     base = train.base
     try:
         obj = Objective(
-            w_platform=opts["weights"]["platform"], w_angles=opts["weights"]["angles"],
-            w_effort=opts["weights"]["effort"], w_chattering=opts["weights"]["chattering"],
-            w_vibration=opts["weights"]["vibration"], aggregate=opts["aggregate"], alpha=opts["alpha"],
-            temperature=opts["temperature"], penalty=opts["penalty"],
+            w_platform=opts["weights"]["platform"],
+            w_angles=opts["weights"]["angles"],
+            w_effort=opts["weights"]["effort"],
+            w_chattering=opts["weights"]["chattering"],
+            w_vibration=opts["weights"]["vibration"],
+            aggregate=opts["aggregate"],
+            alpha=opts["alpha"],
+            temperature=opts["temperature"],
+            penalty=opts["penalty"],
         )
     except ValueError as exc:  # pragma: no cover - _options checked it
         raise ConfigError("tune.aggregate", str(exc)) from None
     kind = base["controller"]["kind"]
     if kind == "smc":
-        raise ConfigError("controller.kind", "controller.kind = 'smc' (k = K sgn s) is not differentiable in s; "
-                          "tune 'smc_sat' or 'fsmc' instead")
+        raise ConfigError(
+            "controller.kind",
+            "controller.kind = 'smc' (k = K sgn s) is not differentiable in s; tune 'smc_sat' or 'fsmc' instead",
+        )
     for name in opts["params"]:
         if name not in USES[kind]:
-            raise ConfigError(f"tune.params.{name}", f"tune.params.{name}: controller.kind = {kind!r} does not use "
-                              f"{name} (it uses {', '.join(sorted(USES[kind]))})")
+            raise ConfigError(
+                f"tune.params.{name}",
+                f"tune.params.{name}: controller.kind = {kind!r} does not use "
+                f"{name} (it uses {', '.join(sorted(USES[kind]))})",
+            )
     space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"]) for k, v in opts["params"].items()))
     from afsmc_jax.studies.sampling import nominal
 
@@ -497,13 +563,15 @@ def make_optimizer(op: dict, iterations: int) -> tuple[optax.GradientTransformat
     elif op["schedule"] == "cosine":
         sched = optax.cosine_decay_schedule(lr, steps, alpha=op["final_fraction"])
     elif op["schedule"] == "warmup_cosine":
-        sched = optax.warmup_cosine_decay_schedule(0.0, lr, op["warmup"], max(steps, op["warmup"] + 1),
-                                                   end_value=lr * op["final_fraction"])
+        sched = optax.warmup_cosine_decay_schedule(
+            0.0, lr, op["warmup"], max(steps, op["warmup"] + 1), end_value=lr * op["final_fraction"]
+        )
     else:
         sched = optax.exponential_decay(lr, steps, op["final_fraction"])
     base = optax.adam(sched) if op["name"] == "adam" else optax.sgd(sched, momentum=0.9)
-    opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(op["clip_norm"]), base),
-                                op["max_consecutive_errors"])
+    opt = optax.apply_if_finite(
+        optax.chain(optax.clip_by_global_norm(op["clip_norm"]), base), op["max_consecutive_errors"]
+    )
     return opt, sched
 
 
@@ -563,18 +631,26 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
             skipped = not bool(state.last_finite)
             new_raw = optax.apply_updates(raw, updates)
         row = {
-            "iteration": it, "loss": float(v), "val_loss": float(vv), "grad_norm": gnorm,
-            "lr": float(sched(min(it, o["iterations"]))), "skipped": int(skipped),
-            "failed_train": int(np.sum(~np.asarray(aux.ok))), "failed_val": int(np.sum(~np.asarray(vaux.ok))),
-            "wall_s": time.perf_counter() - start, **columns(space, raw),
+            "iteration": it,
+            "loss": float(v),
+            "val_loss": float(vv),
+            "grad_norm": gnorm,
+            "lr": float(sched(min(it, o["iterations"]))),
+            "skipped": int(skipped),
+            "failed_train": int(np.sum(~np.asarray(aux.ok))),
+            "failed_val": int(np.sum(~np.asarray(vaux.ok))),
+            "wall_s": time.perf_counter() - start,
+            **columns(space, raw),
         }
         rows.append(row)
         if float(vv) < best:
             best, best_it, best_raw = float(vv), it, raw
         if progress:
             gains = "  ".join(f"{k}={x:.4g}" for k, x in list(columns(space, raw).items())[:4])
-            line = (f"afsmc tune: it {it}/{o['iterations']} loss {row['loss']:.4g} val {row['val_loss']:.4g} "
-                    f"|g| {gnorm:.3g} failed {row['failed_train']}/{B}  {gains}  {row['wall_s']:.1f} s")
+            line = (
+                f"afsmc tune: it {it}/{o['iterations']} loss {row['loss']:.4g} val {row['val_loss']:.4g} "
+                f"|g| {gnorm:.3g} failed {row['failed_train']}/{B}  {gains}  {row['wall_s']:.1f} s"
+            )
             print(("\r" + line + "\x1b[K") if tty else line, end="" if tty else "\n", file=progress, flush=True)
         if it >= o["iterations"] or it - best_it >= o["patience"]:
             break
@@ -585,8 +661,10 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         "calibration_s": t_cal,
         "grad_first_s": grad_times[0],
         "grad_median_s": float(np.median(grad_times[1:])) if len(grad_times) > 1 else None,
-        "val_first_s": val_times[0], "val_median_s": float(np.median(val_times[1:])) if len(val_times) > 1 else None,
-        "loop_s": time.perf_counter() - start, "iterations_run": len(rows),
+        "val_first_s": val_times[0],
+        "val_median_s": float(np.median(val_times[1:])) if len(val_times) > 1 else None,
+        "loop_s": time.perf_counter() - start,
+        "iterations_run": len(rows),
     }
     return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings)
 
@@ -728,7 +806,10 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
         r = sweep.run_sweep(spec, os.path.join(out, "heldout", label), fresh=True, progress=None)
         s = r.summary
         runs[label] = {
-            "dt": spec.base["sim"]["dt"], "n": s["n"], "n_failed": s["n_failed"], "failure_rate": s["failure_rate"],
+            "dt": spec.base["sim"]["dt"],
+            "n": s["n"],
+            "n_failed": s["n_failed"],
+            "failure_rate": s["failure_rate"],
             "failure_rate_wilson95": s["failure_rate_wilson95"],
             "metrics_over_ok_samples": {m: q for m, q in s["metrics_over_ok_samples"].items() if m in COMPARE_METRICS},
         }
@@ -738,8 +819,11 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
     obj = {}
     for label, raw in (("before", res.raw_init), ("after", res.raw_best)):
         v, aux = evaluate(ts.setup, ts.space, ts.objective, raw, held, res.scales)
-        obj[label] = {"loss": float(v), "per_sample_median": float(np.median(np.asarray(aux.per_sample))),
-                      "n_failed": int(np.sum(~np.asarray(aux.ok)))}
+        obj[label] = {
+            "loss": float(v),
+            "per_sample_median": float(np.median(np.asarray(aux.per_sample))),
+            "n_failed": int(np.sum(~np.asarray(aux.ok))),
+        }
 
     def med(label, m):
         return runs[label]["metrics_over_ok_samples"].get(m, {}).get("p50")
@@ -757,16 +841,25 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
     for lab in ("before", "after"):
         dt_check[lab]["failure_rate"] = {"dt": runs[lab]["failure_rate"], "fine": runs[f"{lab}_dt4"]["failure_rate"]}
     comp = {
-        "heldout": {"n": ts.options["heldout"], "sweep_seed": ts.options["seed"],
-                    "note": "samples 0..n-1 of the held-out stream; never used for gradients or early stopping"},
+        "heldout": {
+            "n": ts.options["heldout"],
+            "sweep_seed": ts.options["seed"],
+            "note": "samples 0..n-1 of the held-out stream; never used for gradients or early stopping",
+        },
         "dt_check_factor": k,
         "runs": runs,
         "objective": obj,
         "change": change,
         "failure_rate": {"before": runs["before"]["failure_rate"], "after": runs["after"]["failure_rate"]},
         "dt_check": dt_check,
-        "max_rel_diff_dt_check_after": max((v["rel_diff"] for m, v in dt_check["after"].items()
-                                            if isinstance(v, dict) and v.get("rel_diff") is not None), default=None),
+        "max_rel_diff_dt_check_after": max(
+            (
+                v["rel_diff"]
+                for m, v in dt_check["after"].items()
+                if isinstance(v, dict) and v.get("rel_diff") is not None
+            ),
+            default=None,
+        ),
     }
     return comp, tables
 
@@ -795,12 +888,15 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
         ax.set_title(m, fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(names):]:
+    for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
     fr = comp["failure_rate"]
-    fig.suptitle(f"held-out samples (n = {comp['heldout']['n']}): failure rate {100 * fr['before']:.3g} % -> "
-                 f"{100 * fr['after']:.3g} %; objective {comp['objective']['before']['loss']:.4g} -> "
-                 f"{comp['objective']['after']['loss']:.4g}", fontsize=10)
+    fig.suptitle(
+        f"held-out samples (n = {comp['heldout']['n']}): failure rate {100 * fr['before']:.3g} % -> "
+        f"{100 * fr['after']:.3g} %; objective {comp['objective']['before']['loss']:.4g} -> "
+        f"{comp['objective']['after']['loss']:.4g}",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -829,15 +925,24 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
         fileio.write_json(os.path.join(tmp, "comparison.json"), comp)
         plot_comparison(os.path.join(tmp, "comparison.png"), tables, comp)
         summary = {
-            "best_iteration": res.best_iteration, "iterations_run": len(res.rows),
+            "best_iteration": res.best_iteration,
+            "iterations_run": len(res.rows),
             "best_val_loss": res.rows[res.best_iteration]["val_loss"],
-            "initial": columns(ts.space, res.raw_init), "tuned": columns(ts.space, res.raw_best),
+            "initial": columns(ts.space, res.raw_init),
+            "tuned": columns(ts.space, res.raw_best),
             "scales": {k: np.asarray(getattr(res.scales, k)).tolist() for k in objmod.TERMS},
-            "objective": dataclasses.asdict(ts.objective), "options": ts.options,
-            "setup": {"dt": ts.setup.dt, "n_steps": ts.setup.n_steps, "checkpoint": ts.setup.checkpoint,
-                      "transient": ts.setup.transient},
+            "objective": dataclasses.asdict(ts.objective),
+            "options": ts.options,
+            "setup": {
+                "dt": ts.setup.dt,
+                "n_steps": ts.setup.n_steps,
+                "checkpoint": ts.setup.checkpoint,
+                "transient": ts.setup.transient,
+            },
             "timings": {**res.timings, "heldout_comparison_s": comp_s},
-            "config": ts.data, "base": ts.train.base, "versions": provenance.versions(),
+            "config": ts.data,
+            "base": ts.train.base,
+            "versions": provenance.versions(),
         }
         fileio.write_json(os.path.join(tmp, "tune.json"), summary)
         fileio.publish_dir(tmp, out, last="tune.json")  # tune.json marks a complete output
