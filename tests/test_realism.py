@@ -258,7 +258,7 @@ def test_sigma_and_deadzone_rates():
     np.testing.assert_array_equal(np.asarray(out)[:, 0], [0, 1, 0, 0, 0, 1])
 
 
-# ------------------------------------------------------------------------------------------------ joints, batch (one test)
+# ---------------------------------------------------------------------------------------- joints, batch (one test)
 
 
 def test_simulate_batch_equals_loop_with_options():
@@ -290,7 +290,7 @@ def test_simulate_batch_equals_loop_with_options():
     assert np.all(np.asarray(got.final[2])[:, 2:] == 0)
     for j, sc in enumerate(scs):
         ref = simulate(setup, sc)
-        _leaves_close(ref, jax.tree_util.tree_map(lambda x: x[j], got), rtol=1e-11)
+        _leaves_close(ref, jax.tree_util.tree_map(lambda x, j=j: x[j], got), rtol=1e-11)
     # a nominal (unbatched) Realism beside batched leaves is broadcast, each sample on its own noise stream
     nominal = batch._replace(realism=scs[0].realism)
     sol = simulate_batch(setup, nominal)

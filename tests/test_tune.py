@@ -1,5 +1,6 @@
-"""Gradient-based tuning (afsmc_jax.studies.tune, afsmc_jax.studies.objective): finite-difference checks of the gradient through
-the simulation for every tunable parameter, divergence handling, the objective's aggregates, and ``afsmc tune``.
+"""Gradient-based tuning (afsmc_jax.studies.tune, afsmc_jax.studies.objective): finite-difference checks of the
+gradient through the simulation for every tunable parameter, divergence handling, the objective's aggregates, and
+``afsmc tune``.
 
 Compile time dominates (35-80 s for the reverse-mode gradient on 2 shared cores, twice that with the nested
 checkpointing), so every simulation test here uses ONE tiny tune config (3 samples x 50 steps, no checkpointing):

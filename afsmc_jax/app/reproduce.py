@@ -192,7 +192,7 @@ Sign convention e = z - z_d (the paper's figures use z_d - z, so error curves ar
 
 | controller | status | RMS e_theta1 [rad] | RMS e_theta2 [rad] | max e_theta2 [rad] | RMS platform x err [m] | max platform err [m] | max q11 [m] | final q11 [m] | RMS u2 [N m] | TV(u2) [N m/s] | u2 power > {CHATTER_CUTOFF_HZ:g} Hz |
 |---|---|---|---|---|---|---|---|---|---|---|---|
-"""
+"""  # noqa: E501 (markdown: table rows and prose lines as written)
         + "\n".join(rows)
         + f"""
 
@@ -228,7 +228,7 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   `--set plant.model=paper --set controller.model=paper` in `afsmc simulate` for the printed model.
 * The paper gives no initial deflections; they are zero here. It does not say how Simulink integrated; here RK4
   at 1 ms, checked against dt/10 in the tests.
-"""
+"""  # noqa: E501 (markdown: table rows and prose lines as written)
     )
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text)

@@ -16,7 +16,8 @@ def _parser() -> argparse.ArgumentParser:
     add_config_arguments(
         ap,
         required=True,
-        config_help='tune config: a sweep config ([plant] [controller] [sim] [initial], [sample."<target>"]) plus [tune]',
+        config_help="tune config: a sweep config ([plant] [controller] [sim] [initial], "
+        '[sample."<target>"]) plus [tune]',
         set_help='override a key: tune.iterations=10, tune.params.lam.share="axis", sample.estimate.a_B.high=0.9, '
         "controller.lam=80, ...",
     )

@@ -8,26 +8,28 @@ import numpy as np
 
 from afsmc_jax.config.files import defaults, overlay
 from afsmc_jax.config.schema import DEFAULTS
-from afsmc_jax.config.validate import GAIN_VECTORS, PLANT_FIELDS, as_config_error, validate
+from afsmc_jax.config.validate import Validated, as_config_error, validate
 from afsmc_jax.core import params
 from afsmc_jax.core.actuators import ActuatorParams
 from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
 from afsmc_jax.core.disturbance import DisturbanceParams
-from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import N_DOF
 from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
 from afsmc_jax.core.sensors import SensorParams
 from afsmc_jax.core.simulate import Scenario, SimSetup
 
 
 def build_run(cfg: dict):
-    """(SimSetup, Scenario) of a config (validated again here; partial dicts are merged over DEFAULTS).
+    """(SimSetup, Scenario) of a config: a :func:`validate`-d one is used as it is (its typed parameters were built
+    while validating it); any other dict, e.g. a partial one, is merged over DEFAULTS and validated here.
 
     The controller's model parameters are the plant parameters (the nominal model); its model error is
     the estimate factors. Scenario leaves are float64 if ``sim.x64`` else float32.
     """
-    merged = defaults()
-    overlay(merged, cfg, "config")
-    cfg = validate(merged)
+    if not (isinstance(cfg, Validated) and cfg.unchanged()):
+        merged = defaults()
+        overlay(merged, cfg, "config")
+        cfg = validate(merged)
     p, c, s, i = cfg["plant"], cfg["controller"], cfg["sim"], cfg["initial"]
     a, se, d = cfg["actuator"], cfg["sensor"], cfg["disturbance"]
     vec = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (N_DOF,)).copy()  # noqa: E731
@@ -76,9 +78,7 @@ def build_run(cfg: dict):
         )
     except ValueError as exc:  # already checked above; kept so that any slip still names its key
         raise as_config_error(str(exc).split(".", 1)[0], exc) from None
-    plant = BoomParams.create(**{k: (np.asarray(p[k]) if isinstance(p[k], list) else p[k]) for k in PLANT_FIELDS})
-    gains = Gains.create(**{k: c[k] for k in (*GAIN_VECTORS, "centers", "widths")})
-    estimate = Estimate.create(*c["estimate"])
+    plant, gains, estimate = (cfg.typed[k] for k in ("plant", "gains", "estimate"))  # built once, by validate
     dtype = jnp.float64 if s["x64"] else jnp.float32
     scenario = Scenario(
         plant=plant,

@@ -16,13 +16,14 @@ the row is complete.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import math
 import textwrap
 from typing import Any, Callable
 
 from afsmc_jax.config.checks import ConfigError, did_you_mean
-from afsmc_jax.core.params import DEFAULT_K, DEFAULT_PHI, N_DOF, PAPER_CENTERS, PAPER_WIDTH
+from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +60,17 @@ class Key:
         return self.name.split(".", 1)[1]
 
 
+def _field_defaults(fn_or_cls) -> dict:
+    """The parameter defaults of a dataclass or a constructor: the paper's values live once, in core/params.py."""
+    sig = inspect.signature(fn_or_cls)
+    return {k: p.default for k, p in sig.parameters.items() if p.default is not inspect.Parameter.empty}
+
+
+_PLANT = _field_defaults(BoomParams)
+_ESTIMATE = _field_defaults(Estimate)
+_GAINS = _field_defaults(Gains.create)
+
+
 def _lag(c):
     return c["actuator"]["kind"] == "lag"
 
@@ -90,17 +102,17 @@ KEYS: tuple[Key, ...] = (
         '(printed D, B; C from the Christoffel symbols of D), "full" (exact assumed-mode Lagrangian)',
         "full",
     ),
-    Key("plant.m1", 650.0, "kg", "mass of beam 1 (Section IV)", 700.0, lower=_POS),
-    Key("plant.m2", 550.0, "kg", "mass of beam 2 (Section IV)", 600.0, lower=_POS),
-    Key("plant.m", 150.0, "kg", "platform + load at the tip of beam 2 (Section IV)", 200.0, lower=_POS),
-    Key("plant.l1", 7.5, "m", "length of beam 1 (Section IV)", 7.0, lower=_POS),
-    Key("plant.l2", 8.5, "m", "length of beam 2 (Section IV)", 8.0, lower=_POS),
-    Key("plant.g", 9.8, "m/s^2", "gravity (Section IV)", 9.81, lower=_POS),
-    Key("plant.EI1", 6.0e8, "N m^2", "bending stiffness of beam 1 (Section IV)", 5.0e8, lower=_POS),
-    Key("plant.EI2", 5.0e8, "N m^2", "bending stiffness of beam 2 (Section IV)", 4.0e8, lower=_POS),
+    Key("plant.m1", _PLANT["m1"], "kg", "mass of beam 1 (Section IV)", 700.0, lower=_POS),
+    Key("plant.m2", _PLANT["m2"], "kg", "mass of beam 2 (Section IV)", 600.0, lower=_POS),
+    Key("plant.m", _PLANT["m"], "kg", "platform + load at the tip of beam 2 (Section IV)", 200.0, lower=_POS),
+    Key("plant.l1", _PLANT["l1"], "m", "length of beam 1 (Section IV)", 7.0, lower=_POS),
+    Key("plant.l2", _PLANT["l2"], "m", "length of beam 2 (Section IV)", 8.0, lower=_POS),
+    Key("plant.g", _PLANT["g"], "m/s^2", "gravity (Section IV)", 9.81, lower=_POS),
+    Key("plant.EI1", _PLANT["EI1"], "N m^2", "bending stiffness of beam 1 (Section IV)", 5.0e8, lower=_POS),
+    Key("plant.EI2", _PLANT["EI2"], "N m^2", "bending stiffness of beam 2 (Section IV)", 4.0e8, lower=_POS),
     Key(
         "plant.zeta",
-        0.0,
+        _PLANT["zeta"],
         "-",
         "modal damping ratio of the deflection modes: a number or 4 (q11, q12, q21, q22)",
         [0.01, 0.02, 0.01, 0.02],
@@ -109,7 +121,7 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "plant.rayleigh_alpha",
-        0.0,
+        _PLANT["rayleigh_alpha"],
         "1/s",
         "Rayleigh damping alpha M of the deflection block",
         0.5,
@@ -118,7 +130,7 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "plant.rayleigh_beta",
-        0.0,
+        _PLANT["rayleigh_beta"],
         "s",
         "Rayleigh damping beta K of the deflection block",
         1.0e-5,
@@ -157,16 +169,23 @@ KEYS: tuple[Key, ...] = (
     Key("controller.model", "consistent", "-", "model variant of D_hat, C_hat, B_hat (as plant.model)", "paper"),
     Key(
         "controller.estimate",
-        [0.9, 0.8, 0.7],
+        [_ESTIMATE[k] for k in ("a_D", "a_C", "a_B")],
         "-",
         "model-error factors [a_D, a_C, a_B]: D_hat = a_D D, ... (Section IV)",
         [1.0, 1.0, 0.9],
     ),
-    Key("controller.lam", 100.0, "1/s", "sliding-surface slope lambda, a number or 6 (Section IV)", 80.0, lower=_POS),
-    Key("controller.A", 5.0e4, "N m s | N s", "gain on s, a number or 6 (Section IV)", 4.0e4, lower=_POS),
+    Key(
+        "controller.lam",
+        _GAINS["lam"],
+        "1/s",
+        "sliding-surface slope lambda, a number or 6 (Section IV)",
+        80.0,
+        lower=_POS,
+    ),
+    Key("controller.A", _GAINS["A"], "N m s | N s", "gain on s, a number or 6 (Section IV)", 4.0e4, lower=_POS),
     Key(
         "controller.K",
-        DEFAULT_K,
+        _GAINS["K"],
         "N m | N",
         "switching gain of smc / smc_sat / fsmc (not in the paper: the "
         "smallest round number above (1 - a_B) max|B_1| = 22,601 N m)",
@@ -175,16 +194,23 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "controller.phi",
-        DEFAULT_PHI,
+        _GAINS["phi"],
         "unit of s",
         "boundary layer of smc_sat, pi/24 (the width of the ZE set)",
         0.2,
         lower=_POS,
     ),
-    Key("controller.gamma", 1.0, "-", "adaptation gain, d theta_k/dt = gamma s xi(s) (eq. 9)", 2.0, lower=_NONNEG),
+    Key(
+        "controller.gamma",
+        _GAINS["gamma"],
+        "-",
+        "adaptation gain, d theta_k/dt = gamma s xi(s) (eq. 9)",
+        2.0,
+        lower=_NONNEG,
+    ),
     Key(
         "controller.centers",
-        list(PAPER_CENTERS),
+        list(_GAINS["centers"]),
         "unit of s",
         "centres of NB, NS, ZE, PS, PB: -pi/6, -pi/12, 0, "
         "pi/12, pi/6 (Section IV); 5 increasing numbers, or 6 lists of 5",
@@ -192,7 +218,7 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "controller.widths",
-        PAPER_WIDTH,
+        _GAINS["widths"],
         "unit of s",
         "width sigma of every set, pi/24 (Section IV); a number, 6, 5 or 6 lists of 5",
         0.2,

@@ -5,7 +5,10 @@ come from :mod:`afsmc_jax.config.schema`."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any
+
+import numpy as np
 
 from afsmc_jax.config import schema
 from afsmc_jax.config.checks import ConfigError, describe, enum, is_number, number, numbers, positive, scalar_or_vector
@@ -64,7 +67,22 @@ def as_config_error(section: str, exc: ValueError) -> ConfigError:
     return ConfigError(key, msg)
 
 
-def validate(cfg: dict) -> dict:
+class Validated(dict):
+    """A validated config: a plain dict of sections (JSON-serialisable, equal to the same dict), which also keeps the
+    typed parameters built while validating it (``typed``: plant, gains, estimate), so that
+    :func:`~afsmc_jax.config.build.build_run` does not validate or build them again -- unless the dict was changed
+    since (then it is validated afresh)."""
+
+    def __init__(self, sections: dict, typed: dict):
+        super().__init__(sections)
+        self.typed = typed
+        self.stamp = json.dumps(sections, sort_keys=True)
+
+    def unchanged(self) -> bool:
+        return json.dumps(self, sort_keys=True) == self.stamp
+
+
+def validate(cfg: dict) -> Validated:
     """Check a complete config (all sections and keys) and return a normalised deep copy.
 
     Numbers become floats (``sim.save_every`` stays an int), so the result is JSON-serialisable and
@@ -97,7 +115,9 @@ def validate(cfg: dict) -> dict:
         else:
             po[name] = positive(f"plant.{name}", p[name], allow_zero=name in DAMPING_FIELDS)
     try:
-        BoomParams.create(**{k: po[k] for k in PLANT_FIELDS})
+        plant = BoomParams.create(
+            **{k: (np.asarray(po[k]) if isinstance(po[k], list) else po[k]) for k in PLANT_FIELDS}
+        )
     except ValueError as exc:
         raise as_config_error("plant", exc) from None
 
@@ -115,7 +135,7 @@ def validate(cfg: dict) -> dict:
     co["model"] = enum("controller.model", c["model"], model.VARIANTS)
     co["estimate"] = numbers("controller.estimate", c["estimate"], 3)
     try:
-        Estimate.create(*co["estimate"])
+        estimate = Estimate.create(*co["estimate"])
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
     for name in GAIN_VECTORS:
@@ -123,7 +143,7 @@ def validate(cfg: dict) -> dict:
     co["centers"] = _centers("controller.centers", c["centers"])
     co["widths"] = _widths("controller.widths", c["widths"])
     try:
-        Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")})
+        gains = Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")})
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
 
@@ -230,7 +250,7 @@ def validate(cfg: dict) -> dict:
     # a value that its static switch would ignore is an error, not a silent no-op (rule in the schema)
     for key, need in schema.unused_values(out):
         raise ConfigError(key.name, f"{key.name} = {out[key.section][key.key]!r} needs {need} (else it has no effect)")
-    return out
+    return Validated(out, {"plant": plant, "gains": gains, "estimate": estimate})
 
 
 def _as_list(v) -> list:

@@ -1,5 +1,5 @@
 """Plots of a sweep (matplotlib, Agg): metric histograms, metric against each sampled parameter, 2-D maps of a
-grid with the linearised stability boundary. Written by :func:`afsmc_jax.studies.sweep.assemble_outputs`."""
+grid with the linearised stability boundary. Written by :func:`afsmc_jax.studies.sweep.outputs.assemble_outputs`."""
 
 from __future__ import annotations
 
@@ -185,7 +185,3 @@ def plot_map(m: dict, path: str, title: str = "") -> None:
     fig.tight_layout()
     _savefig(fig, path)
     plt.close(fig)
-
-
-# --------------------------------------------------------------------------------------------------
-# command line

@@ -1,0 +1,142 @@
+"""One chunk of a sweep: its samples simulated, failures classified, the linear prediction -- and its file.
+
+The samples of a :class:`~afsmc_jax.studies.sampling.SweepSpec` are run in chunks of ``chunk_size`` through one compiled
+function (:func:`~afsmc_jax.core.simulate.simulate_batch`; the last chunk is padded to the same size, so nothing
+recompiles), its tiles spread over all local devices when there are several. Only the metrics reduced inside
+the scan come back. A failed sample is rerun at dt / refine (same t_final): it is a *numerical* failure if the
+finer step survives (the integrator, not the plant, blew up) and a *physical* one if it fails again.
+
+Linearised prediction (see docs/sweep.md): about the slowly moving reference the error dynamics of mode j are
+M_j q'' + (a_D lam_j M_j + A_j) q' + (k_j - a_B k_hat_j + A_j lam_j) q = 0 (the controller cancels a_B times
+the elastic force k_hat q of its own model and adds -A s, s = q' + lam q), with k_j = ``model.modal_stiffness``.
+Damping is positive, so the loop is predicted unstable exactly where a net stiffness is negative.
+
+Each chunk's results are one ``chunks/chunk_NNNNNN.npz`` (written by :mod:`afsmc_jax.studies.sweep.run`);
+:func:`load_chunks` reads them back as the columns of samples.csv.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from afsmc_jax.core.metrics import metric_columns
+
+CHUNKS = "chunks"
+TILE = 512  # samples per compiled call; a chunk of more is split into tiles spread over the devices
+
+
+def net_modal_stiffness(sc) -> np.ndarray:
+    """(B, 4) net stiffness [N/m] of q11, q12, q21, q22 in the closed loop linearised about the reference:
+    k_plant - a_B k_model + A lam (the controller cancels a_B times its model's elastic force, -A s adds A lam)."""
+    from afsmc_jax.core import model
+
+    kp = np.asarray(model.modal_stiffness(sc.plant), np.float64).T
+    km = np.asarray(model.modal_stiffness(sc.model), np.float64).T
+    aB = np.asarray(sc.estimate.a_B, np.float64)[:, None]
+    A = np.asarray(sc.gains.A, np.float64)[:, 2:]
+    lam = np.asarray(sc.gains.lam, np.float64)[:, 2:]
+    return kp - aB * km + A * lam
+
+
+def _pad(values: dict, size: int) -> tuple[dict, int]:
+    """Pad every column to a multiple of ``size`` by repeating the last sample (dropped afterwards)."""
+    B = len(next(iter(values.values())))
+    pad = (-B) % size
+    if pad:
+        values = {k: np.concatenate([v, np.repeat(v[-1:], pad)]) for k, v in values.items()}
+    return values, B
+
+
+def simulate_values(spec, setup, values: dict, size: int, devices):
+    """Simulate the samples in ``values`` in batches of exactly ``size`` (one compiled shape) -> (Solution, sc)."""
+    import jax
+
+    from afsmc_jax.core.batch import simulate_batch
+    from afsmc_jax.studies.sampling import scenario_batch
+
+    values, B = _pad(values, size)
+    _, sc = scenario_batch(spec, values)
+    # the compiled unit is a tile of at most TILE samples, whatever the device count, so the results do not
+    # depend on how many devices share the tiles (simulate_batch: bit-identical to one device)
+    sol = simulate_batch(setup, sc, chunk_size=min(size, TILE), devices=devices)
+    sol = jax.tree_util.tree_map(lambda x: np.asarray(x)[:B], sol)
+    sc = jax.tree_util.tree_map(lambda x: np.asarray(x)[:B], sc)
+    return sol, sc
+
+
+def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, devices) -> dict:
+    """Results of samples lo..hi-1 as a dict of arrays (the content of one chunk file)."""
+    from afsmc_jax.core.solution import STATUS_OK
+    from afsmc_jax.studies.sampling import draw
+
+    idx = np.arange(lo, hi)
+    values = draw(spec, idx)
+    sol, sc = simulate_values(spec, setup, values, chunk, devices)
+    status = sol.status.astype(np.int32)
+    cols = metric_columns(sol.metrics, setup.dt, setup.transient)
+    failed = np.nonzero(status != STATUS_OK)[0]
+    kind = np.zeros(idx.size, np.int8)
+    t_fine = np.full(idx.size, np.nan)
+    if failed.size and spec.options["classify"] == "rerun":
+        r = spec.options["refine"]
+        fine = dataclasses.replace(setup, dt=setup.dt / r, n_steps=setup.n_steps * r)
+        fsol, _ = simulate_values(spec, fine, {k: v[failed] for k, v in values.items()}, refine_chunk, devices)
+        kind[failed] = np.where(fsol.status == STATUS_OK, 1, 2)
+        t_fine[failed] = fsol.t_fail
+    elif failed.size:
+        kind[failed] = 3
+    net = net_modal_stiffness(sc)
+    return {
+        "index": idx.astype(np.int64),
+        "values": np.stack([values[n] for n in spec.names], axis=1).astype(np.float64),
+        "status": status,
+        "t_fail": sol.t_fail.astype(np.float64),
+        "failure_kind": kind,
+        "t_fail_fine": t_fine,
+        "net_stiffness_min": net.min(axis=1),
+        "metrics": np.stack(list(cols.values()), axis=1) if cols else np.zeros((idx.size, 0)),
+        "metric_names": np.asarray(list(cols), dtype=str),
+    }
+
+
+def chunk_path(out: str, c: int) -> str:
+    return os.path.join(out, CHUNKS, f"chunk_{c:06d}.npz")
+
+
+def load_chunk(path: str, lo: int, hi: int, metric_names: list[str]) -> dict | None:
+    """A finished chunk file, or None if it is missing or not the expected one."""
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            data = {k: d[k] for k in d.files}
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    idx = data.get("index")
+    if idx is None or idx.shape != (hi - lo,) or not np.array_equal(idx, np.arange(lo, hi)):
+        return None
+    if list(data.get("metric_names", [])) != metric_names:
+        return None
+    return data
+
+
+def load_chunks(out: str, man: dict) -> dict[str, np.ndarray]:
+    """All chunk files -> columns (n,) (params by name, metrics by name, status, t_fail, ...)."""
+    parts = []
+    chunk, n = man["chunk_size"], man["n"]
+    for c in range(man["n_chunks"]):
+        d = load_chunk(chunk_path(out, c), c * chunk, min((c + 1) * chunk, n), man["metric_names"])
+        if d is None:
+            raise FileNotFoundError(chunk_path(out, c))
+        parts.append(d)
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "metric_names"}
+    cols: dict[str, np.ndarray] = {"index": cat["index"]}
+    for j, name in enumerate(man["param_names"]):
+        cols[name] = cat["values"][:, j]
+    for j, name in enumerate(man["metric_names"]):
+        cols[name] = cat["metrics"][:, j]
+    for k in ("status", "t_fail", "failure_kind", "t_fail_fine", "net_stiffness_min"):
+        cols[k] = cat[k]
+    cols["predicted_unstable"] = (cat["net_stiffness_min"] < 0).astype(np.int8)
+    return cols

@@ -1,0 +1,215 @@
+"""Running a sweep: the output directory checked against the config, the manifest, the missing chunks computed.
+
+Resumable: ``DIR/manifest.json`` (config hash, n, chunk size) is written first, then one ``chunks/chunk_NNNNNN.npz``
+per chunk, each atomically (temporary file + ``os.replace``); rerunning the same command skips the finished
+chunks, so a sweep killed at any moment and resumed gives the same results as one that ran through. A
+different config in DIR is an error unless ``--fresh``. When every chunk is there the outputs are assembled
+(:mod:`afsmc_jax.studies.sweep.outputs`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from afsmc_jax.config import ConfigError
+from afsmc_jax.core.metrics import metric_columns
+from afsmc_jax.runtime import fileio
+from afsmc_jax.studies.sweep.chunks import CHUNKS, chunk_path, compute_chunk, load_chunk
+from afsmc_jax.studies.sweep.outputs import PLOTS, SAMPLES, SUMMARY, TRAJECTORIES, SweepResult, assemble_outputs
+
+MANIFEST = "manifest.json"
+FORMAT = 1
+REFINE_CHUNK = 256  # batch size of the fine-step reruns of failed samples (fixed: one compile)
+
+
+def metric_names(spec) -> list[str]:
+    """The metric columns a sweep will produce, found by tracing (no compute) so bad names fail up front."""
+    import jax
+
+    from afsmc_jax.core.simulate import simulate
+    from afsmc_jax.studies.sampling import nominal
+
+    setup, sc = nominal(spec)
+    setup = dataclasses.replace(setup, n_steps=1)
+    shapes = jax.eval_shape(lambda s: simulate(setup, s).metrics, sc)
+    met = jax.tree_util.tree_map(lambda x: np.ones((1, *x.shape), np.float64), shapes)
+    return list(metric_columns(met, setup.dt))
+
+
+def _devices(size: int):
+    import jax
+
+    devs = jax.local_devices()  # this process's own devices (all of them on one host)
+    return devs if len(devs) > 1 else None
+
+
+def _refine_size(chunk: int, devices) -> int:
+    return min(chunk, REFINE_CHUNK)
+
+
+def _clean_tmp(out: str) -> None:
+    for d in (out, os.path.join(out, CHUNKS), os.path.join(out, PLOTS)):
+        if os.path.isdir(d):
+            for name in os.listdir(d):
+                if name.startswith(".") and ".tmp-" in name:
+                    try:
+                        os.unlink(os.path.join(d, name))
+                    except OSError:
+                        pass
+
+
+def _remove_outputs(out: str) -> None:
+    """--fresh: remove what a sweep writes (and nothing else) from ``out``."""
+    for name in (MANIFEST, SAMPLES, SUMMARY, TRAJECTORIES):
+        p = os.path.join(out, name)
+        if os.path.exists(p):
+            os.unlink(p)
+    for name in (CHUNKS, PLOTS):
+        shutil.rmtree(os.path.join(out, name), ignore_errors=True)
+
+
+def _manifest(spec, chash: str, chunk: int, refine_chunk: int, mnames: list[str], ndev: int) -> dict:
+    n_chunks = -(-spec.n // chunk)
+    return {
+        "format": FORMAT,
+        "name": spec.name,
+        "config_hash": chash,
+        "n": spec.n,
+        "chunk_size": chunk,
+        "n_chunks": n_chunks,
+        "refine_chunk": refine_chunk,
+        "param_names": list(spec.names),
+        "metric_names": mnames,
+        "devices": ndev,
+        "spec": spec.raw,
+    }
+
+
+def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = None) -> dict:
+    """Check ``out`` against the spec and return the manifest to use; raises ConfigError (nothing written)."""
+    from afsmc_jax.studies.sampling import config_hash
+
+    mnames = metric_names(spec)
+    for key, name in (
+        ("sweep.worst_by", spec.options["worst_by"]),
+        ("sweep.save_trajectories.by", spec.options["save_trajectories"]["by"]),
+    ):
+        if name not in mnames:
+            import difflib
+
+            hint = difflib.get_close_matches(name, mnames, n=1)
+            tip = f" (did you mean '{hint[0]}'?)" if hint else ""
+            raise ConfigError(key, f"{key}: unknown metric column {name!r}{tip}; columns: {', '.join(mnames)}")
+    for name in spec.options["plot_metrics"]:
+        if name not in mnames:
+            raise ConfigError("sweep.plot_metrics", f"sweep.plot_metrics: unknown metric column {name!r}")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ConfigError("--out", f"--out: {out} exists and is not a directory")
+    chash = config_hash(spec)
+    mpath = os.path.join(out, MANIFEST)
+    old = None
+    if os.path.isfile(mpath) and not fresh:
+        try:
+            with open(mpath) as fh:
+                old = json.load(fh)
+        except (OSError, ValueError):
+            raise ConfigError("--out", f"--out: {mpath} is unreadable; use --fresh to start over") from None
+        if old.get("config_hash") != chash:
+            raise ConfigError(
+                "--out",
+                f"--out: {out} holds a sweep with a different config (hash "
+                f"{str(old.get('config_hash'))[:12]} != {chash[:12]}); "
+                "use --fresh to discard it or choose another --out",
+            )
+        if old.get("metric_names") != mnames or old.get("format") != FORMAT:
+            raise ConfigError("--out", f"--out: {out} was written by a version with other metrics; use --fresh")
+        if chunk_size is not None and chunk_size != old["chunk_size"]:
+            raise ConfigError(
+                "--chunk-size",
+                f"--chunk-size {chunk_size} differs from the chunk size {old['chunk_size']} "
+                f"of the sweep in {out}; resuming reuses its chunking (omit --chunk-size, or --fresh)",
+            )
+        return old
+    chunk = int(chunk_size or spec.chunk_size)
+    chunk = min(chunk, spec.n)
+    devs = _devices(chunk)
+    return _manifest(spec, chash, chunk, _refine_size(chunk, devs), mnames, len(devs) if devs else 1)
+
+
+def run_sweep(
+    spec,
+    out: str,
+    *,
+    fresh: bool = False,
+    chunk_size: int | None = None,
+    worker: tuple[int, int] = (0, 1),
+    progress=sys.stderr,
+    assemble: bool = True,
+) -> SweepResult:
+    """Run (or resume) the sweep into ``out``; returns the assembled results once every chunk is done."""
+    from afsmc_jax.studies.sampling import nominal
+
+    out = os.path.abspath(out)
+    man = prepare(spec, out, fresh=fresh, chunk_size=chunk_size)
+    if fresh and os.path.isdir(out):
+        _remove_outputs(out)
+    os.makedirs(os.path.join(out, CHUNKS), exist_ok=True)
+    _clean_tmp(out)
+    mpath = os.path.join(out, MANIFEST)
+    if not os.path.isfile(mpath):
+        fileio.write_json(mpath, man)
+    chunk, n, n_chunks = man["chunk_size"], man["n"], man["n_chunks"]
+    devs = _devices(chunk)
+    if (len(devs) if devs else 1) != man["devices"] and progress:
+        print(
+            f"afsmc sweep: note: {out} was started on {man['devices']} device(s), now {len(devs) if devs else 1} "
+            "(results do not depend on it)",
+            file=progress,
+        )
+    setup, _ = nominal(spec)
+    mnames = man["metric_names"]
+    me, of = worker
+    bounds = [(c, c * chunk, min((c + 1) * chunk, n)) for c in range(n_chunks)]
+    todo = [b for b in bounds if b[0] % of == me and load_chunk(chunk_path(out, b[0]), b[1], b[2], mnames) is None]
+    done = (
+        n_chunks - len(todo)
+        if of == 1
+        else sum(load_chunk(chunk_path(out, c), lo, hi, mnames) is not None for c, lo, hi in bounds)
+    )
+    fails = 0
+    t0 = time.perf_counter()
+    ran = 0
+    tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()
+    for c, lo, hi in todo:
+        data = compute_chunk(spec, setup, lo, hi, chunk, man["refine_chunk"], devs)
+        if list(data["metric_names"]) != mnames:
+            raise RuntimeError("metric columns changed during the sweep")
+        buf = io.BytesIO()
+        np.savez(buf, **data)
+        fileio.atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
+        done += 1
+        ran += hi - lo
+        fails += int(np.sum(data["status"] != 0))
+        if progress:
+            rate = ran / max(time.perf_counter() - t0, 1e-9)
+            eta = (sum(h - lo_ for _, lo_, h in todo) - ran) / max(rate, 1e-9)
+            line = (
+                f"afsmc sweep {spec.name}: chunk {done}/{n_chunks}, {rate:.3g} samples/s, "
+                f"failures {fails}/{ran} this run, eta {eta:.0f} s"
+            )
+            print(("\r" + line + "\x1b[K") if tty else line, end="" if tty else "\n", file=progress, flush=True)
+    if progress and tty and todo:
+        print(file=progress)
+    if not assemble:
+        return SweepResult(out, None, None)
+    if any(load_chunk(chunk_path(out, c), lo, hi, mnames) is None for c, lo, hi in bounds):
+        return SweepResult(out, None, None)  # another worker's chunks are still missing
+    return assemble_outputs(spec, out, man, progress=progress)

@@ -1,0 +1,280 @@
+"""The tune config of ``afsmc tune``: the [tune] options (defaults, parsing, checks), the --set overrides,
+and the three sample streams (:class:`TuneSpec`).
+
+``afsmc tune --config FILE.toml --out DIR [--set key=value ...] [--quiet]``
+
+A tune config is a sweep config (``[plant] [controller] [sim] [initial]``: the nominal scenario and the
+starting gains; one ``[sample."<target>"]`` table per uncertain scalar, see ``docs/sweep.md``; optionally
+``[sweep]`` for design / classify / refine) plus a ``[tune]`` table (``docs/tune.md``,
+``configs/tune/*.toml``). Samples are drawn by :mod:`afsmc_jax.studies.sampling` from three independent streams:
+held-out = sweep seed ``tune.seed``, validation = ``tune.seed + 1``, training = ``tune.seed + 2``; so
+``afsmc sweep --config DIR/heldout.toml`` reruns exactly the held-out samples.
+
+A bad config exits with status 2 and ``afsmc: error: <dotted key> ...`` on stderr before any compute; nothing
+is written.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Any
+
+import jax.numpy as jnp
+
+from afsmc_jax import config as cfgmod
+from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
+from afsmc_jax.core.params import N_DOF
+from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.studies import objective as objmod
+from afsmc_jax.studies.objective import Objective, Scales
+from afsmc_jax.studies.tune.space import ParamSpace, Tunable, init_raw
+
+TUNABLE = ("lam", "A", "widths", "gamma", "centers", "K")
+SHARES = ("shared", "group", "axis", "full")
+_ALLOWED_SHARES = {
+    "lam": ("shared", "group", "axis"),
+    "A": ("shared", "group", "axis"),
+    "K": ("shared", "group", "axis"),
+    "gamma": ("shared", "group", "axis"),
+    "widths": ("shared", "group", "axis", "full"),
+    "centers": ("shared", "group", "axis"),
+}
+# Default bounds [low, high]; for centers they bound the spacing between neighbouring centres [unit of s].
+DEFAULT_BOUNDS = {
+    "lam": (1.0, 1.0e4),
+    "A": (1.0e2, 1.0e7),
+    "K": (1.0, 1.0e7),
+    "gamma": (1.0e-3, 1.0e3),
+    "widths": (1.0e-3, 10.0),
+    "centers": (1.0e-3, 10.0),
+}
+
+_TUNE_KEYS: dict[str, Any] = {
+    "train": 32,
+    "validation": 32,
+    "heldout": 64,
+    "iterations": 40,
+    "seed": 0,
+    "resample": False,
+    "mode": "reverse",
+    "checkpoint": "auto",
+    "patience": 10,
+    "aggregate": "mean",
+    "alpha": 0.9,
+    "temperature": 1.0,
+    "penalty": 10.0,
+    "dt_check": 4,
+    "weights": {},
+    "scales": "auto",
+    "optimizer": {},
+    "params": None,
+}
+_WEIGHT_KEYS = {"platform": 1.0, "angles": 0.5, "effort": 0.1, "chattering": 0.1, "vibration": 0.1}
+_OPT_KEYS: dict[str, Any] = {
+    "name": "adam",
+    "learning_rate": 0.05,
+    "schedule": "constant",
+    "final_fraction": 0.1,
+    "warmup": 0,
+    "clip_norm": 1.0,
+    "max_consecutive_errors": 5,
+}
+_OPTIMIZERS = ("adam", "sgd")
+_SCHEDULES = ("constant", "cosine", "warmup_cosine", "exponential")
+_PARAM_KEYS = ("share", "low", "high")
+# Which gains each differentiable controller kind actually uses (a gradient w.r.t. the others is zero).
+USES = {
+    "afsmc": {"lam", "A", "widths", "gamma", "centers"},
+    "fsmc": {"lam", "A", "widths", "centers", "K"},
+    "smc_sat": {"lam", "A", "K"},
+}
+DEFAULT_PARAMS = {"lam": {"share": "shared"}, "A": {"share": "shared"}, "widths": {"share": "shared"}}
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSpec:
+    """A parsed, validated tune config. ``data``: the file's tables with every --set applied (no [tune]);
+    ``options``: the normalised [tune] table; the three SweepSpecs draw the samples."""
+
+    data: dict
+    options: dict
+    space: ParamSpace
+    objective: Objective
+    scales: Scales | None  # None: calibrate on the first training batch
+    train: Any  # sampling.SweepSpec
+    validation: Any
+    heldout: Any
+    setup: SimSetup  # training setup (save_every 0, checkpoint set)
+
+
+def _options(t: dict) -> dict:
+    check_keys("tune", t, _TUNE_KEYS)
+    o = {**copy.deepcopy(_TUNE_KEYS), **copy.deepcopy(t)}
+    for k in ("train", "validation", "heldout"):
+        o[k] = integer(f"tune.{k}", o[k], 1)
+    o["iterations"] = integer("tune.iterations", o["iterations"], 0)
+    o["seed"] = integer("tune.seed", o["seed"], 0)
+    if o["seed"] + 2 >= 2**63:
+        raise ConfigError("tune.seed", f"tune.seed must be < 2**63 - 2, got {o['seed']}")
+    o["patience"] = integer("tune.patience", o["patience"], 1)
+    if o["checkpoint"] not in ("auto", "off"):
+        if isinstance(o["checkpoint"], str):
+            raise ConfigError(
+                "tune.checkpoint", f'tune.checkpoint must be "auto", "off" or an integer >= 1, got {o["checkpoint"]!r}'
+            )
+        o["checkpoint"] = integer("tune.checkpoint", o["checkpoint"], 1)
+    o["dt_check"] = integer("tune.dt_check", o["dt_check"], 2)
+    if not isinstance(o["resample"], bool):
+        raise ConfigError("tune.resample", f"tune.resample must be true or false, got {o['resample']!r}")
+    o["mode"] = enum("tune.mode", o["mode"], ("reverse", "forward"))
+    o["aggregate"] = enum("tune.aggregate", o["aggregate"], objmod.AGGREGATES)
+    o["alpha"] = number("tune.alpha", o["alpha"], 0.0, 1.0, hi_open=True)
+    o["temperature"] = number("tune.temperature", o["temperature"], 0.0, lo_open=True)
+    o["penalty"] = number("tune.penalty", o["penalty"], 0.0, lo_open=True)
+    check_keys("tune.weights", o["weights"], _WEIGHT_KEYS)
+    w = {**_WEIGHT_KEYS, **o["weights"]}
+    o["weights"] = {k: number(f"tune.weights.{k}", v, 0.0) for k, v in w.items()}
+    if not any(o["weights"].values()):
+        raise ConfigError("tune.weights", "tune.weights: at least one weight must be > 0")
+    check_keys("tune.optimizer", o["optimizer"], _OPT_KEYS)
+    op = {**_OPT_KEYS, **o["optimizer"]}
+    op["name"] = enum("tune.optimizer.name", op["name"], _OPTIMIZERS)
+    op["schedule"] = enum("tune.optimizer.schedule", op["schedule"], _SCHEDULES)
+    op["learning_rate"] = number("tune.optimizer.learning_rate", op["learning_rate"], 0.0, lo_open=True)
+    op["final_fraction"] = number("tune.optimizer.final_fraction", op["final_fraction"], 0.0, lo_open=True)
+    op["warmup"] = integer("tune.optimizer.warmup", op["warmup"], 0)
+    op["clip_norm"] = number("tune.optimizer.clip_norm", op["clip_norm"], 0.0, lo_open=True)
+    op["max_consecutive_errors"] = integer("tune.optimizer.max_consecutive_errors", op["max_consecutive_errors"], 1)
+    o["optimizer"] = op
+    sc = o["scales"]
+    if sc != "auto":
+        check_keys("tune.scales", sc, objmod.TERMS)
+        missing = [k for k in objmod.TERMS if k not in sc]
+        if missing:
+            raise ConfigError(
+                f"tune.scales.{missing[0]}",
+                f'tune.scales.{missing[0]} is missing (give all of {", ".join(objmod.TERMS)}, or scales = "auto")',
+            )
+        norm = {}
+        for k in objmod.TERMS:
+            v = sc[k]
+            if k in ("effort", "chattering"):
+                v = v if isinstance(v, list) else [v] * N_DOF
+                if len(v) != N_DOF:
+                    raise ConfigError(f"tune.scales.{k}", f"tune.scales.{k} must be a number or a list of {N_DOF}")
+                norm[k] = [number(f"tune.scales.{k}[{i}]", x, 0.0, lo_open=True) for i, x in enumerate(v)]
+            else:
+                norm[k] = number(f"tune.scales.{k}", v, 0.0, lo_open=True)
+        o["scales"] = norm
+    params = DEFAULT_PARAMS if o["params"] is None else o["params"]
+    check_keys("tune.params", params, TUNABLE)
+    if not params:
+        raise ConfigError("tune.params", "tune.params: at least one parameter to tune is needed")
+    norm_p = {}
+    for name, table in params.items():
+        key = f"tune.params.{name}"
+        check_keys(key, table, _PARAM_KEYS)
+        share = enum(f"{key}.share", table.get("share", "shared"), _ALLOWED_SHARES[name])
+        lo = number(f"{key}.low", table.get("low", DEFAULT_BOUNDS[name][0]), 0.0, lo_open=True)
+        hi = number(f"{key}.high", table.get("high", DEFAULT_BOUNDS[name][1]), 0.0, lo_open=True)
+        if not lo < hi:
+            raise ConfigError(f"{key}.low", f"{key}.low must be < {key}.high, got {lo:g} >= {hi:g}")
+        norm_p[name] = {"share": share, "low": lo, "high": hi}
+    o["params"] = norm_p
+    return o
+
+
+def apply_sets(data: dict, sets: list[str] | None) -> dict:
+    """The config's tables with every ``--set`` applied: ``tune.<key>[.<sub>]=v``, ``sweep.<key>=v``,
+    ``sample.<target>.<key>=v`` and ``section.key=v`` of the nominal config (the shared parser)."""
+    return cfgmod.apply_sets(data, sets, tables=("tune", "sweep", "sample"))
+
+
+def sample_spec(data: dict, n: int, seed: int, name: str):
+    """A SweepSpec of ``data`` (no [tune]) with n, seed and name set by tune."""
+    from afsmc_jax.studies.sampling import parse_sweep
+
+    d = copy.deepcopy(data)
+    sw = d.get("sweep", {})
+    if not isinstance(sw, dict):
+        raise ConfigError("sweep", "sweep must be a table ([sweep])")
+    for k in ("n", "seed"):
+        if k in sw:
+            raise ConfigError(
+                f"sweep.{k}",
+                f"sweep.{k} is set by afsmc tune (tune.train / validation / heldout, "
+                f"tune.seed); remove it from the tune config",
+            )
+    d["sweep"] = {**sw, "n": n, "seed": seed, "name": name}
+    spec = parse_sweep(d)
+    for p in spec.params:
+        if p.section == "gains":
+            raise ConfigError(
+                f'sample."{p.target}"',
+                f'sample."{p.target}": the gains are what afsmc tune '
+                "optimises; sample plant parameters, estimate factors or the initial state instead",
+            )
+    return spec
+
+
+def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
+    """A TuneSpec from the TOML tables and --set overrides; every check happens here, before any compute."""
+    if not isinstance(data, dict):
+        raise ConfigError("config", "a tune config must be a table of sections")
+    data = apply_sets(data, sets)
+    opts = _options(data.pop("tune", {}))
+    name = data.get("sweep", {}).get("name", "tune") if isinstance(data.get("sweep"), dict) else "tune"
+    seed = opts["seed"]
+    n_train = opts["train"] * (opts["iterations"] + 1 if opts["resample"] else 1)
+    heldout = sample_spec(data, opts["heldout"], seed, f"{name}-heldout")
+    validation = sample_spec(data, opts["validation"], seed + 1, f"{name}-validation")
+    train = sample_spec(data, n_train, seed + 2, f"{name}-train")
+    base = train.base
+    try:
+        obj = Objective(
+            w_platform=opts["weights"]["platform"],
+            w_angles=opts["weights"]["angles"],
+            w_effort=opts["weights"]["effort"],
+            w_chattering=opts["weights"]["chattering"],
+            w_vibration=opts["weights"]["vibration"],
+            aggregate=opts["aggregate"],
+            alpha=opts["alpha"],
+            temperature=opts["temperature"],
+            penalty=opts["penalty"],
+        )
+    except ValueError as exc:  # pragma: no cover - _options checked it
+        raise ConfigError("tune.aggregate", str(exc)) from None
+    kind = base["controller"]["kind"]
+    if kind == "smc":
+        raise ConfigError(
+            "controller.kind",
+            "controller.kind = 'smc' (k = K sgn s) is not differentiable in s; tune 'smc_sat' or 'fsmc' instead",
+        )
+    for name in opts["params"]:
+        if name not in USES[kind]:
+            raise ConfigError(
+                f"tune.params.{name}",
+                f"tune.params.{name}: controller.kind = {kind!r} does not use "
+                f"{name} (it uses {', '.join(sorted(USES[kind]))})",
+            )
+    space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"]) for k, v in opts["params"].items()))
+    from afsmc_jax.studies.sampling import nominal
+
+    setup, sc0 = nominal(train)
+    if opts["mode"] == "reverse" and opts["checkpoint"] != "off":
+        # sqrt(n) blocks of sqrt(n) steps: memory O(sqrt(n)) carries for about one extra forward pass
+        ck = max(1, round(math.sqrt(setup.n_steps))) if opts["checkpoint"] == "auto" else opts["checkpoint"]
+        setup = dataclasses.replace(setup, checkpoint=ck)
+    init_raw(space, sc0.gains)  # checks the starting gains against the bounds
+    scales = None
+    if opts["scales"] != "auto":
+        s = opts["scales"]
+        scales = Scales(*(jnp.asarray(s[k], jnp.float64) for k in objmod.TERMS))
+    return TuneSpec(data, opts, space, obj, scales, train, validation, heldout, setup)
+
+
+def load_tune(path: str | list[str], sets: list[str] | None = None) -> TuneSpec:
+    """:func:`parse_tune` of a TOML file, or of several merged table by table (``config.merge_tomls``)."""
+    return parse_tune(cfgmod.merge_tomls(path), sets)

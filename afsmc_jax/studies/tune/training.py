@@ -1,0 +1,220 @@
+"""The training of ``afsmc tune``: the loss of a batch and its gradient (:func:`loss_fn`,
+:func:`evaluate`, ``value_and_grad_*``), scale calibration, training batches, the optax optimiser and the
+training loop (:func:`optimise`, no files).
+
+Gradient: reverse mode through ``lax.scan`` with nested checkpointing (``SimSetup.checkpoint``, default
+round(sqrt(n_steps))), or forward mode (``jax.jacfwd``, cost proportional to the number of raw parameters).
+The optimiser is optax: clip_by_global_norm -> adam (or sgd) with a schedule, wrapped in apply_if_finite.
+Common random numbers: every iteration evaluates the loss and its gradient on one batch shared by all
+parameters; by default that batch is a fixed training set (sample-average approximation: a deterministic
+objective, so Adam sees no sampling noise and the loss landscape of the report is the objective that was
+minimised); ``tune.resample = true`` draws a fresh batch each iteration from the seeded training stream
+instead (indices k B .. (k+1) B - 1 at iteration k). The validation set is never differentiated; the tuned
+gains are those of the iteration with the lowest validation loss, and training stops after ``patience``
+iterations without improvement.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core import simulate as loop
+from afsmc_jax.core.batch import to_batch_last
+from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.studies import objective as objmod
+from afsmc_jax.studies.objective import Objective, Scales
+from afsmc_jax.studies.tune.space import ParamSpace, apply_params, columns, init_raw
+from afsmc_jax.studies.tune.spec import TuneSpec
+
+# --------------------------------------------------------------------------------------------------
+# loss and its gradient (compiled once per (setup, space, objective) and batch shape)
+
+
+class Aux(NamedTuple):
+    per_sample: jax.Array  # (B,) loss of each sample
+    terms: objmod.SampleTerms  # unnormalised terms, (B,) / (6, B)
+    ok: jax.Array  # (B,) bool, the sample did not diverge
+    t_fail: jax.Array  # (B,) [s], inf where ok
+
+
+def loss_fn(setup: SimSetup, space: ParamSpace, obj: Objective, raw: dict, sc, scales: Scales):
+    """(aggregate loss (), Aux) of the raw parameters on the batch ``sc`` (batch on the last axis)."""
+    sol = loop.run(setup, sc._replace(gains=apply_params(space, raw, sc.gains)))
+    L, terms, ok = objmod.per_sample_loss(obj, sol, sc.plant, setup.dt, setup.n_steps * setup.dt, scales)
+    return objmod.aggregate(obj, L), Aux(L, terms, ok, sol.t_fail)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def evaluate(setup, space, obj, raw, sc, scales):
+    """Compiled :func:`loss_fn` (forward only)."""
+    return loss_fn(setup, space, obj, raw, sc, scales)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def value_and_grad_reverse(setup, space, obj, raw, sc, scales):
+    """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan."""
+    (v, aux), g = jax.value_and_grad(loss_fn, argnums=3, has_aux=True)(setup, space, obj, raw, sc, scales)
+    return v, aux, g
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def value_and_grad_forward(setup, space, obj, raw, sc, scales):
+    """(loss, Aux, d loss / d raw) by forward mode (jacfwd: one tangent per raw scalar)."""
+
+    def f(r):
+        v, aux = loss_fn(setup, space, obj, r, sc, scales)
+        return v, (v, aux)
+
+    g, (v, aux) = jax.jacfwd(f, has_aux=True)(raw)
+    return v, aux, g
+
+
+def calibrate(aux: Aux) -> Scales:
+    """Scales = mean of each unnormalised term over the surviving samples (evaluated with unit scales)."""
+    ok = np.asarray(aux.ok)
+    if not ok.any():
+        raise ConfigError(
+            "tune.scales",
+            "tune.scales: every calibration sample diverged at the starting gains, so "
+            "the terms cannot be normalised automatically; give [tune.scales] explicitly or change "
+            "the starting gains / sample ranges",
+        )
+    t = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), aux.terms)
+    mean = lambda x: np.maximum(x[..., ok].mean(axis=-1), 1e-300)  # noqa: E731  (floor: a zero term stays finite)
+    return Scales(*(jnp.asarray(mean(getattr(t, k))) for k in objmod.TERMS))
+
+
+# --------------------------------------------------------------------------------------------------
+# batches and the optimiser
+
+
+def batch(spec, indices):
+    """Scenario of samples ``indices`` of a SweepSpec, batch on the LAST axis (the layout of ``_run``)."""
+    from afsmc_jax.studies.sampling import draw, scenario_batch
+
+    _, sc = scenario_batch(spec, draw(spec, np.asarray(indices)))
+    return to_batch_last(sc)
+
+
+def make_optimizer(op: dict, iterations: int) -> tuple[optax.GradientTransformation, Any]:
+    """(optimizer, schedule): clip_by_global_norm -> adam | sgd(momentum 0.9), inside apply_if_finite."""
+    lr, steps = op["learning_rate"], max(iterations, 1)
+    if op["schedule"] == "constant":
+        sched = optax.constant_schedule(lr)
+    elif op["schedule"] == "cosine":
+        sched = optax.cosine_decay_schedule(lr, steps, alpha=op["final_fraction"])
+    elif op["schedule"] == "warmup_cosine":
+        sched = optax.warmup_cosine_decay_schedule(
+            0.0, lr, op["warmup"], max(steps, op["warmup"] + 1), end_value=lr * op["final_fraction"]
+        )
+    else:
+        sched = optax.exponential_decay(lr, steps, op["final_fraction"])
+    base = optax.adam(sched) if op["name"] == "adam" else optax.sgd(sched, momentum=0.9)
+    opt = optax.apply_if_finite(
+        optax.chain(optax.clip_by_global_norm(op["clip_norm"]), base), op["max_consecutive_errors"]
+    )
+    return opt, sched
+
+
+class TuneResult(NamedTuple):
+    spec: TuneSpec
+    raw_init: dict
+    raw_best: dict
+    raw_last: dict
+    best_iteration: int
+    scales: Scales
+    rows: list  # one dict per iteration (the log)
+    train_batch: Any  # the fixed training batch (or the first one when resampling), batch last
+    timings: dict
+
+
+def _grad_fn(mode: str):
+    return value_and_grad_reverse if mode == "reverse" else value_and_grad_forward
+
+
+def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
+    """The optimisation loop (no files): returns the log and the best-validation parameters."""
+    o = ts.options
+    B = o["train"]
+    setup, space, obj = ts.setup, ts.space, ts.objective
+    train0 = batch(ts.train, np.arange(B))
+    val = batch(ts.validation, np.arange(o["validation"]))
+    from afsmc_jax.studies.sampling import nominal
+
+    raw = init_raw(space, nominal(ts.train)[1].gains)
+    raw_init = raw
+    t0 = time.perf_counter()
+    if ts.scales is None:
+        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales())
+        scales = calibrate(aux0)
+    else:
+        scales = ts.scales
+    t_cal = time.perf_counter() - t0
+    opt, sched = make_optimizer(o["optimizer"], o["iterations"])
+    state = opt.init(raw)
+    grad = _grad_fn(o["mode"])
+    rows, best, best_it, best_raw = [], math.inf, 0, raw
+    grad_times, val_times = [], []
+    tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()
+    start = time.perf_counter()
+    for it in range(o["iterations"] + 1):
+        sc = train0 if (not o["resample"] or it == 0) else batch(ts.train, np.arange(it * B, (it + 1) * B))
+        t1 = time.perf_counter()
+        v, aux, g = jax.block_until_ready(grad(setup, space, obj, raw, sc, scales))
+        grad_times.append(time.perf_counter() - t1)
+        t1 = time.perf_counter()
+        vv, vaux = jax.block_until_ready(evaluate(setup, space, obj, raw, val, scales))
+        val_times.append(time.perf_counter() - t1)
+        gnorm = float(optax.tree.norm(g))
+        skipped = False
+        if it < o["iterations"]:
+            updates, state = opt.update(g, state, raw)
+            skipped = not bool(state.last_finite)
+            new_raw = optax.apply_updates(raw, updates)
+        row = {
+            "iteration": it,
+            "loss": float(v),
+            "val_loss": float(vv),
+            "grad_norm": gnorm,
+            "lr": float(sched(min(it, o["iterations"]))),
+            "skipped": int(skipped),
+            "failed_train": int(np.sum(~np.asarray(aux.ok))),
+            "failed_val": int(np.sum(~np.asarray(vaux.ok))),
+            "wall_s": time.perf_counter() - start,
+            **columns(space, raw),
+        }
+        rows.append(row)
+        if float(vv) < best:
+            best, best_it, best_raw = float(vv), it, raw
+        if progress:
+            gains = "  ".join(f"{k}={x:.4g}" for k, x in list(columns(space, raw).items())[:4])
+            line = (
+                f"afsmc tune: it {it}/{o['iterations']} loss {row['loss']:.4g} val {row['val_loss']:.4g} "
+                f"|g| {gnorm:.3g} failed {row['failed_train']}/{B}  {gains}  {row['wall_s']:.1f} s"
+            )
+            print(("\r" + line + "\x1b[K") if tty else line, end="" if tty else "\n", file=progress, flush=True)
+        if it >= o["iterations"] or it - best_it >= o["patience"]:
+            break
+        raw = new_raw
+    if progress and tty:
+        print(file=progress)
+    timings = {
+        "calibration_s": t_cal,
+        "grad_first_s": grad_times[0],
+        "grad_median_s": float(np.median(grad_times[1:])) if len(grad_times) > 1 else None,
+        "val_first_s": val_times[0],
+        "val_median_s": float(np.median(val_times[1:])) if len(val_times) > 1 else None,
+        "loop_s": time.perf_counter() - start,
+        "iterations_run": len(rows),
+    }
+    return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings)
