@@ -229,7 +229,10 @@ def _boundary_words(b: dict, aB_star: float) -> str:
     if not (np.isfinite(b["held_max"]) and np.isfinite(b["failed_min"])):
         return "no boundary inside the sampled range"
     if b["sharp"]:
-        w = f"a sharp boundary between a_B = {b['held_max']:.4f} (largest that held) and {b['failed_min']:.4f} (smallest that failed)"
+        w = (
+            f"a sharp boundary between a_B = {b['held_max']:.4f} (largest that held) and {b['failed_min']:.4f} "
+            "(smallest that failed)"
+        )
     else:
         w = (
             f"an overlap: failures from a_B = {b['failed_min']:.4f}, survivors up to {b['held_max']:.4f} "
@@ -322,8 +325,8 @@ def scenario_rows(results: dict, name: str) -> list[str]:
         rows.append(
             f"| {LABELS[kind]} | {s['n']} | {_pct(s['failure_rate'])} [{_pct(lo)}, {_pct(hi)}] | {fk['physical']} / "
             f"{fk['numerical']} | {_g(_q(s, METRIC, 50))} | {_g(_q(s, METRIC, 95))} | {_g(_q(s, METRIC, 100))} | "
-            f"{_g(_q(s, 'rms_e_theta2', 50))} | {_g(_q(s, 'max_platform_norm', 95))} | {_g(_q(s, 'tv_u_per_s_theta2', 50))} | "
-            f"{_g(_q(s, 'hf_frac_u_theta2', 50))} |"
+            f"{_g(_q(s, 'rms_e_theta2', 50))} | {_g(_q(s, 'max_platform_norm', 95))} | "
+            f"{_g(_q(s, 'tv_u_per_s_theta2', 50))} | {_g(_q(s, 'hf_frac_u_theta2', 50))} |"
         )
     return rows
 
@@ -390,9 +393,10 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     L.append("# Robustness of the AFSMC: Monte-Carlo sweeps and stability maps\n")
     L.append(
         f"Rerun: `python experiments/robustness.py{' --quick' if quick else ''}` (code: `experiments/robustness.py`, "
-        "`afsmc_jax/studies/sweep.py`, `afsmc_jax/studies/sampling.py`; configs `configs/sweeps/*.toml` with the overrides listed and "
-        "the resolved configs in `config.json`; versions in `versions.json`; every number quoted below is also in "
-        f"`report_data.json`). Wall time of this run: {wall:.0f} s{' (QUICK MODE: small, short sweeps)' if quick else ''}.\n"
+        "`afsmc_jax/studies/sweep/`, `afsmc_jax/studies/sampling/`; configs `configs/sweeps/*.toml` with the "
+        "overrides listed and the resolved configs in `config.json`; versions in `versions.json`; every number quoted "
+        f"below is also in `report_data.json`). Wall time of this run: {wall:.0f} "
+        f"s{' (QUICK MODE: small, short sweeps)' if quick else ''}.\n"
     )
     L.append(
         "**Scenario and time window.** Every sample is the paper's scenario (theta2 ramp at 1 deg/s from a 0.52 rad "
@@ -412,9 +416,9 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     chk = SETTLING_CHECK
     L.append(
         f"**Is {tr:g}-{tf:g} s steady?** SMC-sign and SMC-sat have settled by then (nominal, float64: e_theta2 "
-        "constant to 1 % from 3.5 s on, -5.2e-5 and -4.4e-4 rad). The AFSMC has a slower second phase: after |s2| enters the layer "
-        "its error drifts to the offset (1 - a_B) B_2 / (A lam) at ~1 1/s (a checked single run, `afsmc simulate "
-        "--set sim.t_final=8 --set sim.transient=0`: e_theta2 = "
+        "constant to 1 % from 3.5 s on, -5.2e-5 and -4.4e-4 rad). The AFSMC has a slower second phase: after |s2| "
+        "enters the layer its error drifts to the offset (1 - a_B) B_2 / (A lam) at ~1 1/s (a checked single run, "
+        "`afsmc simulate --set sim.t_final=8 --set sim.transient=0`: e_theta2 = "
         + "; ".join(f"{k}: {v[0]:.3g}, {v[1]:.3g}, {v[2]:.3g} rad at 3.5, 5, 8 s" for k, v in chk.items())
         + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At the end of the window its |e_theta2| is "
         + ", ".join(f"{100 * abs(v[1] / v[2]):.0f} % ({k})" for k, v in chk.items())
@@ -428,9 +432,10 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         f"costs {tf / 2.5:.2g}x one of 2.5 s; the "
         "sample counts are "
         f"{n_a} for (a) (Wilson 95 % half-width ~{100 * 1.96 * (0.15 * 0.85 / n_a) ** 0.5:.2g} % at its ~15 % failure "
-        f"rate) and {n_b} for (b), (c) (upper bound {100 * 3.84 / (n_b + 3.84):.2g} % if none fails), the maps 256 cells, failures are "
-        "rerun at dt/2 where A = 5e4 (RK4's limit is 2.84 ms there) and at dt/4 in the maps over A. float32 doubles "
-        "the throughput; at the nominal point (float64 / float32, metrics over 3.5-5 s) max|e_theta2| agrees to "
+        f"rate) and {n_b} for (b), (c) (upper bound {100 * 3.84 / (n_b + 3.84):.2g} % if none fails), the maps 256 "
+        "cells, failures are rerun at dt/2 where A = 5e4 (RK4's limit is 2.84 ms there) and at dt/4 in the maps over "
+        "A. float32 doubles the throughput; at the nominal point (float64 / float32, metrics over 3.5-5 s) "
+        "max|e_theta2| agrees to "
         + ", ".join(f"{LABELS[k]} {v['max_e'][0]:.4g} / {v['max_e'][1]:.4g}" for k, v in pc.items())
         + " rad, i.e. <= 1.2 %, far below the spread across samples. The chattering metrics of the *smooth* "
         "controllers are not resolved in float32 at steady state: TV(u2) "
@@ -570,8 +575,8 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
                 else ("none (the same in every sample)" if rs["min"] == rs["max"] else "n/a")
             )
             L.append(
-                f"| {LABELS[kind]} | {rs['n']} | {rs['n_ok']} | {_g(rs['median'])} | {_g(rs['p95'])} | {_g(rs['max'])} | "
-                f"{rs['n_not_reached']} | {dep} |"
+                f"| {LABELS[kind]} | {rs['n']} | {rs['n_ok']} | {_g(rs['median'])} | {_g(rs['p95'])} | {_g(rs['max'])} "
+                f"| {rs['n_not_reached']} | {dep} |"
             )
     L.append("\n![CDF of the reaching time](cdf_reaching.png)\n")
 
@@ -634,8 +639,8 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         txt += "."
     if np.isfinite(_q(sa, METRIC, 50) or np.nan):
         txt += (
-            f" The survivors' steady error max|e_theta2| over {tr:g}-{tf:g} s is {_g(_q(sa, METRIC, 50))} rad (median), "
-            f"{_g(_q(sa, METRIC, 95))} (p95), {_g(_q(sa, METRIC, 100))} at worst; "
+            f" The survivors' steady error max|e_theta2| over {tr:g}-{tf:g} s is {_g(_q(sa, METRIC, 50))} rad "
+            f"(median), {_g(_q(sa, METRIC, 95))} (p95), {_g(_q(sa, METRIC, 100))} at worst; "
             + (_trend(corr_a[drv_a], "it", drv_a) if drv_a else "")
             + f" -- the offset (1 - a_B) B_2 / (A lam) (nominal prediction {phys['offset_afsmc']:.3g} rad) that the "
             "AFSMC's fuzzy term, small inside its ZE set, does not remove."
@@ -701,16 +706,16 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
             f"{med['afsmc'] / med['smc_sat']:.3g}x SMC-sat's and {med['afsmc'] / med['smc']:.3g}x SMC-sign's "
             f"({_g(med['afsmc'])}, {_g(med['smc_sat'])}, {_g(med['smc'])} rad): the fixed switching gain K exceeds "
             "the gravity-estimate error (1 - a_B) |B_2| and cancels it (SMC-sat up to its boundary layer: nominal "
-            f"prediction (1 - a_B) B_2 / ((A + K / phi) lam) = {phys['offset_sat']:.3g} rad), while the AFSMC's adaptive "
-            "fuzzy gain does not."
+            f"prediction (1 - a_B) B_2 / ((A + K / phi) lam) = {phys['offset_sat']:.3g} rad), while the AFSMC's "
+            "adaptive fuzzy gain does not."
         )
     tv = {k: _q(a[k], "tv_u_per_s_theta2", 50) for k in KINDS}
     hf = {k: _q(a[k], "hf_frac_u_theta2", 50) for k in KINDS}
     if all(v for v in tv.values()):
         txt = (
             f"* **Chattering.** Over {tr:g}-{tf:g} s SMC-sign's median total variation of u2 is {_g(tv['smc'])} N m/s, "
-            f"{tv['smc'] / tv['afsmc']:.3g}x the AFSMC's ({_g(tv['afsmc'])}), with {_pct(hf['smc'])} of its u2 power above "
-            f"20 Hz (AFSMC {_g(hf['afsmc'])}, SMC-sat {_g(hf['smc_sat'])})"
+            f"{tv['smc'] / tv['afsmc']:.3g}x the AFSMC's ({_g(tv['afsmc'])}), with {_pct(hf['smc'])} of its u2 power "
+            f"above 20 Hz (AFSMC {_g(hf['afsmc'])}, SMC-sat {_g(hf['smc_sat'])})"
             + (": it chatters; " if tv["smc"] > 10 * tv["afsmc"] and hf["smc"] > 0.1 else "; ")
         )
         if max(tv["afsmc"], tv["smc_sat"]) < 300:
@@ -832,7 +837,7 @@ def _jsonable(obj):
 
 
 def safe_name(name: str) -> str:
-    from afsmc_jax.studies.sweep_plots import safe_name as safe
+    from afsmc_jax.studies.sweep.plots import safe_name as safe
 
     return safe(name)
 
