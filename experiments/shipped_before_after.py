@@ -21,29 +21,8 @@ import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# Runs inside either tree: the loop and the workload are imported from wherever that version keeps them.
-SNIPPET = r"""
-import json, sys, time
-import jax, jax.numpy as jnp, numpy as np
-import afsmc_jax
-try:
-    from afsmc_jax import run, to_batch_last, SimSetup
-    from afsmc_jax.bench.main import workload, DT
-except ImportError:
-    from afsmc_jax.simulate import _run as run, _to_batch_last as to_batch_last, SimSetup
-    from afsmc_jax.bench import workload, DT
-B, n, repeats = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-setup = SimSetup(dt=DT, n_steps=n, save_every=0)
-last = to_batch_last(workload(B, jnp.float32))
-f = jax.jit(lambda a: run(setup, a))
-t0 = time.perf_counter(); jax.block_until_ready(f(last)); first = time.perf_counter() - t0
-ts = []
-for _ in range(repeats):
-    t0 = time.perf_counter(); jax.block_until_ready(f(last)); ts.append(time.perf_counter() - t0)
-med = float(np.median(ts))
-print(json.dumps(dict(median_s=med, compile_s=max(first - med, 0.0), sample_steps_per_s=B * n / med,
-                      devices=len(jax.devices()), package=afsmc_jax.__file__)))
-"""
+# The timed process: experiments/shipped_lever.py, run with the tree under test first on the path.
+LEVER = os.path.join(ROOT, "experiments", "shipped_lever.py")
 
 
 def _git(*args, cwd=ROOT) -> str:
@@ -54,7 +33,7 @@ def _time(tree: str, B: int, n: int, repeats: int) -> dict:
     # one host device (the lever's), and the tree's own package first on the path
     env = dict(os.environ, AFSMC_DEVICES="1", XLA_FLAGS="", PYTHONPATH=tree)
     out = subprocess.run(
-        [sys.executable, "-c", SNIPPET, str(B), str(n), str(repeats)],
+        [sys.executable, LEVER, str(B), str(n), str(repeats)],
         cwd=tree,
         env=env,
         check=True,

@@ -6,7 +6,7 @@ pytest.importorskip("jax")
 
 
 def test_profile_attributes_the_loop_to_its_named_parts():
-    from afsmc_jax.bench.main import profile_by_scope
+    from afsmc_jax.bench.levers import profile_by_scope
 
     pr = profile_by_scope(B=16, n_steps=5)
     if pr is None:

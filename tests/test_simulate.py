@@ -164,7 +164,7 @@ def test_default_dt_agrees_with_a_tenth_of_it(dtype):
     Stated tolerance (docs/performance.md): the reduced metrics (RMS and peak tracking error, peak deflection,
     RMS u) agree within 1 % (measured: 0.12 % in float64, 0.5 % in float32).
     """
-    from afsmc_jax.bench.main import reduced_metrics
+    from afsmc_jax.bench.checks import reduced_metrics
 
     sc = make_scenario(dtype)
     coarse, fine = reduced_metrics(sc, 1e-3), reduced_metrics(sc, 1e-4)
@@ -186,7 +186,7 @@ def test_zero_order_hold_converges_to_continuous():
 def test_simulate_batch_matches_vmap_and_chunking():
     import dataclasses
 
-    from afsmc_jax.bench.main import workload
+    from afsmc_jax.bench.workload import workload
     from afsmc_jax.core.batch import simulate_batch
 
     sc = workload(10, jnp.float64, seed=3)
@@ -216,7 +216,7 @@ def test_checkpointed_scan_same_forward_and_gradient_matches_finite_differences(
 
     lam = jnp.asarray(sc.gains.lam)
     np.testing.assert_allclose(loss(ck, lam), loss(base, lam), rtol=1e-13)
-    g = jax.grad(lambda l: loss(ck, l))(lam)
+    g = jax.grad(lambda lam_: loss(ck, lam_))(lam)
     h = 1e-3
     for i in (0, 1, 4):
         e = jnp.zeros(6).at[i].set(h)
@@ -235,7 +235,7 @@ def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
     script = textwrap.dedent(
         """
         import afsmc_jax, jax, jax.numpy as jnp, numpy as np
-        from afsmc_jax.bench.main import workload
+        from afsmc_jax.bench.workload import workload
         from afsmc_jax.core.simulate import SimSetup
         from afsmc_jax.core.batch import simulate_batch
         assert len(jax.devices()) == 2, jax.devices()
@@ -245,7 +245,8 @@ def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
         two = simulate_batch(setup, sc, chunk_size=4, devices=jax.devices())
         la, lb = jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(two)
         assert len(la) == len(lb)
-        bad = [i for i, (x, y) in enumerate(zip(la, lb)) if not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)]
+        same = lambda x, y: np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)  # noqa: E731
+        bad = [i for i, (x, y) in enumerate(zip(la, lb)) if not same(x, y)]
         print("BAD", bad)
         """
     )

@@ -7,7 +7,7 @@
 * ``memory``  -- compile only: XLA's buffer sizes of the reverse-mode gradient at this size.
 
 The loss is the batch mean of the summed squared tracking error of the samples that did not fail.
-:func:`afsmc_jax.bench.main.bench_grad` runs it.
+:func:`afsmc_jax.bench.peers.bench_grad` runs it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.bench.main import DT, workload
+from afsmc_jax.bench.workload import DT, workload
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import SimSetup, run
 

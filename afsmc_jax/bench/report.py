@@ -1,0 +1,218 @@
+"""The benchmark's outputs from its results: ``bench.json``, ``BENCHMARKS.md``, ``REPORT.md``, ``throughput.png``."""
+
+from __future__ import annotations
+
+import os
+
+from afsmc_jax.bench.workload import DT
+
+
+def _grad_memory_text(res) -> str:
+    gm = res.get("grad_memory")
+    if not gm:
+        return ""
+    return (
+        f"Gradient memory at the issue's size ({gm['B']} samples x {gm['n_steps']} steps = {gm['n_steps'] * DT:g} s, "
+        f"reverse mode, nested checkpointing with blocks of {gm['checkpoint']}; compiled, not run): XLA's buffers "
+        f"{_fmt_mb(gm.get('xla_temp_plus_output_mb'))} (target <= 2 GB); compile {gm['compile_s']:.0f} s, peak RSS of "
+        f"that process {gm['peak_rss_mb']:.0f} MB. Scheme: sqrt(n) blocks, each block and each step inside it "
+        "rematerialised, so the backward pass keeps n/k block carries and k step carries."
+    )
+
+
+def _lever_text(res) -> str:
+    rows = res.get("levers") or []
+    if not rows:
+        return "(not measured)"
+    base = rows[0]["sample_steps_per_s"]
+    body = "\n".join(
+        f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
+        f"{r['compile_s']:.1f} | {r['note']} |"
+        for r in rows
+    )
+    return (
+        "| lever | batch | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|---|\n"
+        + body
+        + "\n\n"
+        f"{rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "
+        "the plain-JAX row above (batch first + `jnp.linalg.solve`) against the batch-first row here."
+    )
+
+
+def _profile_text(res) -> str:
+    pr = res.get("profile")
+    if not pr:
+        return ""
+    order = sorted(pr["share_by_scope"].items(), key=lambda kv: -kv[1])
+    names = dict(
+        fuzzy_basis="fuzzy basis xi(s) (30 Gaussians per stage)",
+        controller="rest of the control law",
+        plant="plant dynamics and Schur solve",
+        metrics="in-scan metrics",
+        status="divergence checks",
+        rest="RK4 stage sums, state freezing, loop",
+    )
+    body = "\n".join(f"| {names.get(k, k)} | {100 * v:.0f} % |" for k, v in order)
+    return (
+        f"Where the time goes (XLA's per-kernel times from `jax.profiler`, summed by `jax.named_scope`; B = {pr['B']}, "
+        f"{pr['n_steps']} steps, {pr['dtype']}, {pr['kernels_per_step']} distinct kernels in the loop body):\n\n"
+        "| part | share |\n|---|---|\n" + body
+    )
+
+
+def _best(res, dtype):
+    rows = [r for r in res["project"] if r["dtype"] == dtype]
+    return max(rows, key=lambda r: r["sample_steps_per_s"])
+
+
+def _dt_text(res) -> str:
+    acc = res.get("dt_accuracy") or {}
+    return ", ".join(f"{100 * v:.2g} % ({k})" for k, v in acc.items()) or "not measured"
+
+
+def _fmt_mb(x):
+    return "n/a" if x is None else f"{x:.3g} MB"
+
+
+def write_outputs(res, out):
+    os.makedirs(out, exist_ok=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for dtype, c in (("float32", "C0"), ("float64", "C1")):
+        rows = [r for r in res["project"] if r["dtype"] == dtype]
+        ax.loglog(
+            [r["B"] for r in rows], [r["sample_steps_per_s"] for r in rows], "o-", color=c, label=f"afsmc_jax {dtype}"
+        )
+    for r, ls in zip(res["numpy"], ("--", ":"), strict=True):
+        ax.axhline(r["sample_steps_per_s"], color="C2", ls=ls, label=f"NumPy reference {r['dtype']} (B={r['B']})")
+    for r, ls in zip(res["plain_jax"], ("--", ":"), strict=True):
+        ax.axhline(r["sample_steps_per_s"], color="C3", ls=ls, label=f"plain JAX vmap+solve {r['dtype']} (B={r['B']})")
+    ax.axhline(res["scipy"]["equivalent_sample_steps_per_s"], color="C4", label="scipy solve_ivp RK45 (per sample)")
+    ax.set(xlabel="batch size", ylabel="sample-steps / s", title="Closed-loop throughput (this machine)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "throughput.png"), dpi=110)
+    plt.close(fig)
+
+    b32, b64 = _best(res, "float32"), _best(res, "float64")
+    np32 = res["numpy"][0]["sample_steps_per_s"]
+    np64 = res["numpy"][1]["sample_steps_per_s"]
+    pj32 = res["plain_jax"][0]["sample_steps_per_s"]
+    pj64 = res["plain_jax"][1]["sample_steps_per_s"]
+    sp = res["scipy"]["equivalent_sample_steps_per_s"]
+    rf = res["roofline"]
+    rows = "\n".join(
+        f"| {r['dtype']} | {r['B']} | {r['n_steps']} | {r['chunk']} | {r['devices']} | {r['sample_steps_per_s']:.3g} | "
+        f"{r['compile_s']:.1f} | {r['failed']} |"
+        for r in res["project"]
+    )
+    big = [r for r in res["project"] if r["B"] >= 1024]
+    flat = {
+        d: min(r["sample_steps_per_s"] for r in big if r["dtype"] == d) / _best(res, d)["sample_steps_per_s"]
+        for d in ("float32", "float64")
+        if any(r["dtype"] == d for r in big)
+    }
+    g = res["grad"]
+    gf = res.get("grad_forward") or dict(
+        grad_s=float("nan"), grad_over_forward=float("nan"), finite=None, peak_rss_mb=float("nan")
+    )
+    m = res["machine"]
+    no_accelerator = (
+        "No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. "
+        "Nothing in the hot path is CPU-specific (chunks are dealt to whatever `jax.devices()` lists), "
+        "but it has not been run on a GPU."
+    )
+    # a backslash at the end of a line of the template joins it to the next (the report's lines are longer)
+    text = f"""# Benchmark: batched closed-loop throughput
+
+Rerun: `{res.get("command", "afsmc bench")}` (code: `afsmc_jax/bench/main.py`; raw numbers and machine in \
+`bench.json`). Machine: {m["cpu"]},
+{m["cores"]} cores, SIMD {", ".join(m["simd"])}; jax {m["jax"]}, {len(m["devices"])} host devices. Workload: \
+{res["workload"]}.
+Medians over repeats, compile reported apart, `block_until_ready`.
+
+| dtype | batch | steps | chunk | devices | sample-steps/s | compile [s] | diverged |
+|---|---|---|---|---|---|---|---|
+{rows}
+
+## Against the alternatives (same workload, same run)
+
+| | float32 | float64 |
+|---|---|---|
+| afsmc_jax, best batch | {b32["sample_steps_per_s"]:.3g} (B={b32["B"]}) | {b64["sample_steps_per_s"]:.3g} \
+(B={b64["B"]}) |
+| NumPy reference, batch on last axis (B={res["numpy"][0]["B"]}) | {np32:.3g} \
+({b32["sample_steps_per_s"] / np32:.2g}x) | {np64:.3g} ({b64["sample_steps_per_s"] / np64:.2g}x) |
+| plain JAX, vmap + jnp.linalg.solve (B={res["plain_jax"][0]["B"]}) | {pj32:.3g} \
+({b32["sample_steps_per_s"] / pj32:.2g}x) | {pj64:.3g} ({b64["sample_steps_per_s"] / pj64:.2g}x) |
+| scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64["sample_steps_per_s"] / sp:.3g}x; \
+{res["scipy"]["s_per_sample"]:.3g} s per sample per {res["scipy"]["t_final"]} s) |
+
+Throughput over batch sizes 1024-65536, worst as a fraction of best: \
+{", ".join(f"{k} {v:.2f}" for k, v in flat.items())}.
+
+Gradient (reverse mode through the scan, nested checkpointing with blocks of {g["checkpoint"]} steps, float64,
+{g["B"]} samples x {g["n_steps"]} steps): forward {g["forward_s"]:.3g} s, gradient {g["grad_s"]:.3g} s
+(**{g["grad_over_forward"]:.2g}x** the forward), finite: {g["finite"]}, peak RSS of the process \
+{g["peak_rss_mb"]:.0f} MB
+(compilation included), XLA's buffers of the compiled gradient {_fmt_mb(g.get("xla_temp_plus_output_mb"))}. The \
+gradient is
+with respect to every sample's own lam and A (12 B parameters), so reverse mode is the only sensible mode.
+Forward mode for two common factors on lam and A (`jax.jacfwd`, 2 tangents, no checkpointing needed), as a tuner
+with few shared gains would use it: gradient {gf["grad_s"]:.3g} s (**{gf["grad_over_forward"]:.2g}x** the forward),
+finite: {gf["finite"]}, peak RSS {gf["peak_rss_mb"]:.0f} MB, XLA buffers {_fmt_mb(gf.get("xla_temp_plus_output_mb"))}.
+
+Roofline: XLA's cost analysis counts {rf["flops_per_sample_step"]:.0f} flops and \
+{rf["transcendentals_per_sample_step"]:.0f}
+transcendentals per sample-step; at the best float32 rate that is \
+{rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / 1e9:.2g}
+GFLOP/s against {rf["fma_peak_flops_f32"] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
+({100 * rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / rf["fma_peak_flops_f32"]:.2g} %); float64
+{rf["flops_per_sample_step"] * b64["sample_steps_per_s"] / 1e9:.2g} of {rf["fma_peak_flops_f64"] / 1e9:.3g} GFLOP/s.
+
+{_grad_memory_text(res)}
+
+## Levers (one at a time; one device, one compiled chunk, float32, same run)
+
+{_lever_text(res)}
+
+{_profile_text(res)}
+
+## Accuracy kept
+
+RK4 at dt = 1 ms against dt = 0.1 ms (paper scenario, metrics over 1-3 s): RMS and peak tracking error, peak
+deflection and RMS u agree within 1 % in float64 and float32 \
+(`tests/test_simulate.py::test_default_dt_agrees_with_a_tenth_of_it`);
+largest relative difference in this run: {_dt_text(res)}. float32 against float64: `test_float32_matches_float64` \
+(RMS angle error within 1 %) and
+the line below.
+
+## Accelerators
+
+{res.get("accelerator") or no_accelerator}
+
+## Devices and bit-identity
+
+Chunks spread over {len(m["devices"])} host devices vs one device (same chunk size), bit-identical: \
+{res["sharding_bit_identical"]}
+(`chunks_over_devices` is what `simulate_batch(devices=...)` does; `spmd_named_sharding`, one chunk split with a
+NamedSharding, is shown for comparison).
+float32 vs float64 on the same {res["f32_vs_f64"]["samples"]} samples: status agrees on \
+{res["f32_vs_f64"]["status_agree"]},
+max relative difference of RMS angle error over samples ok in both {res["f32_vs_f64"]["max_rel_diff_rms_e_theta"]:.2g}.
+
+![throughput](throughput.png)
+"""
+    with open(os.path.join(out, "BENCHMARKS.md"), "w") as fh:
+        fh.write(text)
+    with open(os.path.join(out, "REPORT.md"), "w") as fh:
+        fh.write(text.replace("# Benchmark: batched closed-loop throughput", "# Performance benchmark"))
+    from afsmc_jax.runtime.fileio import write_json
+
+    write_json(os.path.join(out, "bench.json"), res, default=str)
+    print(f"wrote {out}/bench.json, BENCHMARKS.md, throughput.png")
