@@ -6,7 +6,9 @@ The lever (``afsmc bench``, first row of the lever table): one device, one compi
 float32, 300 steps of the paper's closed loop (AFSMC, RK4, dt = 1 ms, metrics only), batch on the last axis. REV's
 tree is checked out into a temporary git worktree; each round runs the lever once in a fresh process of each
 version, alternating, so slow drift of the machine is shared. Each process compiles, then times ``--repeats``
-calls; the row is the median over rounds of the per-process medians. Compile time is reported apart.
+calls; the row is the median over rounds of the per-process medians. Compile time is reported apart. Each process
+also fingerprints XLA's optimised program (names and source locations removed): equal fingerprints mean the two
+versions run the same machine code, so any difference in time is the machine's.
 """
 
 from __future__ import annotations
@@ -81,6 +83,8 @@ def main(argv=None) -> int:
         for label, v in rows.items()
     }
     ratio = summary["after"]["sample_steps_per_s"] / summary["before"]["sample_steps_per_s"]
+    prints = {label: sorted({x["compiled_sha256"] for x in v}) for label, v in rows.items()}
+    same_program = len(prints["before"]) == 1 and prints["before"] == prints["after"]
     result = dict(
         lever="shipped (batch last, Schur, unroll 1)",
         B=args.batch,
@@ -90,13 +94,18 @@ def main(argv=None) -> int:
         before_rev=base,
         after_rev=head + (" + uncommitted changes" if dirty else ""),
         after_over_before=ratio,
+        same_compiled_program=same_program,
+        compiled_sha256=prints,
         command=" ".join(["python", "experiments/shipped_before_after.py", *(argv or sys.argv[1:])]),
         **summary,
     )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as fh:
         json.dump(result, fh, indent=1)
-    print(f"after / before = {ratio:.3f} (median over {args.rounds} rounds) -> {args.out}")
+    print(
+        f"after / before = {ratio:.3f} (median over {args.rounds} rounds); same compiled XLA program: {same_program}"
+        f" -> {args.out}"
+    )
     return 0
 
 

@@ -6,7 +6,9 @@ layout or, failing that, from the flat layout of earlier versions, so that ``exp
 can time an earlier commit of the project against the current one in the same run.
 """
 
+import hashlib
 import json
+import re
 import sys
 import time
 
@@ -25,6 +27,15 @@ except ImportError:  # the flat layout before the one-core refactor
     from afsmc_jax.simulate import _to_batch_last as to_batch_last
 
     from afsmc_jax.bench import DT, workload
+
+
+def compiled_fingerprint(compiled) -> str:
+    """sha256 of XLA's optimised program with names' numeric suffixes and source locations removed: two versions
+    of the code whose fingerprints agree run the same machine program."""
+    lines = [x for x in compiled.as_text().split("\n") if not re.match(r"^\s*\d+ [{\"]", x)]
+    text = re.sub(r"\b([\w\-]+)\.\d+\b", r"\1", re.sub(r",?\s*stack_frame_id=\d+", "", "\n".join(lines)))
+    text = re.sub(r"metadata=\{[^}]*\}", "", text)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def main(argv: list[str]) -> int:
@@ -47,6 +58,7 @@ def main(argv: list[str]) -> int:
         sample_steps_per_s=B * n / med,
         devices=len(jax.devices()),
         package=afsmc_jax.__file__,
+        compiled_sha256=compiled_fingerprint(f.lower(last).compile()),
     )
     print(json.dumps(out))
     return 0
