@@ -17,7 +17,7 @@ from afsmc_jax.core import integrators, model
 from afsmc_jax.core.actuators import ACTUATORS
 from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS
 from afsmc_jax.core.disturbance import DISTURBANCES
-from afsmc_jax.core.params import DAMPING_FIELDS, N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
 
 # Relative tolerance of "control_period is a multiple of dt".
 _MULTIPLE_RTOL = 1.0e-9
@@ -106,14 +106,12 @@ def validate(cfg: dict) -> Validated:
     # [plant]
     p, po = cfg["plant"], out["plant"]
     po["model"] = enum("plant.model", p["model"], model.VARIANTS)
+    # types and shapes here; the ranges are the typed constructor's rule (BoomParams.create), checked once, there
     for name in PLANT_FIELDS:
         if name == "zeta" and isinstance(p[name], list):
-            po[name] = [
-                positive(f"plant.zeta[{j}]", x, allow_zero=True)
-                for j, x in enumerate(numbers("plant.zeta", p[name], 4))
-            ]
+            po[name] = numbers("plant.zeta", p[name], 4)
         else:
-            po[name] = positive(f"plant.{name}", p[name], allow_zero=name in DAMPING_FIELDS)
+            po[name] = number(f"plant.{name}", p[name])
     try:
         plant = BoomParams.create(
             **{k: (np.asarray(po[k]) if isinstance(po[k], list) else po[k]) for k in PLANT_FIELDS}
