@@ -33,6 +33,7 @@ def pytree_dataclass(cls):
 
 def _check_finite_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
     arr = np.asarray(value, dtype=float)
+    value = arr.tolist()  # shown as a number or a list in the message
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     if allow_zero:
