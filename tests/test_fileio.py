@@ -7,7 +7,16 @@ import os
 import numpy as np
 import pytest
 
-from afsmc_jax.runtime.fileio import json_safe, publish_dir, staging_dir, write_json
+from afsmc_jax.runtime.fileio import (
+    OWNED,
+    OutputError,
+    check_out,
+    json_safe,
+    owned,
+    publish_dir,
+    staging_dir,
+    write_json,
+)
 
 
 def test_json_safe_maps_non_finite_and_numpy_scalars():
@@ -25,28 +34,48 @@ def test_write_json_is_strict_and_leaves_no_temporary(tmp_path):
     assert os.listdir(tmp_path) == ["x.json"]
 
 
-def _stage(out, files, prune=False):
+def _stage(out, files):
     with staging_dir(str(out)) as tmp:
         for name, text in files.items():
             os.makedirs(os.path.dirname(os.path.join(tmp, name)), exist_ok=True)
             with open(os.path.join(tmp, name), "w") as fh:
                 fh.write(text)
-        publish_dir(tmp, str(out), last="summary.json", prune=prune)
+        publish_dir(tmp, str(out), last="summary.json")
 
 
-def test_publish_new_then_replace_and_prune(tmp_path):
+def _listing(out):
+    return sorted(n for n in os.listdir(out) if n != OWNED)
+
+
+def test_publish_new_then_replace_and_remove_only_its_own_stale_entries(tmp_path):
     out = tmp_path / "run"
     _stage(out, {"a.txt": "1", "summary.json": "{}", "sub/b.txt": "2"})
-    assert sorted(os.listdir(out)) == ["a.txt", "sub", "summary.json"]
-    # replacing: entries updated, a stale entry kept unless pruned
-    (out / "stale.txt").write_text("old")
+    assert _listing(out) == ["a.txt", "sub", "summary.json"]
+    assert owned(str(out)) == {"a.txt", "sub", "summary.json"}
+    # replacing: entries updated; a file the user put there is not ours and stays
+    (out / "notes.txt").write_text("mine")
     _stage(out, {"a.txt": "new", "summary.json": '{"v": 1}', "sub/b.txt": "3"})
     assert (out / "a.txt").read_text() == "new" and (out / "sub" / "b.txt").read_text() == "3"
-    assert (out / "stale.txt").exists()
-    _stage(out, {"a.txt": "x", "summary.json": "{}"}, prune=True)
-    assert sorted(os.listdir(out)) == ["a.txt", "summary.json"]
+    # an entry the previous run wrote and this one does not is stale: removed; the user's file survives
+    _stage(out, {"a.txt": "x", "summary.json": "{}"})
+    assert _listing(out) == ["a.txt", "notes.txt", "summary.json"]
+    assert (out / "notes.txt").read_text() == "mine"
     # nothing staged is left beside the output
     assert sorted(os.listdir(tmp_path)) == ["run"]
+
+
+def test_a_non_empty_directory_afsmc_did_not_write_is_refused(tmp_path):
+    out = tmp_path / "theirs"
+    out.mkdir()
+    (out / "data.csv").write_text("keep")
+    with pytest.raises(OutputError, match="--out.*not written by afsmc"):
+        check_out(str(out))
+    with pytest.raises(OutputError):
+        _stage(out, {"summary.json": "{}"})
+    assert sorted(os.listdir(out)) == ["data.csv"] and sorted(os.listdir(tmp_path)) == ["theirs"]
+    check_out(str(tmp_path / "new"))  # a new or empty directory is fine
+    (tmp_path / "empty").mkdir()
+    check_out(str(tmp_path / "empty"))
 
 
 def test_failure_while_staging_leaves_previous_output(tmp_path):

@@ -115,3 +115,27 @@ def test_float32_metrics_stay_float32():
     setup = SimSetup(dt=1e-3, n_steps=50, save_every=0)
     sol = simulate(setup, make_scenario(dtype=jnp.float32))
     assert all(getattr(sol.metrics, k).dtype == jnp.float32 for k in ("sum_hp2", "t_reach", "max_q_end", "hp"))
+
+
+@pytest.mark.parametrize("freq", [0.0, 0.5, 2.0])
+def test_hf_fraction_of_a_smooth_signal_is_about_zero(freq):
+    """A constant or slow sinusoid (no content above the 20 Hz cutoff) gives ~0, as the filter's |H|^2 says:
+    the chattering index of a smooth control is not inflated by leakage (no FFT window is involved)."""
+    import jax
+
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
+
+    setup = SimSetup(dt=1e-3, n_steps=4000, chatter_cutoff=20.0)
+    ts = jnp.arange(setup.n_steps) * setup.dt
+    z = jnp.array([2 * jnp.pi / 3, 0.0, 0, 0, 0, 0])
+
+    def body(m, t):
+        u = (5.0 + 2.0 * jnp.cos(2 * jnp.pi * freq * t) + 0.1 * t) * jnp.ones(6)
+        return metrics.update(setup, m, True, m.n == 0, BoomParams(), t, z, u, jnp.zeros(6)), None
+
+    met, _ = jax.lax.scan(body, metrics.init(jnp.float64), ts)
+    frac = np.asarray(metric_arrays(met, setup.dt)["hf_frac_u"])
+    (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
+    _, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[max(freq, 0.25)], fs=1.0 / setup.dt)
+    assert np.all(frac < max(10 * abs(h[0]) ** 2, 1e-6)) and np.all(frac < 1e-3), frac

@@ -9,10 +9,11 @@ def test_assemble_orders_sections_and_rewrites_links(tmp_path):
     for name, body in [("zeta", "# Z\n![f](a.png)"), ("paper", "# Paper\ntext\n## sub"), ("bench", "# Bench\nx")]:
         os.makedirs(tmp_path / name)
         (tmp_path / name / "REPORT.md").write_text(body)
-    text = report.assemble(str(tmp_path))
+    # these sections record no commit: assembled only when told to
+    text = report.assemble(str(tmp_path), allow_mixed=True)
     assert text.index("## Paper") < text.index("## Bench") < text.index("## Z")
     assert "](zeta/a.png)" in text and "### sub" in text
-    assert report.main(["--results", str(tmp_path), "--assemble-only"]) == 0
+    assert report.main(["--results", str(tmp_path), "--assemble-only", "--allow-mixed"]) == 0
     assert (tmp_path / "REPORT.md").read_text() == text
 
 
@@ -27,3 +28,25 @@ def test_every_experiment_script_exists_with_a_main():
         path = os.path.join(report.ROOT, "experiments", f"{name}.py")
         assert os.path.isfile(path), path
         assert "def main(" in open(path).read() or "import main" in open(path).read()
+
+
+def _section(root, name, commit, dirty=False):
+    import json
+
+    os.makedirs(root / name)
+    (root / name / "REPORT.md").write_text(f"# {name}\ntext")
+    (root / name / "versions.json").write_text(json.dumps({"git": {"commit": commit, "dirty": dirty}}))
+
+
+def test_sections_made_at_different_commits_are_not_assembled_unless_told(tmp_path, capsys):
+    _section(tmp_path, "paper", "a" * 40)
+    _section(tmp_path, "bench", "a" * 40)
+    text = report.assemble(str(tmp_path))
+    assert f"commit `{'a' * 12}`" in text
+    _section(tmp_path, "zeta", "b" * 40, dirty=True)
+    assert report.main(["--results", str(tmp_path), "--assemble-only"]) == 2
+    err = capsys.readouterr().err
+    assert "different commits" in err and "zeta: bbbbbbbbbbbb+dirty" in err
+    assert not (tmp_path / "REPORT.md").exists()
+    assert report.main(["--results", str(tmp_path), "--assemble-only", "--allow-mixed"]) == 0
+    assert "Made at different commits" in (tmp_path / "REPORT.md").read_text()

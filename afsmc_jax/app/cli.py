@@ -109,8 +109,12 @@ def _simulate(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return error(str(exc))
     out = os.path.abspath(args.out)
-    if os.path.exists(out) and not os.path.isdir(out):
-        return error(f"--out: {args.out} exists and is not a directory")
+    from afsmc_jax.runtime.fileio import OutputError, check_out
+
+    try:
+        check_out(out)
+    except OutputError as exc:
+        return error(str(exc))
 
     import jax
     import numpy as np
@@ -180,7 +184,7 @@ def _write_atomic(out: str, arrays: dict, summary: dict) -> None:
             fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
-        publish_dir(tmp, out, last=SUMMARY)
+        publish_dir(tmp, out, last=SUMMARY, command="afsmc simulate")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,13 +6,15 @@ reproduce``), robustness, tuning, realism; each is resumable or cheap to rerun -
 ``results/*/REPORT.md`` in a fixed order (then any others, alphabetically), each under its own heading with a
 link, so the top-level report grows as experiments are added. ``afsmc bench`` is not rerun here (it wants the
 machine to itself); its stored section is included. ``--assemble-only`` just collects; ``--only a,b`` runs a
-subset.
+subset. Every section records the commit it was made at (``versions.json``); sections made at different commits
+are not assembled unless ``--allow-mixed`` is given, and then the report says which is which.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import sys
 import time
@@ -22,10 +24,56 @@ EXPERIMENTS = ("paper", "robustness", "tuning", "realism")
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
-def assemble(results_dir: str = "results") -> str:
+class MixedCommitsError(RuntimeError):
+    """The sections of the report were made at different commits (or at unknown ones)."""
+
+
+def _sections(results_dir: str) -> list[str]:
     names = [n for n in os.listdir(results_dir) if os.path.isfile(os.path.join(results_dir, n, "REPORT.md"))]
-    names = sorted(names, key=lambda n: (ORDER.index(n) if n in ORDER else len(ORDER), n))
+    return sorted(names, key=lambda n: (ORDER.index(n) if n in ORDER else len(ORDER), n))
+
+
+def commit_of(section_dir: str) -> str:
+    """The commit a results directory was made at, from its versions.json (or bench.json's machine entry):
+    the hash, with "+dirty" if the code had uncommitted changes; "unknown" if it records none."""
+    for name, key in (("versions.json", None), ("bench.json", "machine")):
+        try:
+            with open(os.path.join(section_dir, name)) as fh:
+                data = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        git = (data.get(key, {}) if key else data).get("git") or {}
+        if git.get("commit"):
+            return git["commit"][:12] + ("+dirty" if git.get("dirty") else "")
+    return "unknown"
+
+
+def commits(results_dir: str = "results") -> dict[str, str]:
+    """{section: commit} of every section the report would assemble."""
+    return {n: commit_of(os.path.join(results_dir, n)) for n in _sections(results_dir)}
+
+
+def assemble(results_dir: str = "results", allow_mixed: bool = False) -> str:
+    """The top-level report; refuses (MixedCommitsError) to join sections made at different or unknown commits,
+    unless ``allow_mixed`` -- then it says so at the top, section by section."""
+    names = _sections(results_dir)
+    made = commits(results_dir)
+    mixed = len(set(made.values())) > 1 or "unknown" in made.values()
+    if mixed and not allow_mixed:
+        listing = ", ".join(f"{n}: {c}" for n, c in made.items())
+        raise MixedCommitsError(
+            f"the results were made at different commits ({listing}); rerun them at one commit "
+            "(afsmc report, afsmc bench) or pass --allow-mixed"
+        )
     parts = ["# afsmc_jax results\n", "Assembled by `afsmc report` from the experiment reports below.\n"]
+    if made and not mixed:
+        parts.append(f"Every section was made at commit `{next(iter(made.values()))}`.\n")
+    elif made:
+        parts.append(
+            "**Made at different commits** (assembled with --allow-mixed): "
+            + ", ".join(f"{n} `{c}`" for n, c in made.items())
+            + ".\n"
+        )
     for n in names:
         with open(os.path.join(results_dir, n, "REPORT.md")) as fh:
             body = fh.read().strip().splitlines()
@@ -38,10 +86,10 @@ def assemble(results_dir: str = "results") -> str:
     return "\n".join(parts)
 
 
-def write(results_dir: str) -> str:
+def write(results_dir: str, allow_mixed: bool = False) -> str:
     """Assemble and write ``results_dir/REPORT.md`` atomically; returns its path."""
     os.makedirs(results_dir, exist_ok=True)
-    text = assemble(results_dir)
+    text = assemble(results_dir, allow_mixed)
     tmp = os.path.join(results_dir, ".REPORT.md.tmp")
     with open(tmp, "w") as fh:
         fh.write(text)
@@ -66,6 +114,11 @@ def main(argv=None) -> int:
     ap.add_argument("--results", default="results", help="results directory (default: results)")
     ap.add_argument("--assemble-only", action="store_true", help="do not run experiments, only collect reports")
     ap.add_argument("--only", metavar="A,B", help=f"run only these experiments (of {', '.join(EXPERIMENTS)})")
+    ap.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="assemble even if the sections were made at different commits (the report then lists them)",
+    )
     args = ap.parse_args(argv)
     todo = [] if args.assemble_only else list(EXPERIMENTS)
     if args.only and not args.assemble_only:
@@ -86,5 +139,9 @@ def main(argv=None) -> int:
             print(f"afsmc report: error: experiment {name} failed (exit {rc})", file=sys.stderr)
             return int(rc)
         print(f"afsmc report: {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
-    print(f"wrote {write(args.results)}")
+    try:
+        print(f"wrote {write(args.results, args.allow_mixed)}")
+    except MixedCommitsError as exc:
+        print(f"afsmc report: error: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -20,7 +20,9 @@ from afsmc_jax.runtime.fileio import publish_dir, staging_dir
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
 LABELS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
-TRANSIENT = 1.0  # [s] metrics after the reaching phase
+DEFAULT_OUT = "results/paper"
+MARGIN = 0.5  # [s] the steady window starts this long after the last axis reached its boundary layer
+COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
 CHATTER_CUTOFF_HZ = 20.0
 
 FIGS = [
@@ -36,39 +38,53 @@ FIGS = [
 
 
 def run_all(kinds=KINDS):
+    """Every controller twice: the whole run, recorded at every step (the figures), then the metrics only over the
+    steady window, which starts after the reaching phase measured in the first pass (:func:`steady_window`)."""
+    import dataclasses
+
     from afsmc_jax.config import build_run, load_config
-    from afsmc_jax.core.metrics import summarize
+    from afsmc_jax.core.metrics import metric_arrays, summarize
     from afsmc_jax.core.simulate import simulate
 
     runs = {}
     for kind in kinds:
-        cfg = load_config(None, [f"controller.kind={kind}", "sim.save_every=1", f"sim.transient={TRANSIENT}"])
+        cfg = load_config(None, [f"controller.kind={kind}", "sim.save_every=1"])
         setup, sc = build_run(cfg)
         t0 = time.perf_counter()
         sol = simulate(setup, sc)
         sol.status.block_until_ready()
         wall = time.perf_counter() - t0
         traj = {k: np.asarray(getattr(sol, k)) for k in ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")}
+        t_reach = metric_arrays(sol.metrics, setup.dt)["t_reach"]
+        runs[kind] = dict(cfg=cfg, setup=setup, sc=sc, traj=traj, whole=summarize(sol, setup.dt), t_reach=t_reach)
+        runs[kind]["wall"] = wall
+    t_from = steady_window({k: r["t_reach"] for k, r in runs.items()})
+    for kind, r in runs.items():
+        setup = dataclasses.replace(r["setup"], save_every=0, transient=t_from)
+        sol = simulate(setup, r["sc"])
         m = summarize(sol, setup.dt, setup.transient)
-        m["chatter_power_fraction_u2"] = chatter_fraction(traj["t"], traj["u"][:, 1], TRANSIENT)
-        m["wall_time_s"] = wall
-        runs[kind] = dict(cfg=cfg, traj=traj, metrics=m)
+        m["window_start_s"] = t_from
+        m["t_reach_s"] = {c: (float(x) if np.isfinite(x) else None) for c, x in zip(COORDS, r["t_reach"], strict=True)}
+        m["wall_time_s"] = r["wall"]
+        r["cfg"] = {**r["cfg"], "sim": {**r["cfg"]["sim"], "transient": t_from}}
+        r["metrics"] = m
         print(
             f"  {LABELS[kind]:<22} status={m['status']}  rms e_theta2={m['rms_e']['theta2']:.3e} rad  "
-            f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({wall:.1f} s)",
+            f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({r['wall']:.1f} s)",
             flush=True,
         )
     return runs
 
 
-def chatter_fraction(t, u, t0, cutoff=CHATTER_CUTOFF_HZ):
-    """Fraction of the power of u - mean(u) (t >= t0) above ``cutoff`` Hz."""
-    sel = t >= t0
-    x = u[sel] - u[sel].mean()
-    dt = t[1] - t[0]
-    P = np.abs(np.fft.rfft(x)) ** 2
-    f = np.fft.rfftfreq(x.size, dt)
-    return float(P[f > cutoff].sum() / max(P.sum(), 1e-300))
+def steady_window(t_reach: dict, margin: float = MARGIN, step: float = 0.5) -> float:
+    """Start [s] of the steady window shared by every controller: the latest time any axis of any controller
+    entered its boundary layer for good (|s_i| <= reach_tol to the end), plus ``margin``, rounded up to ``step``.
+    An axis that never reached the layer is not steady anywhere: that is an error, not a window."""
+    latest = max(float(np.max(np.asarray(v))) for v in t_reach.values())
+    if not np.isfinite(latest):
+        never = [k for k, v in t_reach.items() if not np.all(np.isfinite(np.asarray(v)))]
+        raise RuntimeError(f"no steady window: {never} never entered the boundary layer for good")
+    return float(np.ceil((latest + margin) / step) * step)
 
 
 def desired(traj):
@@ -130,7 +146,7 @@ def make_figures(runs, out):
         # Top row: the whole run; bottom row: after the reaching phase, where chattering shows.
         fig, axes = plt.subplots(2, 2, figsize=(11, 6.4))
         for col, (kind, color) in enumerate(zip(("afsmc", "smc"), ("C0", "C3"), strict=True)):
-            for row, t_from in enumerate((None, TRANSIENT)):
+            for row, t_from in enumerate((None, runs[kind]["metrics"]["window_start_s"])):
                 ax = axes[row, col]
                 _plot_one(ax, runs[kind]["traj"], name, LABELS[kind], color, t_from)
                 span = "" if t_from is None else f", t >= {t_from:g} s"
@@ -157,11 +173,14 @@ def write_report(runs, out):
         m = r["metrics"]
         rows.append(
             f"| {LABELS[kind]} | {m['status']} | {_fmt(m['rms_e']['theta1'])} | {_fmt(m['rms_e']['theta2'])} | "
-            f"{_fmt(m['max_e']['theta2'])} | {_fmt(m['rms_platform_x'])} | {_fmt(m['max_platform_norm'])} | "
+            f"{_fmt(m['max_e']['theta2'])} | {_fmt(m['rms_platform_x'])} | {_fmt(m['rms_platform_y'])} | "
+            f"{_fmt(m['rms_platform_norm'])} | {_fmt(m['max_platform_norm'])} | "
             f"{_fmt(m['max_q']['q11'])} | {_fmt(m['residual_q']['q11'])} | {_fmt(m['rms_u']['theta2'])} | "
-            f"{_fmt(m['tv_u_per_s']['theta2'])} | {_fmt(m['chatter_power_fraction_u2'])} |"
+            f"{_fmt(m['tv_u_per_s']['theta2'])} | {_fmt(m['hf_frac_u']['theta2'])} |"
         )
     a, s = runs["afsmc"]["metrics"], runs["smc"]["metrics"]
+    t_win = a["window_start_s"]
+    t_last = max(float(np.max(r["t_reach"])) for r in runs.values())
     traj = runs["afsmc"]["traj"]
     t = traj["t"]
     th2d, _, _ = desired(traj)
@@ -173,7 +192,8 @@ def write_report(runs, out):
     e2_pred = 0.3 * (p.m2 / 2 + p.m) * p.g * p.l2 * np.cos(th2d[-1]) / (5e4 * 100)
     k2 = traj["k"][:, 1]
     q11 = traj["z"][:, 2]
-    peak = np.max(np.abs(q11))
+    whole = runs["afsmc"]["whole"]  # in-scan reductions over every step of the whole run
+    peak = whole["max_q"]["q11"]
     above = np.nonzero(np.abs(q11) > 0.05 * peak)[0]
     t_settle_q = t[above[-1]] if above.size else 0.0
     s2 = traj["s"][:, 1]
@@ -188,15 +208,22 @@ theta(0) = (2 pi/3, 0.52) rad, z_d = [2 pi/3, pi t/180, 0, 0, 0, 0], lam = 100, 
 (the paper's D and B, Christoffel C); RK4, dt = 1 ms (linearised RK4 limit 2.84 ms), 10 s, float64.
 Sign convention e = z - z_d (the paper's figures use z_d - z, so error curves are mirrored).
 
-## Metrics (t >= {TRANSIENT:g} s unless "max q11")
+## Metrics over the steady window t >= {t_win:g} s
 
-| controller | status | RMS e_theta1 [rad] | RMS e_theta2 [rad] | max e_theta2 [rad] | RMS platform x err [m] | max platform err [m] | max q11 [m] | final q11 [m] | RMS u2 [N m] | TV(u2) [N m/s] | u2 power > {CHATTER_CUTOFF_HZ:g} Hz |
-|---|---|---|---|---|---|---|---|---|---|---|---|
+The window starts {MARGIN:g} s after the last axis of any controller entered its boundary layer for good
+(|s_i| <= 0.5 to the end; latest: {t_last:.3g} s), rounded up to 0.5 s, so it holds tracking, not reaching. Every
+number is an in-scan reduction over every step of the window (peaks included). The chattering index is the
+fraction of the power of u2 - mean(u2) above {CHATTER_CUTOFF_HZ:g} Hz, from a 2nd-order Butterworth high-pass run in
+the scan (`core/metrics.py`; tested on signals of known spectrum). Platform errors are of the tip position (x, y)
+and its Euclidean norm.
+
+| controller | status | RMS e_theta1 [rad] | RMS e_theta2 [rad] | max e_theta2 [rad] | RMS platform x err [m] | RMS platform y err [m] | RMS platform err norm [m] | max platform err norm [m] | max q11 [m] | final q11 [m] | RMS u2 [N m] | TV(u2) [N m/s] | u2 power > {CHATTER_CUTOFF_HZ:g} Hz |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 """  # noqa: E501 (markdown: table rows and prose lines as written)
         + "\n".join(rows)
         + f"""
 
-(max q11 is over t >= {TRANSIENT:g} s; over the whole run the AFSMC's peak |q11| is {np.max(np.abs(q11)):.3g} m, reached
+(max q11 is over t >= {t_win:g} s; over the whole run the AFSMC's peak |q11| is {peak:.3g} m, reached
 at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
 
 ## What the figures show, against what the paper claims
@@ -206,20 +233,21 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   does not vanish in 10 s: e_theta2(10 s) = {e2_end:.3g} rad. This is the uncompensated 30 % of gravity,
   (1 - a_B) B_2 / (A lam) = {e2_pred:.3g} rad, which the adaptive gain k removes only slowly because its update
   rate is gamma s xi and s = lam e is ~ {100 * abs(e2_end):.2g} rad/s near steady state. The paper says the errors are
-  "very small"; that holds at the level of ~1e-3 rad (the platform error is {a["rms_platform_x"]:.2g} m RMS in x),
+  "very small"; that holds at the level of ~1e-3 rad (the platform error is {a["rms_platform_x"]:.2g} m RMS in x,
+  {a["rms_platform_y"]:.2g} m in y, {a["rms_platform_norm"]:.2g} m as a norm over the steady window),
   not asymptotically within the simulated 10 s.
 * **Vibration (Fig. 5).** q11 is excited by the 2.6e6 N m reaching torque (A s_2(0) with s_2(0) = 52) to
   {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {abs(q11[-1]):.2g} m, a small steady value, as the paper
   describes ("converges to a small steady state value with a transient").
-* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({np.max(np.abs(traj["u"][:, 1])):.3g} N m
+* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({whole["max_u"]["theta2"]:.3g} N m
   peak). k2 moves from 0 to {k2[np.argmax(np.abs(k2))]:.3g} N m during the reaching phase and then drifts slowly
   (k2(10 s) = {k2[-1]:.3g} N m), so the fuzzy term is small next to A s here. s2 falls from 52 to ~0 in the
   reaching phase and stays near zero (RMS {s2_rms_late:.2g} rad/s for t >= 2 s), as in Fig. 8.
 * **Chattering (compare_*.png).** SMC with sign switching (K = 2.5e4, see docs/model.md) drives u2 with a
   total variation of {s["tv_u_per_s"]["theta2"]:.3g} N m/s against {a["tv_u_per_s"]["theta2"]:.3g} N m/s for the AFSMC
   ({s["tv_u_per_s"]["theta2"] / max(a["tv_u_per_s"]["theta2"], 1e-300):.3g}x), and puts
-  {100 * s["chatter_power_fraction_u2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
-  {100 * a["chatter_power_fraction_u2"]:.3g} %. That is the chattering the paper set out to remove; the AFSMC's u is
+  {100 * s["hf_frac_u"]["theta2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
+  {100 * a["hf_frac_u"]["theta2"]:.4g} % (over the steady window). That is the chattering the paper set out to remove; the AFSMC's u is
   smooth. The boundary-layer SMC and the fixed fuzzy SMC are smooth too.
 
 ## Differences from the paper's set-up
@@ -236,11 +264,20 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afsmc reproduce", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="results/paper", help="output directory (default: results/paper)")
+    ap.add_argument(
+        "--out",
+        default=DEFAULT_OUT,
+        help=f"output directory (default: {DEFAULT_OUT}; only with the default is results/REPORT.md reassembled)",
+    )
     args = ap.parse_args(argv)
+    from afsmc_jax.runtime.fileio import OutputError, check_out
     from afsmc_jax.runtime.provenance import versions
 
     out = os.path.abspath(args.out)
+    try:
+        check_out(out)
+    except OutputError as exc:
+        ap.error(str(exc))
     print(f"afsmc reproduce: 4 controllers x 10 s of the paper's scenario -> {args.out}", flush=True)
     runs = run_all()
     with staging_dir(out) as tmp:
@@ -252,11 +289,12 @@ def main(argv=None) -> int:
             json.dump({k: r["cfg"] for k, r in runs.items()}, fh, indent=2)
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=2)
-        publish_dir(tmp, out, prune=True)  # stale files of an older layout go
-    print(f"wrote {len(os.listdir(out))} files to {args.out}")
-    from afsmc_jax.app import report
+        publish_dir(tmp, out, command="afsmc reproduce")  # its own stale outputs go, nothing else
+    print(f"wrote {len(os.listdir(out)) - 1} files to {args.out}")
+    if out == os.path.abspath(DEFAULT_OUT):  # the top-level report only beside the default output, in results/
+        from afsmc_jax.app import report
 
-    print(f"wrote {report.write(os.path.dirname(out))}")
+        print(f"wrote {report.write(os.path.dirname(out), allow_mixed=True)}")  # one section updated
     return 0
 
 

@@ -9,6 +9,7 @@ import sys
 
 from afsmc_jax.app.common import add_config_arguments, error
 from afsmc_jax.config import ConfigError
+from afsmc_jax.runtime.fileio import OutputError, check_out
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -37,8 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ts = load_tune(args.config, args.sets)
         out = os.path.abspath(args.out)
-        if os.path.exists(out) and not os.path.isdir(out):
-            raise ConfigError("--out", f"--out: {args.out} exists and is not a directory")
+        try:
+            check_out(out)  # before any compute
+        except OutputError as exc:
+            raise ConfigError("--out", str(exc)) from None
         sweep.prepare(ts.heldout, os.path.join(out, "heldout", "_check"), fresh=True)  # metric names etc.
         res, comp = run(ts, out, progress=None if args.quiet else sys.stderr)
     except ConfigError as exc:

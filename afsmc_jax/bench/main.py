@@ -42,7 +42,10 @@ from afsmc_jax.bench.peers import (
 )
 from afsmc_jax.bench.report import write_outputs
 from afsmc_jax.bench.workload import DT
+from afsmc_jax.runtime.fileio import OutputError, check_out, publish_dir, staging_dir
 from afsmc_jax.runtime.hostdevices import use_all_cores
+
+DEFAULT_OUT = "results/bench"
 
 
 def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
@@ -68,8 +71,10 @@ def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not args.max_sample_steps >= 1:
         ap.error(f"--max-sample-steps must be >= 1, got {args.max_sample_steps}")
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        ap.error(f"--out: {args.out} exists and is not a directory")
+    try:
+        check_out(os.path.abspath(args.out))
+    except OutputError as exc:
+        ap.error(str(exc))
     return batches
 
 
@@ -77,7 +82,7 @@ def main(argv=None) -> int:
     # one host device per core, requested before the JAX backend starts (importing this module does not start it)
     use_all_cores()
     ap = argparse.ArgumentParser(prog="afsmc bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--batches", default="1,64,1024,4096,16384,65536")
     ap.add_argument("--steps", type=int, default=1000, help="steps per timed run (sample-steps/s is reported)")
     ap.add_argument("--max-sample-steps", type=float, default=2e7, help="cap on B x steps per timed run")
@@ -155,10 +160,14 @@ def main(argv=None) -> int:
     res["f32_vs_f64"] = check_f32_vs_f64()
     res["dt_accuracy"] = check_dt_accuracy()
     print(f"  dt vs dt/10: {res['dt_accuracy']}", flush=True)
-    write_outputs(res, args.out)
-    from afsmc_jax.app import report
+    out = os.path.abspath(args.out)
+    with staging_dir(out) as tmp:
+        write_outputs(res, tmp)
+        publish_dir(tmp, out, last="REPORT.md", command=res.get("command", "afsmc bench"))
+    if out == os.path.abspath(DEFAULT_OUT):  # the top-level report only beside the default output, in results/
+        from afsmc_jax.app import report
 
-    print(f"wrote {report.write(os.path.dirname(os.path.abspath(args.out)))}")
+        print(f"wrote {report.write(os.path.dirname(out), allow_mixed=True)}")  # one section updated
     return 0
 
 

@@ -6,6 +6,10 @@
   directory beside it and moved into place at the end; a failure (bad input found late, Ctrl-C) leaves the
   previous output untouched and no temporary directory behind.
 * :func:`json_safe`: strict JSON has no inf / nan; they become null (or the strings "inf", "-inf", "nan").
+* Ownership: a command writes only under its ``--out`` and deletes only what it wrote there itself. Every published
+  directory holds :data:`OWNED` (``.afsmc-outputs.json``), the list of the entries the command wrote; the next run
+  replaces those and removes the ones it no longer writes, and never touches anything else. A non-empty ``--out``
+  without that list was not written by afsmc: :func:`check_out` refuses it before any compute.
 """
 
 from __future__ import annotations
@@ -18,6 +22,33 @@ import shutil
 import tempfile
 
 import numpy as np
+
+OWNED = ".afsmc-outputs.json"
+
+
+class OutputError(ValueError):
+    """An output directory this command may not write into; the message names the option (``--out``)."""
+
+
+def owned(out: str) -> set[str] | None:
+    """The entries of ``out`` that an afsmc command wrote (from its :data:`OWNED` list), or None if it has none."""
+    try:
+        with open(os.path.join(out, OWNED)) as fh:
+            return set(json.load(fh)["entries"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def check_out(out: str, option: str = "--out") -> None:
+    """Refuse an output path that is a file, or a non-empty directory that no afsmc command wrote (no OWNED list):
+    writing into it could replace files the user put there. Call it before any compute."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise OutputError(f"{option}: {out} exists and is not a directory")
+    if os.path.isdir(out) and os.listdir(out) and owned(out) is None:
+        raise OutputError(
+            f"{option}: {out} is not empty and was not written by afsmc (it has no {OWNED}); "
+            "choose a new or empty directory"
+        )
 
 
 def json_safe(obj, nonfinite: str = "null"):
@@ -77,13 +108,16 @@ def staging_dir(out: str):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def publish_dir(tmp: str, out: str, last: str | None = None, prune: bool = False) -> None:
-    """Move the staged directory ``tmp`` to ``out``.
+def publish_dir(tmp: str, out: str, last: str | None = None, command: str | None = None) -> None:
+    """Move the staged directory ``tmp`` to ``out``, with the list of its entries (:data:`OWNED`).
 
-    A new ``out`` appears at once (one rename). An existing one has each entry replaced (files by ``os.replace``,
-    subdirectories swapped), ``last`` after all others -- the file that marks a complete output, so a reader who
-    finds it finds the rest. ``prune`` removes entries of ``out`` that ``tmp`` does not have (stale outputs).
+    A new ``out`` appears at once (one rename). An existing one (afsmc's own: :func:`check_out`) has each entry
+    replaced (files by ``os.replace``, subdirectories swapped), ``last`` after all others -- the file that marks a
+    complete output, so a reader who finds it finds the rest; then the entries the previous run wrote and this one
+    did not are removed. Entries that no afsmc command wrote are never touched.
     """
+    names = sorted((n for n in os.listdir(tmp) if n != OWNED), key=lambda n: n == last)
+    write_json(os.path.join(tmp, OWNED), {"entries": names, "command": command})
     if not os.path.isdir(out):
         try:
             os.rename(tmp, out)
@@ -91,15 +125,9 @@ def publish_dir(tmp: str, out: str, last: str | None = None, prune: bool = False
         except OSError:
             if not os.path.isdir(out):  # created by someone else meanwhile: replace entry by entry below
                 raise
-    names = sorted(os.listdir(tmp), key=lambda n: n == last)
-    if prune:
-        for name in set(os.listdir(out)) - set(names):
-            path = os.path.join(out, name)
-            if os.path.isdir(path) and not os.path.islink(path):
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                os.unlink(path)
-    for name in names:
+    check_out(out)
+    previous = owned(out) or set()
+    for name in [*names, OWNED]:
         src, dst = os.path.join(tmp, name), os.path.join(out, name)
         if os.path.isdir(src):
             if os.path.isdir(dst):
@@ -113,3 +141,9 @@ def publish_dir(tmp: str, out: str, last: str | None = None, prune: bool = False
                 os.rename(src, dst)
         else:
             os.replace(src, dst)
+    for name in previous - set(names):  # stale outputs of an earlier run: ours, so ours to remove
+        path = os.path.join(out, name)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+        elif os.path.lexists(path):
+            os.unlink(path)

@@ -1,14 +1,42 @@
-"""What produced a result: package and library versions, machine, backend. Written beside every output."""
+"""What produced a result: the commit of the code (and whether its tree had uncommitted changes), the command line,
+package and library versions, machine, backend. Written beside every output (``versions.json`` or a
+``versions`` entry)."""
 
 from __future__ import annotations
 
 import os
 import platform
+import subprocess
+import sys
 
 import jax
 import numpy as np
 
 from afsmc_jax import __version__
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# what "the code" is: a change under these paths makes the tree dirty (results/ and docs/ do not)
+CODE_PATHS = ("afsmc_jax", "experiments", "configs", "pyproject.toml")
+
+
+def git_state(repo: str = REPO) -> dict:
+    """{"commit": HEAD, "dirty": uncommitted changes to the code} of the checkout the package runs from; both None
+    outside a git checkout (e.g. an installed wheel)."""
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True, timeout=10, check=True).stdout
+
+    try:
+        commit = git("rev-parse", "HEAD").strip()
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS).strip())
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": dirty}
+
+
+def command_line() -> str:
+    """The command that is running, as typed (program name without its directory)."""
+    return " ".join([os.path.basename(sys.argv[0]) if sys.argv else "python", *sys.argv[1:]])
 
 
 def versions() -> dict:
@@ -16,6 +44,8 @@ def versions() -> dict:
     import optax
 
     return {
+        "git": git_state(),
+        "command": command_line(),
         "afsmc_jax": __version__,
         "jax": jax.__version__,
         "jaxlib": getattr(jax.lib, "__version__", None) or _jaxlib_version(),

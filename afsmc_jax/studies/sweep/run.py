@@ -115,6 +115,11 @@ def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = Non
         raise ConfigError("--out", f"--out: {out} exists and is not a directory")
     chash = config_hash(spec)
     mpath = os.path.join(out, MANIFEST)
+    if os.path.isdir(out) and os.listdir(out) and not os.path.isfile(mpath):
+        # not a sweep's directory: writing (or --fresh deleting) there could replace the user's files
+        raise ConfigError(
+            "--out", f"--out: {out} is not empty and holds no sweep ({MANIFEST}); choose a new or empty directory"
+        )
     old = None
     if os.path.isfile(mpath) and not fresh:
         try:

@@ -288,8 +288,10 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     from afsmc_jax.runtime import provenance
 
     out = os.path.abspath(out)
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise ConfigError("--out", f"--out: {out} exists and is not a directory")
+    try:
+        fileio.check_out(out)
+    except fileio.OutputError as exc:
+        raise ConfigError("--out", str(exc)) from None
     res = optimise(ts, progress)
     with fileio.staging_dir(out) as tmp:
         ctrl = controller_table(ts, res.raw_best)
@@ -326,5 +328,5 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             "versions": provenance.versions(),
         }
         fileio.write_json(os.path.join(tmp, "tune.json"), summary)
-        fileio.publish_dir(tmp, out, last="tune.json")  # tune.json marks a complete output
+        fileio.publish_dir(tmp, out, last="tune.json", command="afsmc tune")  # tune.json marks a complete output
     return res, comp
