@@ -88,6 +88,11 @@ METRIC_KEYS = (
     "mean_u",
     "m2_u",
     "t_reach",
+    "fit_n",
+    "fit_t",
+    "fit_tt",
+    "fit_y",
+    "fit_ty",
 )
 
 
@@ -570,6 +575,7 @@ def _simulate_batch(
         "mean_u": np.zeros((6, B), dtype),
         "m2_u": np.zeros((6, B), dtype),
         "t_reach": np.zeros((6, B), dtype),
+        **{k: np.zeros(B, dtype) for k in ("fit_n", "fit_t", "fit_tt", "fit_y", "fit_ty")},
     }
     (hb0, hb1, hb2), (ha1, ha2) = (tuple(dtype.type(c) for c in cs) for cs in highpass_coefficients(chatter_cutoff, dt))
     t_end = dtype.type(n_steps * dt)
@@ -679,6 +685,14 @@ def _simulate_batch(
         met["sum_q2"] += wgt * zq**2
         if t >= t_end - dtype.type(residual_window):
             np.copyto(met["max_q_end"], np.maximum(met["max_q_end"], np.abs(zq)), where=use)
+            # the growth fit: log |q|^2 against tau = t - t_end, over the same last window
+            tau = t - t_end
+            logq2 = np.log(np.sum(zq**2, axis=0) + dtype.type(1e-30))
+            met["fit_n"] += wgt
+            met["fit_t"] += wgt * tau
+            met["fit_tt"] += wgt * tau * tau
+            met["fit_y"] += wgt * logq2
+            met["fit_ty"] += wgt * tau * logq2
         x1 = np.where(first, u, hp[0])
         x2 = np.where(first, u, hp[1])
         y1 = np.where(first, 0.0, hp[2]).astype(dtype)

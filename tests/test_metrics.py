@@ -139,3 +139,31 @@ def test_hf_fraction_of_a_smooth_signal_is_about_zero(freq):
     (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
     _, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[max(freq, 0.25)], fs=1.0 / setup.dt)
     assert np.all(frac < max(10 * abs(h[0]) ** 2, 1e-6)) and np.all(frac < 1e-3), frac
+
+
+@pytest.mark.parametrize("sigma", [-0.8, 0.0, 0.3, 1.2])
+def test_growth_rate_of_an_exponential_deflection(sigma):
+    """|q| = q0 exp(sigma t) (times an oscillation that does not change |q|): growth_rate_q = sigma over the last
+    residual_window only, and a sample is growing exactly when sigma exceeds the threshold."""
+    import jax
+
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
+    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_OK, is_growing
+
+    setup = SimSetup(dt=1e-3, n_steps=3000, residual_window=1.0)
+    ts = jnp.arange(setup.n_steps) * setup.dt
+
+    def body(m, t):
+        # the growth changes at t = 1 s: only the last second (t >= 2 s) may count
+        rate = jnp.where(t < 1.0, -5.0, sigma)
+        mag = 1e-3 * jnp.exp(rate * (t - 1.0))
+        q = mag * jnp.array([jnp.cos(40 * t), jnp.sin(40 * t), 0.0, 0.0])
+        z = jnp.concatenate([jnp.array([2.0, 0.5]), q])
+        return metrics.update(setup, m, True, m.n == 0, BoomParams(), t, z, jnp.zeros(6), jnp.zeros(6)), None
+
+    met, _ = jax.lax.scan(body, metrics.init(jnp.float64), ts)
+    g = float(metric_arrays(met, setup.dt)["growth_rate_q"])
+    np.testing.assert_allclose(g, sigma, atol=1e-6)
+    assert bool(is_growing(STATUS_OK, g)) == (sigma > GROWTH_THRESHOLD)
+    assert not bool(is_growing(1, g))  # a failed sample is failed, not growing

@@ -19,8 +19,8 @@ import os
 import sys
 import time
 
-ORDER = ("paper", "bench", "robustness", "tuning", "realism")
-EXPERIMENTS = ("paper", "robustness", "tuning", "realism")
+ORDER = ("paper", "bench", "robustness", "boundary", "tuning", "realism")
+EXPERIMENTS = ("paper", "robustness", "boundary", "tuning", "realism")
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 

@@ -300,6 +300,13 @@ KEYS: tuple[Key, ...] = (
     Key("sim.max_deflection", 1.0, "m", "a run counts as diverged once any |q| exceeds this", 0.5),
     Key("sim.max_rate", 1.0e3, "rad/s | m/s", "... or any |zdot| exceeds this", 500.0),
     Key("sim.transient", 0.0, "s", "metrics ignore t < transient", 0.001),
+    Key(
+        "sim.residual_window",
+        1.0,
+        "s",
+        "the last part of the run over which max_q_end is taken and the growth of |q| is fitted (growth_rate_q)",
+        0.005,
+    ),
     # [initial]
     Key(
         "initial.z0",

@@ -197,6 +197,7 @@ def validate(cfg: dict) -> Validated:
     so["max_deflection"] = positive("sim.max_deflection", s["max_deflection"])
     so["max_rate"] = positive("sim.max_rate", s["max_rate"])
     so["transient"] = positive("sim.transient", s["transient"], allow_zero=True)
+    so["residual_window"] = positive("sim.residual_window", s["residual_window"])
     if so["transient"] >= so["t_final"]:
         raise ConfigError(
             "sim.transient", f"sim.transient must be < sim.t_final = {so['t_final']!r}, got {so['transient']!r}"

@@ -21,6 +21,9 @@ from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_NAMES, Metrics, Solution
 
 COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
+# |q|^2 below this [m^2] counts as this in the growth fit (log of an exact zero; 1e-30 m^2 is far below any deflection
+# of interest and representable in float32)
+_LOG_FLOOR = 1e-30
 
 
 def init(dtype, batch=()) -> Metrics:
@@ -45,6 +48,11 @@ def init(dtype, batch=()) -> Metrics:
         mean_u=z6,
         m2_u=z6,
         t_reach=z6,
+        fit_n=jnp.zeros(batch, dtype),
+        fit_t=jnp.zeros(batch, dtype),
+        fit_tt=jnp.zeros(batch, dtype),
+        fit_y=jnp.zeros(batch, dtype),
+        fit_ty=jnp.zeros(batch, dtype),
     )
 
 
@@ -72,6 +80,11 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     y1 = jnp.where(first, 0.0, m.hp[2])
     y2 = jnp.where(first, 0.0, m.hp[3])
     y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
+    # Growth test: log |q|^2 over the last residual_window, fitted by least squares against t - t_end (centred, so
+    # the sums stay small in float32); a positive slope is a deflection that still grows (docs/sweep.md).
+    late = (use & (t >= t_end - setup.residual_window)).astype(e.dtype)
+    tau = t - t_end
+    logq2 = jnp.log(jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype))
     return Metrics(
         n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
@@ -93,6 +106,11 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         mean_u=mean_u,
         m2_u=m.m2_u + w * delta * (u - mean_u),
         t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
+        fit_n=m.fit_n + late,
+        fit_t=m.fit_t + late * tau,
+        fit_tt=m.fit_tt + late * tau**2,
+        fit_y=m.fit_y + late * logq2,
+        fit_ty=m.fit_ty + late * tau * logq2,
     )
 
 
@@ -125,7 +143,18 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "hf_frac_u": np.asarray(met.sum_hp2) / np.maximum(np.asarray(met.m2_u), np.finfo(np.float64).tiny),
         # t_reach == end of the reduced window: |s| was above reach_tol at the last step -> not reached (inf)
         "t_reach": np.where(np.asarray(met.t_reach) >= t_end[..., None] - 0.5 * dt, np.inf, np.asarray(met.t_reach)),
+        # growth rate [1/s] of |q| over the last residual_window: half the fitted slope of log |q|^2 (nan if < 3 steps)
+        "growth_rate_q": growth_rate(met),
     }
+
+
+def growth_rate(met: Metrics) -> np.ndarray:
+    """Growth rate [1/s] of the deflection norm |q| over the last residual_window of the run: half the least-squares
+    slope of log |q|^2 against t (|q|^2 grows as exp(2 sigma t) when |q| does as exp(sigma t)); nan with < 3 steps."""
+    n, st, stt, sy, sty = (np.asarray(x, np.float64) for x in (met.fit_n, met.fit_t, met.fit_tt, met.fit_y, met.fit_ty))
+    with np.errstate(all="ignore"):
+        slope = (n * sty - st * sy) / (n * stt - st**2)
+    return np.where(n >= 3, 0.5 * slope, np.nan)
 
 
 def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:

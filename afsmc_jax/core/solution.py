@@ -22,6 +22,20 @@ STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite", STATUS_BOUND: "
 FAILURE_KINDS = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
 
 
+# Growth test (beside the |q| bound): a sample that did not fail but whose deflection norm still grows faster than
+# this over the last residual_window of the run [1/s] is "unstable (growing)": it is counted apart and kept out of
+# every tracking statistic. Chosen from the zoomed sweep across the a_B boundary (experiments/boundary.py): stable
+# samples fit below ~0.17 1/s there (a decaying slow mode beside a quasi-static deflection), samples past the
+# boundary grow at the linearised rate (0.7 1/s at +5e-5 in a_B).
+GROWTH_THRESHOLD = 0.25
+
+
+def is_growing(status, growth_rate) -> np.ndarray:
+    """True where a run did not fail but its deflections still grow (growth_rate > GROWTH_THRESHOLD; nan: no)."""
+    g = np.asarray(growth_rate, np.float64)
+    return (np.asarray(status) == STATUS_OK) & np.isfinite(g) & (g > GROWTH_THRESHOLD)
+
+
 def is_successful(status) -> np.ndarray:
     """True where a run (or each sample of a batch) ended without failing."""
     return np.asarray(status) == STATUS_OK
@@ -51,6 +65,12 @@ class Metrics(NamedTuple):
     mean_u: jax.Array  # (6,) running mean of u (Welford; the variance below has no cancellation in float32)
     m2_u: jax.Array  # (6,) sum of (u - mean)^2: the power of u about its mean, the chattering index's total
     t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
+    # least-squares fit of y = log(|q|^2) against tau = t - t_end over the last residual_window (growth test):
+    fit_n: jax.Array  # () steps in the fit
+    fit_t: jax.Array  # () sum of tau [s]
+    fit_tt: jax.Array  # () sum of tau^2 [s^2]
+    fit_y: jax.Array  # () sum of y
+    fit_ty: jax.Array  # () sum of tau y [s]
 
 
 class Solution(NamedTuple):

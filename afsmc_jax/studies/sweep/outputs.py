@@ -169,20 +169,22 @@ def grid_maps(spec, cols: dict, metric: str) -> list[dict]:
 
 
 def summarize(spec, cols: dict, man: dict) -> dict:
-    from afsmc_jax.core.solution import STATUS_NAMES
+    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES, is_growing
     from afsmc_jax.runtime import provenance
 
     n = len(cols["index"])
     status = cols["status"]
-    ok = status == 0
-    k_fail = int(np.sum(~ok))
+    failed_mask = status != 0
+    growing = is_growing(status, cols["growth_rate_q"])
+    ok = ~failed_mask & ~growing  # stable: neither failed nor still growing; the only samples in the statistics
+    k_fail = int(np.sum(failed_mask))
     lo, hi = wilson_interval(k_fail, n)
     kinds = cols["failure_kind"]
     by = spec.options["worst_by"]
     met = cols[by]
     ok_idx = np.nonzero(ok & np.isfinite(met))[0]
     worst = ok_idx[np.argsort(-met[ok_idx], kind="stable")][:10]
-    failed = np.nonzero(~ok)[0]
+    failed = np.nonzero(failed_mask)[0]
     first_fail = failed[np.argsort(cols["t_fail"][failed], kind="stable")][:10]
     sim_unstable = kinds == 2
     pred = cols["predicted_unstable"] == 1
@@ -206,6 +208,12 @@ def summarize(spec, cols: dict, man: dict) -> dict:
         "chunk_size": man["chunk_size"],
         "n_ok": int(ok.sum()),
         "n_failed": k_fail,
+        "n_unstable_growing": int(growing.sum()),
+        "unstable_growing_rate_wilson95": list(wilson_interval(int(growing.sum()), n)),
+        "growth_test": {
+            "rule": "ok = not failed and growth_rate_q <= threshold (|q| fitted over the last residual_window)",
+            "threshold_per_s": GROWTH_THRESHOLD,
+        },
         "failure_rate": k_fail / n if n else 0.0,
         "failure_rate_wilson95": [lo, hi],
         "status_counts": {STATUS_NAMES[s]: int(np.sum(status == s)) for s in STATUS_NAMES},
@@ -216,6 +224,9 @@ def summarize(spec, cols: dict, man: dict) -> dict:
             "rule": "unstable iff min_j (k_plant_j - a_B k_model_j + A_j lam_j) < 0 over the 4 deflection modes",
             "predicted_unstable": int(pred.sum()),
             "agreement_samples": float(np.mean(pred == sim_unstable)) if n else float("nan"),
+            "agreement_samples_with_growth_test": float(np.mean(pred == (sim_unstable | growing)))
+            if n
+            else float("nan"),
             "false_stable": int(np.sum(~pred & sim_unstable)),
             "false_unstable": int(np.sum(pred & ~sim_unstable)),
         },
