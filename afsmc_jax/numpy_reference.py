@@ -685,7 +685,10 @@ def _simulate_batch(
         met["sum_q2"] += wgt * zq**2
         if t >= t_end - dtype.type(residual_window):
             np.copyto(met["max_q_end"], np.maximum(met["max_q_end"], np.abs(zq)), where=use)
-            # the growth fit: log |q|^2 against tau = t - t_end, over the same last window
+        # the growth fit: log |q|^2 against tau = t - t_end, over the same last window, in runs at least twice the
+        # window whose window lies after the transient
+        w = dtype.type(residual_window)
+        if t >= t_end - w and t_end >= 2 * w and t_end - w >= transient_:
             tau = t - t_end
             logq2 = np.log(np.sum(zq**2, axis=0) + dtype.type(1e-30))
             met["fit_n"] += wgt

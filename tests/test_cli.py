@@ -35,7 +35,8 @@ def first_run(tmp_path_factory):
 def test_simulate_writes_outputs(first_run, capsys):
     rc, out = first_run
     assert rc == 0
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.npz"]
+    # the two outputs, and the list of what afsmc wrote there (so a rerun replaces only its own files)
+    assert sorted(p.name for p in out.iterdir()) == [".afsmc-outputs.json", "summary.json", "trajectory.npz"]
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # temporary directory gone
     with np.load(out / "trajectory.npz") as d:
         shapes = {k: d[k].shape for k in d.files}

@@ -50,3 +50,10 @@ def test_sections_made_at_different_commits_are_not_assembled_unless_told(tmp_pa
     assert not (tmp_path / "REPORT.md").exists()
     assert report.main(["--results", str(tmp_path), "--assemble-only", "--allow-mixed"]) == 0
     assert "Made at different commits" in (tmp_path / "REPORT.md").read_text()
+
+
+def test_a_run_that_could_not_be_assembled_is_refused_before_running(tmp_path, capsys):
+    _section(tmp_path, "bench", "c" * 40)  # a section this run does not redo, made at another commit
+    assert report.main(["--results", str(tmp_path), "--only", "paper"]) == 2
+    assert "bench: cccccccccccc" in capsys.readouterr().err
+    assert sorted(os.listdir(tmp_path)) == ["bench"]  # nothing ran, nothing written

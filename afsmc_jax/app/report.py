@@ -131,6 +131,21 @@ def main(argv=None) -> int:
             )
             return 2
     mains = {name: _experiment(name) for name in todo}  # all found before any runs
+    if todo and not args.allow_mixed:
+        # the sections not rerun here must already be at this commit, or the assembly at the end would refuse
+        from afsmc_jax.runtime.provenance import git_state
+
+        g = git_state()
+        now = "unknown" if not g["commit"] else g["commit"][:12] + ("+dirty" if g["dirty"] else "")
+        old = {n: c for n, c in commits(args.results).items() if n not in todo and c != now}
+        if old or now == "unknown":
+            listing = ", ".join(f"{n}: {c}" for n, c in old.items()) or "none"
+            print(
+                f"afsmc report: error: the sections not rerun here were made at other commits than this one ({now}): "
+                f"{listing}; rerun them too (e.g. afsmc bench) or pass --allow-mixed",
+                file=sys.stderr,
+            )
+            return 2
     for name, run in mains.items():
         t0 = time.perf_counter()
         print(f"afsmc report: running experiment {name}", flush=True)

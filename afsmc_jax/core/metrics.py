@@ -81,8 +81,12 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     y2 = jnp.where(first, 0.0, m.hp[3])
     y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
     # Growth test: log |q|^2 over the last residual_window, fitted by least squares against t - t_end (centred, so
-    # the sums stay small in float32); a positive slope is a deflection that still grows (docs/sweep.md).
-    late = (use & (t >= t_end - setup.residual_window)).astype(e.dtype)
+    # the sums stay small in float32); a positive slope is a deflection that still grows (docs/sweep.md). Only a run
+    # at least twice the window, whose window lies after the transient, gets a fit: a shorter one would fit its own
+    # start, where |q| rises from rest (a static choice, so the fit is empty and the verdict nan otherwise).
+    win = setup.residual_window
+    fits = t_end >= 2 * win and t_end - win >= setup.transient
+    late = (use & (t >= t_end - win) & fits).astype(e.dtype)
     tau = t - t_end
     logq2 = jnp.log(jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype))
     return Metrics(
@@ -150,7 +154,8 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
 
 def growth_rate(met: Metrics) -> np.ndarray:
     """Growth rate [1/s] of the deflection norm |q| over the last residual_window of the run: half the least-squares
-    slope of log |q|^2 against t (|q|^2 grows as exp(2 sigma t) when |q| does as exp(sigma t)); nan with < 3 steps."""
+    slope of log |q|^2 against t (|q|^2 grows as exp(2 sigma t) when |q| does as exp(sigma t)). nan -- no verdict --
+    with fewer than 3 steps in the fit, which is empty when the run is too short for the test (:func:`update`)."""
     n, st, stt, sy, sty = (np.asarray(x, np.float64) for x in (met.fit_n, met.fit_t, met.fit_tt, met.fit_y, met.fit_ty))
     with np.errstate(all="ignore"):
         slope = (n * sty - st * sy) / (n * stt - st**2)
