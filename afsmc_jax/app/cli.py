@@ -21,7 +21,6 @@ import importlib
 import json
 import math
 import os
-import platform
 import sys
 import time
 
@@ -123,6 +122,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from afsmc_jax.core.simulate import simulate
     from afsmc_jax.core.solution import STATUS_NAMES
     from afsmc_jax.core.stability import classify_failure, stable_dt_estimate
+    from afsmc_jax.runtime.provenance import versions
 
     dt_stable = float(stable_dt_estimate(setup, scenario))
     if setup.dt > dt_stable:
@@ -149,12 +149,7 @@ def _simulate(args: argparse.Namespace) -> int:
         "wall_time_s": wall,
         "metrics": metrics,
         "config": cfg,
-        "versions": {
-            "afsmc_jax": __version__,
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-        },
+        "versions": versions(),  # with the commit, whether the code was dirty, and this command
         "backend": jax.default_backend(),
     }
     arrays = {k: np.asarray(getattr(sol, k)) for k in TRAJECTORY_KEYS}
