@@ -270,7 +270,7 @@ def main(argv=None) -> int:
         help=f"output directory (default: {DEFAULT_OUT}; only with the default is results/REPORT.md reassembled)",
     )
     args = ap.parse_args(argv)
-    from afsmc_jax.runtime.fileio import OutputError, check_out
+    from afsmc_jax.runtime.fileio import OutputError, check_out, owned
     from afsmc_jax.runtime.provenance import versions
 
     out = os.path.abspath(args.out)
@@ -290,7 +290,7 @@ def main(argv=None) -> int:
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=2)
         publish_dir(tmp, out, command="afsmc reproduce")  # its own stale outputs go, nothing else
-    print(f"wrote {len(os.listdir(out)) - 1} files to {args.out}")
+    print(f"wrote {len(owned(out))} files to {args.out}")
     if out == os.path.abspath(DEFAULT_OUT):  # the top-level report only beside the default output, in results/
         from afsmc_jax.app import report
 
