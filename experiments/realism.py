@@ -218,34 +218,37 @@ def batch_metrics(setup, batch, sol, j: int) -> dict:
 
 
 def run_case(sets: list[str], t_final: float):
+    import dataclasses
+
     from afsmc_jax.config import build_run, load_config
     from afsmc_jax.core.simulate import simulate
 
-    cfg = load_config(None, [f"sim.t_final={t_final}", "sim.save_every=10", *sets])
+    # every step recorded: the first beam mode (~75-83 Hz) is drawn without aliasing (1 kHz samples)
+    cfg = load_config(None, [f"sim.t_final={t_final}", "sim.save_every=1", *sets])
     setup, sc = build_run(cfg)
     t0 = time.perf_counter()
     sol = simulate(setup, sc)
     sol.z.block_until_ready()
-    return cfg, setup, sol, time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    # the whole-run peaks from the scan's own maxima (every step), in a metrics-only pass without the transient
+    whole = simulate(dataclasses.replace(setup, save_every=0, transient=0.0), sc)
+    return cfg, setup, (sol, whole), wall
 
 
-def case_metrics(sol, dt: float, t_after: float) -> dict:
+def case_metrics(sols, dt: float, t_after: float) -> dict:
+    """The case's numbers, all from the scan's reductions over every step: late = over t >= t_after (the run's
+    sim.transient), peak_q = over the whole run (the metrics-only pass)."""
     from afsmc_jax.core.metrics import summarize
-    from afsmc_jax.core.reference import paper_reference
 
-    m = summarize(sol, dt)
-    t = np.asarray(sol.t)
-    z = np.asarray(sol.z)
-    zd = np.stack([np.asarray(paper_reference(np.float64(x))[0]) for x in t])
-    late = t >= t_after
-    e = z[late] - zd[late]
-    q = np.abs(z[:, 2:])
+    sol, whole = sols
+    m = summarize(sol, dt, t_after)
+    w = summarize(whole, dt)
     return {
         "status": m["status"],
-        "rms_e_theta1_late": float(np.sqrt(np.mean(e[:, 0] ** 2))),
-        "rms_e_theta2_late": float(np.sqrt(np.mean(e[:, 1] ** 2))),
-        "peak_q": float(q.max()),
-        "peak_q_after": float(q[late].max()),
+        "rms_e_theta1_late": m["rms_e"]["theta1"],
+        "rms_e_theta2_late": m["rms_e"]["theta2"],
+        "peak_q": float(max(w["max_q"].values())),
+        "peak_q_after": float(max(m["max_q"].values())),
         "residual_q_last1s": float(max(m["max_q_end"].values())),
         "max_platform_err": m["max_platform_norm"],
         "tv_u1_per_s": m["tv_u_per_s"]["theta1"],
@@ -376,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg, setup, sol, w = run_case([*realism.as_sets(name), f"sim.transient={t_after}"], t_final)
         configs[label], wall[label] = cfg, w
         results[label] = case_metrics(sol, setup.dt, t_after)
-        trajs[label] = (np.asarray(sol.t), np.asarray(sol.z), np.asarray(sol.u))
+        trajs[label] = (np.asarray(sol[0].t), np.asarray(sol[0].z), np.asarray(sol[0].u))
         print(f"{label}: {results[label]['status']}, peak q {results[label]['peak_q']:.3g} m, {w:.1f} s", flush=True)
 
     # ablation of the combined setting
