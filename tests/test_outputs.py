@@ -5,6 +5,7 @@ compute; the top-level results/REPORT.md is written only beside a command's defa
 import os
 
 import pytest
+from test_every_key import SWEEP  # the one-chunk sweep of 2 samples
 
 from afsmc_jax.app import cli
 from afsmc_jax.app import sweep as sweep_cli
@@ -12,14 +13,6 @@ from afsmc_jax.app import tune as tune_cli
 from afsmc_jax.runtime.fileio import OWNED
 
 SHORT = ["--set", "sim.t_final=0.01"]
-SWEEP = """[sweep]
-n = 2
-chunk_size = 2
-[sample."estimate.a_B"]
-dist = "uniform"
-low = 0.7
-high = 0.71
-"""
 
 
 @pytest.fixture
