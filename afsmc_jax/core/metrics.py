@@ -86,9 +86,18 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     # start, where |q| rises from rest (a static choice, so the fit is empty and the verdict nan otherwise).
     win = setup.residual_window
     fits = t_end >= 2 * win and t_end - win >= setup.transient
-    late = (use & (t >= t_end - win) & fits).astype(e.dtype)
-    tau = t - t_end
-    logq2 = jnp.log(jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype))
+    fit_sums = (m.fit_n, m.fit_t, m.fit_tt, m.fit_y, m.fit_ty)
+
+    def add_step(sums):
+        late = jnp.asarray(use).astype(e.dtype)
+        tau = t - t_end
+        logq2 = jnp.log(jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype))
+        terms = (late, late * tau, late * tau**2, late * logq2, late * tau * logq2)
+        return tuple(x + y for x, y in zip(sums, terms, strict=True))
+
+    if fits:
+        # t is common to the batch: a real branch, so the log is taken only on the window's steps
+        fit_sums = jax.lax.cond(t >= t_end - win, add_step, lambda sums: sums, fit_sums)
     return Metrics(
         n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
@@ -110,11 +119,11 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         mean_u=mean_u,
         m2_u=m.m2_u + w * delta * (u - mean_u),
         t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
-        fit_n=m.fit_n + late,
-        fit_t=m.fit_t + late * tau,
-        fit_tt=m.fit_tt + late * tau**2,
-        fit_y=m.fit_y + late * logq2,
-        fit_ty=m.fit_ty + late * tau * logq2,
+        fit_n=fit_sums[0],
+        fit_t=fit_sums[1],
+        fit_tt=fit_sums[2],
+        fit_y=fit_sums[3],
+        fit_ty=fit_sums[4],
     )
 
 
