@@ -227,15 +227,20 @@ def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
     return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r)
 
 
+def _start(lp: _Loop, sc: Scenario):
+    """theta_k(0) = 0 and the Context the options' init functions read (the first command only if asked for)."""
+    dtype, batch = sc.z0.dtype, sc.z0.shape[1:]
+    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
+    first_u = lambda: lp.ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u  # noqa: E731
+    return theta0, Context(sc.z0, sc.zdot0, first_u, batch, dtype)
+
+
 def closed_loop_rhs(setup: SimSetup, sc: Scenario):
     """f(t, (z, zdot, theta, ode)) -> (d/dt state, ControlOutput): the continuous closed loop of the run at step 0,
     with every option of ``setup`` (ode: the options' continuous states, e.g. the actuator lag's output), and
     x0(): the initial (z, zdot, theta, ode). The step-size estimate linearises it."""
     lp = _loop_pieces(setup, sc)
-    dtype = sc.z0.dtype
-    batch = sc.z0.shape[1:]
-    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
-    ctx = Context(sc.z0, sc.zdot0, lambda: lp.ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u, batch, dtype)
+    theta0, ctx = _start(lp, sc)
     state0 = lp.opt.init(ctx)
     f, _ = lp.rhs(jnp.asarray(0), state0)
     return f, (sc.z0, sc.zdot0, theta0, lp.opt.ode_init(ctx))
@@ -321,8 +326,7 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
         )
         return x, ode, state, status, t_fail, met, held
 
-    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
-    ctx = Context(sc.z0, sc.zdot0, lambda: ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u, batch, dtype)
+    theta0, ctx = _start(lp, sc)
     carry = (
         (sc.z0, sc.zdot0, theta0),
         opt.ode_init(ctx),
