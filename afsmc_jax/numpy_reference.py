@@ -93,6 +93,9 @@ METRIC_KEYS = (
     "fit_tt",
     "fit_y",
     "fit_ty",
+    "n_steady",
+    "sum_e2_steady",
+    "sum_pe2_steady",
 )
 
 
@@ -576,6 +579,10 @@ def _simulate_batch(
         "m2_u": np.zeros((6, B), dtype),
         "t_reach": np.zeros((6, B), dtype),
         **{k: np.zeros(B, dtype) for k in ("fit_n", "fit_t", "fit_tt", "fit_y", "fit_ty")},
+        # the steady window of the tuning objective is not implemented in the twin (steady_start = 0 only)
+        "n_steady": np.zeros(B, dtype),
+        "sum_e2_steady": np.zeros((6, B), dtype),
+        "sum_pe2_steady": np.zeros((2, B), dtype),
     }
     (hb0, hb1, hb2), (ha1, ha2) = (tuple(dtype.type(c) for c in cs) for cs in highpass_coefficients(chatter_cutoff, dt))
     t_end = dtype.type(n_steps * dt)

@@ -127,6 +127,76 @@ def landscape(ts, res, raw_centre, factors):
     }
 
 
+def convergence(rows: list, best_it: int, patience: int, iterations: int, window: int = 20) -> dict:
+    """Did the optimiser converge? The best validation iterate against the end, and the last window's changes."""
+    tail = rows[-window:] if len(rows) > window else rows
+    L = np.array([r["loss"] for r in tail], np.float64)
+    rel_change = float(abs(L[-1] - L[0]) / max(abs(L[0]), 1e-300))
+    stopped_early = rows[-1]["iteration"] < iterations  # patience ran out before the iteration budget
+    return dict(
+        iterations_run=len(rows),
+        best_iteration=int(best_it),
+        last_iteration=int(rows[-1]["iteration"]),
+        best_before_end_by=int(rows[-1]["iteration"] - best_it),
+        patience=int(patience),
+        train_loss_rel_change_last_window=rel_change,
+        window=int(len(tail)),
+        grad_norm_first=float(rows[0]["grad_norm"]),
+        grad_norm_last=float(rows[-1]["grad_norm"]),
+        stopped_early=bool(stopped_early),
+        converged=bool(rel_change < 1e-3 or rows[-1]["iteration"] - best_it >= patience // 2),
+    )
+
+
+def boundary_shift(ts, ctrl_tables: dict, half_width: float = 1.5e-4, step: float = 5e-6, t_final: float = 8.0):
+    """The a_B stability boundary at each set of gains: predicted 1 + A lam / k_max and measured by the growth
+    test on a grid across it (experiments/boundary.py's method: 8 s runs, 3 s fit window, the paper's scenario)."""
+    import dataclasses
+    import importlib.util
+
+    import jax
+    import jax.numpy as jnp
+
+    import afsmc_jax as af
+    from afsmc_jax.core.metrics import metric_arrays
+    from afsmc_jax.core.solution import is_growing
+
+    spec = importlib.util.spec_from_file_location("boundary_exp", os.path.join(HERE, "boundary.py"))
+    bexp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bexp)
+    out = {}
+    for label, ctrl in ctrl_tables.items():
+        sets = [f"sim.t_final={t_final}", "sim.residual_window=3.0"]
+        sets += [f"controller.{k}={json.dumps(v)}" for k, v in ctrl.items() if k in ("lam", "A", "widths")]
+        setup, sc = af.build_run(af.load_config(None, sets))
+        setup = dataclasses.replace(setup, save_every=0)
+        p = bexp.predicted(sc)
+        # near a_B* the critical mode's growth rate rises as k (a_B - a_B*) / (a_D lam M + A): a grid as resolvable
+        # as the paper's (whose scale is a_D lam M + A at lam = 100, A = 5e4, a_D = 0.9) is wider by that ratio
+        ratio = (p["a_D"] * p["lam"] * p["M"] + p["A"]) / (0.9 * 100.0 * p["M"] + 5e4)
+        n = int(round(half_width / step))
+        aB = p["aB_star"] + ratio * step * np.arange(-n, n + 1)
+        B = aB.size
+        batch = jax.tree_util.tree_map(lambda x, B=B: jnp.broadcast_to(jnp.asarray(x), (B, *jnp.shape(x))), sc)
+        batch = batch._replace(estimate=dataclasses.replace(batch.estimate, a_B=jnp.asarray(aB)))
+        sol = jax.block_until_ready(af.simulate_batch(setup, batch))
+        status = np.asarray(sol.status)
+        growth = metric_arrays(sol.metrics, setup.dt)["growth_rate_q"]
+        unstable = (status != af.STATUS_OK) | is_growing(status, growth)
+        b = bexp.boundary(aB, unstable)
+        out[label] = dict(
+            A_modes=p["A"],
+            lam_modes=p["lam"],
+            k_max=p["k"],
+            predicted=p["aB_star"],
+            measured=b["mid"],
+            error=None if b["mid"] is None else b["mid"] - p["aB_star"],
+            sharp=b["sharp"],
+            grid=[float(aB[0]), float(aB[-1]), float(ratio * step)],
+        )
+    return out
+
+
 def plot_landscape(path, maps):
     import matplotlib
 
@@ -149,11 +219,15 @@ def plot_landscape(path, maps):
     plt.close(fig)
 
 
+def _signed(x):
+    return "n/a" if x is None else f"{x:+.1e}"
+
+
 def _fmt(x, d=4):
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}g}"
 
 
-def write_report(out, ts, res, comp, maps, timings, quick, config_path):
+def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, shift):
     from afsmc_jax.studies import tune
 
     init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
@@ -190,6 +264,41 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path):
         if o["mode"] == "forward"
         else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
     )
+    conv_text = (
+        f"{conv['iterations_run']} iterations of a budget of {o['iterations']} "
+        f"({'stopped by patience' if conv['stopped_early'] else 'the whole budget'}, patience {conv['patience']}); "
+        f"best validation loss at iteration {conv['best_iteration']} ({conv['best_before_end_by']} before the last). "
+        f"Over the last {conv['window']} iterations the training loss changed by "
+        f"{100 * conv['train_loss_rel_change_last_window']:.2g} %; the gradient norm went from "
+        f"{conv['grad_norm_first']:.3g} to {conv['grad_norm_last']:.3g}. Verdict: "
+        + (
+            "converged (the loss is flat at the end, or validation stopped improving well before it)."
+            if conv["converged"]
+            else "NOT converged: the loss was still falling at the end of the budget."
+        )
+        + " The landscape below checks the same from outside the optimiser."
+    )
+    brows = "\n".join(
+        f"| {lab} | {b['A_modes']:.4g} | {b['lam_modes']:.4g} | {b['predicted']:.6f} | {_fmt(b['measured'], 7)} | "
+        f"{_signed(b['error'])} | {b['grid'][2]:.2g} |"
+        for lab, b in shift.items()
+    )
+    bp, bt = shift.get("paper", {}), shift.get("tuned", {})
+    bound_text = (
+        "Predicted a_B* = 1 + A_modes lam_modes / k_max (k_max the stiffest mode's, "
+        f"{bp.get('k_max', float('nan')):.4g} N/m); measured by the growth test (failed, or |q| growing) on a grid "
+        "across the prediction, 8 s runs with a 3 s fit window, the paper's scenario otherwise "
+        "(`experiments/boundary.py`'s method).\n\n"
+        "| gains | A_modes | lam_modes | predicted a_B* | measured | measured - predicted | grid step |\n"
+        "|---|---|---|---|---|---|---|\n"
+        f"{brows}\n\n"
+        + (
+            f"The tuned modal gains move the boundary from {bp['measured']:.6f} to {bt['measured']:.6f}, as "
+            f"A lam / k predicts ({bp['predicted']:.6f} -> {bt['predicted']:.6f})."
+            if bp.get("measured") is not None and bt.get("measured") is not None
+            else "One of the grids found no boundary (see the table)."
+        )
+    )
     text = f"""# Robust gain tuning by gradient through the simulation
 {"**QUICK SMOKE RUN (--quick): tiny sizes, not a result.**" if quick else ""}
 Rerun: `python experiments/tuning.py{" --quick" if quick else ""}` (config `{os.path.relpath(config_path)}`, copied to
@@ -224,9 +333,15 @@ Budget: gradient mode {o["mode"]} ({mode_text}); on this 2-core machine a forwar
 iterations fit in a few minutes
 next to the compile (measured here: {_fmt(grad_s, 3)} s per gradient after a
 {_fmt(res.timings["grad_first_s"], 3)} s first call that includes the compile).
-t_final = {ts.setup.n_steps * ts.setup.dt:g} s covers the first part of the reaching phase, where the gains act
-most (at the paper's gains the sliding variable decays at about A / D_22 = 2.5 1/s, so reaching takes ~3 s; the
-objective therefore rewards a faster reaching phase, and the held-out comparison below uses the same horizon).
+The horizon, t_final = {ts.setup.n_steps * ts.setup.dt:g} s, holds the reaching phase and steady tracking, weighted
+separately: with sim.steady_start = {ts.setup.steady_start:g} s the platform and angle terms are split into a reaching
+part (t < {ts.setup.steady_start:g} s; weights platform {o["weights"]["platform"]:g}, angles {o["weights"]["angles"]:g})
+and a steady part (t >= {ts.setup.steady_start:g} s; weights platform_steady {o["weights"]["platform_steady"]:g},
+angles_steady {o["weights"]["angles_steady"]:g}), each normalised at the paper's gains (at the paper's gains reaching
+ends at ~1.9-2.1 s: s decays at ~A / D_22 = 2.5 1/s). The a_B range crosses the stability boundary a_B* = 1 + A lam /
+k_max (1.0045 at the paper's gains), so failure rates can change. A sample that fails costs the penalty, which is
+constant in the gains: the gradient does not see a failure, only the growing deflection of samples near the boundary
+(through the vibration term), and the validation loss does, through early stopping.
 
 ## Result
 
@@ -241,8 +356,12 @@ Iterations run: {len(res.rows)} (best validation at iteration {res.best_iteratio
 
 ### Held-out samples ({comp["heldout"]["n"]}, never seen by the optimiser)
 
-Objective {_fmt(comp["objective"]["before"]["loss"])} -> {_fmt(comp["objective"]["after"]["loss"])}; failure rate
-{100 * fr["before"]:.3g} % -> {100 * fr["after"]:.3g} % (95 % Wilson: before
+Objective {_fmt(comp["objective"]["before"]["loss"])} -> {
+        _fmt(comp["objective"]["after"]["loss"])
+    }; failure rate (|q| > 1 m)
+{100 * fr["before"]:.3g} % -> {100 * fr["after"]:.3g} %, and {runs["before"].get("n_unstable_growing")} ->
+{runs["after"].get("n_unstable_growing")} more samples still growing at the end (growth test; excluded from the
+medians) (95 % Wilson on the failure rate: before
 {[round(100 * x, 2) for x in runs["before"]["failure_rate_wilson95"]]} %, after
 {[round(100 * x, 2) for x in runs["after"]["failure_rate_wilson95"]]} %).
 
@@ -256,11 +375,19 @@ at most
 {100 * runs["after"]["failure_rate"]:.3g} % to {100 * runs["after_dt4"]["failure_rate"]:.3g} % ({verdict}).
 ![comparison](run/comparison.png)
 
+## Convergence
+
+{conv_text}
+
+## The a_B boundary at the paper's and at the tuned gains
+
+{bound_text}
+
 ## Loss landscape
 
 Training loss on a {len(next(iter(maps.values()))["factors"])}x{len(next(iter(maps.values()))["factors"])} grid of
-factors on lam and A (all entries of each scaled together; the width fixed), around the paper's gains and around
-the tuned gains:
+factors on lam and A (all entries of each scaled together; the width fixed): 0.5-2x around the paper's gains, and
+0.8-1.25x around the tuned gains (is the tuned iterate a local minimum of the training loss?):
 
 | centre | loss at centre | grid minimum | argmin (f_lam, f_A) | centre is the grid minimum |
 |---|---|---|---|---|
@@ -305,12 +432,25 @@ def main(argv=None) -> int:
     res, comp = tune.run(ts, os.path.join(args.out, "run"))
     t_tune = time.perf_counter() - t0
     factors = np.geomspace(0.5, 2.0, 3 if args.quick else 7)
+    fine = np.geomspace(0.8, 1.25, 3 if args.quick else 7)  # the tuned iterate's neighbourhood: is it a minimum?
     t0 = time.perf_counter()
     maps = {
         "around the paper's gains": landscape(ts, res, res.raw_init, factors),
-        "around the tuned gains": landscape(ts, res, res.raw_best, factors),
+        "around the tuned gains": landscape(ts, res, res.raw_best, fine),
     }
     t_land = time.perf_counter() - t0
+    conv = convergence(res.rows, res.best_iteration, ts.options["patience"], ts.options["iterations"])
+    from afsmc_jax.studies.tune.report import controller_table
+
+    t0 = time.perf_counter()
+    shift = boundary_shift(
+        ts,
+        {"paper": controller_table(ts, res.raw_init), "tuned": controller_table(ts, res.raw_best)},
+        t_final=2.0 if args.quick else 8.0,
+    )
+    t_bound = time.perf_counter() - t0
+    with open(os.path.join(args.out, "convergence.json"), "w") as fh:
+        json.dump({"convergence": conv, "boundary": shift}, fh, indent=2)
     plot_landscape(os.path.join(args.out, "landscape.png"), maps)
     with open(os.path.join(args.out, "landscape.json"), "w") as fh:
         json.dump(maps, fh, indent=2)
@@ -320,9 +460,10 @@ def main(argv=None) -> int:
     timings = {
         "tune_run_s (optimise + held-out comparison + outputs)": round(t_tune, 1),
         "landscape_s": round(t_land, 1),
+        "boundary_s": round(t_bound, 1),
         **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.timings.items()},
     }
-    write_report(args.out, ts, res, comp, maps, timings, args.quick, args.config)
+    write_report(args.out, ts, res, comp, maps, timings, args.quick, args.config, conv, shift)
     print(f"wrote {args.out}/REPORT.md (tune {t_tune:.0f} s, landscape {t_land:.0f} s)", file=sys.stderr)
     return 0
 

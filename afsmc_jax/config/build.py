@@ -76,6 +76,7 @@ def build_run(cfg: dict):
             max_rate=s["max_rate"],
             transient=s["transient"],
             residual_window=s["residual_window"],
+            steady_start=s["steady_start"],
         )
     except ValueError as exc:  # already checked above; kept so that any slip still names its key
         raise as_config_error(str(exc).split(".", 1)[0], exc) from None

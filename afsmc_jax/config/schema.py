@@ -307,6 +307,14 @@ KEYS: tuple[Key, ...] = (
         "the last part of the run over which max_q_end is taken and the growth of |q| is fitted (growth_rate_q)",
         0.005,
     ),
+    Key(
+        "sim.steady_start",
+        0.0,
+        "s",
+        "start of the steady window of the tuning objective's *_steady terms (0: none; else >= sim.transient and "
+        "< sim.t_final; the reaching-phase terms then cover sim.transient to it)",
+        0.004,
+    ),
     # [initial]
     Key(
         "initial.z0",

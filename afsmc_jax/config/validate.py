@@ -198,6 +198,13 @@ def validate(cfg: dict) -> Validated:
     so["max_rate"] = positive("sim.max_rate", s["max_rate"])
     so["transient"] = positive("sim.transient", s["transient"], allow_zero=True)
     so["residual_window"] = positive("sim.residual_window", s["residual_window"])
+    so["steady_start"] = positive("sim.steady_start", s["steady_start"], allow_zero=True)
+    if so["steady_start"] > 0 and not (so["transient"] <= so["steady_start"] < so["t_final"]):
+        raise ConfigError(
+            "sim.steady_start",
+            f"sim.steady_start must be 0 or in [sim.transient, sim.t_final) = [{so['transient']!r}, "
+            f"{so['t_final']!r}), got {so['steady_start']!r}",
+        )
     if so["transient"] >= so["t_final"]:
         raise ConfigError(
             "sim.transient", f"sim.transient must be < sim.t_final = {so['t_final']!r}, got {so['transient']!r}"

@@ -53,6 +53,9 @@ def init(dtype, batch=()) -> Metrics:
         fit_tt=jnp.zeros(batch, dtype),
         fit_y=jnp.zeros(batch, dtype),
         fit_ty=jnp.zeros(batch, dtype),
+        n_steady=jnp.zeros(batch, dtype),
+        sum_e2_steady=z6,
+        sum_pe2_steady=jnp.zeros((2, *batch), dtype),
     )
 
 
@@ -98,6 +101,10 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     if fits:
         # t is common to the batch: a real branch, so the log is taken only on the window's steps
         fit_sums = jax.lax.cond(t >= t_end - win, add_step, lambda sums: sums, fit_sums)
+    steady = (m.n_steady, m.sum_e2_steady, m.sum_pe2_steady)
+    if setup.steady_start > 0:  # static: the paper's loop carries the zeros through unchanged
+        ws = w * (t >= setup.steady_start).astype(e.dtype)
+        steady = (m.n_steady + ws, m.sum_e2_steady + ws * e**2, m.sum_pe2_steady + ws * pe**2)
     return Metrics(
         n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
@@ -124,6 +131,9 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         fit_tt=fit_sums[2],
         fit_y=fit_sums[3],
         fit_ty=fit_sums[4],
+        n_steady=steady[0],
+        sum_e2_steady=steady[1],
+        sum_pe2_steady=steady[2],
     )
 
 

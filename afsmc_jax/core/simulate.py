@@ -48,6 +48,7 @@ class SimSetup:
     max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
     transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
     realism: static choices of the options beyond the paper (:class:`~afsmc_jax.core.realism.RealismSpec`);
+    steady_start [s]: the start of the steady window of ``Metrics.*_steady`` (0: none, the sums stay zero);
     residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
     chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
     reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
@@ -70,6 +71,7 @@ class SimSetup:
     unroll: int = 1
     checkpoint: int = 0
     residual_window: float = 1.0
+    steady_start: float = 0.0
     chatter_cutoff: float = 20.0
     reach_tol: float = 0.5
     realism: RealismSpec = RealismSpec()
@@ -95,6 +97,8 @@ class SimSetup:
             raise ValueError(
                 f"sim.chatter_cutoff must be in (0, 1 / (2 dt)) = (0, {0.5 / self.dt:g}) Hz, got {self.chatter_cutoff}"
             )
+        if not (self.steady_start >= 0):
+            raise ValueError(f"sim.steady_start must be >= 0, got {self.steady_start}")
         if not (self.reach_tol > 0):
             raise ValueError(f"sim.reach_tol must be > 0, got {self.reach_tol}")
 

@@ -71,6 +71,11 @@ class Metrics(NamedTuple):
     fit_tt: jax.Array  # () sum of tau^2 [s^2]
     fit_y: jax.Array  # () sum of y
     fit_ty: jax.Array  # () sum of tau y [s]
+    # the steady window t >= SimSetup.steady_start (all zero while steady_start = 0): the tuning objective's
+    # *_steady terms, and with them (sums - steady sums) its reaching-phase terms
+    n_steady: jax.Array  # () steps reduced in the steady window
+    sum_e2_steady: jax.Array  # (6,) sum of squared tracking error there
+    sum_pe2_steady: jax.Array  # (2,) sum of squared platform error (x, y) there
 
 
 class Solution(NamedTuple):

@@ -12,6 +12,13 @@ failure; ``n`` the number of reduced steps, ``dt`` [s])::
 
     J = w_platform platform / S_platform + w_angles angles / S_angles + w_effort effort
         + w_chattering chattering + w_vibration vibration / S_vibration
+        + w_platform_steady platform_steady / S_platform_steady + w_angles_steady angles_steady / S_angles_steady
+
+Reaching and steady phases, weighted separately: with ``sim.steady_start`` = T_s > 0 the run's window splits at
+T_s. ``platform`` and ``angles`` then cover the reaching phase [transient, T_s) alone, and ``platform_steady`` and
+``angles_steady`` the steady phase [T_s, t_final) (Metrics.*_steady; the reaching sums are the whole window's minus
+the steady window's). Effort, chattering and vibration stay over the whole window. Without the split (T_s = 0)
+the steady terms are zero and their weights must be 0.
 
 The scales S are the term's mean over the surviving samples of a calibration batch at the starting gains
 (``Scales``; per axis for effort and chattering, whose axes differ by orders of magnitude: N m on the
@@ -43,7 +50,8 @@ import jax.numpy as jnp
 
 from afsmc_jax.core import model
 
-TERMS = ("platform", "angles", "effort", "chattering", "vibration")
+TERMS = ("platform", "angles", "effort", "chattering", "vibration", "platform_steady", "angles_steady")
+STEADY_TERMS = ("platform_steady", "angles_steady")
 AGGREGATES = ("mean", "cvar", "smoothmax")
 
 
@@ -55,11 +63,14 @@ class Scales(NamedTuple):
     effort: jax.Array  # (6,) [N^2 m^2 (angles), N^2 (modes)]
     chattering: jax.Array  # (6,) [N m/s (angles), N/s (modes)]
     vibration: jax.Array  # () [J]
+    platform_steady: jax.Array  # () [m^2]
+    angles_steady: jax.Array  # () [rad^2]
 
 
 def unit_scales(dtype=jnp.float64) -> Scales:
     one = jnp.ones((), dtype)
-    return Scales(platform=one, angles=one, effort=jnp.ones(6, dtype), chattering=jnp.ones(6, dtype), vibration=one)
+    six = jnp.ones(6, dtype)
+    return Scales(one, one, six, six, one, one, one)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +82,9 @@ class Objective:
     w_effort: float = 0.1
     w_chattering: float = 0.1
     w_vibration: float = 0.1
+    w_platform_steady: float = 0.0
+    w_angles_steady: float = 0.0
+    split: bool = False  # sim.steady_start > 0: platform / angles are the reaching phase's, see module docstring
     aggregate: str = "mean"
     alpha: float = 0.9  # cvar confidence level
     temperature: float = 1.0  # smoothmax temperature [loss units]
@@ -79,6 +93,8 @@ class Objective:
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
+        if not self.split and (self.w_platform_steady or self.w_angles_steady):
+            raise ValueError("the steady-phase weights need sim.steady_start > 0")
 
 
 class SampleTerms(NamedTuple):
@@ -89,9 +105,11 @@ class SampleTerms(NamedTuple):
     effort: jax.Array  # (6, B) [N^2 m^2 | N^2]
     chattering: jax.Array  # (6, B) [N m/s | N/s]
     vibration: jax.Array  # (B,) [J]
+    platform_steady: jax.Array  # (B,) [m^2]
+    angles_steady: jax.Array  # (B,) [rad^2]
 
 
-def sample_terms(met, plant, dt: float, ok: jax.Array) -> SampleTerms:
+def sample_terms(met, plant, dt: float, ok: jax.Array, split: bool = False) -> SampleTerms:
     """Terms of every sample from metrics with the batch on the last axis; finite for failed samples too.
 
     ``ok``: (B,) bool. Where a sample failed (or reduced no step) its metrics are swapped for zeros and n for 1
@@ -101,12 +119,30 @@ def sample_terms(met, plant, dt: float, ok: jax.Array) -> SampleTerms:
     safe = lambda x: jnp.where(use, x, jnp.zeros_like(x))  # noqa: E731
     n = jnp.where(use, met.n, jnp.ones_like(met.n))
     k = model.modal_stiffness(plant)  # (4, B)
+    pe2, e2 = jnp.sum(met.sum_pe2, axis=0), met.sum_e2[0] + met.sum_e2[1]
+    if split:  # reaching = whole window - steady window; a phase with no reduced step counts as zero
+        pe2_s, e2_s = jnp.sum(met.sum_pe2_steady, axis=0), met.sum_e2_steady[0] + met.sum_e2_steady[1]
+        n_s = safe(met.n_steady)
+        n_r = jnp.maximum(n - n_s, 1.0)
+        n_s1 = jnp.maximum(n_s, 1.0)
+        return SampleTerms(
+            platform=safe(pe2 - pe2_s) / n_r,
+            angles=safe(e2 - e2_s) / n_r,
+            effort=safe(met.sum_u2) / n,
+            chattering=safe(met.tv_u) / (n * dt),
+            vibration=jnp.sum(0.5 * k * safe(met.sum_q2), axis=0) / n,
+            platform_steady=safe(pe2_s) / n_s1,
+            angles_steady=safe(e2_s) / n_s1,
+        )
+    zero = jnp.zeros_like(n)
     return SampleTerms(
-        platform=safe(jnp.sum(met.sum_pe2, axis=0)) / n,
-        angles=safe(met.sum_e2[0] + met.sum_e2[1]) / n,
+        platform=safe(pe2) / n,
+        angles=safe(e2) / n,
         effort=safe(met.sum_u2) / n,
         chattering=safe(met.tv_u) / (n * dt),
         vibration=jnp.sum(0.5 * k * safe(met.sum_q2), axis=0) / n,
+        platform_steady=zero,
+        angles_steady=zero,
     )
 
 
@@ -118,6 +154,8 @@ def combine(obj: Objective, terms: SampleTerms, scales: Scales) -> jax.Array:
         + obj.w_effort * jnp.mean(terms.effort / scales.effort[:, None], axis=0)
         + obj.w_chattering * jnp.mean(terms.chattering / scales.chattering[:, None], axis=0)
         + obj.w_vibration * terms.vibration / scales.vibration
+        + obj.w_platform_steady * terms.platform_steady / scales.platform_steady
+        + obj.w_angles_steady * terms.angles_steady / scales.angles_steady
     )
 
 
@@ -130,7 +168,7 @@ def failure_cost(obj: Objective, t_fail: jax.Array, ok: jax.Array, t_final: floa
 def per_sample_loss(obj: Objective, sol, plant, dt: float, t_final: float, scales: Scales):
     """(L (B,), SampleTerms, ok (B,)): J where the sample survived, the failure cost where it did not."""
     ok = sol.status == 0
-    terms = sample_terms(sol.metrics, plant, dt, ok)
+    terms = sample_terms(sol.metrics, plant, dt, ok, obj.split)
     J = combine(obj, terms, scales)
     return jnp.where(ok, J, failure_cost(obj, sol.t_fail, ok, t_final)), terms, ok
 

@@ -190,6 +190,8 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
             "dt": spec.base["sim"]["dt"],
             "n": s["n"],
             "n_failed": s["n_failed"],
+            # still-growing samples (growth test) are not failed, but never enter the metrics over ok samples
+            "n_unstable_growing": s.get("n_unstable_growing"),
             "failure_rate": s["failure_rate"],
             "failure_rate_wilson95": s["failure_rate_wilson95"],
             "metrics_over_ok_samples": {m: q for m, q in s["metrics_over_ok_samples"].items() if m in COMPARE_METRICS},

@@ -71,7 +71,15 @@ _TUNE_KEYS: dict[str, Any] = {
     "optimizer": {},
     "params": None,
 }
-_WEIGHT_KEYS = {"platform": 1.0, "angles": 0.5, "effort": 0.1, "chattering": 0.1, "vibration": 0.1}
+_WEIGHT_KEYS = {
+    "platform": 1.0,
+    "angles": 0.5,
+    "effort": 0.1,
+    "chattering": 0.1,
+    "vibration": 0.1,
+    "platform_steady": 0.0,  # over t >= sim.steady_start (needs it > 0); platform / angles then the reaching phase
+    "angles_steady": 0.0,
+}
 _OPT_KEYS: dict[str, Any] = {
     "name": "adam",
     "learning_rate": 0.05,
@@ -151,6 +159,7 @@ def _options(t: dict) -> dict:
     sc = o["scales"]
     if sc != "auto":
         check_keys("tune.scales", sc, objmod.TERMS)
+        sc = {**{k: 1.0 for k in objmod.STEADY_TERMS if k not in sc and not o["weights"][k]}, **sc}
         missing = [k for k in objmod.TERMS if k not in sc]
         if missing:
             raise ConfigError(
@@ -232,6 +241,14 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     validation = sample_spec(data, opts["validation"], seed + 1, f"{name}-validation")
     train = sample_spec(data, n_train, seed + 2, f"{name}-train")
     base = train.base
+    steady_start = base["sim"]["steady_start"]
+    for k in objmod.STEADY_TERMS:
+        if opts["weights"][k] and not steady_start > 0:
+            raise ConfigError(
+                f"tune.weights.{k}",
+                f"tune.weights.{k} = {opts['weights'][k]!r} needs the steady window: set sim.steady_start > 0 "
+                "(the start of the steady phase, after the reaching phase)",
+            )
     try:
         obj = Objective(
             w_platform=opts["weights"]["platform"],
@@ -239,6 +256,9 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
             w_effort=opts["weights"]["effort"],
             w_chattering=opts["weights"]["chattering"],
             w_vibration=opts["weights"]["vibration"],
+            w_platform_steady=opts["weights"]["platform_steady"],
+            w_angles_steady=opts["weights"]["angles_steady"],
+            split=steady_start > 0,
             aggregate=opts["aggregate"],
             alpha=opts["alpha"],
             temperature=opts["temperature"],
@@ -246,6 +266,7 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
         )
     except ValueError as exc:  # pragma: no cover - _options checked it
         raise ConfigError("tune.aggregate", str(exc)) from None
+
     kind = base["controller"]["kind"]
     if kind == "smc":
         raise ConfigError(
