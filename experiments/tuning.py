@@ -27,6 +27,7 @@ import numpy as np
 
 QUICK_SETS = [
     "sim.t_final=0.05",
+    "sim.steady_start=0.03",
     "tune.train=3",
     "tune.validation=3",
     "tune.heldout=3",
@@ -265,7 +266,7 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
         else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
     )
     conv_text = (
-        f"{conv['iterations_run']} iterations of a budget of {o['iterations']} "
+        f"Iterates 0 to {conv['last_iteration']} of a budget of {o['iterations']} iterations "
         f"({'stopped by patience' if conv['stopped_early'] else 'the whole budget'}, patience {conv['patience']}); "
         f"best validation loss at iteration {conv['best_iteration']} ({conv['best_before_end_by']} before the last). "
         f"Over the last {conv['window']} iterations the training loss changed by "
