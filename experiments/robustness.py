@@ -134,7 +134,15 @@ def _g(x, digits=3) -> str:
 
 
 def _pct(x) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.3g} %"
+    """A percentage that never reads 100 % (or 0 %) unless it is exactly that: 0.9997 -> 99.97 %."""
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    if x in (0.0, 1.0):
+        return f"{100 * x:.0f} %"
+    digits = 3
+    while digits < 9 and float(f"{100 * x:.{digits}g}") in (0.0, 100.0):
+        digits += 1
+    return f"{100 * x:.{digits}g} %"
 
 
 def _q(summary, metric, p):
@@ -295,20 +303,38 @@ def comparison_plots(results: dict, out: str) -> list[str]:
     fig.savefig(os.path.join(out, "cdf_reaching.png"), dpi=110)
     plt.close(fig)
     files.append("cdf_reaching.png")
-    # failure fraction against a_B in (a)
-    fig, ax = plt.subplots(figsize=(6.4, 4))
+    # failure fraction against a_B in (a): the whole range, and zoomed onto the boundary with bins narrow enough to
+    # separate the controllers' boundaries (every sample in the zoom drawn as a point: failed at 1, held at 0)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     t0 = results[("paper_uncertainty", "afsmc")]["res"].table
+    star = _boundary_aB()
     edges = np.linspace(t0["estimate.a_B"].min(), t0["estimate.a_B"].max(), 31)
     mid = 0.5 * (edges[1:] + edges[:-1])
-    for kind in KINDS:
+    zoom = (star - 0.01, star + 0.01)
+    for j, kind in enumerate(KINDS):
         t = results[("paper_uncertainty", kind)]["res"].table
         b = np.clip(np.digitize(t["estimate.a_B"], edges) - 1, 0, mid.size - 1)
         frac = [np.mean(t["failure_kind"][b == i] == 2) if np.any(b == i) else np.nan for i in range(mid.size)]
-        ax.step(mid, frac, where="mid", label=LABELS[kind])
-    ax.axvline(_boundary_aB(), color="k", ls="--", label=f"linearised boundary a_B = {_boundary_aB():.4f}")
-    ax.set(xlabel="a_B", ylabel="fraction failing physically", title="(a) failures against a_B")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+        axes[0].step(mid, frac, where="mid", label=LABELS[kind])
+        aB, fail = t["estimate.a_B"], t["failure_kind"] == 2
+        inz = (aB >= zoom[0]) & (aB <= zoom[1])
+        axes[1].plot(aB[inz], fail[inz] + 0.04 * (j - 1), "|", ms=8, color=f"C{j}", label=LABELS[kind])
+    for ax in axes:
+        ax.axvline(star, color="k", ls="--", lw=0.8, label=f"linearised boundary a_B* = {star:.4f}")
+        ax.grid(alpha=0.3)
+    axes[0].set(
+        xlabel="a_B [-]",
+        ylabel="fraction failing physically [-]",
+        title=f"(a) failures against a_B, bins of {edges[1] - edges[0]:.3f}",
+    )
+    axes[1].set(
+        xlabel="a_B [-]",
+        ylabel="failed (1) or held (0), offset per controller",
+        title="zoom a_B* +- 0.01: every sample",
+        xlim=zoom,
+    )
+    axes[0].legend(fontsize=8, loc="upper left")
+    axes[1].legend(fontsize=7, loc="center left")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "failures_vs_aB.png"), dpi=110)
     plt.close(fig)
@@ -339,7 +365,12 @@ def reach_stats(results: dict, name: str, kind: str) -> dict:
     fin = x[np.isfinite(x)]
     corr = _correlations(r["spec"], t, REACH_METRIC)
     drv = _driver(corr)
+    dt = float(r["spec"].base["sim"]["dt"])
+    # t_reach is a step time: a spread of a few steps is resolution, not a trend, so no correlation is read from it
+    steps = int(round((fin.max() - fin.min()) / dt)) if fin.size else 0
     return dict(
+        spread_steps=steps,
+        resolved=steps >= MIN_TREND_STEPS,
         n=int(len(t["status"])),
         n_ok=int(ok.sum()),
         n_not_reached=int(np.sum(~np.isfinite(x))),
@@ -353,6 +384,17 @@ def reach_stats(results: dict, name: str, kind: str) -> dict:
     )
 
 
+MIN_TREND_STEPS = 10  # a t_reach spread below this many time steps is reported as a spread, not a trend
+
+
+def _reach_dependence(rs: dict) -> str:
+    if rs["min"] == rs["max"]:
+        return "none (the same in every sample)"
+    if not rs["resolved"]:
+        return f"t_reach spans only {rs['spread_steps']} time steps: no trend read from it"
+    return _trend(rs["corr"][rs["driver"]], "t_reach", rs["driver"]) if rs["driver"] else "n/a"
+
+
 def _map_numbers(m: dict) -> dict:
     F = np.asarray(m["physical_failure_fraction"], float)
     N = np.asarray(m["numerical_failure_fraction"], float)
@@ -363,6 +405,10 @@ def _map_numbers(m: dict) -> dict:
     false_unstable = np.argwhere((F <= 0.5) & (P >= 0.5))
     num = np.argwhere(N > 0)
     return dict(
+        x=m["x"],
+        y=m["y"],
+        x_step=float(np.median(np.diff(xv))) if xv.size > 1 else float("nan"),
+        y_step=float(np.median(np.diff(yv))) if yv.size > 1 else float("nan"),
         cells=int(F.size),
         agreement=m["agreement_cells"],
         false_stable_cells=[(float(xv[i]), float(yv[j])) for i, j in false_stable],
@@ -569,11 +615,7 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         dsc["reaching"] = {}
         for kind in KINDS:
             rs = dsc["reaching"][kind] = reach_stats(results, name, kind)
-            dep = (
-                _trend(rs["corr"][rs["driver"]], "t_reach", rs["driver"])
-                if rs["driver"]
-                else ("none (the same in every sample)" if rs["min"] == rs["max"] else "n/a")
-            )
+            dep = _reach_dependence(rs)
             L.append(
                 f"| {LABELS[kind]} | {rs['n']} | {rs['n_ok']} | {_g(rs['median'])} | {_g(rs['p95'])} | {_g(rs['max'])} "
                 f"| {rs['n_not_reached']} | {dep} |"
@@ -613,7 +655,17 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
                     os.path.join(r["res"].out, "plots", f"map_{safe_name(m['x'])}__{safe_name(m['y'])}.png"), out
                 )
                 map_lines.append(f"![{name} {kind}]({rel})")
-    L.append("")
+    steps = sorted(
+        {(m2["x"], m2["x_step"]) for m2 in data["maps"].values()}
+        | {(m2["y"], m2["y_step"]) for m2 in data["maps"].values()}
+    )
+    L.append(
+        "\nResolution: the maps' cells are "
+        + ", ".join(f"{_g(w)} wide in {ax}" for ax, w in steps)
+        + ", so a map places a boundary only to within half a cell (the a_B boundary to about +-"
+        + _g(0.5 * max((w for ax, w in steps if ax == "estimate.a_B"), default=float("nan")))
+        + "); the boundary itself is checked to 1e-5 in a_B by the zoomed grid of `results/boundary/`.\n"
+    )
     L.extend(map_lines)
 
     # ---------------------------------------------------------------- plain words
@@ -733,8 +785,8 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         + ", ".join(f"{LABELS[k]} {_g(ra[k]['median'])} s (p95 {_g(ra[k]['p95'])})" for k in KINDS)
         + (
             "; " + _trend(ra["afsmc"]["corr"][ra["afsmc"]["driver"]], "the AFSMC's t_reach", ra["afsmc"]["driver"])
-            if ra["afsmc"]["driver"]
-            else ""
+            if ra["afsmc"]["driver"] and ra["afsmc"]["resolved"]
+            else "; " + _reach_dependence(ra["afsmc"])
         )
         + (
             " (the decay rate of s is ~A / (a_D D_22): a larger a_D slows it)"
@@ -749,7 +801,8 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
                 "plant.m",
             )
             if "plant.m" in data["scenarios"]["payload"]["reaching"]["afsmc"]["corr"]
-            else ""
+            and data["scenarios"]["payload"]["reaching"]["afsmc"]["resolved"]
+            else _reach_dependence(data["scenarios"]["payload"]["reaching"]["afsmc"])
         )
         + (
             " (only the plant's m changes: the controller compensates a_B times the 150 kg model's gravity, so a "

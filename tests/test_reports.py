@@ -1,0 +1,70 @@
+"""The committed reports say what their data files say: numbers in results/*/REPORT.md are read from the data
+file beside them (a sample of them, or the whole report regenerated from the data where the script allows)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(ROOT, "results")
+
+
+def _read(*parts):
+    with open(os.path.join(RESULTS, *parts)) as fh:
+        return fh.read()
+
+
+def _experiment(name):
+    spec = importlib.util.spec_from_file_location(f"exp_{name}", os.path.join(ROOT, "experiments", f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _need(*parts):
+    if not os.path.exists(os.path.join(RESULTS, *parts)):
+        pytest.skip(f"results/{'/'.join(parts)} is not committed")
+
+
+def test_ablations_report_is_its_data_file_rendered():
+    _need("ablations", "results.json")
+    data = json.loads(_read("ablations", "results.json"))
+    assert _experiment("ablations").write_report(data) == _read("ablations", "REPORT.md")
+
+
+PAPER_ROWS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
+
+
+@pytest.mark.parametrize("kind", sorted(PAPER_ROWS))
+def test_paper_table_rows_hold_the_metrics_file_values(kind):
+    _need("paper", "metrics.json")
+    met = json.loads(_read("paper", "metrics.json"))[kind]
+    rows = [ln for ln in _read("paper", "REPORT.md").splitlines() if ln.startswith(f"| {PAPER_ROWS[kind]} |")]
+    assert rows, f"no table row for {PAPER_ROWS[kind]}"
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    for value in (
+        met["rms_e"]["theta2"],
+        met["max_e"]["theta2"],
+        met["rms_platform_x"],
+        met["rms_platform_y"],
+        met["rms_platform_norm"],
+        met["max_platform_norm"],
+        met["tv_u_per_s"]["theta2"],
+        met["hf_frac_u"]["theta2"],
+    ):
+        assert f"{value:.3g}" in cells, (kind, value, cells)
+
+
+def test_boundary_report_quotes_its_data_file():
+    _need("boundary", "boundary.json")
+    d = json.loads(_read("boundary", "boundary.json"))
+    text = _read("boundary", "REPORT.md")
+    assert f"{d['prediction']['aB_star']:.6f}" in text
+    for key in ("error_by_bound", "error_by_growth"):
+        assert f"{d[key]:+.2e}" in text, key
+    for b in ("boundary_by_bound", "boundary_by_growth"):
+        assert f"{d[b]['held_max']:.6f}" in text and f"{d[b]['unstable_min']:.6f}" in text, b
