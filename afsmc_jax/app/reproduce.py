@@ -178,7 +178,7 @@ def write_report(runs, out):
             f"{_fmt(m['max_q']['q11'])} | {_fmt(m['residual_q']['q11'])} | {_fmt(m['rms_u']['theta2'])} | "
             f"{_fmt(m['tv_u_per_s']['theta2'])} | {_fmt(m['hf_frac_u']['theta2'])} |"
         )
-    a, s = runs["afsmc"]["metrics"], runs["smc"]["metrics"]
+    a, s, b = runs["afsmc"]["metrics"], runs["smc"]["metrics"], runs["smc_sat"]["metrics"]
     t_win = a["window_start_s"]
     t_last = max(float(np.max(r["t_reach"])) for r in runs.values())
     traj = runs["afsmc"]["traj"]
@@ -249,6 +249,24 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   {100 * s["hf_frac_u"]["theta2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
   {100 * a["hf_frac_u"]["theta2"]:.4g} % (over the steady window). That is the chattering the paper set out to remove; the AFSMC's u is
   smooth. The boundary-layer SMC and the fixed fuzzy SMC are smooth too.
+
+## What the paper's claims become
+
+* **"lim z = z_d" (asymptotic tracking).** Not in these runs: the AFSMC holds a steady offset,
+  e_theta2(10 s) = {e2_end:.3g} rad, which matches the uncompensated gravity (1 - a_B) B_2 / (A lam) =
+  {e2_pred:.3g} rad. The proof's step (13) assumes |Delta f_i - theta_kid^T xi(s_i)| <= eps_i <= eta_i |s_i| with
+  0 < eta_i < 1, i.e. that the fuzzy approximation error vanishes with s. The gravity error Delta f_2 = (a_B - 1)
+  B_2 (about {abs(e2_pred) * 5e4 * 100:.3g} N m here) does not vanish as s -> 0, and the fuzzy term cannot cancel it
+  near s = 0 at gamma = 1 (k2(10 s) = {k2[-1]:.3g} N m), so (13) cannot hold in a neighbourhood of s = 0, and the
+  argument gives only convergence of s to a set of size ~|Delta f_2| / A around 0: e_theta2 -> offset, as measured.
+* **"Chattering removed".** True of the AFSMC (u2 power above {CHATTER_CUTOFF_HZ:g} Hz {_fmt(a["hf_frac_u"]["theta2"])}
+  against SMC-sign's {_fmt(s["hf_frac_u"]["theta2"])}), but a boundary-layer SMC, with no fuzzy system and no
+  adaptation, achieves the same ({_fmt(b["hf_frac_u"]["theta2"])}) with better tracking: RMS e_theta2 over the
+  steady window {_fmt(b["rms_e"]["theta2"])} rad against the AFSMC's {_fmt(a["rms_e"]["theta2"])} rad
+  ({a["rms_e"]["theta2"] / b["rms_e"]["theta2"]:.2g}x smaller), platform error norm {_fmt(b["rms_platform_norm"])} m
+  against {_fmt(a["rms_platform_norm"])} m. At the paper's gains the fuzzy term is a small part of u (ablations:
+  `results/ablations/REPORT.md`, gamma = 0 gives the same tracking), so the smoothness comes from replacing
+  K sgn(s) by a continuous law, not from the fuzzy adaptation.
 
 ## Differences from the paper's set-up
 
