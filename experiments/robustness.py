@@ -661,8 +661,11 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     )
     L.append(
         "\nResolution: the maps' cells are "
-        + ", ".join(f"{_g(w)} wide in {ax}" for ax, w in steps)
-        + ", so a map places a boundary only to within half a cell (the a_B boundary to about +-"
+        + ", ".join(
+            f"{' or '.join(_g(w) for a2, w in steps if a2 == ax)} wide in {ax}"
+            for ax in sorted({a2 for a2, _ in steps})
+        )
+        + " (depending on the map), so a map places a boundary only to within half a cell (the a_B boundary to about +-"
         + _g(0.5 * max((w for ax, w in steps if ax == "estimate.a_B"), default=float("nan")))
         + "); the boundary itself is checked to 1e-5 in a_B by the zoomed grid of `results/boundary/`.\n"
     )

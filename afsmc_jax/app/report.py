@@ -1,13 +1,14 @@
 """``afsmc report``: run the experiments, then assemble ``results/REPORT.md`` from their reports.
 
 Each experiment (``experiments/<name>.py``, a ``main(argv)``) writes ``results/<name>/REPORT.md`` with its
-figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as ``afsmc
-reproduce``), robustness, tuning, realism; each is resumable or cheap to rerun -- and then collects every
-``results/*/REPORT.md`` in a fixed order (then any others, alphabetically), each under its own heading with a
-link, so the top-level report grows as experiments are added. ``afsmc bench`` is not rerun here (it wants the
-machine to itself); its stored section is included. ``--assemble-only`` just collects; ``--only a,b`` runs a
-subset. Every section records the commit it was made at (``versions.json``); sections made at different commits
-are not assembled unless ``--allow-mixed`` is given, and then the report says which is which.
+figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as
+``afsmc reproduce``), ablations, robustness, boundary, tuning, realism; each is resumable or cheap to rerun --
+and then collects every ``results/*/REPORT.md`` in a fixed order (then any others, alphabetically), each under
+its own heading with a link, so the top-level report grows as experiments are added. ``afsmc bench`` is not
+rerun here (it wants the machine to itself); its stored section is included. ``--assemble-only`` just
+collects; ``--only a,b`` runs a subset. Every section records the commit it was made at (``versions.json``);
+sections made at different commits are not assembled unless ``--allow-mixed`` is given, and then the report
+says which is which.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ import os
 import sys
 import time
 
-ORDER = ("paper", "bench", "robustness", "boundary", "tuning", "realism")
-EXPERIMENTS = ("paper", "robustness", "boundary", "tuning", "realism")
+ORDER = ("paper", "ablations", "bench", "robustness", "boundary", "tuning", "realism")
+EXPERIMENTS = ("paper", "ablations", "robustness", "boundary", "tuning", "realism")
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
