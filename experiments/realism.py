@@ -580,8 +580,12 @@ def analysis_drift(dr: dict) -> str:
         f"slows the drift (slope {sl(dz4)} vs {sl(p4)}: the gusts keep |s| above 0.2 much of the time) for {e2(dz4)} "
         f"({pct(dz4)}). The measurement noise alone (no wind) drives little: slope {sl(no1)} per 10 s at gamma = 1 (vs "
         f"{sl(nod1)} without it) and {sl(no4)} at gamma = 1e4 -- the drift comes from the persistent offset of s "
-        "(model error, mean wind, gusts), not from the noise; the chattering (tv_u2) is set by the noise through A s "
-        "and barely depends on the law."
+        "(model error, mean wind, gusts), not from the noise; the chattering (tv_u2) is set by the noise and barely "
+        "depends on the law. The rate noise reaches u mainly through the equivalent control, D_hat zddot_r = -a_D D "
+        "lam "
+        "edot + ... (a_D D22 lam ~ 2.2e6 N m s/rad against A = 5e4), not through A s: the term-by-term Jacobians, and "
+        "every controller (SMC-sign included) under the same noise and 1 kHz sampling, are in "
+        "results/ablations/REPORT.md, section 2."
     )
 
 
