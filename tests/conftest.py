@@ -1,6 +1,13 @@
+import os
+import tempfile
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+# The command-line entry points use a persistent XLA cache (afsmc_jax/runtime/compile_cache.py); the tests keep it
+# in a directory of their own, shared by their subprocesses, not in the user's ~/.cache.
+os.environ.setdefault("AFSMC_CACHE_DIR", tempfile.mkdtemp(prefix="afsmc-test-xla-"))
 
 import afsmc_jax  # noqa: F401  (enables float64 before any array is built)
 from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype

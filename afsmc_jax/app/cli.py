@@ -38,6 +38,14 @@ PASSTHROUGH = {
     "bench": ("afsmc_jax.bench.main", "benchmark the simulator (see afsmc bench --help)"),
     "sweep": ("afsmc_jax.app.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
     "tune": ("afsmc_jax.app.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
+    "sensitivity": (
+        "afsmc_jax.app.sensitivity",
+        "Sobol' / Morris sensitivity indices of a finished sweep DIR (see afsmc sensitivity --help)",
+    ),
+    "worstcase": (
+        "afsmc_jax.app.worstcase",
+        "worst case over the [sample.*] box by gradient ascent (see afsmc worstcase --help)",
+    ),
 }
 
 
@@ -72,6 +80,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and (argv[0] in PASSTHROUGH or argv[0] == "simulate"):
+        from afsmc_jax.runtime.compile_cache import enable
+
+        enable()  # a second identical run skips XLA (AFSMC_CACHE_DIR=off to switch it off)
     if argv and argv[0] in PASSTHROUGH:
         name = PASSTHROUGH[argv[0]][0]
         try:

@@ -1,0 +1,35 @@
+"""The persistent compilation cache of the command-line entry points (afsmc_jax/runtime/compile_cache.py)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from afsmc_jax.runtime import compile_cache
+
+
+def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("AFSMC_CACHE_DIR", str(tmp_path / "c"))
+    assert compile_cache.cache_dir() == str(tmp_path / "c")
+    for off in ("off", "0", "none", " OFF "):
+        monkeypatch.setenv("AFSMC_CACHE_DIR", off)
+        assert compile_cache.cache_dir() is None
+        assert compile_cache.enable() is None
+    monkeypatch.delenv("AFSMC_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compile_cache.cache_dir() == os.path.join(str(tmp_path / "xdg"), "afsmc_jax", "xla")
+
+
+def test_a_simulate_run_stores_its_program_and_a_rerun_gives_the_same_result(tmp_path):
+    cache = tmp_path / "xla"
+    env = {**os.environ, "AFSMC_CACHE_DIR": str(cache)}
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        cmd = [sys.executable, "-m", "afsmc_jax.app.cli", "simulate", "--set", "sim.t_final=0.2", "--out", str(out)]
+        subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+        outs.append((out / "trajectory.npz").read_bytes())
+        if i == 0:
+            assert any(cache.iterdir()), "the first run stored nothing in the cache"
+    assert outs[0] == outs[1]  # the cached executable computes the same trajectory, bit for bit
