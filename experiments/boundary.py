@@ -87,9 +87,10 @@ def main(argv=None) -> int:
     sol = jax.block_until_ready(af.simulate_batch(setup, batch))
     wall = time.perf_counter() - t0
     status = np.asarray(sol.status)
-    growth = metric_arrays(sol.metrics, setup.dt)["growth_rate_q"]
+    arrs = metric_arrays(sol.metrics, setup.dt)
+    growth = arrs["growth_rate_q"]
     failed = status != af.STATUS_OK
-    growing = is_growing(status, growth)
+    growing = is_growing(status, growth, arrs["max_q_end"])
     by_bound, by_growth = boundary(aB, failed), boundary(aB, failed | growing)
     lin = sigma_lin(p, aB)
     past = (aB > p["aB_star"]) & ~failed & np.isfinite(growth)

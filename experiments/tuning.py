@@ -182,8 +182,8 @@ def boundary_shift(ts, ctrl_tables: dict, half_width: float = 1.5e-4, step: floa
         batch = batch._replace(estimate=dataclasses.replace(batch.estimate, a_B=jnp.asarray(aB)))
         sol = jax.block_until_ready(af.simulate_batch(setup, batch))
         status = np.asarray(sol.status)
-        growth = metric_arrays(sol.metrics, setup.dt)["growth_rate_q"]
-        unstable = (status != af.STATUS_OK) | is_growing(status, growth)
+        arrs = metric_arrays(sol.metrics, setup.dt)
+        unstable = (status != af.STATUS_OK) | is_growing(status, arrs["growth_rate_q"], arrs["max_q_end"])
         b = bexp.boundary(aB, unstable)
         out[label] = dict(
             A_modes=p["A"],
@@ -265,19 +265,36 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
         if o["mode"] == "forward"
         else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
     )
+    fine = maps["around the tuned gains"]
+    rt = {m: ch[m]["ratio"] for m in ("rms_e_theta2", "rms_u_theta2", "tv_u_per_s_theta2") if m in ch}
+    trade_text = (
+        "Trade-off: the tuned gains track better at the price of effort and chattering (held-out medians, tuned / "
+        f"paper): RMS e_theta2 x{_fmt(rt.get('rms_e_theta2'), 3)}, RMS u2 x{_fmt(rt.get('rms_u_theta2'), 3)}, "
+        f"TV(u2) x{_fmt(rt.get('tv_u_per_s_theta2'), 3)}, at the effort and chattering weights "
+        f"{o['weights']['effort']:g} and {o['weights']['chattering']:g}."
+    )
     conv_text = (
         f"Iterates 0 to {conv['last_iteration']} of a budget of {o['iterations']} iterations "
         f"({'stopped by patience' if conv['stopped_early'] else 'the whole budget'}, patience {conv['patience']}); "
         f"best validation loss at iteration {conv['best_iteration']} ({conv['best_before_end_by']} before the last). "
         f"Over the last {conv['window']} iterations the training loss changed by "
         f"{100 * conv['train_loss_rel_change_last_window']:.2g} %; the gradient norm went from "
-        f"{conv['grad_norm_first']:.3g} to {conv['grad_norm_last']:.3g}. Verdict: "
+        f"{conv['grad_norm_first']:.3g} to {conv['grad_norm_last']:.3g}. "
         + (
-            "converged (the loss is flat at the end, or validation stopped improving well before it)."
+            "The optimiser stopped moving (the loss is flat at the end, or validation stopped improving well "
+            "before it). "
             if conv["converged"]
-            else "NOT converged: the loss was still falling at the end of the budget."
+            else "The loss was still falling at the end of the budget. "
         )
-        + " The landscape below checks the same from outside the optimiser."
+        + (
+            "From outside the optimiser, the landscape around the tuned gains (below) has its minimum at the "
+            "centre: a local minimum in lam and A. Verdict: converged."
+            if fine["centre_is_grid_min"]
+            else f"From outside the optimiser, the landscape around the tuned gains (below) finds a "
+            f"{100 * (1 - fine['grid_min'] / fine['centre_loss']):.2g} % lower training loss at factors "
+            f"(f_lam, f_A) = ({fine['argmin_factors'][0]:.3g}, {fine['argmin_factors'][1]:.3g}). Verdict: "
+            + ("NOT converged." if not conv["converged"] else "stalled short of the minimum, NOT converged.")
+        )
     )
     brows = "\n".join(
         f"| {lab} | {b['A_modes']:.4g} | {b['lam_modes']:.4g} | {b['predicted']:.6f} | {_fmt(b['measured'], 7)} | "
@@ -369,6 +386,8 @@ medians) (95 % Wilson on the failure rate: before
 | metric (median, surviving) | paper gains | tuned | ratio | tuned: rel. diff dt vs dt/{comp["dt_check_factor"]} |
 |---|---|---|---|---|
 {change_rows}
+
+{trade_text}
 
 Simulator check: the held-out comparison rerun at dt/{comp["dt_check_factor"]} changes the tuned gains' medians by
 at most

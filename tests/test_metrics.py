@@ -167,3 +167,7 @@ def test_growth_rate_of_an_exponential_deflection(sigma):
     np.testing.assert_allclose(g, sigma, atol=1e-6)
     assert bool(is_growing(STATUS_OK, g)) == (sigma > GROWTH_THRESHOLD)
     assert not bool(is_growing(1, g))  # a failed sample is failed, not growing
+    # the amplitude floor: the same growth of a deflection below a micrometre is no verdict of instability
+    q_end = metric_arrays(met, setup.dt)["max_q_end"]
+    assert bool(is_growing(STATUS_OK, g, q_end)) == (sigma > GROWTH_THRESHOLD and float(np.max(q_end)) > 1e-6)
+    assert not bool(is_growing(STATUS_OK, g, np.full(4, 1e-9)))

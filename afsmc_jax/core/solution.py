@@ -28,12 +28,24 @@ FAILURE_KINDS = {0: "", 1: "numerical", 2: "physical", 3: "unclassified"}
 # samples fit below ~0.17 1/s there (a decaying slow mode beside a quasi-static deflection), samples past the
 # boundary grow at the linearised rate (0.7 1/s at +5e-5 in a_B).
 GROWTH_THRESHOLD = 0.25
+# ... and only where the deflection is not negligible: its peak over the fit window exceeds this [m]. A stable loop
+# with high modal gains holds quasi-static deflections of ~1e-9 m that follow the slowly moving reference and can
+# "grow" at 0.3-0.5 1/s (the robust tuning's held-out samples at a_B < 1, far inside the boundary a_B* = 1.085); a
+# micrometre is far above that and far below any deflection of interest (the paper's steady residual is ~3e-7 m).
+GROWTH_Q_FLOOR = 1e-6
 
 
-def is_growing(status, growth_rate) -> np.ndarray:
-    """True where a run did not fail but its deflections still grow (growth_rate > GROWTH_THRESHOLD; nan: no)."""
+def is_growing(status, growth_rate, q_end=None) -> np.ndarray:
+    """True where a run did not fail but its deflections still grow: growth_rate > GROWTH_THRESHOLD (nan: no) and,
+    when ``q_end`` (the peak |q| over the fit window, max_q_end: (..., 4) or already reduced) is given, a
+    deflection above GROWTH_Q_FLOOR."""
     g = np.asarray(growth_rate, np.float64)
-    return (np.asarray(status) == STATUS_OK) & np.isfinite(g) & (g > GROWTH_THRESHOLD)
+    out = (np.asarray(status) == STATUS_OK) & np.isfinite(g) & (g > GROWTH_THRESHOLD)
+    if q_end is not None:
+        q = np.asarray(q_end, np.float64)
+        q = q.max(axis=-1) if q.ndim > g.ndim else q
+        out = out & (q > GROWTH_Q_FLOOR)
+    return out
 
 
 def is_successful(status) -> np.ndarray:
