@@ -268,8 +268,8 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
     fine = maps["around the tuned gains"]
     rt = {m: ch[m]["ratio"] for m in ("rms_e_theta2", "rms_u_theta2", "tv_u_per_s_theta2") if m in ch}
     trade_text = (
-        "Trade-off: the tuned gains track better at the price of effort and chattering (held-out medians, tuned / "
-        f"paper): RMS e_theta2 x{_fmt(rt.get('rms_e_theta2'), 3)}, RMS u2 x{_fmt(rt.get('rms_u_theta2'), 3)}, "
+        "Tracking against effort and chattering (held-out medians, tuned / paper): "
+        f"RMS e_theta2 x{_fmt(rt.get('rms_e_theta2'), 3)}, RMS u2 x{_fmt(rt.get('rms_u_theta2'), 3)}, "
         f"TV(u2) x{_fmt(rt.get('tv_u_per_s_theta2'), 3)}, at the effort and chattering weights "
         f"{o['weights']['effort']:g} and {o['weights']['chattering']:g}."
     )
