@@ -41,6 +41,7 @@ from afsmc_jax.core.solution import (  # noqa: E402
     Solution,
     is_successful,
 )
+from afsmc_jax.studies.sweep.table import load_samples  # noqa: E402
 
 __all__ = [
     "FAILURE_KINDS",
@@ -59,6 +60,7 @@ __all__ = [
     "build_run",
     "is_successful",
     "load_config",
+    "load_samples",
     "run",
     "simulate",
     "simulate_batch",

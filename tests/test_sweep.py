@@ -69,7 +69,7 @@ def ref(tmp_path_factory):
 def test_outputs_and_summary(ref):
     out = ref["res"].out
     names = sorted(os.listdir(out))
-    assert names == ["chunks", "manifest.json", "plots", "samples.csv", "summary.json"]
+    assert names == ["chunks", "manifest.json", "plots", "samples.csv", "samples.parquet", "summary.json"]
     assert sorted(os.listdir(os.path.join(out, "chunks"))) == [f"chunk_00000{c}.npz" for c in range(3)]
     assert {"histograms.png", "metric_vs_params.png"} <= set(os.listdir(os.path.join(out, "plots")))
     s = json.load(open(os.path.join(out, "summary.json")))
@@ -87,6 +87,59 @@ def test_outputs_and_summary(ref):
     for k in v:  # the CSV holds the exact sampled values
         np.testing.assert_array_equal(table[k], v[k])
     assert np.all(table["status"] == "ok") and np.all(np.isinf(table["t_fail"]))
+
+
+def test_parquet_typed_with_metadata_and_equal_to_csv(ref):
+    import pyarrow.parquet as pq
+
+    import afsmc_jax as af
+
+    out = ref["res"].out
+    sch = pq.read_schema(os.path.join(out, "samples.parquet"))
+    assert str(sch.field("index").type) == "int64" and str(sch.field("plant.m").type) == "double"
+    assert str(sch.field("status").type) == "dictionary<values=string, indices=int8, ordered=0>"
+    assert str(sch.field("predicted_unstable").type) == "bool"
+    meta = sweep.table.metadata(os.path.join(out, "samples.parquet"))
+    assert meta["config"] == ref["spec"].raw and {"jax", "afsmc_jax"} <= set(meta["versions"])
+    assert meta["manifest"]["config_hash"] == ref["res"].summary["config_hash"]
+    df = af.load_samples(out)
+    assert df.attrs["complete"] and df.attrs["missing_chunks"] == [] and len(df) == N
+    assert list(df["status"].astype(str)) == ["ok"] * N and df["failure_kind"].isna().all()
+    csv_cols = sweep.read_csv(os.path.join(out, "samples.csv"))
+    for k, v in csv_cols.items():  # the two files hold the same values, bit for bit
+        if k in ("status", "failure_kind"):
+            assert list(df[k].astype(object).fillna("")) == list(v), k
+        else:
+            np.testing.assert_array_equal(df[k].to_numpy(np.float64), v, err_msg=k)
+    table = ref["res"].table  # the lazy table: status as codes, as the summary uses it
+    np.testing.assert_array_equal(table["status"], np.zeros(N))
+    np.testing.assert_array_equal(table["index"], df["index"])
+
+
+def test_load_samples_of_an_unfinished_sweep_names_the_missing_chunks(ref, tmp_path):
+    import afsmc_jax as af
+
+    out = str(tmp_path / "part")
+    sweep.run_sweep(ref["spec"], out, worker=(1, 2), progress=None)  # chunk 1 only (of 0, 1, 2)
+    with pytest.warns(UserWarning, match=r"2 of 3 chunks missing \(0, 2\)"):
+        df = af.load_samples(out)
+    assert not df.attrs["complete"] and df.attrs["missing_chunks"] == [0, 2]
+    assert df.attrs["missing_samples"] == [[0, 4], [8, 10]]
+    full = af.load_samples(ref["res"].out)
+    assert list(df["index"]) == [4, 5, 6, 7]
+    np.testing.assert_array_equal(df["max_e_theta2"], full["max_e_theta2"][4:8])
+    assert list(df.columns) == list(full.columns) and (df.dtypes == full.dtypes).all()
+
+
+def test_csv_only_on_request_above_the_threshold(ref, tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep.table, "CSV_AUTO_MAX", 5)
+    big = sweep.run_sweep(ref["spec"], str(tmp_path / "big"), progress=None)  # n = 10 > 5: Parquet only
+    assert not os.path.exists(os.path.join(big.out, "samples.csv"))
+    forced = sweep.run_sweep(ref["spec"], str(tmp_path / "forced"), progress=None, csv=True)
+    assert (
+        open(os.path.join(forced.out, "samples.csv")).read() == open(os.path.join(ref["res"].out, "samples.csv")).read()
+    )
+    assert big.summary["metrics_over_ok_samples"] == ref["res"].summary["metrics_over_ok_samples"]
 
 
 def test_one_compilation_for_all_chunks(ref):
@@ -245,3 +298,37 @@ def test_prepare_rejects_unknown_plot_metric(ref):
     spec = sampling.load_sweep(ref["cfg"], ['sweep.plot_metrics=["nope"]'])
     with pytest.raises(ConfigError, match=r"^sweep\.plot_metrics"):
         sweep.prepare(spec, "/nonexistent/never-created")
+
+
+class _Stream:
+    def __init__(self, tty):
+        self.tty, self.parts = tty, []
+
+    def isatty(self):
+        return self.tty
+
+    def write(self, s):
+        self.parts.append(s)
+
+    def flush(self):
+        pass
+
+
+def test_progress_bar_on_a_terminal_plain_lines_otherwise(monkeypatch):
+    from afsmc_jax.studies.sweep import progress
+
+    tty = _Stream(True)
+    p = progress.Progress(tty, "t", total_chunks=3, done_chunks=1, todo_samples=8)
+    p.update(4, 1)
+    p.update(4, 2)
+    p.close()
+    text = "".join(tty.parts)
+    assert "samples/s" in text and "failures 3" in text and "chunks 3/3" in text and "8/8" in text
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.0)
+    log = _Stream(False)
+    p = progress.Progress(log, "t", total_chunks=2, done_chunks=0, todo_samples=8)
+    p.update(4, 0)
+    p.update(4, 1)
+    lines = "".join(log.parts).splitlines()
+    assert len(lines) == 2 and lines[-1].startswith("afsmc sweep t: chunk 2/2,") and "failures 1/8" in lines[-1]
+    assert "\r" not in "".join(log.parts)

@@ -1,12 +1,30 @@
 """The seeded sample designs of a :class:`~afsmc_jax.studies.sampling.spec.SweepSpec`: :func:`draw` gives the
 values of any subset of samples -- per random target a uniform stream (:func:`uniforms`), its Latin-hypercube
 strata for ``sweep.design = "lhs"`` (:func:`lhs_strata`) and the inverse CDF of its distribution; the grid cell of
-sample i is i mod G (:func:`grid_cells`).
+sample i is i mod G (:func:`grid_cells`). The designs of a sensitivity analysis place the d random axes (the
+factors, :attr:`SweepSpec.factors`) jointly: :func:`design_units` gives their coordinates in the unit cube.
+
+* ``"sobol"``: Saltelli's scheme. Row j (of N) is point j of a 2d-dimensional Sobol' sequence: A = its first d
+  coordinates, B = its last d. The row's samples, in the order SALib's estimators read them, are A, AB_1 .. AB_d
+  (A with factor k taken from B), [BA_1 .. BA_d (B with factor k from A), if second order,] B: sample i is
+  position i mod (d + 2) (or 2d + 2) of row i // (d + 2). The unscrambled points come from scipy's Sobol'
+  generator (Joe and Kuo's direction numbers: fixed, no randomness); each coordinate is then scrambled by a random
+  linear matrix and a digital shift (LMS + shift, as scipy's ``scramble=True``) drawn from threefry keyed by
+  (seed, target), so that the design depends on the seed, and the scrambled point lies in the centre of its
+  2**-30 cell, strictly inside (0, 1), so that an unbounded inverse CDF stays finite.
+* ``"morris"``: trajectory t (of N) is d + 1 points on the grid {0, 1/(p-1), .., 1} of p = ``sweep.levels``
+  levels: from a start point, one factor after another (in a random order) moves by Delta = p / (2 (p - 1)),
+  up or down (Morris 1991; SALib's ``morris.sample`` without the optimisation of Campolongo et al.). Sample i is
+  step i mod (d + 1) of trajectory i // (d + 1). The start, the order and the directions come from threefry keyed
+  by (seed, t). A level x enters the inverse CDF as u = x, the ends 0 and 1 included (the usual Morris grid on the
+  factor's probability range), so the factors' distributions must be bounded (checked by the spec).
 
 Reproducibility: sample i's value of target ``name`` is a function of (seed, name, i) only -- a uniform from
 ``fold_in(fold_in(PRNGKey(seed), crc32(name)), i)`` (threefry, identical on every backend), pushed through the
 inverse CDF. So a sample does not depend on the chunk size, the device count, or how many samples follow it;
-the Latin hypercube's permutation (and the grid) depend on the declared n, which is part of the config.
+the Latin hypercube's permutation (and the grid) depend on the declared n, which is part of the config. A Sobol' or
+Morris sample is a function of (seed, the list of factors, i): of its row's Sobol' point or its trajectory, never
+of the chunk it is drawn in.
 """
 
 from __future__ import annotations
@@ -20,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.studies.sampling.spec import ParamSpec, SweepSpec
+from afsmc_jax.studies.sampling.spec import SA_DESIGNS, ParamSpec, SweepSpec
 
 INDEX = "index"  # key of the sample indices in draw()'s values (not a target: targets have a dot)
 
@@ -129,8 +147,14 @@ def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
         raise IndexError(f"sample indices must be in 0..{spec.n - 1}")
     cells = grid_cells(spec, idx)
     out: dict[str, np.ndarray] = {}
+    if spec.design in SA_DESIGNS:
+        units = design_units(spec, idx)  # Morris: the grid levels themselves, 0 and 1 included (bounded dists)
+        for k, p in enumerate(spec.factors):
+            out[p.target] = _transform(p, units[:, k])
     g = 0
     for p in spec.params:
+        if p.target in out:
+            continue
         if p.dist == "fixed":
             out[p.target] = np.full(idx.size, p.args["value"], dtype=np.float64)
         elif p.dist == "grid":
@@ -144,3 +168,151 @@ def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
             out[p.target] = _transform(p, u)
     out[INDEX] = idx.copy()
     return out
+
+
+# --------------------------------------------------------------------------------------------------
+# designs of a sensitivity analysis
+
+SOBOL_BITS = 30  # binary digits of a Sobol' coordinate (scipy's default; N <= 2**30 points)
+
+
+@functools.lru_cache(maxsize=256)
+def _scramble(seed: int, name: str, which: int) -> tuple[np.ndarray, int]:
+    """(L, shift): a random lower-triangular binary matrix with unit diagonal and a random 30-bit digital shift."""
+    key = jax.random.fold_in(_name_key(seed, name), which)
+    k1, k2 = jax.random.split(key)
+    with jax.default_device(jax.devices("cpu")[0]):
+        bits = np.asarray(jax.random.bits(k1, (SOBOL_BITS, SOBOL_BITS), jnp.uint32)) & 1
+        shift = int(np.asarray(jax.random.bits(k2, (), jnp.uint32))) >> (32 - SOBOL_BITS)
+    L = np.tril(bits, -1).astype(np.int64) + np.eye(SOBOL_BITS, dtype=np.int64)
+    L.setflags(write=False)
+    return L, shift
+
+
+def _lms_shift(ints: np.ndarray, L: np.ndarray, shift: int) -> np.ndarray:
+    # digit 0 is the most significant; digit i of the result mixes digits 0..i of the point (linear matrix
+    # scramble over GF(2)), which keeps the net property of the sequence, and the shift XORs all of them
+    place = np.int64(1) << np.arange(SOBOL_BITS - 1, -1, -1, dtype=np.int64)
+    digits = (ints[:, None] // place) % 2
+    return ((digits @ L.T) % 2) @ place ^ shift
+
+
+def _sobol_points(rows: np.ndarray, dim: int) -> np.ndarray:
+    """(len(rows), dim) unscrambled Sobol' points as integers in 0..2**30 - 1 (scipy, Joe-Kuo numbers)."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    uniq, inv = np.unique(rows, return_inverse=True)
+    out = np.zeros((uniq.size, dim), np.int64)
+    # contiguous runs of rows: one fast-forwarded generator each (a chunk is one run)
+    starts = np.flatnonzero(np.diff(uniq, prepend=-2) != 1)
+    ends = np.append(starts[1:], uniq.size)
+    for a, b in zip(starts, ends, strict=True):
+        eng = qmc.Sobol(dim, scramble=False, bits=SOBOL_BITS)
+        if uniq[a] > 0:  # scipy's fast_forward(0) underflows
+            eng.fast_forward(int(uniq[a]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "balance properties ... power of 2": a part of a balanced whole
+            pts = eng.random(int(b - a))
+        out[a:b] = np.rint(pts * 2.0**SOBOL_BITS).astype(np.int64)
+    return out[inv]
+
+
+def sobol_rows(spec: SweepSpec, rows) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B), each (len(rows), d): rows ``rows`` of the scrambled Saltelli base matrices, values in (0, 1)."""
+    names = [p.target for p in spec.factors]
+    d = len(names)
+    rows = np.asarray(rows, np.int64).ravel()
+    ints = _sobol_points(rows, 2 * d)
+    u = np.empty(ints.shape, np.float64)
+    for k, name in enumerate(names):
+        for col, which in ((k, 2), (d + k, 3)):
+            L, shift = _scramble(int(spec.seed), name, which)
+            u[:, col] = (_lms_shift(ints[:, col], L, shift) + 0.5) * 2.0**-SOBOL_BITS
+    return u[:, :d], u[:, d:]
+
+
+def saltelli_units(spec: SweepSpec, indices) -> np.ndarray:
+    """(len(indices), d) unit coordinates of Saltelli samples: row i // step, position i mod step (module doc)."""
+    d = len(spec.factors)
+    second = bool(spec.options["second_order"])
+    step = 2 * d + 2 if second else d + 2
+    idx = np.asarray(indices, np.int64).ravel()
+    row, pos = idx // step, idx % step
+    A, B = sobol_rows(spec, row)
+    out = A.copy()
+    k = np.arange(d)[None, :]
+    ab = (pos >= 1) & (pos <= d)  # AB_k: A, factor k = pos - 1 from B
+    out = np.where(ab[:, None] & (k == pos[:, None] - 1), B, out)
+    if second:
+        ba = (pos > d) & (pos <= 2 * d)  # BA_k: B, factor k = pos - d - 1 from A
+        out = np.where(ba[:, None], np.where(k == pos[:, None] - d - 1, A, B), out)
+    return np.where((pos == step - 1)[:, None], B, out)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _morris_jit(key, trajs, d: int, half: int):
+    def one(t):
+        k1, k2, k3 = jax.random.split(jax.random.fold_in(key, t), 3)
+        return (
+            jax.random.permutation(k1, d),
+            jax.random.bernoulli(k2, 0.5, (d,)),
+            jax.random.randint(k3, (d,), 0, half),
+        )
+
+    return jax.vmap(one)(trajs)
+
+
+def morris_trajectories(spec: SweepSpec, trajs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(order, up, start) of trajectories ``trajs``, each (len, d): the step at which each factor moves (0..d-1),
+    whether it moves up, and its start level in 0..p/2 - 1 (of the lower end of its move)."""
+    d, p = len(spec.factors), int(spec.options["levels"])
+    t = np.asarray(trajs, np.int64).ravel()
+    key = jax.random.fold_in(jax.random.PRNGKey(spec.seed), zlib.crc32(b"morris") & 0x7FFFFFFF)
+    pad = (-t.size) % _BLOCK
+    padded = np.concatenate([t, np.zeros(pad, np.int64)]).astype(np.uint32)
+    parts = []
+    with jax.default_device(jax.devices("cpu")[0]):
+        for i in range(0, padded.size, _BLOCK):
+            parts.append([np.asarray(x) for x in _morris_jit(key, jnp.asarray(padded[i : i + _BLOCK]), d, p // 2)])
+    if not parts:
+        z = np.zeros((0, d), np.int64)
+        return z, z.astype(bool), z
+    perm, up, lo = (np.concatenate([pt[j] for pt in parts])[: t.size] for j in range(3))
+    order = np.argsort(perm, axis=1)  # perm[s] moves at step s -> order[f] = the step at which f moves
+    return order.astype(np.int64), up.astype(bool), lo.astype(np.int64)
+
+
+def morris_levels(spec: SweepSpec, indices) -> np.ndarray:
+    """(len(indices), d) grid coordinates in {0, 1/(p-1), .., 1} of Morris samples (step i mod (d + 1) of
+    trajectory i // (d + 1))."""
+    d, p = len(spec.factors), int(spec.options["levels"])
+    idx = np.asarray(indices, np.int64).ravel()
+    traj, step = idx // (d + 1), idx % (d + 1)
+    order, up, lo = morris_trajectories(spec, traj)
+    delta = p / (2 * (p - 1))
+    low = lo / (p - 1)
+    moved = order < step[:, None]  # factors already moved at this step
+    # up: from the lower end to the upper; down: from the upper end to the lower
+    return np.where(up, low + moved * delta, low + (~moved) * delta)
+
+
+def design_units(spec: SweepSpec, indices) -> np.ndarray:
+    """(len(indices), d) coordinates of samples ``indices`` in the unit cube of the factors
+    (:attr:`SweepSpec.factors`): for "sobol" the uniforms fed to the inverse CDFs, for "morris" the grid levels
+    (also fed to the inverse CDFs, ends included), for "random" / "lhs" the (stratified) uniforms."""
+    idx = np.asarray(indices, dtype=np.int64).ravel()
+    if idx.size and (idx.min() < 0 or idx.max() >= spec.n):
+        raise IndexError(f"sample indices must be in 0..{spec.n - 1}")
+    if spec.design == "sobol":
+        return saltelli_units(spec, idx)
+    if spec.design == "morris":
+        return morris_levels(spec, idx)
+    cols = []
+    for p in spec.factors:
+        u = uniforms(spec.seed, p.target, idx)
+        if spec.design == "lhs":
+            u = (lhs_strata(spec.seed, p.target, spec.n)[idx] + u) / spec.n
+        cols.append(u)
+    return np.stack(cols, axis=1) if cols else np.zeros((idx.size, 0))

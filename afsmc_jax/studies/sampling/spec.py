@@ -8,7 +8,12 @@ scalar (see ``docs/sweep.md`` and ``configs/sweeps/example.toml``; the targets:
 Distributions (``dist``): fixed (value), uniform (low, high), normal (mean, sigma[, low, high]), log-uniform
 (low, high), log-normal (median, sigma of ln x[, low, high]), choice (values[, weights]) and grid (values, or
 low, high, num[, log]): the grid axes form a full factorial of G cells, and sample i sits in cell i mod G.
-``sweep.design = "lhs"`` turns the random axes into a Latin hypercube over the declared n.
+``sweep.design = "lhs"`` turns the random axes into a Latin hypercube over the declared n. The designs of a global
+sensitivity analysis (:mod:`afsmc_jax.studies.sensitivity`) take the d random axes as its factors and read
+``sweep.n`` as their base size: ``"sobol"`` is Saltelli's scheme on a scrambled Sobol' sequence, N (d + 2)
+samples, or N (2 d + 2) with ``sweep.second_order = true`` (N a power of 2); ``"morris"`` is N trajectories of
+d + 1 points on a grid of ``sweep.levels`` levels, N (d + 1) samples, its factors' distributions bounded (the grid
+includes the ends of their probability range). Grid axes do not combine with either design.
 
 Every check on the config is made in :func:`parse_sweep`, before any compute: a distribution whose support
 leaves the physical range of its target (a normal on a mass, a uniform reaching 0 on a stiffness) is an error.
@@ -32,7 +37,8 @@ from afsmc_jax.config.checks import ConfigError, check_keys, did_you_mean, integ
 from afsmc_jax.studies.sampling.targets import LOWER_BOUNDS, PLANT_FIELDS, is_realism, parse_target
 
 DISTS = ("fixed", "uniform", "normal", "log-uniform", "log-normal", "choice", "grid")
-DESIGNS = ("random", "lhs")
+DESIGNS = ("random", "lhs", "sobol", "morris")
+SA_DESIGNS = ("sobol", "morris")  # designs of a sensitivity analysis: sweep.n is their base size
 FEEDS = ("plant", "model", "both")
 CLASSIFY = ("rerun", "none")
 
@@ -58,6 +64,8 @@ _SWEEP_KEYS = {
     "classify": "rerun",
     "refine": 4,
     "plot_metrics": [],
+    "second_order": False,  # design = "sobol": also the cross samples of the second-order indices S2
+    "levels": 4,  # design = "morris": grid levels p of each factor (even)
 }
 _TRAJ_KEYS = {"worst": 0, "by": None, "indices": []}
 
@@ -86,7 +94,9 @@ class ParamSpec:
 class SweepSpec:
     """A parsed, validated sweep. ``base``: the resolved nominal config (config.validate output);
     ``params``: sampled targets in declaration order (grid axes in that order, the first one slowest);
-    ``options``: the normalised [sweep] table; ``raw``: JSON form of everything that defines the samples."""
+    ``options``: the normalised [sweep] table; ``raw``: JSON form of everything that defines the samples.
+    ``n`` is the number of samples; with design "sobol" / "morris" it is ``options["n_samples"]``, computed from
+    the base size ``options["n"]`` (= ``sweep.n``) and the number of :attr:`factors`."""
 
     name: str
     n: int
@@ -101,6 +111,11 @@ class SweepSpec:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(p.target for p in self.params)
+
+    @property
+    def factors(self) -> tuple[ParamSpec, ...]:
+        """The random axes in declaration order: the factors of a sensitivity design (fixed and grid ones are not)."""
+        return tuple(p for p in self.params if p.random)
 
     @property
     def grid_axes(self) -> tuple[ParamSpec, ...]:
@@ -283,6 +298,23 @@ def _options(table: Any) -> dict:
         raise ConfigError("sweep.seed", f"sweep.seed must be < 2**63, got {o['seed']}")
     if o["design"] not in DESIGNS:
         raise ConfigError("sweep.design", f"sweep.design must be one of {', '.join(DESIGNS)}, got {o['design']!r}")
+    if not isinstance(o["second_order"], bool):
+        raise ConfigError("sweep.second_order", f"sweep.second_order must be true or false, got {o['second_order']!r}")
+    if o["second_order"] and o["design"] != "sobol":
+        raise ConfigError(
+            "sweep.second_order",
+            f'sweep.second_order applies to design = "sobol" only (the design is {o["design"]!r})',
+        )
+    o["levels"] = integer("sweep.levels", o["levels"], 2)
+    if o["levels"] % 2:
+        raise ConfigError(
+            "sweep.levels",
+            f"sweep.levels must be even (the Morris step p / (2 (p - 1)) pairs the levels), got {o['levels']}",
+        )
+    if "levels" in table and o["design"] != "morris":
+        raise ConfigError(
+            "sweep.levels", f'sweep.levels applies to design = "morris" only (the design is {o["design"]!r})'
+        )
     o["chunk_size"] = integer("sweep.chunk_size", o["chunk_size"], 1)
     if o["classify"] not in CLASSIFY:
         raise ConfigError(
@@ -345,7 +377,9 @@ def parse_sweep(data: dict, sets: list[str] | None = None) -> SweepSpec:
         raise ConfigError("sample", 'a sweep needs at least one [sample."<target>"] table')
     grid = [p for p in params if p.dist == "grid"]
     G = int(np.prod([len(p.values) for p in grid])) if grid else 1
-    if opts["n"] is None:
+    if opts["design"] in SA_DESIGNS:
+        _sa_size(opts, params, grid)
+    elif opts["n"] is None:
         if not grid:
             raise ConfigError("sweep.n", "sweep.n is missing (number of samples)")
         opts["n"] = G
@@ -355,19 +389,77 @@ def parse_sweep(data: dict, sets: list[str] | None = None) -> SweepSpec:
             f"sweep.n must be a multiple of the grid size {G} "
             f"(= {' x '.join(str(len(p.values)) for p in grid)}), got {opts['n']}",
         )
-    n = opts["n"]
+    n = opts["n_samples"] if opts["design"] in SA_DESIGNS else opts["n"]
     for i in opts["save_trajectories"]["indices"]:
         if i >= n:
             raise ConfigError(
                 "sweep.save_trajectories.indices",
                 f"sweep.save_trajectories.indices: {i} is not a sample index (n = {n})",
             )
+    # sweep.n is the base size of a sensitivity design; its own keys join the hash only there, so the hashes of
+    # random and lhs sweeps (and their resumable directories) stay what they were
+    extra = {"sobol": ("second_order",), "morris": ("levels",)}.get(opts["design"], ())
     raw = {
         "base": base,
-        "sweep": {k: opts[k] for k in ("name", "n", "seed", "design", "classify", "refine")},
+        "sweep": {k: opts[k] for k in ("name", "n", "seed", "design", "classify", "refine", *extra)},
         "sample": {p.target: _param_json(p) for p in params},
     }
     return SweepSpec(opts["name"], n, opts["seed"], opts["design"], opts["chunk_size"], base, params, opts, raw)
+
+
+def _sa_size(opts: dict, params: tuple[ParamSpec, ...], grid: list[ParamSpec]) -> None:
+    """Check a Sobol' / Morris design and set ``opts["n_samples"]``, its number of samples, from the base size."""
+    design = opts["design"]
+    if grid:
+        raise ConfigError(
+            f'sample."{grid[0].target}".dist',
+            f'sample."{grid[0].target}".dist: grid axes do not combine with sweep.design = "{design}" (its samples '
+            "follow the design's own structure); give the axis a distribution, or run one sweep per grid value",
+        )
+    d = sum(p.random for p in params)
+    if d == 0:
+        raise ConfigError(
+            "sweep.design",
+            f'sweep.design = "{design}" needs at least one random [sample."<target>"] axis (its factors; fixed '
+            "ones are not)",
+        )
+    if design == "morris":
+        for p in params:
+            lo, hi, _ = _support(p)
+            if p.random and not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ConfigError(
+                    f'sample."{p.target}".dist',
+                    f'sample."{p.target}".dist: design = "morris" needs a bounded distribution (its grid includes the '
+                    f"ends of the probability range, the inverse CDF at 0 and 1), but this {p.dist} spans "
+                    f"[{lo:g}, {hi:g}]; give it low and high",
+                )
+    if design == "sobol" and opts["second_order"] and d < 2:
+        raise ConfigError("sweep.second_order", "sweep.second_order needs at least two random axes (factors)")
+    if design == "sobol":
+        try:
+            import scipy.stats.qmc  # noqa: F401
+        except ImportError:
+            raise ConfigError(
+                "sweep.design",
+                'sweep.design = "sobol" needs scipy (pip install "afsmc_jax[sensitivity]")',
+            ) from None
+    what = "base sample size N" if design == "sobol" else "number of trajectories r"
+    if opts["n"] is None:
+        raise ConfigError("sweep.n", f'sweep.n is missing (the {what} of design = "{design}")')
+    N = opts["n"]
+    if design == "sobol":
+        if N & (N - 1):
+            lo = 1 << (N.bit_length() - 1)
+            raise ConfigError(
+                "sweep.n",
+                f'sweep.n must be a power of 2 for design = "sobol" (the base size N; the Sobol\' sequence is '
+                f"balanced on powers of 2), got {N}; try {lo} or {2 * lo}",
+            )
+        if N > 2**30:
+            raise ConfigError("sweep.n", f'sweep.n must be <= 2**30 for design = "sobol", got {N}')
+        opts["n_samples"] = N * (2 * d + 2 if opts["second_order"] else d + 2)
+    else:
+        opts["n_samples"] = N * (d + 1)
 
 
 def _param_json(p: ParamSpec) -> dict:

@@ -12,7 +12,7 @@ the elastic force k_hat q of its own model and adds -A s, s = q' + lam q), with 
 Damping is positive, so the loop is predicted unstable exactly where a net stiffness is negative.
 
 Each chunk's results are one ``chunks/chunk_NNNNNN.npz`` (written by :mod:`afsmc_jax.studies.sweep.run`);
-:func:`load_chunks` reads them back as the columns of samples.csv.
+:mod:`afsmc_jax.studies.sweep.table` reads them back as the columns of the per-sample table.
 """
 
 from __future__ import annotations
@@ -48,6 +48,14 @@ def _pad(values: dict, size: int) -> tuple[dict, int]:
     if pad:
         values = {k: np.concatenate([v, np.repeat(v[-1:], pad)]) for k, v in values.items()}
     return values, B
+
+
+def local_devices():
+    """This process's own devices when it has several (the tiles are spread over them), else None (one device)."""
+    import jax
+
+    devs = jax.local_devices()  # also under jax.distributed: never another host's devices
+    return devs if len(devs) > 1 else None
 
 
 def simulate_values(spec, setup, values: dict, size: int, devices):
@@ -121,22 +129,20 @@ def load_chunk(path: str, lo: int, hi: int, metric_names: list[str]) -> dict | N
     return data
 
 
+def chunk_done(path: str, lo: int, hi: int, metric_names: list[str]) -> bool:
+    """Whether the chunk file is the finished chunk lo..hi (reads only its index and column names)."""
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            idx, names = d["index"], list(d["metric_names"])
+    except (OSError, ValueError, KeyError, EOFError):
+        return False
+    return idx.shape == (hi - lo,) and np.array_equal(idx, np.arange(lo, hi)) and names == metric_names
+
+
 def load_chunks(out: str, man: dict) -> dict[str, np.ndarray]:
-    """All chunk files -> columns (n,) (params by name, metrics by name, status, t_fail, ...)."""
-    parts = []
-    chunk, n = man["chunk_size"], man["n"]
-    for c in range(man["n_chunks"]):
-        d = load_chunk(chunk_path(out, c), c * chunk, min((c + 1) * chunk, n), man["metric_names"])
-        if d is None:
-            raise FileNotFoundError(chunk_path(out, c))
-        parts.append(d)
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "metric_names"}
-    cols: dict[str, np.ndarray] = {"index": cat["index"]}
-    for j, name in enumerate(man["param_names"]):
-        cols[name] = cat["values"][:, j]
-    for j, name in enumerate(man["metric_names"]):
-        cols[name] = cat["metrics"][:, j]
-    for k in ("status", "t_fail", "failure_kind", "t_fail_fine", "net_stiffness_min"):
-        cols[k] = cat[k]
-    cols["predicted_unstable"] = (cat["net_stiffness_min"] < 0).astype(np.int8)
-    return cols
+    """All chunk files -> columns (n,) at once (small sweeps; the outputs stream over the chunks instead:
+    :func:`afsmc_jax.studies.sweep.table.iter_chunks`)."""
+    from afsmc_jax.studies.sweep.table import iter_chunks
+
+    parts = [cols for _, cols in iter_chunks(out, man)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -1,11 +1,17 @@
-"""The outputs of a finished sweep, assembled from its chunks (each file atomically):
+"""The outputs of a finished sweep, assembled by streaming over its chunks (each file atomically):
 
-* ``samples.csv``: one row per sample -- index, sampled values, metrics, status, t_fail, failure_kind, the
-  fine-step t_fail, the smallest net modal stiffness of the linearised loop and whether it predicts instability;
+* ``samples.parquet`` (and ``samples.csv`` on request or for small sweeps): one row per sample -- index, sampled
+  values, metrics, status, t_fail, failure_kind, the fine-step t_fail, the smallest net modal stiffness of the
+  linearised loop and whether it predicts instability (:mod:`afsmc_jax.studies.sweep.table`);
 * ``summary.json``: metric quantiles, failure rate with a Wilson 95 % interval, worst samples, the linear
   prediction's agreement, config, seed, versions;
 * ``plots/``: metric histograms, metric against each sampled parameter, 2-D stability maps for grid pairs;
 * ``trajectories.npz``: the chosen samples (indices, worst k by a metric) rerun with trajectories saved.
+
+Memory does not grow with n beyond a few bytes per sample: the chunks are read one at a time into the table
+writers and the mergeable reductions of :class:`Tally` (counts, the worst and the earliest-failing candidates);
+the exact quantiles then read one metric column at a time from samples.parquet (8 bytes per sample), the plots
+only the columns they draw, and the grid maps the five columns they need.
 """
 
 from __future__ import annotations
@@ -22,10 +28,17 @@ import numpy as np
 
 from afsmc_jax.core.solution import FAILURE_KINDS
 from afsmc_jax.runtime import fileio
-from afsmc_jax.studies.sweep.chunks import load_chunks, simulate_values
+from afsmc_jax.studies.sweep.chunks import simulate_values
 from afsmc_jax.studies.sweep.plots import make_plots
+from afsmc_jax.studies.sweep.table import (
+    PARQUET,
+    SampleTable,
+    TableWriter,
+    _csv_rows,
+    column_order,
+    iter_chunks,
+)
 
-SAMPLES = "samples.csv"
 SUMMARY = "summary.json"
 TRAJECTORIES = "trajectories.npz"
 PLOTS = "plots"
@@ -35,7 +48,7 @@ TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
 class SweepResult(NamedTuple):
     out: str  # output directory
     summary: dict | None  # summary.json's content (None while chunks remain, e.g. for one --worker)
-    table: dict | None  # column -> (n,) array of samples.csv (strings for status / failure_kind)
+    table: SampleTable | None  # column -> (n,) array, read from samples.parquet on first access (status codes)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -50,44 +63,9 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     return (0.0 if k == 0 else max(0.0, c - h), 1.0 if k == n else min(1.0, c + h))
 
 
-def _fmt(x) -> str:
-    if isinstance(x, (np.integer, int)):
-        return str(int(x))
-    x = float(x)
-    return "" if math.isnan(x) else repr(x)  # repr round-trips exactly; inf -> 'inf'
-
-
 def write_csv(path: str, cols: dict, man: dict) -> None:
-    from afsmc_jax.core.solution import STATUS_NAMES
-
-    order = [
-        "index",
-        *man["param_names"],
-        *man["metric_names"],
-        "status",
-        "t_fail",
-        "failure_kind",
-        "t_fail_fine",
-        "net_stiffness_min",
-        "predicted_unstable",
-    ]
-    status = [STATUS_NAMES[int(s)] for s in cols["status"]]
-    kind = [FAILURE_KINDS[int(k)] for k in cols["failure_kind"]]
-    sio = io.StringIO()
-    w = csv.writer(sio, lineterminator="\n")
-    w.writerow(order)
-    numeric = {k: cols[k] for k in order if k not in ("status", "failure_kind")}
-    for i in range(len(cols["index"])):
-        row = []
-        for k in order:
-            if k == "status":
-                row.append(status[i])
-            elif k == "failure_kind":
-                row.append(kind[i])
-            else:
-                row.append(_fmt(numeric[k][i]))
-        w.writerow(row)
-    data = sio.getvalue().encode()
+    """samples.csv of columns held in memory (the sweep itself streams it: :class:`~.table.TableWriter`)."""
+    data = (",".join(column_order(man)) + "\n").encode() + _csv_rows(cols, man)
     fileio.atomic_write(path, lambda fh: fh.write(data))
 
 
@@ -110,9 +88,10 @@ def _quantiles(x: np.ndarray) -> dict:
     fin = x[np.isfinite(x)]
     q = {"n": int(x.size), "n_nonfinite": int(x.size - fin.size)}
     if fin.size:
+        mean = float(fin.mean())  # before the quantiles reorder fin in place (the sum's order sets its last bits)
         for p in (0, 5, 25, 50, 75, 95, 99, 100):
-            q[f"p{p}"] = float(np.quantile(fin, p / 100))
-        q["mean"] = float(fin.mean())
+            q[f"p{p}"] = float(np.quantile(fin, p / 100, overwrite_input=True))
+        q["mean"] = mean
     return q
 
 
@@ -168,37 +147,89 @@ def grid_maps(spec, cols: dict, metric: str) -> list[dict]:
     return maps
 
 
-def summarize(spec, cols: dict, man: dict) -> dict:
-    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES, is_growing
-    from afsmc_jax.runtime import provenance
+class Tally:
+    """The mergeable part of the summary, fed one chunk's columns at a time (:meth:`add`) in sample order: counts,
+    the stable-sample mask (one byte per sample) and the candidates for the worst and the earliest-failing ten.
 
-    n = len(cols["index"])
-    status = cols["status"]
-    failed_mask = status != 0
-    growing = is_growing(status, cols["growth_rate_q"])
-    ok = ~failed_mask & ~growing  # stable: neither failed nor still growing; the only samples in the statistics
-    k_fail = int(np.sum(failed_mask))
-    lo, hi = wilson_interval(k_fail, n)
-    kinds = cols["failure_kind"]
-    by = spec.options["worst_by"]
-    met = cols[by]
-    ok_idx = np.nonzero(ok & np.isfinite(met))[0]
-    worst = ok_idx[np.argsort(-met[ok_idx], kind="stable")][:10]
-    failed = np.nonzero(failed_mask)[0]
-    first_fail = failed[np.argsort(cols["t_fail"][failed], kind="stable")][:10]
-    sim_unstable = kinds == 2
-    pred = cols["predicted_unstable"] == 1
+    The top ten of the whole sweep are among the union of each chunk's top ten, and sorting that union by
+    (metric, index) gives exactly what a stable sort of all rows gives, so the result equals one pass over
+    every row at once."""
 
-    def row(i):
+    TOP = 10
+
+    def __init__(self, spec, man: dict):
+        from afsmc_jax.core.solution import STATUS_NAMES
+
+        self.by, self.params = spec.options["worst_by"], man["param_names"]
+        self.n = self.failed = self.growing = self.pred = self.agree = self.agree_g = 0
+        self.false_stable = self.false_unstable = 0
+        self.status = dict.fromkeys(STATUS_NAMES, 0)
+        self.kinds = dict.fromkeys((1, 2, 3), 0)
+        self.ok: list[np.ndarray] = []
+        self.worst: list[tuple[float, int, dict]] = []
+        self.first: list[tuple[float, int, dict]] = []
+
+    def _row(self, cols: dict, i: int) -> dict:
+        from afsmc_jax.core.solution import STATUS_NAMES
+
         return {
             "index": int(cols["index"][i]),
-            **{p: float(cols[p][i]) for p in man["param_names"]},
-            by: float(met[i]),
-            "status": STATUS_NAMES[int(status[i])],
+            **{p: float(cols[p][i]) for p in self.params},
+            self.by: float(cols[self.by][i]),
+            "status": STATUS_NAMES[int(cols["status"][i])],
             "t_fail": float(cols["t_fail"][i]),
-            "failure_kind": FAILURE_KINDS[int(kinds[i])] or None,
+            "failure_kind": FAILURE_KINDS[int(cols["failure_kind"][i])] or None,
         }
 
+    def add(self, cols: dict) -> None:
+        from afsmc_jax.core.solution import is_growing
+
+        status, kinds = cols["status"], cols["failure_kind"]
+        failed = status != 0
+        q_end = [cols[k] for k in ("max_q_end_q11", "max_q_end_q12", "max_q_end_q21", "max_q_end_q22") if k in cols]
+        growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
+        ok = ~failed & ~growing  # stable: neither failed nor still growing; the only samples in the statistics
+        sim_unstable, pred = kinds == 2, cols["predicted_unstable"] == 1
+        self.n += len(status)
+        self.failed += int(failed.sum())
+        self.growing += int(growing.sum())
+        self.pred += int(pred.sum())
+        self.agree += int(np.sum(pred == sim_unstable))
+        self.agree_g += int(np.sum(pred == (sim_unstable | growing)))
+        self.false_stable += int(np.sum(~pred & sim_unstable))
+        self.false_unstable += int(np.sum(pred & ~sim_unstable))
+        for s in self.status:
+            self.status[s] += int(np.sum(status == s))
+        for k in self.kinds:
+            self.kinds[k] += int(np.sum(kinds == k))
+        self.ok.append(ok)
+        met = cols[self.by]
+        ok_idx = np.nonzero(ok & np.isfinite(met))[0]
+        for i in ok_idx[np.argsort(-met[ok_idx], kind="stable")][: self.TOP]:
+            self.worst.append((-float(met[i]), int(cols["index"][i]), self._row(cols, i)))
+        fail_idx = np.nonzero(failed)[0]
+        for i in fail_idx[np.argsort(cols["t_fail"][fail_idx], kind="stable")][: self.TOP]:
+            self.first.append((float(cols["t_fail"][i]), int(cols["index"][i]), self._row(cols, i)))
+
+    def top(self, which: list) -> list[dict]:
+        return [r for _, _, r in sorted(which, key=lambda t: (t[0], t[1]))[: self.TOP]]
+
+
+def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None) -> dict:
+    """summary.json from the chunks' :class:`Tally` and the per-sample ``table`` (a mapping column -> array; read
+    one metric at a time for the quantiles)."""
+    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES
+    from afsmc_jax.runtime import provenance
+
+    n, k_fail, t = tally.n, tally.failed, tally
+    ok = np.concatenate(t.ok) if t.ok else np.zeros(0, bool)
+    lo, hi = wilson_interval(k_fail, n)
+    by = spec.options["worst_by"]
+    nan = float("nan")
+    if spec.grid_axes and len(spec.grid_axes) >= 2:
+        maps = grid_maps(spec, {k: table[k] for k in ("index", "failure_kind", "predicted_unstable", "status", by)}, by)
+    else:
+        maps = []
     return {
         "name": spec.name,
         "n": n,
@@ -208,37 +239,35 @@ def summarize(spec, cols: dict, man: dict) -> dict:
         "chunk_size": man["chunk_size"],
         "n_ok": int(ok.sum()),
         "n_failed": k_fail,
-        "n_unstable_growing": int(growing.sum()),
-        "unstable_growing_rate_wilson95": list(wilson_interval(int(growing.sum()), n)),
+        "n_unstable_growing": t.growing,
+        "unstable_growing_rate_wilson95": list(wilson_interval(t.growing, n)),
         "growth_test": {
             "rule": "ok = not failed and growth_rate_q <= threshold (|q| fitted over the last residual_window)",
             "threshold_per_s": GROWTH_THRESHOLD,
         },
         "failure_rate": k_fail / n if n else 0.0,
         "failure_rate_wilson95": [lo, hi],
-        "status_counts": {STATUS_NAMES[s]: int(np.sum(status == s)) for s in STATUS_NAMES},
-        "failure_kinds": {FAILURE_KINDS[k]: int(np.sum(kinds == k)) for k in (1, 2, 3)},
-        "physical_failure_rate": float(sim_unstable.mean()) if n else 0.0,
-        "physical_failure_rate_wilson95": list(wilson_interval(int(sim_unstable.sum()), n)),
+        "status_counts": {STATUS_NAMES[s]: t.status[s] for s in STATUS_NAMES},
+        "failure_kinds": {FAILURE_KINDS[k]: t.kinds[k] for k in (1, 2, 3)},
+        "physical_failure_rate": t.kinds[2] / n if n else 0.0,
+        "physical_failure_rate_wilson95": list(wilson_interval(t.kinds[2], n)),
         "linear_prediction": {
             "rule": "unstable iff min_j (k_plant_j - a_B k_model_j + A_j lam_j) < 0 over the 4 deflection modes",
-            "predicted_unstable": int(pred.sum()),
-            "agreement_samples": float(np.mean(pred == sim_unstable)) if n else float("nan"),
-            "agreement_samples_with_growth_test": float(np.mean(pred == (sim_unstable | growing)))
-            if n
-            else float("nan"),
-            "false_stable": int(np.sum(~pred & sim_unstable)),
-            "false_unstable": int(np.sum(pred & ~sim_unstable)),
+            "predicted_unstable": t.pred,
+            "agreement_samples": t.agree / n if n else nan,
+            "agreement_samples_with_growth_test": t.agree_g / n if n else nan,
+            "false_stable": t.false_stable,
+            "false_unstable": t.false_unstable,
         },
-        "metrics_over_ok_samples": {m: _quantiles(cols[m][ok]) for m in man["metric_names"]},
+        "metrics_over_ok_samples": {m: _quantiles(table[m][ok]) for m in man["metric_names"]},
         "worst_by": by,
-        "worst_samples": [row(i) for i in worst],
-        "first_failures": [row(i) for i in first_fail],
-        "maps": [{k: v for k, v in m.items()} for m in grid_maps(spec, cols, by)],
+        "worst_samples": t.top(t.worst),
+        "first_failures": t.top(t.first),
+        "maps": maps,
         "sampled": {p.target: {"dist": p.dist, **p.args, **({"feed": p.feed} if p.feed else {})} for p in spec.params},
         "config": spec.raw,
         "options": spec.options,
-        "versions": provenance.versions(),
+        "versions": versions if versions is not None else provenance.versions(),
     }
 
 
@@ -274,13 +303,45 @@ def write_trajectories(spec, out: str, indices: list[int]) -> None:
     fileio.atomic_write(path, lambda fh: fh.write(buf.getvalue()))
 
 
-def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr) -> SweepResult:
-    """samples.csv, plots/, trajectories.npz and (last: it marks a complete sweep) summary.json."""
-    cols = load_chunks(out, man)
-    write_csv(os.path.join(out, SAMPLES), cols, man)
-    summary = summarize(spec, cols, man)
-    make_plots(spec, cols, man, summary, os.path.join(out, PLOTS))
-    idx = trajectory_indices(spec, cols)
+def write_table(spec, out: str, man: dict, *, csv: bool | None = None, versions: dict | None = None) -> Tally:
+    """samples.parquet (+ samples.csv when ``csv``, by default for n <= CSV_AUTO_MAX) from the chunk files, one
+    chunk in memory at a time; returns the chunks' :class:`Tally`."""
+    from afsmc_jax.runtime import provenance
+    from afsmc_jax.studies.sweep import table
+
+    meta = {
+        "config": spec.raw,
+        "manifest": {k: v for k, v in man.items() if k != "spec"},
+        "versions": versions if versions is not None else provenance.versions(),
+    }
+    writer = TableWriter(out, man, meta, csv=man["n"] <= table.CSV_AUTO_MAX if csv is None else csv)
+    tally = Tally(spec, man)
+    try:
+        for _, cols in iter_chunks(out, man):
+            writer.add(cols)
+            tally.add(cols)
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return tally
+
+
+def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr, csv: bool | None = None) -> SweepResult:
+    """samples.parquet (+ .csv), plots/, trajectories.npz and (last: it marks a complete sweep) summary.json."""
+    import time
+
+    from afsmc_jax.runtime import provenance
+
+    versions = provenance.versions()
+    t0 = time.perf_counter()
+    tally = write_table(spec, out, man, csv=csv, versions=versions)
+    t_table = time.perf_counter() - t0
+    path = os.path.join(out, PARQUET)
+    table = SampleTable(path, cache=False)  # one column in memory at a time
+    summary = summarize(spec, tally, table, man, versions)
+    make_plots(spec, table, man, summary, os.path.join(out, PLOTS))
+    idx = trajectory_indices(spec, table)
     if idx:
         write_trajectories(spec, out, idx)
     summary["trajectories"] = idx
@@ -291,8 +352,9 @@ def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr) -> SweepRes
             f"afsmc sweep {spec.name}: {summary['n']} samples, {summary['n_failed']} failed "
             f"({100 * summary['failure_rate']:.3g} %, 95 % CI {100 * lo:.3g}-{100 * hi:.3g} %; "
             f"physical {summary['failure_kinds']['physical']}, "
-            f"numerical {summary['failure_kinds']['numerical']}) -> {out}",
+            f"numerical {summary['failure_kinds']['numerical']}) -> {out} "
+            f"(table {t_table:.1f} s, all outputs {time.perf_counter() - t0:.1f} s)",
             file=progress,
             flush=True,
         )
-    return SweepResult(out, summary, cols)
+    return SweepResult(out, summary, SampleTable(path))

@@ -1,5 +1,10 @@
 """Plots of a sweep (matplotlib, Agg): metric histograms, metric against each sampled parameter, 2-D maps of a
-grid with the linearised stability boundary. Written by :func:`afsmc_jax.studies.sweep.outputs.assemble_outputs`."""
+grid with the linearised stability boundary. Written by :func:`afsmc_jax.studies.sweep.outputs.assemble_outputs`.
+
+``cols`` is a mapping column -> array (a :class:`~afsmc_jax.studies.sweep.table.SampleTable` reads each column when
+asked): the plots fetch only the columns they draw, one at a time, and the scatter plots draw at most
+:data:`SCATTER_MAX` samples that did not fail and as many failures (every k-th, in index order), so a sweep of
+millions plots in the memory of a few columns."""
 
 from __future__ import annotations
 
@@ -21,6 +26,15 @@ HEADLINE = (
     "t_reach_theta2",
     "rms_u_theta2",
 )
+
+
+SCATTER_MAX = 20_000  # points per class (ok / failed) in the scatter plots
+
+
+def thin(mask: np.ndarray, most: int = SCATTER_MAX) -> np.ndarray:
+    """Indices of ``mask``, every k-th of them so that at most ``most`` remain (deterministic, spread over n)."""
+    idx = np.nonzero(mask)[0]
+    return idx[:: -(-idx.size // most)] if idx.size > most else idx
 
 
 def safe_name(name: str) -> str:
@@ -65,7 +79,8 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
     nrow = -(-k // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
     for ax, m in zip(axes.flat, names, strict=False):
-        x = cols[m][ok & np.isfinite(cols[m])]
+        x = cols[m]
+        x = x[ok & np.isfinite(x)]
         if x.size and np.all(x > 0) and x.max() > 10 * x.min():
             ax.hist(x, bins=np.geomspace(x.min(), x.max(), 40))
             ax.set_xscale("log")
@@ -93,28 +108,32 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
         y = cols[by]
         good = ok & np.isfinite(y)
         top = np.max(y[good]) * 1.5 if good.any() else 1.0
+        phys = cols["failure_kind"] == 2
+        show = thin(good)
+        show_phys, show_other = thin(failed & phys), thin(failed & ~phys)
+        y_show, all_pos = y[show], bool(np.all(y[good] > 0))
+        del y
         for ax, p in zip(axes.flat, varied, strict=False):
             x = cols[p.target]
-            ax.scatter(x[good], y[good], s=4, alpha=0.5, label="ok")
+            ax.scatter(x[show], y_show, s=4, alpha=0.5, label="ok" if show.size == good.sum() else "ok (thinned)")
             if failed.any():
-                phys = cols["failure_kind"] == 2
                 ax.scatter(
-                    x[failed & phys],
-                    np.full(int((failed & phys).sum()), top),
+                    x[show_phys],
+                    np.full(show_phys.size, top),
                     marker="x",
                     s=12,
                     color="C3",
                     label="failed (physical)",
                 )
                 ax.scatter(
-                    x[failed & ~phys],
-                    np.full(int((failed & ~phys).sum()), top),
+                    x[show_other],
+                    np.full(show_other.size, top),
                     marker="+",
                     s=12,
                     color="C1",
                     label="failed (numerical / unclassified)",
                 )
-            if good.any() and np.all(y[good] > 0):
+            if good.any() and all_pos:
                 ax.set_yscale("log")
             if p.dist in ("log-uniform", "log-normal") or p.args.get("log"):
                 ax.set_xscale("log")
@@ -123,7 +142,8 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
         axes.flat[0].legend(fontsize=7)
         for ax in list(axes.flat)[len(varied) :]:
             ax.axis("off")
-        fig.suptitle(f"{spec.name}: {by} against each sampled parameter")
+        drawn = f" ({show.size} of {int(good.sum())} drawn)" if show.size < good.sum() else ""
+        fig.suptitle(f"{spec.name}: {by} against each sampled parameter{drawn}")
         fig.tight_layout()
         _savefig(fig, os.path.join(pdir, "metric_vs_params.png"))
         plt.close(fig)

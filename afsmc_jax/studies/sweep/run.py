@@ -1,10 +1,12 @@
 """Running a sweep: the output directory checked against the config, the manifest, the missing chunks computed.
 
 Resumable: ``DIR/manifest.json`` (config hash, n, chunk size) is written first, then one ``chunks/chunk_NNNNNN.npz``
-per chunk, each atomically (temporary file + ``os.replace``); rerunning the same command skips the finished
-chunks, so a sweep killed at any moment and resumed gives the same results as one that ran through. A
-different config in DIR is an error unless ``--fresh``. When every chunk is there the outputs are assembled
-(:mod:`afsmc_jax.studies.sweep.outputs`).
+per chunk, each atomically (temporary file + ``os.replace``) by this process as the results arrive from the
+engine (:mod:`afsmc_jax.studies.sweep.engine`: in-process or Dask workers); rerunning the same command skips the
+finished chunks, so a sweep killed at any moment and resumed gives the same results as one that ran through. A
+different config in DIR is an error unless ``--fresh``. ``worker=(I, N)`` keeps only the chunks c with
+c mod N == I (several processes sharing DIR by hand, no dependency). When every chunk is there the outputs are
+assembled (:mod:`afsmc_jax.studies.sweep.outputs`).
 """
 
 from __future__ import annotations
@@ -15,15 +17,18 @@ import json
 import os
 import shutil
 import sys
-import time
 
 import numpy as np
 
 from afsmc_jax.config import ConfigError
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.runtime import fileio
-from afsmc_jax.studies.sweep.chunks import CHUNKS, chunk_path, compute_chunk, load_chunk
-from afsmc_jax.studies.sweep.outputs import PLOTS, SAMPLES, SUMMARY, TRAJECTORIES, SweepResult, assemble_outputs
+from afsmc_jax.studies.sampling.spec import SA_DESIGNS
+from afsmc_jax.studies.sweep.chunks import CHUNKS, chunk_done, chunk_path, local_devices
+from afsmc_jax.studies.sweep.engine import InProcess
+from afsmc_jax.studies.sweep.outputs import PLOTS, SUMMARY, TRAJECTORIES, SweepResult, assemble_outputs
+from afsmc_jax.studies.sweep.progress import Progress
+from afsmc_jax.studies.sweep.table import PARQUET, SAMPLES, chunk_bounds
 
 MANIFEST = "manifest.json"
 FORMAT = 1
@@ -44,13 +49,6 @@ def metric_names(spec) -> list[str]:
     return list(metric_columns(met, setup.dt))
 
 
-def _devices(size: int):
-    import jax
-
-    devs = jax.local_devices()  # this process's own devices (all of them on one host)
-    return devs if len(devs) > 1 else None
-
-
 def _refine_size(chunk: int, devices) -> int:
     return min(chunk, REFINE_CHUNK)
 
@@ -68,7 +66,7 @@ def _clean_tmp(out: str) -> None:
 
 def _remove_outputs(out: str) -> None:
     """--fresh: remove what a sweep writes (and nothing else) from ``out``."""
-    for name in (MANIFEST, SAMPLES, SUMMARY, TRAJECTORIES):
+    for name in (MANIFEST, SAMPLES, PARQUET, SUMMARY, TRAJECTORIES):
         p = os.path.join(out, name)
         if os.path.exists(p):
             os.unlink(p)
@@ -145,7 +143,7 @@ def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = Non
         return old
     chunk = int(chunk_size or spec.chunk_size)
     chunk = min(chunk, spec.n)
-    devs = _devices(chunk)
+    devs = local_devices()
     return _manifest(spec, chash, chunk, _refine_size(chunk, devs), mnames, len(devs) if devs else 1)
 
 
@@ -158,63 +156,73 @@ def run_sweep(
     worker: tuple[int, int] = (0, 1),
     progress=sys.stderr,
     assemble: bool = True,
+    engine=None,
+    csv: bool | None = None,
 ) -> SweepResult:
-    """Run (or resume) the sweep into ``out``; returns the assembled results once every chunk is done."""
-    from afsmc_jax.studies.sampling import nominal
+    """Run (or resume) the sweep into ``out``; returns the assembled results once every chunk is done.
 
+    ``engine``: where the chunks run (default :class:`~afsmc_jax.studies.sweep.engine.InProcess`; or a
+    :class:`~afsmc_jax.studies.sweep.engine.DaskEngine`); it is entered before anything is written, so an
+    unreachable scheduler leaves ``out`` as it was. ``csv``: also write samples.csv (None: for small sweeps)."""
     out = os.path.abspath(out)
     man = prepare(spec, out, fresh=fresh, chunk_size=chunk_size)
-    if fresh and os.path.isdir(out):
-        _remove_outputs(out)
-    os.makedirs(os.path.join(out, CHUNKS), exist_ok=True)
-    _clean_tmp(out)
-    mpath = os.path.join(out, MANIFEST)
-    if not os.path.isfile(mpath):
-        fileio.write_json(mpath, man)
-    chunk, n, n_chunks = man["chunk_size"], man["n"], man["n_chunks"]
-    devs = _devices(chunk)
-    if (len(devs) if devs else 1) != man["devices"] and progress:
-        print(
-            f"afsmc sweep: note: {out} was started on {man['devices']} device(s), now {len(devs) if devs else 1} "
-            "(results do not depend on it)",
-            file=progress,
+    engine = engine if engine is not None else InProcess()
+    chunk, n_chunks = man["chunk_size"], man["n_chunks"]
+    bounds = chunk_bounds(man)
+    with engine:
+        if fresh and os.path.isdir(out):
+            _remove_outputs(out)
+        os.makedirs(os.path.join(out, CHUNKS), exist_ok=True)
+        _clean_tmp(out)
+        mpath = os.path.join(out, MANIFEST)
+        if not os.path.isfile(mpath):
+            fileio.write_json(mpath, man)
+        if isinstance(engine, InProcess):
+            devs = local_devices()
+            if (len(devs) if devs else 1) != man["devices"] and progress:
+                print(
+                    f"afsmc sweep: note: {out} was started on {man['devices']} device(s), now "
+                    f"{len(devs) if devs else 1} (results do not depend on it)",
+                    file=progress,
+                )
+        me, of = worker
+        done = {c for c, lo, hi in bounds if chunk_done(chunk_path(out, c), lo, hi, man["metric_names"])}
+        todo = [b for b in bounds if b[0] % of == me and b[0] not in done]
+        size = {c: hi - lo for c, lo, hi in todo}
+        prog = Progress(
+            progress, spec.name, total_chunks=n_chunks, done_chunks=len(done), todo_samples=sum(size.values())
         )
-    setup, _ = nominal(spec)
-    mnames = man["metric_names"]
-    me, of = worker
-    bounds = [(c, c * chunk, min((c + 1) * chunk, n)) for c in range(n_chunks)]
-    todo = [b for b in bounds if b[0] % of == me and load_chunk(chunk_path(out, b[0]), b[1], b[2], mnames) is None]
-    done = (
-        n_chunks - len(todo)
-        if of == 1
-        else sum(load_chunk(chunk_path(out, c), lo, hi, mnames) is not None for c, lo, hi in bounds)
-    )
-    fails = 0
-    t0 = time.perf_counter()
-    ran = 0
-    tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()
-    for c, lo, hi in todo:
-        data = compute_chunk(spec, setup, lo, hi, chunk, man["refine_chunk"], devs)
-        if list(data["metric_names"]) != mnames:
-            raise RuntimeError("metric columns changed during the sweep")
-        buf = io.BytesIO()
-        np.savez(buf, **data)
-        fileio.atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
-        done += 1
-        ran += hi - lo
-        fails += int(np.sum(data["status"] != 0))
-        if progress:
-            rate = ran / max(time.perf_counter() - t0, 1e-9)
-            eta = (sum(h - lo_ for _, lo_, h in todo) - ran) / max(rate, 1e-9)
-            line = (
-                f"afsmc sweep {spec.name}: chunk {done}/{n_chunks}, {rate:.3g} samples/s, "
-                f"failures {fails}/{ran} this run, eta {eta:.0f} s"
-            )
-            print(("\r" + line + "\x1b[K") if tty else line, end="" if tty else "\n", file=progress, flush=True)
-    if progress and tty and todo:
-        print(file=progress)
+        try:
+            for c, data in engine.map(spec, todo, chunk, man["refine_chunk"]):
+                if list(data["metric_names"]) != man["metric_names"]:
+                    raise RuntimeError(f"chunk {c}: metric columns differ from the manifest's (other code version?)")
+                buf = io.BytesIO()
+                np.savez(buf, **data)
+                fileio.atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
+                done.add(c)
+                prog.update(size[c], int(np.sum(data["status"] != 0)))
+        finally:
+            prog.close()
     if not assemble:
         return SweepResult(out, None, None)
-    if any(load_chunk(chunk_path(out, c), lo, hi, mnames) is None for c, lo, hi in bounds):
+    rest = [(c, lo, hi) for c, lo, hi in bounds if c not in done]
+    if any(not chunk_done(chunk_path(out, c), lo, hi, man["metric_names"]) for c, lo, hi in rest):
         return SweepResult(out, None, None)  # another worker's chunks are still missing
-    return assemble_outputs(spec, out, man, progress=progress)
+    res = assemble_outputs(spec, out, man, progress=progress, csv=csv)
+    if spec.design in SA_DESIGNS:  # a Sobol' / Morris design: its sensitivity indices belong with the outputs
+        _sensitivity(spec, out, progress)
+    return res
+
+
+def _sensitivity(spec, out: str, progress) -> None:
+    try:
+        from afsmc_jax.studies.sensitivity import analyze_sweep
+
+        analyze_sweep(out, spec.options.get("plot_metrics") or None)
+    except ImportError as exc:  # SALib is the optional extra "sensitivity"
+        if progress is not None:
+            print(
+                f"afsmc sweep: sensitivity indices not computed ({exc}); pip install -e '.[sensitivity]', then "
+                f"afsmc sensitivity {out}",
+                file=progress,
+            )
