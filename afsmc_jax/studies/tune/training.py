@@ -166,6 +166,11 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     rows, best, best_it, best_raw = [], math.inf, 0, raw
     grad_times, val_times = [], []
     tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()
+    bar = None
+    if tty:  # a progress bar on a terminal (iterations/s, ETA, losses); plain lines in a log
+        from tqdm import tqdm
+
+        bar = tqdm(total=o["iterations"] + 1, unit="it", desc="afsmc tune", file=progress)
     start = time.perf_counter()
     for it in range(o["iterations"] + 1):
         sc = train0 if (not o["resample"] or it == 0) else batch(ts.train, np.arange(it * B, (it + 1) * B))
@@ -202,12 +207,19 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
                 f"afsmc tune: it {it}/{o['iterations']} loss {row['loss']:.4g} val {row['val_loss']:.4g} "
                 f"|g| {gnorm:.3g} failed {row['failed_train']}/{B}  {gains}  {row['wall_s']:.1f} s"
             )
-            print(("\r" + line + "\x1b[K") if tty else line, end="" if tty else "\n", file=progress, flush=True)
+            if bar is not None:
+                bar.set_postfix_str(
+                    f"loss {row['loss']:.4g} val {row['val_loss']:.4g} best@{best_it} failed {row['failed_train']}/{B}",
+                    refresh=False,
+                )
+                bar.update(1)
+            else:
+                print(line, file=progress, flush=True)
         if it >= o["iterations"] or it - best_it >= o["patience"]:
             break
         raw = new_raw
-    if progress and tty:
-        print(file=progress)
+    if bar is not None:
+        bar.close()
     timings = {
         "calibration_s": t_cal,
         "grad_first_s": grad_times[0],
