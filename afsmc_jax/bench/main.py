@@ -111,44 +111,41 @@ def main(argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
+    say = _stages(2 * len(batches) + 10)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
             r = bench_project(B, n, dtype, args.chunk, args.repeats, devices)
             res["project"].append(r)
-            print(
+            say(
                 f"  project {r['dtype']} B={B:>6} steps={n}: {r['sample_steps_per_s']:.3g} sample-steps/s "
-                f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)",
-                flush=True,
+                f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)"
             )
     nb = min(1024, max(batches))
     res["numpy"] = [
         bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)
     ]
     for r in res["numpy"]:
-        print(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
+        say(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s")
     res["plain_jax"] = [
         bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats)
         for dt in (jnp.float32, jnp.float64)
     ]
     for r in res["plain_jax"]:
-        print(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s", flush=True)
+        say(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s")
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
-    print(
-        f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated",
-        flush=True,
-    )
+    say(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated")
     ck = int(round(np.sqrt(args.grad_steps)))
     res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck, "reverse")
-    print(f"  grad    {res['grad']}", flush=True)
+    say(f"  grad    {res['grad']}")
     res["grad_forward"] = bench_grad(args.grad_samples, args.grad_steps, ck, "forward")
-    print(f"  grad fwd {res['grad_forward']}", flush=True)
+    say(f"  grad fwd {res['grad_forward']}")
     ckm = int(round(np.sqrt(args.memory_steps)))
     res["grad_memory"] = bench_grad(args.memory_samples, args.memory_steps, ckm, "memory")
-    print(f"  grad memory {res['grad_memory']}", flush=True)
+    say(f"  grad memory {res['grad_memory']}")
     res["levers"] = bench_levers(args.lever_batch, max(10, min(args.steps, 300)), jnp.float32, args.repeats)
     res["profile"] = profile_by_scope(args.lever_batch, 50)
-    print(f"  profile {res['profile']}", flush=True)
+    say(f"  profile {res['profile']}")
     fl, tr = flops_per_sample_step()
     res["roofline"] = dict(
         flops_per_sample_step=fl,
@@ -159,7 +156,8 @@ def main(argv=None) -> int:
     res["sharding_bit_identical"] = check_sharding_bit_identical()
     res["f32_vs_f64"] = check_f32_vs_f64()
     res["dt_accuracy"] = check_dt_accuracy()
-    print(f"  dt vs dt/10: {res['dt_accuracy']}", flush=True)
+    say(f"  dt vs dt/10: {res['dt_accuracy']}")
+    say.close()
     out = os.path.abspath(args.out)
     with staging_dir(out) as tmp:
         write_outputs(res, tmp)
@@ -169,6 +167,30 @@ def main(argv=None) -> int:
 
         print(f"wrote {report.write(os.path.dirname(out), allow_mixed=True)}")  # one section updated
     return 0
+
+
+def _stages(total: int):
+    """say(line): one measurement done. On a terminal a tqdm bar over the measurements, the lines above it; in a
+    log, the lines alone."""
+    import sys
+
+    if not sys.stdout.isatty():
+
+        def say(line: str) -> None:
+            print(line, flush=True)
+
+        say.close = lambda: None
+        return say
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="measurement", desc="afsmc bench", file=sys.stdout)
+
+    def say(line: str) -> None:
+        bar.write(line)
+        bar.update(1)
+
+    say.close = bar.close
+    return say
 
 
 if __name__ == "__main__":
