@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import zipfile
 
 import numpy as np
 
@@ -119,7 +120,7 @@ def load_chunk(path: str, lo: int, hi: int, metric_names: list[str]) -> dict | N
     try:
         with np.load(path, allow_pickle=False) as d:
             data = {k: d[k] for k in d.files}
-    except (OSError, ValueError, KeyError, EOFError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # missing, truncated, garbage
         return None
     idx = data.get("index")
     if idx is None or idx.shape != (hi - lo,) or not np.array_equal(idx, np.arange(lo, hi)):
@@ -134,7 +135,7 @@ def chunk_done(path: str, lo: int, hi: int, metric_names: list[str]) -> bool:
     try:
         with np.load(path, allow_pickle=False) as d:
             idx, names = d["index"], list(d["metric_names"])
-    except (OSError, ValueError, KeyError, EOFError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # missing, truncated, garbage
         return False
     return idx.shape == (hi - lo,) and np.array_equal(idx, np.arange(lo, hi)) and names == metric_names
 
