@@ -2,13 +2,13 @@
 
 Each experiment (``experiments/<name>.py``, a ``main(argv)``) writes ``results/<name>/REPORT.md`` with its
 figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as
-``afsmc reproduce``), ablations, robustness, boundary, tuning, realism; each is resumable or cheap to rerun --
-and then collects every ``results/*/REPORT.md`` in a fixed order (then any others, alphabetically), each under
-its own heading with a link, so the top-level report grows as experiments are added. ``afsmc bench`` is not
-rerun here (it wants the machine to itself); its stored section is included. ``--assemble-only`` just
-collects; ``--only a,b`` runs a subset. Every section records the commit it was made at (``versions.json``);
-sections made at different commits are not assembled unless ``--allow-mixed`` is given, and then the report
-says which is which.
+``afsmc reproduce``), ablations, robustness, boundary, sensitivity, tuning, realism; each is resumable or
+cheap to rerun -- and then collects every ``results/*/REPORT.md`` in a fixed order (then any others,
+alphabetically), each under its own heading with a link, so the top-level report grows as experiments are
+added. ``afsmc bench`` and ``experiments/sweep_scale.py`` are not rerun here (they want the machine to
+themselves); their stored sections are included. ``--assemble-only`` just collects; ``--only a,b`` runs a
+subset. Every section records the commit it was made at (``versions.json``); sections made at different
+commits are not assembled unless ``--allow-mixed`` is given, and then the report says which is which.
 """
 
 from __future__ import annotations
@@ -20,8 +20,19 @@ import os
 import sys
 import time
 
-ORDER = ("paper", "ablations", "bench", "robustness", "boundary", "tuning", "realism")
-EXPERIMENTS = ("paper", "ablations", "robustness", "boundary", "tuning", "realism")
+ORDER = (
+    "paper",
+    "ablations",
+    "bench",
+    "sweep_scale",
+    "robustness",
+    "boundary",
+    "sensitivity",
+    "tuning",
+    "realism",
+)
+# rerun by afsmc report (bench and sweep_scale are measurements that want the machine to themselves: not rerun here)
+EXPERIMENTS = ("paper", "ablations", "robustness", "boundary", "sensitivity", "tuning", "realism")
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
