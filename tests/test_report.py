@@ -2,6 +2,8 @@
 
 import os
 
+import pytest
+
 from afsmc_jax.app import report
 
 
@@ -30,19 +32,20 @@ def test_every_experiment_script_exists_with_a_main():
         assert "def main(" in open(path).read() or "import main" in open(path).read()
 
 
-def _section(root, name, commit, dirty=False):
+def _section(root, name, commit, dirty=False, code=None):
     import json
 
     os.makedirs(root / name)
     (root / name / "REPORT.md").write_text(f"# {name}\ntext")
-    (root / name / "versions.json").write_text(json.dumps({"git": {"commit": commit, "dirty": dirty}}))
+    git = {"commit": commit, "dirty": dirty, **({"code": code} if code else {})}
+    (root / name / "versions.json").write_text(json.dumps({"git": git}))
 
 
 def test_sections_made_at_different_commits_are_not_assembled_unless_told(tmp_path, capsys):
     _section(tmp_path, "paper", "a" * 40)
     _section(tmp_path, "bench", "a" * 40)
     text = report.assemble(str(tmp_path))
-    assert f"commit `{'a' * 12}`" in text
+    assert f"`{'a' * 12}`" in text
     _section(tmp_path, "zeta", "b" * 40, dirty=True)
     assert report.main(["--results", str(tmp_path), "--assemble-only"]) == 2
     err = capsys.readouterr().err
@@ -57,3 +60,30 @@ def test_a_run_that_could_not_be_assembled_is_refused_before_running(tmp_path, c
     assert report.main(["--results", str(tmp_path), "--only", "paper"]) == 2
     assert "bench: cccccccccccc" in capsys.readouterr().err
     assert sorted(os.listdir(tmp_path)) == ["bench"]  # nothing ran, nothing written
+
+
+def test_commits_that_differ_in_results_only_are_one_code_version(tmp_path, capsys):
+    # committing a result makes a new commit but not new code: sections with the same code hash are assembled
+    _section(tmp_path, "paper", "a" * 40, code="c" * 64)
+    _section(tmp_path, "tuning", "b" * 40, code="c" * 64)
+    text = report.assemble(str(tmp_path))
+    assert "one version of the code" in text and f"code {'c' * 12}" in text
+    # another code version, or uncommitted changes, is mixed
+    _section(tmp_path, "realism", "b" * 40, code="d" * 64)
+    assert report.main(["--results", str(tmp_path), "--assemble-only"]) == 2
+    capsys.readouterr()
+    os.rename(tmp_path / "realism", tmp_path / "old")
+    import shutil
+
+    shutil.rmtree(tmp_path / "old")
+    _section(tmp_path, "realism", "b" * 40, dirty=True, code="c" * 64)
+    assert report.main(["--results", str(tmp_path), "--assemble-only"]) == 2
+
+
+def test_git_state_records_the_code_trees():
+    from afsmc_jax.runtime.provenance import git_state
+
+    g = git_state()
+    if g["commit"] is None:
+        pytest.skip("not a git checkout")
+    assert len(g["code"]) == 64 and isinstance(g["dirty"], bool)

@@ -60,9 +60,28 @@ def commit_of(section_dir: str) -> str:
     return "unknown"
 
 
+def code_of(section_dir: str) -> str:
+    """The code version a results directory was made with: the hash of the code's git trees (versions.json's
+    git.code, see runtime/provenance.py) with "+dirty" if it had uncommitted changes; the commit where no code hash
+    was recorded; "unknown" if neither."""
+    try:
+        with open(os.path.join(section_dir, "versions.json")) as fh:
+            git = json.load(fh).get("git") or {}
+    except (OSError, ValueError):
+        git = {}
+    if git.get("code"):
+        return "code " + git["code"][:12] + ("+dirty" if git.get("dirty") else "")
+    return commit_of(section_dir)
+
+
 def commits(results_dir: str = "results") -> dict[str, str]:
     """{section: commit} of every section the report would assemble."""
     return {n: commit_of(os.path.join(results_dir, n)) for n in _sections(results_dir)}
+
+
+def code_versions(results_dir: str = "results") -> dict[str, str]:
+    """{section: code version} of every section: what decides whether the report mixes versions."""
+    return {n: code_of(os.path.join(results_dir, n)) for n in _sections(results_dir)}
 
 
 def assemble(results_dir: str = "results", allow_mixed: bool = False) -> str:
@@ -70,7 +89,8 @@ def assemble(results_dir: str = "results", allow_mixed: bool = False) -> str:
     unless ``allow_mixed`` -- then it says so at the top, section by section."""
     names = _sections(results_dir)
     made = commits(results_dir)
-    mixed = len(set(made.values())) > 1 or "unknown" in made.values()
+    code = code_versions(results_dir)
+    mixed = len(set(code.values())) > 1 or "unknown" in code.values() or any("+dirty" in c for c in code.values())
     if mixed and not allow_mixed:
         listing = ", ".join(f"{n}: {c}" for n, c in made.items())
         raise MixedCommitsError(
@@ -79,7 +99,11 @@ def assemble(results_dir: str = "results", allow_mixed: bool = False) -> str:
         )
     parts = ["# afsmc_jax results\n", "Assembled by `afsmc report` from the experiment reports below.\n"]
     if made and not mixed:
-        parts.append(f"Every section was made at commit `{next(iter(made.values()))}`.\n")
+        parts.append(
+            f"Every section was made with one version of the code (`{next(iter(code.values()))}`; commits "
+            + ", ".join(sorted({f"`{c}`" for c in made.values()}))
+            + ", which differ in results and docs only).\n"
+        )
     elif made:
         parts.append(
             "**Made at different commits** (assembled with --allow-mixed): "

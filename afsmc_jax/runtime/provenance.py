@@ -20,8 +20,11 @@ CODE_PATHS = ("afsmc_jax", "experiments", "configs", "pyproject.toml")
 
 
 def git_state(repo: str = REPO) -> dict:
-    """{"commit": HEAD, "dirty": uncommitted changes to the code} of the checkout the package runs from; both None
-    outside a git checkout (e.g. an installed wheel)."""
+    """{"commit": HEAD, "dirty": uncommitted changes to the code, "code": the identity of the code at HEAD} of the
+    checkout the package runs from; all None outside a git checkout (e.g. an installed wheel).
+
+    "code" hashes the git trees of :data:`CODE_PATHS` at HEAD: two commits that differ only in results/ or docs/
+    (committing a result, say) have the same code, so results made at either are results of one code version."""
 
     def git(*args):
         return subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True, timeout=10, check=True).stdout
@@ -29,9 +32,13 @@ def git_state(repo: str = REPO) -> dict:
     try:
         commit = git("rev-parse", "HEAD").strip()
         dirty = bool(git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS).strip())
+        trees = git("rev-parse", *(f"HEAD:{p}" for p in CODE_PATHS)).split()
     except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": commit, "dirty": dirty}
+        return {"commit": None, "dirty": None, "code": None}
+    import hashlib
+
+    code = hashlib.sha256(" ".join(trees).encode()).hexdigest()
+    return {"commit": commit, "dirty": dirty, "code": code}
 
 
 def command_line() -> str:
