@@ -15,8 +15,9 @@ function of the config and its index range, run through the same compiled tile s
 JAX in the workers: a LocalCluster's workers are started with ``spawn`` (never a fork of a process in which XLA
 runs), one thread each (one task at a time), and each worker is one XLA process with one CPU host device whose
 Eigen thread pool is off (:func:`worker_env`), so N workers use N cores and do not oversubscribe them. A worker
-compiles the tile once (JAX's cache in the process) and reuses the persistent compilation cache when
-``JAX_COMPILATION_CACHE_DIR`` is set (inherited by the workers).
+compiles the tile once (JAX's cache in the process) and reads and writes the persistent compilation cache of
+:mod:`afsmc_jax.runtime.compile_cache` (``AFSMC_CACHE_DIR``, inherited by the workers; ``off`` switches it off), so
+a worker that replaces a dead one, or the next sweep of the same shapes, does not compile again.
 """
 
 from __future__ import annotations
@@ -57,6 +58,9 @@ def worker_env(environ=None) -> dict[str, str]:
 
 def chunk_task(spec, lo: int, hi: int, chunk: int, refine_chunk: int) -> dict:
     """One chunk, run in whichever process executes it (a Dask worker), on that process's local devices."""
+    from afsmc_jax.runtime.compile_cache import enable
+
+    enable()  # the persistent XLA cache (AFSMC_CACHE_DIR, inherited): a restarted worker does not recompile
     from afsmc_jax.studies.sampling import nominal
     from afsmc_jax.studies.sweep.chunks import compute_chunk, local_devices
 
