@@ -77,7 +77,10 @@ def test_steady_weight_without_steady_window_is_refused(tmp_path):
     from afsmc_jax.studies import tune
 
     with pytest.raises(ConfigError) as exc:
-        tune.load_tune("configs/tune/robust.toml", ["sim.steady_start=0", "tune.weights.platform_steady=0", "tune.weights.angles_steady=1"])
+        tune.load_tune(
+            "configs/tune/robust.toml",
+            ["sim.steady_start=0", "tune.weights.platform_steady=0", "tune.weights.angles_steady=1"],
+        )
     assert exc.value.key == "tune.weights.angles_steady"
     with pytest.raises(ValueError, match="steady_start"):
         om.Objective(w_angles_steady=1.0)
