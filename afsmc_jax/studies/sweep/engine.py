@@ -29,6 +29,7 @@ from afsmc_jax.config import ConfigError
 from afsmc_jax.runtime.hostdevices import FLAG
 
 DASK_HINT = "pip install -e '.[distributed]'"
+MAX_RESUBMITS = 3  # a chunk whose task the scheduler cancelled (while still connected) is resubmitted this often
 # one CPU host device and no intra-op thread pool per worker: N workers = N busy cores
 CONNECT_TIMEOUT = 20.0  # [s] to reach a --scheduler before giving up (nothing written by then)
 WORKER_XLA = f"{FLAG}=1 --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -175,11 +176,33 @@ class DaskEngine:
             }
         except (OSError, CancelledError, TimeoutError) as exc:
             raise self._lost(exc) from None
-        done = 0
+        done, retries = 0, {}
+        where = {c: (lo, hi) for c, lo, hi in jobs}
         try:
-            for fut in as_completed(futures):
+            ac = as_completed(futures)
+            for fut in ac:
                 c = futures.pop(fut)
-                data = fut.result()
+                try:
+                    data = fut.result()
+                except CancelledError:
+                    # a task cancelled while the scheduler is still there (e.g. its worker died and the scheduler
+                    # forgot it): resubmit that chunk, with the spec itself rather than the scattered copy
+                    if self.client.status != "running" or retries.get(c, 0) >= MAX_RESUBMITS:
+                        raise
+                    retries[c] = retries.get(c, 0) + 1
+                    lo, hi = where[c]
+                    new = self.client.submit(
+                        chunk_task,
+                        spec,
+                        lo,
+                        hi,
+                        chunk,
+                        refine_chunk,
+                        key=f"afsmc-chunk-{tag}-{c:06d}-{lo}-{hi}-r{retries[c]}",
+                    )
+                    futures[new] = c
+                    ac.add(new)
+                    continue
                 fut.release()
                 done += 1
                 yield c, data
