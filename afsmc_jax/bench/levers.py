@@ -146,12 +146,16 @@ def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
         if e.get("ph") == "X" and e.get("name") in scope_of:
             totals[scope_of[e["name"]]] = totals.get(scope_of[e["name"]], 0.0) + e["dur"] * 1e-6
     total = sum(totals.values())
-    n_kernels = len({e.get("name") for e in events if e.get("ph") == "X" and e.get("name") in scope_of})
+    ran = {e.get("name") for e in events if e.get("ph") == "X" and e.get("name") in scope_of}
+    kernels_by_scope = {}
+    for name in ran:
+        kernels_by_scope[scope_of[name]] = kernels_by_scope.get(scope_of[name], 0) + 1
     return dict(
         B=B,
         n_steps=n_steps,
         dtype=jnp.dtype(dtype).name,
-        kernels_per_step=n_kernels,
+        kernels_per_step=len(ran),
+        kernels_by_scope=kernels_by_scope,
         seconds_by_scope=totals,
         share_by_scope={k: v / total for k, v in totals.items()} if total else {},
     )
