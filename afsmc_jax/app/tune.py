@@ -53,6 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{ob['after']['loss']:.4g}, failures {100 * fr['before']:.3g} % -> {100 * fr['after']:.3g} %  -> {args.out}",
         file=sys.stderr,
     )
+    if "worstcase" in comp:
+        from afsmc_jax.studies.tune.minmax import describe
+
+        print("afsmc tune: " + describe(comp["worstcase"]).replace("\n", "\nafsmc tune: "), file=sys.stderr)
     return 0
 
 

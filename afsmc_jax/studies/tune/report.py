@@ -11,6 +11,9 @@ Outputs (written into a temporary directory next to DIR and moved into place at 
 * ``comparison.json`` + ``comparison.png``: the held-out samples run through :func:`sweep.run_sweep` with the
   starting and the tuned gains, at dt and at dt / ``tune.dt_check``: metric distributions, failure rates,
   and the held-out objective; the sweeps themselves in ``heldout/{before,after,before_dt4,after_dt4}/``;
+* ``worstcase.json`` (with ``[tune.minmax]``, ``report = true``): the worst case of the per-sample training loss
+  over the box at the starting and at the tuned gains, each worst point evaluated at both (:mod:`.minmax`), and
+  every search made during training;
 * ``tune.json``: resolved config, options, scales, best iteration, timings, versions.
 """
 
@@ -32,6 +35,7 @@ from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.runtime import fileio
 from afsmc_jax.studies import objective as objmod
+from afsmc_jax.studies.tune import minmax
 from afsmc_jax.studies.tune.space import columns, expand_param, physical
 from afsmc_jax.studies.tune.spec import TuneSpec, sample_spec
 from afsmc_jax.studies.tune.training import TuneResult, batch, evaluate, optimise
@@ -309,6 +313,14 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             fh.write(sweep_toml(_heldout_spec(ts, ctrl, 1, "after")))
         fileio.write_json(os.path.join(tmp, "comparison.json"), comp)
         plot_comparison(os.path.join(tmp, "comparison.png"), tables, comp)
+        mm = minmax.prepare(ts)
+        if mm is not None and mm.options["report"]:
+            t1 = time.perf_counter()
+            wc = minmax.worst_before_after(ts, mm, res.raw_init, res.raw_best, res.scales)
+            wc["searches"] = res.searches
+            comp["worstcase"] = {k: wc[k] for k in ("before", "after")}
+            fileio.write_json(os.path.join(tmp, "worstcase.json"), wc)
+            comp_s += time.perf_counter() - t1
         summary = {
             "best_iteration": res.best_iteration,
             "iterations_run": len(res.rows),
@@ -325,6 +337,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
                 "transient": ts.setup.transient,
             },
             "timings": {**res.timings, "heldout_comparison_s": comp_s},
+            "minmax_searches": res.searches,
             "config": ts.data,
             "base": ts.train.base,
             "versions": provenance.versions(),

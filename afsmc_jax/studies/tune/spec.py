@@ -70,6 +70,19 @@ _TUNE_KEYS: dict[str, Any] = {
     "scales": "auto",
     "optimizer": {},
     "params": None,
+    "minmax": None,
+}
+# [tune.minmax]: the worst case of the training loss joins the training set (studies/tune/minmax.py)
+_MINMAX_KEYS: dict[str, Any] = {
+    "every": 25,  # iterations between worst-case searches (the first at iteration 0); 0: report only
+    "points": 4,  # distinct worst points kept in the training set, replaced at each search
+    "starts": 8,  # Latin-hypercube starts of each search, ascended in one batch
+    "iterations": 10,  # ascent steps per search
+    "seed": 0,  # of the Latin hypercube (the same starts at every search)
+    "coverage": 0.99,  # normal / log-normal targets: the central quantile range searched
+    "distinct": 0.05,  # least distance between the points kept (max-norm in the unit cube)
+    "report": True,  # a fresh search at the starting and the tuned gains -> worstcase.json
+    "optimizer": {},  # as worstcase.optimizer (adam, learning_rate 0.1, cosine)
 }
 _WEIGHT_KEYS = {
     "platform": 1.0,
@@ -192,7 +205,38 @@ def _options(t: dict) -> dict:
             raise ConfigError(f"{key}.low", f"{key}.low must be < {key}.high, got {lo:g} >= {hi:g}")
         norm_p[name] = {"share": share, "low": lo, "high": hi}
     o["params"] = norm_p
+    if o["minmax"] is not None:
+        o["minmax"] = _minmax(o["minmax"])
     return o
+
+
+def _minmax(t: Any) -> dict:
+    from afsmc_jax.studies.worstcase.spec import ascent_optimizer
+
+    check_keys("tune.minmax", t, _MINMAX_KEYS)
+    m = {**copy.deepcopy(_MINMAX_KEYS), **copy.deepcopy(t)}
+    m["every"] = integer("tune.minmax.every", m["every"], 0)
+    for k in ("points", "starts"):
+        m[k] = integer(f"tune.minmax.{k}", m[k], 1)
+    m["iterations"] = integer("tune.minmax.iterations", m["iterations"], 0)
+    m["seed"] = integer("tune.minmax.seed", m["seed"], 0)
+    m["coverage"] = number("tune.minmax.coverage", m["coverage"], 0.0, 1.0, lo_open=True, hi_open=True)
+    m["distinct"] = number("tune.minmax.distinct", m["distinct"], 0.0, 1.0)
+    if not isinstance(m["report"], bool):
+        raise ConfigError("tune.minmax.report", f"tune.minmax.report must be true or false, got {m['report']!r}")
+    if m["points"] > m["starts"]:
+        raise ConfigError(
+            "tune.minmax.points",
+            f"tune.minmax.points = {m['points']} exceeds tune.minmax.starts = {m['starts']}: each point kept is the "
+            "best of one start",
+        )
+    if m["every"] == 0 and not m["report"]:
+        raise ConfigError(
+            "tune.minmax.every",
+            "tune.minmax.every = 0 (no worst case in training) with report = false does nothing; remove [tune.minmax]",
+        )
+    m["optimizer"] = ascent_optimizer("tune.minmax.optimizer", m["optimizer"])
+    return m
 
 
 def apply_sets(data: dict, sets: list[str] | None) -> dict:
@@ -289,6 +333,10 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
         ck = max(1, round(math.sqrt(setup.n_steps))) if opts["checkpoint"] == "auto" else opts["checkpoint"]
         setup = dataclasses.replace(setup, checkpoint=ck)
     init_raw(space, sc0.gains)  # checks the starting gains against the bounds
+    if opts["minmax"] is not None:
+        from afsmc_jax.studies.worstcase.box import box_of
+
+        box_of(train, opts["minmax"]["coverage"])  # a box to search (no "choice" table, some spread)
     scales = None
     if opts["scales"] != "auto":
         s = opts["scales"]

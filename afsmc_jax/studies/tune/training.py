@@ -33,6 +33,7 @@ from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import SimSetup
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
+from afsmc_jax.studies.tune import minmax
 from afsmc_jax.studies.tune.space import ParamSpace, apply_params, columns, init_raw
 from afsmc_jax.studies.tune.spec import TuneSpec
 
@@ -136,6 +137,7 @@ class TuneResult(NamedTuple):
     rows: list  # one dict per iteration (the log)
     train_batch: Any  # the fixed training batch (or the first one when resampling), batch last
     timings: dict
+    searches: list = []  # [tune.minmax]: one dict per worst-case search (iteration, worst loss, points)
 
 
 def _grad_fn(mode: str):
@@ -160,6 +162,10 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     else:
         scales = ts.scales
     t_cal = time.perf_counter() - t0
+    mm = minmax.prepare(ts)
+    if mm is not None and mm.options["every"] == 0:
+        mm = None  # report only (studies/tune/report.py)
+    worst, searches = None, []
     opt, sched = make_optimizer(o["optimizer"], o["iterations"])
     state = opt.init(raw)
     grad = _grad_fn(o["mode"])
@@ -174,6 +180,28 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     start = time.perf_counter()
     for it in range(o["iterations"] + 1):
         sc = train0 if (not o["resample"] or it == 0) else batch(ts.train, np.arange(it * B, (it + 1) * B))
+        if mm is not None:
+            if it % mm.options["every"] == 0:  # the inner max, at the current gains (held fixed)
+                found = minmax.search(ts, mm, raw, scales)
+                worst = minmax.worst_batch(mm, found)
+                searches.append(
+                    {
+                        "iteration": it,
+                        "worst_loss": float(found.L[0]),
+                        "failed": int(found.failed.sum()),
+                        "points": found.x.tolist(),
+                        "losses": found.L.tolist(),
+                        "search_s": found.seconds,
+                    }
+                )
+                if progress and bar is None:
+                    print(
+                        f"afsmc tune: it {it}: worst case of the loss over the box {found.L[0]:.4g} "
+                        f"({int(found.failed.sum())} of {len(found.L)} points kept diverge; {found.seconds:.1f} s)",
+                        file=progress,
+                        flush=True,
+                    )
+            sc = minmax.join(sc, worst)
         t1 = time.perf_counter()
         v, aux, g = jax.block_until_ready(grad(setup, space, obj, raw, sc, scales))
         grad_times.append(time.perf_counter() - t1)
@@ -193,11 +221,13 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
             "grad_norm": gnorm,
             "lr": float(sched(min(it, o["iterations"]))),
             "skipped": int(skipped),
-            "failed_train": int(np.sum(~np.asarray(aux.ok))),
+            "failed_train": int(np.sum(~np.asarray(aux.ok)[:B])),
             "failed_val": int(np.sum(~np.asarray(vaux.ok))),
             "wall_s": time.perf_counter() - start,
             **columns(space, raw),
         }
+        if mm is not None:  # the loss of the worst points in the training set, at the current gains
+            row["worst_loss"] = float(np.max(np.asarray(aux.per_sample)[B:]))
         rows.append(row)
         if float(vv) < best:
             best, best_it, best_raw = float(vv), it, raw
@@ -228,5 +258,6 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         "val_median_s": float(np.median(val_times[1:])) if len(val_times) > 1 else None,
         "loop_s": time.perf_counter() - start,
         "iterations_run": len(rows),
+        "worstcase_searches_s": float(sum(r["search_s"] for r in searches)),
     }
-    return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings)
+    return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings, searches)

@@ -142,17 +142,21 @@ def _options(t: Any) -> dict:
         raise ConfigError(
             "worstcase.scales", f'worstcase.scales must be "nominal", "none" or a table {{column = S}}, got {sc!r}'
         )
-    check_keys("worstcase.optimizer", o["optimizer"], _OPT_KEYS)
-    op = {**_OPT_KEYS, **o["optimizer"]}
-    op["name"] = enum("worstcase.optimizer.name", op["name"], OPTIMIZERS)
-    op["schedule"] = enum("worstcase.optimizer.schedule", op["schedule"], SCHEDULES)
-    op["learning_rate"] = number("worstcase.optimizer.learning_rate", op["learning_rate"], 0.0, lo_open=True)
-    op["final_fraction"] = number("worstcase.optimizer.final_fraction", op["final_fraction"], 0.0, lo_open=True)
-    op["max_consecutive_errors"] = integer(
-        "worstcase.optimizer.max_consecutive_errors", op["max_consecutive_errors"], 1
-    )
-    o["optimizer"] = op
+    o["optimizer"] = ascent_optimizer("worstcase.optimizer", o["optimizer"])
     return o
+
+
+def ascent_optimizer(key: str, table: Any) -> dict:
+    """The normalised optimiser table of an ascent (``worstcase.optimizer``, ``tune.minmax.optimizer``): defaults
+    filled, every value checked, a ConfigError naming ``key.<name>``."""
+    check_keys(key, table, _OPT_KEYS)
+    op = {**_OPT_KEYS, **table}
+    op["name"] = enum(f"{key}.name", op["name"], OPTIMIZERS)
+    op["schedule"] = enum(f"{key}.schedule", op["schedule"], SCHEDULES)
+    op["learning_rate"] = number(f"{key}.learning_rate", op["learning_rate"], 0.0, lo_open=True)
+    op["final_fraction"] = number(f"{key}.final_fraction", op["final_fraction"], 0.0, lo_open=True)
+    op["max_consecutive_errors"] = integer(f"{key}.max_consecutive_errors", op["max_consecutive_errors"], 1)
+    return op
 
 
 def parse_worstcase(data: dict, sets: list[str] | None = None) -> WorstCaseSpec:
