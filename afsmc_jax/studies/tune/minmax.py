@@ -22,7 +22,6 @@ each point also evaluated at the other gains.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import Any, NamedTuple
 
@@ -147,7 +146,7 @@ def loss_at(ts, mm: MinMax, raw: dict, scales, u) -> tuple[np.ndarray, np.ndarra
 def worst_before_after(ts, mm: MinMax, raw_init: dict, raw_best: dict, scales, progress=None) -> dict:
     """A fresh search at the starting and at the tuned gains (the same starts and scales), the worst point of each
     evaluated at both gains: what ``worstcase.json`` holds."""
-    out: dict[str, Any] = {"box": [dataclasses.asdict(d) for d in mm.box.dims], "options": mm.options}
+    out: dict[str, Any] = {"box": mm.box.as_json(), "options": mm.options}
     found = {}
     for label, raw in (("before", raw_init), ("after", raw_best)):
         f = search(ts, mm, raw, scales, points=1, progress=progress)
