@@ -270,3 +270,38 @@ def acceleration(
             - damping_forces(p, zdot, n)
         )
         return solve_mass(blocks, rhs, n)
+
+
+# --------------------------------------------------------------------------------------------------
+# linearised theory for n modes (the quantities the 2-mode sweeps report, generalised)
+
+
+def static_sag(p: BoomParams, theta: jax.Array, n: int) -> jax.Array:
+    """(2n,) the static deflections of the full model under the beams' own weight with the joints held at angles
+    theta (2,): K_ij q_ij = -g m_i c_j cos(theta_i) (the q-rows of B = 0). Beam i's midspan deflection
+    sum_j q_ij sin(j pi / 2) converges with n to the Euler-Bernoulli value -5 rho g cos(theta) l^4 / (384 EI)."""
+    cj = mean_shape(n)
+    f = jnp.concatenate([-p.g * p.m1 * cj * jnp.cos(theta[0]), -p.g * p.m2 * cj * jnp.cos(theta[1])])
+    return f / modal_stiffness(p, n)
+
+
+def net_modal_stiffness(plant: BoomParams, model_p: BoomParams, a_B, A, lam, n: int) -> jax.Array:
+    """(2n,) net stiffness [N/m] of each mode in the closed loop linearised about the reference, for a controller
+    that models all n modes: k_plant - a_B k_model + A lam (it cancels a_B times its model's elastic force, and
+    -A s = -A (qdot + lam q) adds A lam). A, lam: scalars or (2n,) per mode. Negative: that mode is unstable."""
+    return modal_stiffness(plant, n) - a_B * modal_stiffness(model_p, n) + A * lam
+
+
+def stiffness_boundary(p: BoomParams, A, lam, n: int) -> jax.Array:
+    """The a_B above which the linearised loop is unstable, for a plant equal to the controller's model (a_B the
+    only error): min over modes of 1 + A lam / k_ij, set by the stiffest mode kept, k_max ~ n^4."""
+    return jnp.min(1.0 + A * lam / modal_stiffness(p, n), axis=0)
+
+
+RK4_IMAGINARY_LIMIT = 2.0 * np.sqrt(2.0)  # |R(i y)| <= 1 for |y| <= 2 sqrt 2 (RK4 on the imaginary axis)
+
+
+def rk4_modal_step_limit(p: BoomParams, n: int) -> jax.Array:
+    """2 sqrt(2) / omega_max [s]: the largest RK4 step for the stiffest undamped mode on its own (joints clamped,
+    no control). The closed loop's limit (core/stability.py) also counts the controller's stiffness and damping."""
+    return RK4_IMAGINARY_LIMIT / jnp.max(modal_frequencies(p, n), axis=0)
