@@ -33,3 +33,34 @@ def test_a_simulate_run_stores_its_program_and_a_rerun_gives_the_same_result(tmp
         if i == 0:
             assert any(cache.iterdir()), "the first run stored nothing in the cache"
     assert outs[0] == outs[1]  # the cached executable computes the same trajectory, bit for bit
+
+
+def test_no_cache_flag_stores_nothing_and_cache_clear_empties_it(tmp_path, capsys):
+    from afsmc_jax.app import cli
+
+    cache = tmp_path / "xla"
+    env = {**os.environ, "AFSMC_CACHE_DIR": str(cache)}
+    cmd = [sys.executable, "-m", "afsmc_jax.app.cli", "--no-cache", "simulate", "--set", "sim.t_final=0.2"]
+    subprocess.run([*cmd, "--out", str(tmp_path / "run")], env=env, check=True, capture_output=True, text=True)
+    assert not cache.exists() or not any(cache.iterdir()), "--no-cache still wrote to the cache"
+    assert (tmp_path / "run" / "trajectory.npz").exists()
+    # info and clear on a cache with entries (files and a sub-directory, as JAX writes them)
+    (cache / "sub").mkdir(parents=True)
+    (cache / "a-cache").write_bytes(b"x" * 1000)
+    (cache / "sub" / "b").write_bytes(b"y" * 10)
+    saved = os.environ.get("AFSMC_CACHE_DIR")
+    os.environ["AFSMC_CACHE_DIR"] = str(cache)
+    try:
+        assert cli.main(["cache"]) == 0
+        assert "2 entries" in capsys.readouterr().out
+        assert cli.main(["cache", "clear"]) == 0
+        assert "cleared" in capsys.readouterr().out
+        assert cache.is_dir() and not any(cache.iterdir())
+        os.environ["AFSMC_CACHE_DIR"] = "off"
+        assert cli.main(["cache", "clear"]) == 0
+        assert "off" in capsys.readouterr().out
+    finally:
+        if saved is None:
+            os.environ.pop("AFSMC_CACHE_DIR", None)
+        else:
+            os.environ["AFSMC_CACHE_DIR"] = saved

@@ -1,4 +1,4 @@
-"""Command line: ``afsmc simulate | config | reproduce | report | bench | sweep | tune``.
+"""Command line: ``afsmc [--no-cache] simulate | config | reproduce | report | bench | sweep | tune | ...``.
 
 ``afsmc simulate [--config FILE.toml] [--set key=value ...] --out DIR`` runs one closed-loop simulation
 of the configured scenario (defaults: the seed paper, Section IV) and writes
@@ -46,7 +46,9 @@ PASSTHROUGH = {
         "afsmc_jax.app.worstcase",
         "worst case over the [sample.*] box by gradient ascent (see afsmc worstcase --help)",
     ),
+    "cache": ("afsmc_jax.app.cache", "the persistent compilation cache: where, how big; 'afsmc cache clear'"),
 }
+NO_CACHE = "--no-cache"  # before the command: run it without the persistent compilation cache
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -55,6 +57,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Adaptive fuzzy sliding-mode control of a flexible folding-boom arm (JAX simulator).",
     )
     ap.add_argument("--version", action="version", version=f"afsmc_jax {__version__}")
+    ap.add_argument(NO_CACHE, action="store_true", help="run the command without the persistent compilation cache")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
     sim = sub.add_parser(
         "simulate",
@@ -80,7 +83,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and (argv[0] in PASSTHROUGH or argv[0] == "simulate"):
+    if argv and argv[0] == NO_CACHE:
+        argv = argv[1:]
+        os.environ["AFSMC_CACHE_DIR"] = "off"  # this process and the workers it starts
+    if argv and argv[0] != "cache" and (argv[0] in PASSTHROUGH or argv[0] == "simulate"):
         from afsmc_jax.runtime.compile_cache import enable
 
         enable()  # a second identical run skips XLA (AFSMC_CACHE_DIR=off to switch it off)

@@ -1,10 +1,11 @@
 """JAX's persistent compilation cache for the command-line entry points: a second identical run skips XLA.
 
 The cache lives in ``$AFSMC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/afsmc_jax/xla`` (``~/.cache/afsmc_jax/xla``).
-``AFSMC_CACHE_DIR=off`` (or ``0``, ``none``) switches it off. Entries are keyed by JAX on the compiled program,
-the jax/jaxlib versions, the backend and the XLA flags (so a different device count or a different machine gets
-its own entries); a stale entry is never reused for another program. Programs that compile in under
-``MIN_COMPILE_S`` seconds are not stored (they cost more to read than to rebuild).
+``AFSMC_CACHE_DIR=off`` (or ``0``, ``none``), or ``afsmc --no-cache COMMAND``, switches it off; ``afsmc cache``
+shows it and ``afsmc cache clear`` empties it (:mod:`afsmc_jax.app.cache`). Entries are keyed by JAX on the
+compiled program, the jax/jaxlib versions, the backend and the XLA flags (so a different device count or a
+different machine gets its own entries); a stale entry is never reused for another program. Programs that
+compile in under ``MIN_COMPILE_S`` seconds are not stored (they cost more to read than to rebuild).
 
 Library users opt in themselves (``afsmc_jax.runtime.compile_cache.enable()``, or JAX's own
 ``jax.config.update("jax_compilation_cache_dir", ...)``); importing the package changes no global JAX setting.
