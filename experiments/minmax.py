@@ -83,6 +83,9 @@ def study(config: str, base_sets: list[str], every: int, points: int, out: str) 
         res, comp, wc = r["res"], r["comp"], r["wc"]
         out_runs[name] = {
             "iterations_run": len(res.rows),
+            "stopped": res.timings["stopped"],
+            "lbfgs_from": res.timings["lbfgs_from"],
+            "final_grad_norm": res.rows[-1]["grad_norm"],
             "best_iteration": res.best_iteration,
             "val_loss": [res.rows[0]["val_loss"], res.rows[res.best_iteration]["val_loss"]],
             "heldout_objective": [comp["objective"]["before"]["loss"], comp["objective"]["after"]["loss"]],
@@ -130,8 +133,10 @@ def write_report(d: dict) -> str:
         "",
         "| | plain | min-max |",
         "|---|---|---|",
-        f"| iterations run (best) | {p['iterations_run']} ({p['best_iteration']}) | {m['iterations_run']} "
-        f"({m['best_iteration']}) |",
+        f"| iterations run (best; L-BFGS from; stopped by) | {p['iterations_run']} ({p['best_iteration']}; "
+        f"{p['lbfgs_from']}; {p['stopped']}) | {m['iterations_run']} ({m['best_iteration']}; {m['lbfgs_from']}; "
+        f"{m['stopped']}) |",
+        f"| gradient norm at the last iterate | {p['final_grad_norm']:.3g} | {m['final_grad_norm']:.3g} |",
         f"| validation loss, start → best | {_f(p['val_loss'][0])} → {_f(p['val_loss'][1])} | {_f(m['val_loss'][0])} "
         f"→ {_f(m['val_loss'][1])} |",
         f"| held-out objective ({d['heldout']} samples), start → tuned | {_f(p['heldout_objective'][0])} → "
@@ -182,7 +187,9 @@ def write_report(d: dict) -> str:
         f"The worst point is a point of a local search from {d['search']['starts']} starts and "
         f"{d['search']['iterations']} steps, not a certified maximum: a worse point may exist "
         "(the Monte-Carlo comparison of `results/worstcase` measures how often a search of this size beats sampling). "
-        "Selection is by the validation loss (the average) in both runs.",
+        "Selection is by the validation loss (the average) in both runs. Both runs take Adam steps, then L-BFGS "
+        '(`tune.optimizer.polish`) until its line search finds no decrease ("stalled") or the budget ends; in the '
+        "min-max run the worst points keep changing at every search, so its L-BFGS phase optimises a moving set.",
         "",
         "Files: `plain/` and `minmax/` are complete `afsmc tune` outputs (`worstcase.json`, `log.csv` with the "
         "`worst_loss` column, `comparison.json`, `tuned.toml`); `results.json` holds every number above.",
@@ -203,7 +210,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/minmax")
     ap.add_argument("--config", default="configs/tune/robust.toml")
-    ap.add_argument("--iterations", type=int, default=60, help="tune.iterations of both runs")
+    ap.add_argument("--iterations", type=int, default=60, help="tune.iterations of both runs (Adam)")
+    ap.add_argument("--polish", type=int, default=30, help="tune.optimizer.polish of both runs (L-BFGS after Adam)")
     ap.add_argument("--every", type=int, default=10, help="tune.minmax.every of the min-max run")
     ap.add_argument("--points", type=int, default=4, help="tune.minmax.points")
     ap.add_argument("--quick", action="store_true", help="3 iterations, 16 held-out samples, 1 s (a smoke test)")
@@ -218,7 +226,11 @@ def main(argv=None) -> int:
         check_out(out)
     except OutputError as exc:
         ap.error(str(exc))
-    sets = [f"tune.iterations={args.iterations}", f"tune.patience={args.iterations}"]
+    sets = [
+        f"tune.iterations={args.iterations}",
+        f"tune.patience={args.iterations}",
+        f"tune.optimizer.polish={args.polish}",
+    ]
     if args.quick:
         sets = [
             "tune.iterations=3",
@@ -230,6 +242,7 @@ def main(argv=None) -> int:
             "sim.steady_start=0.8",
             "tune.minmax.starts=4",
             "tune.minmax.iterations=2",
+            "tune.optimizer.polish=2",
         ]
         args.every, args.points = 1, min(args.points, 2)
     t0 = time.perf_counter()

@@ -128,13 +128,19 @@ def landscape(ts, res, raw_centre, factors):
     }
 
 
-def convergence(rows: list, best_it: int, patience: int, iterations: int, window: int = 20) -> dict:
-    """Did the optimiser converge? The best validation iterate against the end, and the last window's changes."""
+def convergence(
+    rows: list, best_it: int, patience: int, iterations: int, window: int = 20, stopped=None, lbfgs_from=None
+) -> dict:
+    """Did the optimiser converge? The best validation iterate against the end, and the last window's changes.
+    ``iterations``: the whole budget (Adam + L-BFGS polish); ``stopped``: "budget" | "patience" | "stalled"."""
     tail = rows[-window:] if len(rows) > window else rows
     L = np.array([r["loss"] for r in tail], np.float64)
     rel_change = float(abs(L[-1] - L[0]) / max(abs(L[0]), 1e-300))
-    stopped_early = rows[-1]["iteration"] < iterations  # patience ran out before the iteration budget
+    stopped_early = rows[-1]["iteration"] < iterations  # patience ran out (or L-BFGS stalled) before the budget
     return dict(
+        budget=int(iterations),
+        stopped=stopped or ("patience" if stopped_early else "budget"),
+        lbfgs_from=lbfgs_from,
         iterations_run=len(rows),
         best_iteration=int(best_it),
         last_iteration=int(rows[-1]["iteration"]),
@@ -145,7 +151,7 @@ def convergence(rows: list, best_it: int, patience: int, iterations: int, window
         grad_norm_first=float(rows[0]["grad_norm"]),
         grad_norm_last=float(rows[-1]["grad_norm"]),
         stopped_early=bool(stopped_early),
-        converged=bool(rel_change < 1e-3 or rows[-1]["iteration"] - best_it >= patience // 2),
+        converged=bool(rel_change < 1e-3 or rows[-1]["iteration"] - best_it >= patience // 2 or stopped == "stalled"),
     )
 
 
@@ -274,8 +280,16 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
         f"{o['weights']['effort']:g} and {o['weights']['chattering']:g}."
     )
     conv_text = (
-        f"Iterates 0 to {conv['last_iteration']} of a budget of {o['iterations']} iterations "
-        f"({'stopped by patience' if conv['stopped_early'] else 'the whole budget'}, patience {conv['patience']}); "
+        f"Iterates 0 to {conv['last_iteration']} of a budget of {conv['budget']} iterations ({o['iterations']} "
+        f"{o['optimizer']['name']}, then up to {o['optimizer']['polish']} L-BFGS"
+        + (f", L-BFGS from iteration {conv['lbfgs_from']}" if conv["lbfgs_from"] is not None else "")
+        + "; "
+        + {
+            "patience": "stopped by patience",
+            "stalled": "stopped when L-BFGS's line search found no further decrease",
+            "budget": "the whole budget",
+        }[conv["stopped"]]
+        + f", patience {conv['patience']}); "
         f"best validation loss at iteration {conv['best_iteration']} ({conv['best_before_end_by']} before the last). "
         f"Over the last {conv['window']} iterations the training loss changed by "
         f"{100 * conv['train_loss_rel_change_last_window']:.2g} %; the gradient norm went from "
@@ -459,7 +473,14 @@ def main(argv=None) -> int:
         "around the tuned gains": landscape(ts, res, res.raw_best, fine),
     }
     t_land = time.perf_counter() - t0
-    conv = convergence(res.rows, res.best_iteration, ts.options["patience"], ts.options["iterations"])
+    conv = convergence(
+        res.rows,
+        res.best_iteration,
+        ts.options["patience"],
+        ts.options["iterations"] + ts.options["optimizer"]["polish"],
+        stopped=res.timings["stopped"],
+        lbfgs_from=res.timings["lbfgs_from"],
+    )
     from afsmc_jax.studies.tune.report import controller_table
 
     t0 = time.perf_counter()

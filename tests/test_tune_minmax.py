@@ -126,3 +126,36 @@ def test_afsmc_tune_reports_the_worst_case_before_and_after(tiny_path, tmp_path,
     ts = tune.load_tune(tiny_path)
     mm = minmax.prepare(ts)
     assert mm.box.names == ("estimate.a_D", "estimate.a_B")
+
+
+def test_lbfgs_never_raises_the_training_loss(tiny_path):
+    """tune.optimizer.name = "lbfgs": the backtracking line search accepts a step only if the (deterministic, fixed
+    set) training loss decreases, and a step it cannot find stops the run ("stalled") rather than being taken; so
+    the loss in the log is non-increasing, and the first step improves it. ``polish``: the same after Adam."""
+    ts = tune.load_tune(
+        tiny_path, ['tune.optimizer.name="lbfgs"', "tune.minmax.every=0", "tune.iterations=3", "tune.patience=10"]
+    )
+    res = tune.optimise(ts, progress=None)
+    losses = [r["loss"] for r in res.rows]
+    assert 2 <= len(losses) <= 4 and res.timings["stopped"] in ("budget", "stalled")
+    assert len(losses) == 4 or res.timings["stopped"] == "stalled"
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(losses, losses[1:], strict=False)), losses
+    assert losses[1] < losses[0]
+    assert {r["phase"] for r in res.rows} == {"lbfgs"}
+    # adam for 2 iterations, then L-BFGS from the adam iterate (the switch happens before iteration 2's update)
+    ts = tune.load_tune(
+        tiny_path, ["tune.optimizer.polish=2", "tune.minmax.every=0", "tune.iterations=2", "tune.patience=10"]
+    )
+    res = tune.optimise(ts, progress=None)
+    phases = [r["phase"] for r in res.rows]
+    assert phases[:2] == ["adam", "adam"] and set(phases[2:]) == {"lbfgs"} and res.timings["lbfgs_from"] == 2
+    polished = [r["loss"] for r in res.rows[2:]]
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(polished, polished[1:], strict=False)), polished
+    for sets, key in (
+        (["tune.optimizer.memory=0"], "tune.optimizer.memory"),
+        (['tune.optimizer.name="lbfgs"', "tune.resample=true"], "tune.optimizer.name"),
+        (["tune.optimizer.polish=3", "tune.resample=true"], "tune.optimizer.polish"),
+    ):
+        with pytest.raises(tune.spec.ConfigError) as ei:
+            tune.load_tune(tiny_path, sets)
+        assert ei.value.key == key

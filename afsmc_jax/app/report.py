@@ -29,10 +29,22 @@ ORDER = (
     "boundary",
     "sensitivity",
     "tuning",
+    "minmax",
+    "worstcase",
     "realism",
 )
 # rerun by afsmc report (bench and sweep_scale are measurements that want the machine to themselves: not rerun here)
-EXPERIMENTS = ("paper", "ablations", "robustness", "boundary", "sensitivity", "tuning", "realism")
+EXPERIMENTS = (
+    "paper",
+    "ablations",
+    "robustness",
+    "boundary",
+    "sensitivity",
+    "tuning",
+    "minmax",
+    "worstcase",
+    "realism",
+)
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
@@ -172,13 +184,13 @@ def main(argv=None) -> int:
         from afsmc_jax.runtime.provenance import git_state
 
         g = git_state()
-        now = "unknown" if not g["commit"] else g["commit"][:12] + ("+dirty" if g["dirty"] else "")
-        old = {n: c for n, c in commits(args.results).items() if n not in todo and c != now}
-        if old or now == "unknown":
+        now = "unknown" if not g.get("code") else "code " + g["code"][:12] + ("+dirty" if g["dirty"] else "")
+        old = {n: c for n, c in code_versions(args.results).items() if n not in todo and c != now}
+        if old or now == "unknown" or "+dirty" in now:
             listing = ", ".join(f"{n}: {c}" for n, c in old.items()) or "none"
             print(
-                f"afsmc report: error: the sections not rerun here were made at other commits than this one ({now}): "
-                f"{listing}; rerun them too (e.g. afsmc bench) or pass --allow-mixed",
+                f"afsmc report: error: the sections not rerun here were made with another version of the code than "
+                f"this one ({now}): {listing}; rerun them too (e.g. afsmc bench), commit, or pass --allow-mixed",
                 file=sys.stderr,
             )
             return 2

@@ -101,8 +101,11 @@ _OPT_KEYS: dict[str, Any] = {
     "warmup": 0,
     "clip_norm": 1.0,
     "max_consecutive_errors": 5,
+    "memory": 10,  # lbfgs: pairs kept
+    "linesearch_steps": 20,  # lbfgs: backtracking steps at most (factor 0.8 each)
+    "polish": 0,  # adam / sgd: up to this many L-BFGS iterations after the first-order phase
 }
-_OPTIMIZERS = ("adam", "sgd")
+_OPTIMIZERS = ("adam", "sgd", "lbfgs")
 _SCHEDULES = ("constant", "cosine", "warmup_cosine", "exponential")
 _PARAM_KEYS = ("share", "low", "high")
 # Which gains each differentiable controller kind actually uses (a gradient w.r.t. the others is zero).
@@ -168,7 +171,20 @@ def _options(t: dict) -> dict:
     op["warmup"] = integer("tune.optimizer.warmup", op["warmup"], 0)
     op["clip_norm"] = number("tune.optimizer.clip_norm", op["clip_norm"], 0.0, lo_open=True)
     op["max_consecutive_errors"] = integer("tune.optimizer.max_consecutive_errors", op["max_consecutive_errors"], 1)
+    op["memory"] = integer("tune.optimizer.memory", op["memory"], 1)
+    op["linesearch_steps"] = integer("tune.optimizer.linesearch_steps", op["linesearch_steps"], 1)
+    op["polish"] = integer("tune.optimizer.polish", op["polish"], 0)
+    if op["polish"] and o["resample"]:
+        raise ConfigError(
+            "tune.optimizer.polish", "tune.optimizer.polish needs a fixed training set; set tune.resample = false"
+        )
     o["optimizer"] = op
+    if op["name"] == "lbfgs" and o["resample"]:
+        raise ConfigError(
+            "tune.optimizer.name",
+            'tune.optimizer.name = "lbfgs" needs a fixed training set (its line search and curvature pairs assume one '
+            'objective); set tune.resample = false, or use "adam"',
+        )
     sc = o["scales"]
     if sc != "auto":
         check_keys("tune.scales", sc, objmod.TERMS)

@@ -4,7 +4,8 @@ training loop (:func:`optimise`, no files).
 
 Gradient: reverse mode through ``lax.scan`` with nested checkpointing (``SimSetup.checkpoint``, default
 round(sqrt(n_steps))), or forward mode (``jax.jacfwd``, cost proportional to the number of raw parameters).
-The optimiser is optax: clip_by_global_norm -> adam (or sgd) with a schedule, wrapped in apply_if_finite.
+The optimiser is optax: clip_by_global_norm -> adam (or sgd) with a schedule, wrapped in apply_if_finite; or
+optax.lbfgs with a backtracking line search on the training loss (``tune.optimizer.name = "lbfgs"``).
 Common random numbers: every iteration evaluates the loss and its gradient on one batch shared by all
 parameters; by default that batch is a fixed training set (sample-average approximation: a deterministic
 objective, so Adam sees no sampling noise and the loss landscape of the report is the objective that was
@@ -108,7 +109,8 @@ def batch(spec, indices):
 
 
 def make_optimizer(op: dict, iterations: int) -> tuple[optax.GradientTransformation, Any]:
-    """(optimizer, schedule): clip_by_global_norm -> adam | sgd(momentum 0.9), inside apply_if_finite."""
+    """(optimizer, schedule): clip_by_global_norm -> adam | sgd(momentum 0.9), inside apply_if_finite; or
+    L-BFGS with a backtracking line search (``name = "lbfgs"``: no clipping, no schedule, the line search's step)."""
     lr, steps = op["learning_rate"], max(iterations, 1)
     if op["schedule"] == "constant":
         sched = optax.constant_schedule(lr)
@@ -120,6 +122,11 @@ def make_optimizer(op: dict, iterations: int) -> tuple[optax.GradientTransformat
         )
     else:
         sched = optax.exponential_decay(lr, steps, op["final_fraction"])
+    if op["name"] == "lbfgs":
+        # quasi-Newton on the deterministic training objective (fixed set): the step length comes from a backtracking
+        # (Armijo) line search on the loss itself, values only, so the loss never rises from one iterate to the next
+        ls = optax.scale_by_backtracking_linesearch(max_backtracking_steps=op["linesearch_steps"], store_grad=False)
+        return optax.lbfgs(memory_size=op["memory"], linesearch=ls), optax.constant_schedule(1.0)
     base = optax.adam(sched) if op["name"] == "adam" else optax.sgd(sched, momentum=0.9)
     opt = optax.apply_if_finite(
         optax.chain(optax.clip_by_global_norm(op["clip_norm"]), base), op["max_consecutive_errors"]
@@ -138,6 +145,16 @@ class TuneResult(NamedTuple):
     train_batch: Any  # the fixed training batch (or the first one when resampling), batch last
     timings: dict
     searches: list = []  # [tune.minmax]: one dict per worst-case search (iteration, worst loss, points)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _lbfgs_update(setup, space, obj, opt, g, state, raw, v, sc, scales):
+    """One L-BFGS update: the line search evaluates the training loss (forward only) along the direction."""
+
+    def value_fn(r):
+        return loss_fn(setup, space, obj, r, sc, scales)[0]
+
+    return opt.update(g, state, raw, value=v, grad=g, value_fn=value_fn)
 
 
 def _grad_fn(mode: str):
@@ -166,7 +183,13 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     if mm is not None and mm.options["every"] == 0:
         mm = None  # report only (studies/tune/report.py)
     worst, searches = None, []
-    opt, sched = make_optimizer(o["optimizer"], o["iterations"])
+    op = o["optimizer"]
+    opt, sched = make_optimizer(op, o["iterations"])
+    lbfgs = op["name"] == "lbfgs"
+    # polish: after the first-order phase (its budget or its patience), L-BFGS for up to `polish` more iterations
+    total = o["iterations"] + (op["polish"] if not lbfgs else 0)
+    polish = make_optimizer({**op, "name": "lbfgs"}, 1)[0] if total > o["iterations"] else None
+    stalled, stopped, phase_start, switched_at = False, None, 0, None
     state = opt.init(raw)
     grad = _grad_fn(o["mode"])
     rows, best, best_it, best_raw = [], math.inf, 0, raw
@@ -176,9 +199,9 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     if tty:  # a progress bar on a terminal (iterations/s, ETA, losses); plain lines in a log
         from tqdm import tqdm
 
-        bar = tqdm(total=o["iterations"] + 1, unit="it", desc="afsmc tune", file=progress)
+        bar = tqdm(total=total + 1, unit="it", desc="afsmc tune", file=progress)
     start = time.perf_counter()
-    for it in range(o["iterations"] + 1):
+    for it in range(total + 1):
         sc = train0 if (not o["resample"] or it == 0) else batch(ts.train, np.arange(it * B, (it + 1) * B))
         if mm is not None:
             if it % mm.options["every"] == 0:  # the inner max, at the current gains (held fixed)
@@ -210,16 +233,36 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         val_times.append(time.perf_counter() - t1)
         gnorm = float(optax.tree.norm(g))
         skipped = False
-        if it < o["iterations"]:
-            updates, state = opt.update(g, state, raw)
-            skipped = not bool(state.last_finite)
+        if float(vv) < best:
+            best, best_it, best_raw = float(vv), it, raw
+        if polish is not None and not lbfgs and (it == o["iterations"] or it - best_it >= o["patience"]):
+            opt, state, lbfgs, phase_start, switched_at = polish, polish.init(raw), True, it, it
+        if it < total:
+            if lbfgs:
+                finite = bool(np.isfinite(float(v))) and all(np.all(np.isfinite(x)) for x in jax.tree.leaves(g))
+                if finite:
+                    updates, new_state = _lbfgs_update(setup, space, obj, opt, g, state, raw, v, sc, scales)
+                    # the line search found no decrease within its steps: optax would take its last, smallest step
+                    # anyway; stay instead, and stop (the iterate is converged to the line search's resolution)
+                    stalled = float(optax.tree.get(new_state, "decrease_error")) > 0.0
+                    if stalled:
+                        updates = jax.tree.map(jnp.zeros_like, raw)
+                    else:
+                        state = new_state
+                else:  # nothing to search along: stay (apply_if_finite's rule for the first-order optimisers)
+                    updates = jax.tree.map(jnp.zeros_like, raw)
+                skipped = not finite or stalled
+            else:
+                updates, state = opt.update(g, state, raw)
+                skipped = not bool(state.last_finite)
             new_raw = optax.apply_updates(raw, updates)
         row = {
             "iteration": it,
             "loss": float(v),
             "val_loss": float(vv),
             "grad_norm": gnorm,
-            "lr": float(sched(min(it, o["iterations"]))),
+            "lr": float(optax.tree.get(state, "learning_rate")) if lbfgs else float(sched(min(it, o["iterations"]))),
+            "phase": "lbfgs" if lbfgs else op["name"],
             "skipped": int(skipped),
             "failed_train": int(np.sum(~np.asarray(aux.ok)[:B])),
             "failed_val": int(np.sum(~np.asarray(vaux.ok))),
@@ -229,12 +272,11 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         if mm is not None:  # the loss of the worst points in the training set, at the current gains
             row["worst_loss"] = float(np.max(np.asarray(aux.per_sample)[B:]))
         rows.append(row)
-        if float(vv) < best:
-            best, best_it, best_raw = float(vv), it, raw
         if progress:
             gains = "  ".join(f"{k}={x:.4g}" for k, x in list(columns(space, raw).items())[:4])
             line = (
-                f"afsmc tune: it {it}/{o['iterations']} loss {row['loss']:.4g} val {row['val_loss']:.4g} "
+                f"afsmc tune: it {it}/{total}{' lbfgs' if lbfgs else ''} loss {row['loss']:.4g} "
+                f"val {row['val_loss']:.4g} "
                 f"|g| {gnorm:.3g} failed {row['failed_train']}/{B}  {gains}  {row['wall_s']:.1f} s"
             )
             if bar is not None:
@@ -245,7 +287,8 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
                 bar.update(1)
             else:
                 print(line, file=progress, flush=True)
-        if it >= o["iterations"] or it - best_it >= o["patience"]:
+        if it >= total or it - max(best_it, phase_start) >= o["patience"] or stalled:
+            stopped = "stalled" if stalled and it < total else ("budget" if it >= total else "patience")
             break
         raw = new_raw
     if bar is not None:
@@ -258,6 +301,8 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         "val_median_s": float(np.median(val_times[1:])) if len(val_times) > 1 else None,
         "loop_s": time.perf_counter() - start,
         "iterations_run": len(rows),
+        "stopped": stopped,  # "budget" | "patience" | "stalled" (L-BFGS: no decrease along its direction)
+        "lbfgs_from": switched_at if switched_at is not None else (0 if lbfgs else None),
         "worstcase_searches_s": float(sum(r["search_s"] for r in searches)),
     }
     return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings, searches)
