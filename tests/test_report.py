@@ -87,3 +87,16 @@ def test_git_state_records_the_code_trees():
     if g["commit"] is None:
         pytest.skip("not a git checkout")
     assert len(g["code"]) == 64 and isinstance(g["dirty"], bool)
+
+
+def test_the_bench_section_is_judged_by_the_code_version_in_bench_json(tmp_path):
+    import json
+
+    _section(tmp_path, "paper", "a" * 40, code="c" * 64)
+    os.makedirs(tmp_path / "bench")
+    (tmp_path / "bench" / "REPORT.md").write_text("# bench\nx")
+    (tmp_path / "bench" / "bench.json").write_text(
+        json.dumps({"machine": {"git": {"commit": "b" * 40, "dirty": False, "code": "c" * 64}}})
+    )
+    assert report.code_of(str(tmp_path / "bench")) == f"code {'c' * 12}"
+    assert "one version of the code" in report.assemble(str(tmp_path))

@@ -76,13 +76,15 @@ def code_of(section_dir: str) -> str:
     """The code version a results directory was made with: the hash of the code's git trees (versions.json's
     git.code, see runtime/provenance.py) with "+dirty" if it had uncommitted changes; the commit where no code hash
     was recorded; "unknown" if neither."""
-    try:
-        with open(os.path.join(section_dir, "versions.json")) as fh:
-            git = json.load(fh).get("git") or {}
-    except (OSError, ValueError):
-        git = {}
-    if git.get("code"):
-        return "code " + git["code"][:12] + ("+dirty" if git.get("dirty") else "")
+    for name, key in (("versions.json", None), ("bench.json", "machine")):
+        try:
+            with open(os.path.join(section_dir, name)) as fh:
+                data = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        git = (data.get(key, {}) if key else data).get("git") or {}
+        if git.get("code"):
+            return "code " + git["code"][:12] + ("+dirty" if git.get("dirty") else "")
     return commit_of(section_dir)
 
 
