@@ -13,7 +13,6 @@ from afsmc_jax.core import params
 from afsmc_jax.core.actuators import ActuatorParams
 from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
 from afsmc_jax.core.disturbance import DisturbanceParams
-from afsmc_jax.core.params import N_DOF
 from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
 from afsmc_jax.core.sensors import SensorParams
 from afsmc_jax.core.simulate import Scenario, SimSetup
@@ -32,8 +31,9 @@ def build_run(cfg: dict):
         cfg = validate(merged)
     p, c, s, i = cfg["plant"], cfg["controller"], cfg["sim"], cfg["initial"]
     a, se, d = cfg["actuator"], cfg["sensor"], cfg["disturbance"]
-    vec = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (N_DOF,)).copy()  # noqa: E731
-    off_inf = lambda v: np.where(vec(v) > 0, vec(v), np.inf)  # 0 = no limit  # noqa: E731
+    N_p, N_c = 2 + 2 * p["modes"], 2 + 2 * c["modes"]
+    vec = lambda v, n=N_p: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()  # noqa: E731
+    off_inf = lambda v, n=N_p: np.where(vec(v, n) > 0, vec(v, n), np.inf)  # 0 = no limit  # noqa: E731
     spec = RealismSpec(
         actuator=a["kind"],
         saturate=bool(np.any(vec(a["u_max"]) > 0)),
@@ -52,9 +52,9 @@ def build_run(cfg: dict):
             wind_cutoff=d["wind_cutoff"],
         ),
         control=ControllerOptions(
-            sigma=vec(c["sigma"]),
-            theta_max=off_inf(c["theta_max"]),
-            deadzone=vec(c["deadzone"]),
+            sigma=vec(c["sigma"], N_c),
+            theta_max=off_inf(c["theta_max"], N_c),
+            deadzone=vec(c["deadzone"], N_c),
             qdot_gain=c["qdot_feedback"],
         ),
         payload_step=p["payload_step"],
@@ -64,7 +64,11 @@ def build_run(cfg: dict):
         setup = SimSetup(
             plant_model=p["model"],
             controller=ControllerSpec(
-                kind=c["kind"], model=c["model"], actuated=c["actuated"], adaptation=tuple(c["adaptation"])
+                kind=c["kind"],
+                model=c["model"],
+                actuated=c["actuated"],
+                adaptation=tuple(c["adaptation"]),
+                modes=c["modes"],
             ),
             realism=spec,
             method=s["method"],

@@ -102,6 +102,16 @@ KEYS: tuple[Key, ...] = (
         '(printed D, B; C from the Christoffel symbols of D), "full" (exact assumed-mode Lagrangian)',
         "full",
     ),
+    Key(
+        "plant.modes",
+        2,
+        "-",
+        "assumed modes per beam of the simulated plant, 1..8 (the paper: 2); the stiffest mode's frequency grows "
+        "as n^2: RK4 needs dt < 2 sqrt(2) / omega_max (0.68 ms at 3 modes, docs/model.md section 9)",
+        3,
+        example_with=("sim.dt=2.0e-4",),
+        paper=False,
+    ),
     Key("plant.m1", _PLANT["m1"], "kg", "mass of beam 1 (Section IV)", 700.0, lower=_POS),
     Key("plant.m2", _PLANT["m2"], "kg", "mass of beam 2 (Section IV)", 600.0, lower=_POS),
     Key("plant.m", _PLANT["m"], "kg", "platform + load at the tip of beam 2 (Section IV)", 200.0, lower=_POS),
@@ -114,7 +124,7 @@ KEYS: tuple[Key, ...] = (
         "plant.zeta",
         _PLANT["zeta"],
         "-",
-        "modal damping ratio of the deflection modes: a number or 4 (q11, q12, q21, q22)",
+        "modal damping ratio of the deflection modes: a number or 2 plant.modes (q11, q12, q21, q22 for 2 modes)",
         [0.01, 0.02, 0.01, 0.02],
         lower=_NONNEG,
         paper=False,
@@ -167,6 +177,15 @@ KEYS: tuple[Key, ...] = (
         "smc_sat",
     ),
     Key("controller.model", "consistent", "-", "model variant of D_hat, C_hat, B_hat (as plant.model)", "paper"),
+    Key(
+        "controller.modes",
+        2,
+        "-",
+        "modes per beam of the controller's model, 1..plant.modes (the paper: 2): its gains, s and theta_k have "
+        "2 + 2 modes axes; the plant's modes beyond them get no input of their own and are not measured (spillover)",
+        1,
+        paper=False,
+    ),
     Key(
         "controller.estimate",
         [_ESTIMATE[k] for k in ("a_D", "a_C", "a_B")],

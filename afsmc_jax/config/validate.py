@@ -11,9 +11,19 @@ from typing import Any
 import numpy as np
 
 from afsmc_jax.config import schema
-from afsmc_jax.config.checks import ConfigError, describe, enum, is_number, number, numbers, positive, scalar_or_vector
+from afsmc_jax.config.checks import (
+    ConfigError,
+    describe,
+    enum,
+    integer,
+    is_number,
+    number,
+    numbers,
+    positive,
+    scalar_or_vector,
+)
 from afsmc_jax.config.schema import DEFAULTS, check_known
-from afsmc_jax.core import integrators, model
+from afsmc_jax.core import integrators, model, nmode
 from afsmc_jax.core.actuators import ACTUATORS
 from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS
 from afsmc_jax.core.disturbance import DISTURBANCES
@@ -35,27 +45,27 @@ def _matrix(key: str, v: list) -> list[list[float]]:
     return rows
 
 
-def _centers(key: str, v: Any) -> list[float] | list[list[float]]:
-    shape_msg = f"{key} must be a list of {N_RULES} increasing numbers (NB..PB) or {N_DOF} such lists"
-    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+def _centers(key: str, v: Any, n_dof: int = N_DOF) -> list[float] | list[list[float]]:
+    shape_msg = f"{key} must be a list of {N_RULES} increasing numbers (NB..PB) or {n_dof} such lists"
+    if not isinstance(v, list) or len(v) not in (N_RULES, n_dof):
         raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
-    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+    if len(v) == n_dof and all(isinstance(r, list) for r in v):
         return _matrix(key, v)
     if len(v) != N_RULES:
         raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
     return [number(f"{key}[{i}]", x) for i, x in enumerate(v)]
 
 
-def _widths(key: str, v: Any) -> float | list[float] | list[list[float]]:
+def _widths(key: str, v: Any, n_dof: int = N_DOF) -> float | list[float] | list[list[float]]:
     shape_msg = (
-        f"{key} must be a number, a list of {N_DOF} (one per axis), a list of {N_RULES} (one per set) "
-        f"or {N_DOF} lists of {N_RULES}"
+        f"{key} must be a number, a list of {n_dof} (one per axis), a list of {N_RULES} (one per set) "
+        f"or {n_dof} lists of {N_RULES}"
     )
     if is_number(v):
         return number(key, v)
-    if not isinstance(v, list) or len(v) not in (N_RULES, N_DOF):
+    if not isinstance(v, list) or len(v) not in (N_RULES, n_dof):
         raise ConfigError(key, f"{shape_msg}, got {describe(v)}")
-    if len(v) == N_DOF and all(isinstance(r, list) for r in v):
+    if len(v) == n_dof and all(isinstance(r, list) for r in v):
         return _matrix(key, v)
     return [number(f"{key}[{i}]", x) for i, x in enumerate(v)]
 
@@ -106,10 +116,20 @@ def validate(cfg: dict) -> Validated:
     # [plant]
     p, po = cfg["plant"], out["plant"]
     po["model"] = enum("plant.model", p["model"], model.VARIANTS)
+    po["modes"] = integer("plant.modes", p["modes"], 1)
+    n_p = po["modes"]
+    if n_p > nmode.MAX_MODES:
+        raise ConfigError("plant.modes", f"plant.modes must be in 1..{nmode.MAX_MODES}, got {n_p}")
+    if po["model"] == "paper" and n_p != 2:
+        raise ConfigError(
+            "plant.model",
+            f'plant.model = "paper" is the printed 2-mode model; with plant.modes = {n_p} use "consistent" or "full"',
+        )
+    N_p = 2 + 2 * n_p
     # types and shapes here; the ranges are the typed constructor's rule (BoomParams.create), checked once, there
     for name in PLANT_FIELDS:
         if name == "zeta" and isinstance(p[name], list):
-            po[name] = numbers("plant.zeta", p[name], 4)
+            po[name] = numbers("plant.zeta", p[name], 2 * n_p)
         else:
             po[name] = number(f"plant.{name}", p[name])
     try:
@@ -131,17 +151,31 @@ def validate(cfg: dict) -> Validated:
     c, co = cfg["controller"], out["controller"]
     co["kind"] = enum("controller.kind", c["kind"], KINDS)
     co["model"] = enum("controller.model", c["model"], model.VARIANTS)
+    co["modes"] = integer("controller.modes", c["modes"], 1)
+    n_c = co["modes"]
+    if n_c > n_p:
+        raise ConfigError(
+            "controller.modes",
+            f"controller.modes = {n_c} exceeds plant.modes = {n_p}: a controller models at most the plant's modes",
+        )
+    if co["model"] == "paper" and n_c != 2:
+        raise ConfigError(
+            "controller.model",
+            f'controller.model = "paper" is the printed 2-mode model; with controller.modes = '
+            f'{n_c} use "consistent" or "full"',
+        )
+    N_c = 2 + 2 * n_c
     co["estimate"] = numbers("controller.estimate", c["estimate"], 3)
     try:
         estimate = Estimate.create(*co["estimate"])
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
     for name in GAIN_VECTORS:
-        co[name] = scalar_or_vector(f"controller.{name}", c[name])
-    co["centers"] = _centers("controller.centers", c["centers"])
-    co["widths"] = _widths("controller.widths", c["widths"])
+        co[name] = scalar_or_vector(f"controller.{name}", c[name], N_c)
+    co["centers"] = _centers("controller.centers", c["centers"], N_c)
+    co["widths"] = _widths("controller.widths", c["widths"], N_c)
     try:
-        gains = Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")})
+        gains = Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")}, n_dof=N_c)
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
 
@@ -159,7 +193,7 @@ def validate(cfg: dict) -> Validated:
         )
     co["adaptation"] = list(ad)
     for name in ("sigma", "theta_max", "deadzone"):
-        v = scalar_or_vector(f"controller.{name}", c[name])
+        v = scalar_or_vector(f"controller.{name}", c[name], N_c)
         for j, x in enumerate(v if isinstance(v, list) else [v]):
             positive(f"controller.{name}" + (f"[{j}]" if isinstance(v, list) else ""), x, allow_zero=True)
         co[name] = v
@@ -212,8 +246,8 @@ def validate(cfg: dict) -> Validated:
 
     # [initial]
     i, io = cfg["initial"], out["initial"]
-    io["z0"] = numbers("initial.z0", i["z0"], N_DOF)
-    io["zdot0"] = numbers("initial.zdot0", i["zdot0"], N_DOF)
+    io["z0"] = _state("initial.z0", i["z0"], n_p)
+    io["zdot0"] = _state("initial.zdot0", i["zdot0"], n_p)
     if max(abs(q) for q in io["z0"][2:]) > so["max_deflection"]:
         raise ConfigError(
             "initial.z0", f"initial.z0 deflections z0[2:] exceed sim.max_deflection = {so['max_deflection']!r}"
@@ -225,15 +259,15 @@ def validate(cfg: dict) -> Validated:
     a, ao = cfg["actuator"], out["actuator"]
     ao["kind"] = enum("actuator.kind", a["kind"], ACTUATORS)
     for name in ("u_max", "tau", "rate_max"):
-        ao[name] = _nonneg_vector(f"actuator.{name}", a[name])
+        ao[name] = _nonneg_vector(f"actuator.{name}", a[name], N_p)
     if ao["kind"] == "lag" and min(_as_list(ao["tau"])) < so["dt"]:
         raise ConfigError(
             "actuator.tau",
             f"actuator.tau must be >= sim.dt = {so['dt']!r} for the lag actuator (explicit step), got {ao['tau']!r}",
         )
     se_, seo = cfg["sensor"], out["sensor"]
-    seo["noise_z"] = _nonneg_vector("sensor.noise_z", se_["noise_z"])
-    seo["noise_zdot"] = _nonneg_vector("sensor.noise_zdot", se_["noise_zdot"])
+    seo["noise_z"] = _nonneg_vector("sensor.noise_z", se_["noise_z"], N_p)
+    seo["noise_zdot"] = _nonneg_vector("sensor.noise_zdot", se_["noise_zdot"], N_p)
     for name in ("seed", "delay"):
         v = se_[name]
         if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "seed" and v >= 2**31):
@@ -263,9 +297,24 @@ def _as_list(v) -> list:
     return v if isinstance(v, list) else [v]
 
 
-def _nonneg_vector(key: str, v: Any) -> float | list[float]:
-    """A number or a list of 6 numbers (one per axis), each >= 0."""
-    out = scalar_or_vector(key, v)
+def _state(key: str, v: Any, n: int) -> list[float]:
+    """A list of 2 + 2n numbers (the angles, then beam 1's and beam 2's modes). A list for another number of modes
+    is taken when every deflection in it is zero (the paper's start from rest): its angles, every mode at 0."""
+    if isinstance(v, list) and len(v) >= 4 and len(v) % 2 == 0 and len(v) != 2 + 2 * n:
+        vals = numbers(key, v, len(v))
+        if all(x == 0 for x in vals[2:]):
+            return vals[:2] + [0.0] * (2 * n)
+        raise ConfigError(
+            key,
+            f"{key} has {len(v)} entries with non-zero deflections, but plant.modes = {n} needs {2 + 2 * n} "
+            "(theta1, theta2, beam 1's modes, beam 2's modes)",
+        )
+    return numbers(key, v, 2 + 2 * n)
+
+
+def _nonneg_vector(key: str, v: Any, n: int = N_DOF) -> float | list[float]:
+    """A number or a list of n numbers (one per axis), each >= 0."""
+    out = scalar_or_vector(key, v, n)
     for j, x in enumerate(_as_list(out)):
         positive(key + (f"[{j}]" if isinstance(out, list) else ""), x, allow_zero=True)
     return out

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.core import model
+from afsmc_jax.core import dynamics
 from afsmc_jax.core.fuzzy import fuzzy_basis
 from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains, pytree_dataclass
 
@@ -59,6 +59,7 @@ class ControllerSpec:
     model: str = "consistent"
     actuated: str = "all"  # "all" (paper) or "joints" (u1, u2 only)
     adaptation: tuple = ()  # adaptive-law modifications, a subset of ADAPTATION_MODS
+    modes: int = 2  # modes per beam in the controller's model (its gains, s, theta: 2 + 2 modes axes)
 
     def __post_init__(self):
         if self.actuated not in ACTUATED:
@@ -69,8 +70,7 @@ class ControllerSpec:
                 raise ValueError(f"controller.adaptation entries must be in {ADAPTATION_MODS}, got {mod!r}")
         if self.kind not in KINDS:
             raise ValueError(f"controller.kind must be one of {KINDS}, got {self.kind!r}")
-        if self.model not in model.VARIANTS:
-            raise ValueError(f"controller.model must be one of {model.VARIANTS}, got {self.model!r}")
+        dynamics.check_variant(self.model, self.modes, "controller.model")
 
     @property
     def adaptive(self) -> bool:
@@ -103,11 +103,9 @@ Reference = Callable[[jax.Array], tuple]
 
 
 def equivalent_control(spec: ControllerSpec, mp: BoomParams, est: Estimate, z, zdot, zdot_r, zddot_r) -> jax.Array:
-    """u_hat = a_D D zddot_r + a_C C(z, zdot) zdot_r + a_B B(z): (6,)."""
-    D = model.mass_entries(mp, z, spec.model)
-    Cv = model.coriolis_times(mp, z, zdot, zdot_r, spec.model)
-    B = model.potential_forces(mp, z, spec.model)
-    return est.a_D * model.mass_times(D, zddot_r) + est.a_C * Cv + est.a_B * B
+    """u_hat = a_D D zddot_r + a_C C(z, zdot) zdot_r + a_B B(z): (N,) of the controller's model (N = len(z))."""
+    Dz, Cv, B = dynamics.inverse_dynamics(mp, z, zdot, zdot_r, zddot_r, spec.model)
+    return est.a_D * Dz + est.a_C * Cv + est.a_B * B
 
 
 def switching_term(spec: ControllerSpec, gains: Gains, s: jax.Array, theta: jax.Array):
@@ -163,11 +161,20 @@ def control(
     theta: jax.Array,
     opts: ControllerOptions | None = None,
 ) -> ControlOutput:
-    """The control law at time t [s] for the measured state (z, zdot) and adaptive parameters theta (6, 5).
+    """The control law at time t [s] for the measured state (z, zdot) and adaptive parameters theta (N_c, 5).
 
     ``opts`` holds the array parameters of the options beyond the paper (None: the paper's law; the static
     switches in ``spec`` must then be at their defaults).
+
+    z, zdot are the plant's (2 + 2 n_plant coordinates); a controller designed on fewer modes
+    (``spec.modes`` < n_plant) measures the angles and its own modes only, and its modal forces act on those
+    modes: the unmodelled modes get no input of their own (u is zero there) and are seen by nobody.
     """
+    n_plant = dynamics.modes_of(z)
+    if spec.modes != n_plant:
+        idx = dynamics.controller_index(n_plant, spec.modes)
+        out = control(spec, gains, est, mp, reference, t, z[idx], zdot[idx], theta, opts)
+        return out._replace(u=jnp.zeros_like(z).at[idx].set(out.u))
     if opts is None:
         if spec.actuated != "all" or spec.adaptation:
             raise ValueError("controller options (actuated, adaptation) need ControllerOptions")
@@ -177,13 +184,7 @@ def control(
     else:
         # The joint subsystem's law: the same AFSMC with the model at q = qdot = 0 (see module docstring).
         out = _control(spec, gains, est, mp, reference, t, _rigid(z), _rigid(zdot), theta)
-        D = model.mass_entries(mp, _rigid(z), spec.model)
-        qd = zdot[2:]
-        fb = (
-            opts.qdot_gain
-            * est.a_D
-            * jnp.stack([D.a1 * (qd[0] - 0.5 * qd[1]) + D.hc * qd[2], D.a2 * (qd[2] - 0.5 * qd[3])])
-        )
+        fb = opts.qdot_gain * est.a_D * dynamics.joint_coupling(mp, _rigid(z), zdot[2:], spec.model)
         u = jnp.concatenate([out.u[:2] + fb, jnp.zeros_like(out.u[2:])])
         out = out._replace(u=u)
     if spec.adaptation:
@@ -191,10 +192,18 @@ def control(
     return out
 
 
+def _pad(r, N: int):
+    """A reference of the angles and 2 modes per beam, (6,), on N = 2 + 2n coordinates: the desired deflection is
+    zero in every mode (the paper's reference has q_d = 0)."""
+    if r.shape[0] == N:
+        return r
+    return jnp.concatenate([r[:2], jnp.zeros((N - 2,) + r.shape[1:], r.dtype)])
+
+
 def _control(spec, gains, est, mp, reference, t, z, zdot, theta) -> ControlOutput:
     with jax.named_scope(f"controller_{spec.kind}"):
         # the reference is common to a batch: give it trailing unit axes to broadcast against (6, *batch)
-        zd, zdd, zddd = (r.reshape(r.shape + (1,) * (z.ndim - 1)) for r in reference(t))
+        zd, zdd, zddd = (_pad(r, z.shape[0]).reshape((z.shape[0],) + (1,) * (z.ndim - 1)) for r in reference(t))
         e = z - zd
         edot = zdot - zdd
         s = edot + gains.lam * e

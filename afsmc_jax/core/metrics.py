@@ -16,19 +16,24 @@ import numpy as np
 
 from afsmc_jax.core import model
 from afsmc_jax.core.filters import highpass_coefficients
-from afsmc_jax.core.params import N_DOF, BoomParams
+from afsmc_jax.core.nmode import coords
+from afsmc_jax.core.params import BoomParams
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_NAMES, Metrics, Solution
 
-COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
+COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")  # the paper's 2 modes per beam: coords(2)
 # |q|^2 below this [m^2] counts as this in the growth fit (log of an exact zero; 1e-30 m^2 is far below any deflection
 # of interest and representable in float32)
 _LOG_FLOOR = 1e-30
 
 
-def init(dtype, batch=()) -> Metrics:
-    """Zero reductions of one sample, or of a batch on the trailing axes ``batch``."""
-    z6 = jnp.zeros((N_DOF, *batch), dtype)
+def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metrics:
+    """Zero reductions of one sample, or of a batch on the trailing axes ``batch``: a plant of ``modes`` modes per
+    beam (2 + 2 modes coordinates), a controller of ``ctrl_modes`` (its sliding variable; default: the plant's)."""
+    N = 2 + 2 * modes
+    z6 = jnp.zeros((N, *batch), dtype)
+    zq = jnp.zeros((2 * modes, *batch), dtype)
+    zs = jnp.zeros((2 + 2 * (modes if ctrl_modes is None else ctrl_modes), *batch), dtype)
     return Metrics(
         n=jnp.zeros(batch, dtype),
         sum_e2=z6,
@@ -40,14 +45,14 @@ def init(dtype, batch=()) -> Metrics:
         max_u=z6,
         tv_u=z6,
         u_prev=z6,
-        max_q=jnp.zeros((4, *batch), dtype),
-        sum_q2=jnp.zeros((4, *batch), dtype),
-        max_q_end=jnp.zeros((4, *batch), dtype),
-        hp=jnp.zeros((4, N_DOF, *batch), dtype),
+        max_q=zq,
+        sum_q2=zq,
+        max_q_end=zq,
+        hp=jnp.zeros((4, N, *batch), dtype),
         sum_hp2=z6,
         mean_u=z6,
         m2_u=z6,
-        t_reach=z6,
+        t_reach=zs,
         fit_n=jnp.zeros(batch, dtype),
         fit_t=jnp.zeros(batch, dtype),
         fit_tt=jnp.zeros(batch, dtype),
@@ -65,6 +70,7 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
 
     use: the step counts (alive and t >= setup.transient); first: no step has been reduced yet."""
     zd, _, _ = paper_reference(t)
+    zd = jnp.concatenate([zd[:2], jnp.zeros((z.shape[0] - 2,), zd.dtype)])  # q_d = 0 in every mode
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd
     pe = model.platform_position(p, z) - model.platform_position(p, zd)
@@ -187,22 +193,29 @@ def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:
     out: dict = {}
     for key, val in arrs.items():
         val = np.asarray(val)
-        if val.ndim == 1 and val.shape[0] == 6:
-            out[key] = {c: float(v) for c, v in zip(COORDS, val, strict=True)}
-        elif val.ndim == 1 and val.shape[0] == 4:
-            out[key] = {c: float(v) for c, v in zip(COORDS[2:], val, strict=True)}
+        if val.ndim == 1:
+            out[key] = {c: float(v) for c, v in zip(coord_names(key, val.shape[0]), val, strict=True)}
         else:
             out[key] = float(val)
     z_final = np.asarray(sol.final[0])
-    out["residual_q"] = {c: float(abs(v)) for c, v in zip(COORDS[2:], z_final[2:], strict=True)}
+    out["residual_q"] = {
+        c: float(abs(v)) for c, v in zip(coord_names("max_q", z_final.shape[0] - 2), z_final[2:], strict=True)
+    }
     out["status"] = STATUS_NAMES[int(sol.status)]
     t_fail = float(sol.t_fail)
     out["t_fail"] = None if not np.isfinite(t_fail) else t_fail
     return out
 
 
-def _coord_names(m: int):
-    return {6: COORDS, 4: COORDS[2:], 2: ("x", "y")}.get(m, tuple(str(j) for j in range(m)))
+PER_MODE = ("max_q", "rms_q", "max_q_end")  # arrays over the 2n deflections; the other arrays are over 2 + 2n axes
+
+
+def coord_names(key: str, m: int) -> tuple[str, ...]:
+    """The names of the m entries of metric ``key``: q11 .. q2n for the per-mode metrics (m = 2n), theta1, theta2,
+    q11 .. q2n for the per-axis ones (m = 2 + 2n); n = 2 gives COORDS."""
+    if key in PER_MODE:
+        return coords(m // 2)[2:]
+    return coords((m - 2) // 2)
 
 
 def metric_columns(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
@@ -219,6 +232,6 @@ def metric_columns(met: Metrics, dt: float, transient: float = 0.0) -> dict[str,
             cols[key] = a.reshape(-1)
             continue
         flat = a.reshape(a.shape[0], -1)
-        for j, c in enumerate(_coord_names(flat.shape[1])):
+        for j, c in enumerate(coord_names(key, flat.shape[1])):
             cols[f"{key}_{c}"] = flat[:, j]
     return cols

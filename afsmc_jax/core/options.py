@@ -28,7 +28,6 @@ import jax
 import jax.numpy as jnp
 
 from afsmc_jax.core import actuators, disturbance, sensors
-from afsmc_jax.core.params import N_DOF
 from afsmc_jax.core.realism import Realism, RealismSpec, plant_at
 
 
@@ -138,11 +137,13 @@ def chain(*opts: Option) -> Option:
 def sensor_noise(sp: sensors.SensorParams) -> Option:
     """Additive Gaussian noise on (z, zdot), one draw per integration step (held over the step's stages).
 
-    Its state is the draw of the current step (2, 6, *batch) standard normals, drawn once per step by
+    Its state is the draw of the current step (2, N, *batch) standard normals, drawn once per step by
     ``update`` rather than in every stage of the integrator."""
 
     def draw(i, dtype):
-        return sensors.standard_normals(sp.seed, sp.stream, sensors.PURPOSE_SENSOR, i, (2, N_DOF), dtype)
+        # one draw per coordinate of the plant (the noise's leaves are (N,) or (N, *batch))
+        N = jnp.shape(sp.noise_z)[0]
+        return sensors.standard_normals(sp.seed, sp.stream, sensors.PURPOSE_SENSOR, i, (2, N), dtype)
 
     def measure(n, i, sample, z, zdot):
         return z + sp.noise_z * n[0], zdot + sp.noise_zdot * n[1], n
@@ -156,7 +157,7 @@ def sensor_delay(delay: int, control_every: int) -> Option:
 
     def init(ctx):
         # before t = 0 the arm rested at (z0, zdot0): the buffer starts full of that measurement
-        return jnp.broadcast_to(jnp.stack([ctx.z0, ctx.zdot0]), (delay, 2, N_DOF, *ctx.batch))
+        return jnp.broadcast_to(jnp.stack([ctx.z0, ctx.zdot0]), (delay, 2, ctx.z0.shape[0], *ctx.batch))
 
     def measure(buf, i, sample, z, zdot):
         slot = (i // control_every) % delay

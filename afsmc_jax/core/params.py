@@ -80,8 +80,10 @@ class BoomParams:
         for f in dataclasses.fields(cls):
             _check_finite_positive(f"plant.{f.name}", getattr(out, f.name), allow_zero=f.name in DAMPING_FIELDS)
         zeta = np.asarray(out.zeta, dtype=float)
-        if zeta.shape not in ((), (4,)):
-            raise ValueError(f"plant.zeta must be a number or a list of 4 (one per mode), got shape {zeta.shape}")
+        if zeta.ndim > 1 or (zeta.ndim == 1 and (zeta.size < 2 or zeta.size % 2)):
+            raise ValueError(
+                f"plant.zeta must be a number or a list of 2 plant.modes (one per mode), got shape {zeta.shape}"
+            )
         return out
 
 
@@ -141,30 +143,32 @@ class Gains:
         gamma: Any = 1.0,
         centers: Any = PAPER_CENTERS,
         widths: Any = PAPER_WIDTH,
+        n_dof: int = N_DOF,
     ) -> "Gains":
-        """Validate and broadcast: scalars or one value per axis; centres (5,) or (6, 5)."""
+        """Validate and broadcast: scalars or one value per axis; centres (5,) or (n_dof, 5). ``n_dof``: the
+        controller's axes, 2 + 2 modes (6: the paper's 2 modes per beam)."""
         out = {}
         for name, value in dict(lam=lam, A=A, K=K, phi=phi, gamma=gamma).items():
             arr = np.asarray(value, dtype=float)
-            if arr.shape not in ((), (N_DOF,)):
-                raise ValueError(f"controller.{name} must be a scalar or a list of {N_DOF}, got shape {arr.shape}")
+            if arr.shape not in ((), (n_dof,)):
+                raise ValueError(f"controller.{name} must be a scalar or a list of {n_dof}, got shape {arr.shape}")
             _check_finite_positive(f"controller.{name}", arr, allow_zero=name in ("K", "gamma"))
-            out[name] = np.broadcast_to(arr, (N_DOF,)).copy()
+            out[name] = np.broadcast_to(arr, (n_dof,)).copy()
         c = np.asarray(centers, dtype=float)
-        if c.shape not in ((N_RULES,), (N_DOF, N_RULES)):
-            raise ValueError(f"controller.centers must have {N_RULES} values or {N_DOF}x{N_RULES}, got shape {c.shape}")
+        if c.shape not in ((N_RULES,), (n_dof, N_RULES)):
+            raise ValueError(f"controller.centers must have {N_RULES} values or {n_dof}x{N_RULES}, got shape {c.shape}")
         if not np.all(np.isfinite(c)):
             raise ValueError("controller.centers must be finite")
         if np.any(np.diff(c, axis=-1) <= 0):
             raise ValueError("controller.centers must be strictly increasing (NB < NS < ZE < PS < PB)")
         w = np.asarray(widths, dtype=float)
-        if w.shape not in ((), (N_DOF,), (N_RULES,), (N_DOF, N_RULES)):
-            raise ValueError(f"controller.widths must be a scalar, {N_DOF} values (one per axis) or {N_DOF}x{N_RULES}")
+        if w.shape not in ((), (n_dof,), (N_RULES,), (n_dof, N_RULES)):
+            raise ValueError(f"controller.widths must be a scalar, {n_dof} values (one per axis) or {n_dof}x{N_RULES}")
         _check_finite_positive("controller.widths", w)
-        if w.shape == (N_DOF,):
+        if w.shape == (n_dof,):
             w = w[:, None]
-        out["centers"] = np.broadcast_to(c, (N_DOF, N_RULES)).copy()
-        out["widths"] = np.broadcast_to(w, (N_DOF, N_RULES)).copy()
+        out["centers"] = np.broadcast_to(c, (n_dof, N_RULES)).copy()
+        out["widths"] = np.broadcast_to(w, (n_dof, N_RULES)).copy()
         return cls(**out)
 
 

@@ -55,5 +55,5 @@ def standard_normals(seed, stream, purpose: int, step, shape: tuple, dtype) -> j
 
 def measure(sp: SensorParams, step, z: jax.Array, zdot: jax.Array):
     """(z_meas, zdot_meas) at integration step ``step`` (one noise draw per step)."""
-    n = standard_normals(sp.seed, sp.stream, PURPOSE_SENSOR, step, (2, N_DOF), z.dtype)
+    n = standard_normals(sp.seed, sp.stream, PURPOSE_SENSOR, step, (2, z.shape[0]), z.dtype)
     return z + sp.noise_z * n[0], zdot + sp.noise_zdot * n[1]

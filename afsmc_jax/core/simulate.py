@@ -29,10 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.core import integrators, metrics, model
+from afsmc_jax.core import dynamics, integrators, metrics, model
 from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
 from afsmc_jax.core.options import Context, Option, options_of
-from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import N_RULES, BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
@@ -79,7 +79,7 @@ class SimSetup:
     def __post_init__(self):
         if self.realism.delay > 0 and self.control_every == 0:
             raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
-        if self.plant_model not in model.VARIANTS:
+        if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()
             raise ValueError(f"plant.model must be one of {model.VARIANTS}, got {self.plant_model!r}")
         if self.method not in integrators.METHODS:
             raise ValueError(f"sim.method must be one of {sorted(integrators.METHODS)}, got {self.method!r}")
@@ -168,10 +168,11 @@ def _scan_metrics_only(setup: SimSetup, step, carry):
     return carry
 
 
-def _zero_output(theta0) -> ControlOutput:
-    """The held controller output before the first sample: zeros shaped like (u, s, k, theta_dot)."""
-    z6 = jnp.zeros_like(theta0[:, 0])
-    return ControlOutput(u=z6, s=z6, k=z6, theta_dot=theta0)
+def _zero_output(theta0, z0) -> ControlOutput:
+    """The held controller output before the first sample: zeros shaped like (u, s, k, theta_dot); u is the plant's
+    (like z0), s and k the controller's (like theta_k's rows)."""
+    zc = jnp.zeros_like(theta0[:, 0])
+    return ControlOutput(u=jnp.zeros_like(z0), s=zc, k=zc, theta_dot=theta0)
 
 
 def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
@@ -200,10 +201,12 @@ class _Loop(NamedTuple):
     rhs: object
     project: object
     realism: Realism
+    modes: int  # the controller's modes per beam (theta_k has 2 + 2 modes rows)
 
 
 def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
     batch = sc.z0.shape[1:]
+    dynamics.check_variant(setup.plant_model, dynamics.modes_of(sc.z0), "plant.model")
     r = _realism_leaves(sc, batch)
     ctrl = setup.controller
     copts = r.control
@@ -215,7 +218,7 @@ def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
     def accel(t, z, zdot, u, state):
         F = opt.force(state, t, sc.plant, z)
         f = u if F is None else u + F
-        return model.acceleration(opt.plant(sc.plant, t), z, zdot, f, setup.plant_model)
+        return dynamics.acceleration(opt.plant(sc.plant, t), z, zdot, f, setup.plant_model)
 
     def rhs(i, state):
         def f(t, y):
@@ -228,13 +231,13 @@ def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
 
         return f, accel
 
-    return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r)
+    return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r, ctrl.modes)
 
 
 def _start(lp: _Loop, sc: Scenario):
     """theta_k(0) = 0 and the Context the options' init functions read (the first command only if asked for)."""
     dtype, batch = sc.z0.dtype, sc.z0.shape[1:]
-    theta0 = jnp.zeros((N_DOF, N_RULES, *batch), dtype)
+    theta0 = jnp.zeros((2 + 2 * lp.modes, N_RULES, *batch), dtype)
     first_u = lambda: lp.ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u  # noqa: E731
     return theta0, Context(sc.z0, sc.zdot0, first_u, batch, dtype)
 
@@ -337,8 +340,8 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
         opt.init(ctx),
         jnp.full(batch, STATUS_OK, jnp.int32),
         jnp.full(batch, jnp.inf, dtype),
-        metrics.init(dtype, batch),
-        _zero_output(theta0),
+        metrics.init(dtype, batch, dynamics.modes_of(sc.z0), setup.controller.modes),
+        _zero_output(theta0, sc.z0),
     )
 
     if setup.save_every == 0:
