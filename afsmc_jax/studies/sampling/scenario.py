@@ -14,14 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax import config as cfgmod
-from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, as_arrays
 from afsmc_jax.studies.sampling.design import INDEX
 from afsmc_jax.studies.sampling.spec import ParamSpec, SweepSpec
 from afsmc_jax.studies.sampling.targets import (
     ESTIMATE_FIELDS,
     GAIN_VECTORS,
-    N_MODES,
     PLANT_FIELDS,
     REALISM_TARGETS,
     is_realism,
@@ -86,8 +85,8 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
             ).copy()
             for k in (*GAIN_VECTORS, "centers", "widths")
         },
-        "z0": np.broadcast_to(np.asarray(sc.z0, np.float64), (B, N_DOF)).copy(),
-        "zdot0": np.broadcast_to(np.asarray(sc.zdot0, np.float64), (B, N_DOF)).copy(),
+        "z0": _batched(sc.z0, B),
+        "zdot0": _batched(sc.zdot0, B),
     }
     # shared gains first, so that gains.lam[i] overrides gains.lam on axis i whatever the declaration order
     realism = None
@@ -110,7 +109,7 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
                     continue
                 arr = leaves[which][p.field]
                 if p.index is not None and arr.ndim == 1:  # one mode of a scalar zeta: one value per mode
-                    arr = leaves[which][p.field] = np.repeat(arr[:, None], N_MODES, axis=1)
+                    arr = leaves[which][p.field] = np.repeat(arr[:, None], np.shape(sc.z0)[0] - 2, axis=1)
                 _assign(arr, v, p.index)
         elif p.section == "estimate":
             leaves["estimate"][p.field] = v.copy()

@@ -30,16 +30,21 @@ TILE = 512  # samples per compiled call; a chunk of more is split into tiles spr
 
 
 def net_modal_stiffness(sc) -> np.ndarray:
-    """(B, 4) net stiffness [N/m] of q11, q12, q21, q22 in the closed loop linearised about the reference:
-    k_plant - a_B k_model + A lam (the controller cancels a_B times its model's elastic force, -A s adds A lam)."""
-    from afsmc_jax.core import model
+    """(B, 2 n_plant) net stiffness [N/m] of the plant's modes (q11, q12, q21, q22 for 2) in the closed loop
+    linearised about the reference: k_plant - a_B k_model + A lam on the modes the controller models (it cancels
+    a_B times its model's elastic force, -A s adds A lam), k_plant on the others (no input, no measurement)."""
+    from afsmc_jax.core import dynamics
 
-    kp = np.asarray(model.modal_stiffness(sc.plant), np.float64).T
-    km = np.asarray(model.modal_stiffness(sc.model), np.float64).T
+    n_p = (np.shape(sc.z0)[1] - 2) // 2
+    n_c = (np.shape(sc.gains.lam)[1] - 2) // 2
+    net = np.asarray(dynamics.modal_stiffness(sc.plant, n_p), np.float64).T.copy()
+    km = np.asarray(dynamics.modal_stiffness(sc.model, n_c), np.float64).T
     aB = np.asarray(sc.estimate.a_B, np.float64)[:, None]
     A = np.asarray(sc.gains.A, np.float64)[:, 2:]
     lam = np.asarray(sc.gains.lam, np.float64)[:, 2:]
-    return kp - aB * km + A * lam
+    cols = dynamics.controller_index(n_p, n_c)[2:] - 2  # the controller's modes among the plant's
+    net[:, cols] += -aB * km + A * lam
+    return net
 
 
 def _pad(values: dict, size: int) -> tuple[dict, int]:

@@ -1,0 +1,87 @@
+"""The n-mode plant and controller in the one loop (plant.modes, controller.modes): the default is the 2-mode model
+bit for bit, a controller of fewer modes leaves the others unmeasured and unactuated (spillover), the batch equals
+the loop, and bad combinations are config errors naming the key."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import afsmc_jax as af
+from afsmc_jax.config import ConfigError
+from afsmc_jax.core import simulate as sim
+
+SHORT = ["sim.t_final=0.1", "sim.dt=2.0e-4", "sim.save_every=1"]
+
+
+def _run(sets):
+    setup, sc = af.build_run(af.load_config(None, [*SHORT, *sets]))
+    return setup, sc, jax.device_get(sim.run(setup, sc))
+
+
+def test_two_modes_stated_is_the_default_bit_for_bit():
+    _, _, a = _run([])
+    _, _, b = _run(["plant.modes=2", "controller.modes=2"])
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_two_mode_controller_on_a_four_mode_plant_leaves_the_extra_modes_alone():
+    setup, sc, sol = _run(["plant.modes=4"])  # controller.modes stays the paper's 2
+    assert sc.z0.shape == (10,) and sc.gains.lam.shape == (6,)
+    z, u, s, theta = sol.z, sol.u, sol.s, sol.theta_k
+    assert z.shape[1] == 10 and u.shape[1] == 10 and s.shape[1] == 6 and theta.shape[1:] == (6, 5)
+    unmodelled = [4, 5, 8, 9]  # q13, q14, q23, q24
+    assert np.all(u[:, unmodelled] == 0.0)
+    assert np.all(np.abs(u[:, [2, 3, 6, 7]]).max(axis=0) > 0)
+    # the unmodelled modes still move: the joints' motion excites them through the inertial coupling
+    assert np.abs(z[:, 8]).max() > 0
+    assert sol.status == 0
+
+
+def test_a_controller_of_all_the_modes_acts_on_every_axis():
+    _, sc, sol = _run(["plant.modes=3", "controller.modes=3"])
+    assert sc.gains.lam.shape == (8,) and sol.theta_k.shape[1:] == (8, 5)
+    assert np.all(np.abs(sol.u).max(axis=0) > 0)
+
+
+def test_batch_equals_loop_with_three_modes():
+    setup, sc = af.build_run(af.load_config(None, [*SHORT, "plant.modes=3"]))
+    setup = dataclasses.replace(setup, save_every=0)
+    aB = np.array([0.6, 0.9])
+    batch = jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x), (2, *np.shape(x))).copy(), sc)
+    batch = batch._replace(estimate=dataclasses.replace(batch.estimate, a_B=aB))
+    sb = jax.device_get(af.simulate_batch(setup, batch))
+    for i in range(2):
+        one = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=aB[i]))
+        s1 = jax.device_get(sim.run(setup, one))
+        np.testing.assert_allclose(sb.final[0][i], s1.final[0], rtol=1e-10, atol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "sets, key",
+    [
+        (["plant.modes=3", "controller.modes=4"], "controller.modes"),
+        (["plant.modes=9"], "plant.modes"),
+        (["plant.modes=0"], "plant.modes"),
+        (['plant.model="paper"', "plant.modes=3"], "plant.model"),
+        (["plant.modes=3", 'controller.model="paper"', "controller.modes=3"], "controller.model"),
+        (["plant.modes=3", "initial.z0=[2.0, 0.5, 0.01, 0, 0, 0]"], "initial.z0"),
+        (["plant.modes=3", "plant.zeta=[0.01, 0.02, 0.01, 0.02]"], "plant.zeta"),
+        (["controller.modes=1", "controller.lam=[1, 2, 3, 4, 5, 6]"], "controller.lam"),
+    ],
+)
+def test_bad_mode_combinations_name_the_key(sets, key):
+    with pytest.raises(ConfigError) as ei:
+        af.build_run(af.load_config(None, sets))
+    assert ei.value.key == key, ei.value
+
+
+def test_the_papers_start_from_rest_is_taken_for_any_number_of_modes():
+    _, sc = af.build_run(af.load_config(None, ["plant.modes=4"]))
+    _, sc2 = af.build_run(af.load_config(None, []))
+    np.testing.assert_array_equal(np.asarray(sc.z0)[:2], np.asarray(sc2.z0)[:2])
+    assert np.all(np.asarray(sc.z0)[2:] == 0) and sc.z0.shape == (10,)
