@@ -48,7 +48,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from afsmc_jax.core import model
+from afsmc_jax.core import dynamics
 
 TERMS = ("platform", "angles", "effort", "chattering", "vibration", "platform_steady", "angles_steady")
 STEADY_TERMS = ("platform_steady", "angles_steady")
@@ -67,9 +67,10 @@ class Scales(NamedTuple):
     angles_steady: jax.Array  # () [rad^2]
 
 
-def unit_scales(dtype=jnp.float64) -> Scales:
+def unit_scales(dtype=jnp.float64, n_dof: int = 6) -> Scales:
+    """Scales of 1 (effort and chattering per axis of the plant: n_dof = 2 + 2 plant.modes)."""
     one = jnp.ones((), dtype)
-    six = jnp.ones(6, dtype)
+    six = jnp.ones(n_dof, dtype)
     return Scales(one, one, six, six, one, one, one)
 
 
@@ -118,7 +119,7 @@ def sample_terms(met, plant, dt: float, ok: jax.Array, split: bool = False) -> S
     use = ok & (met.n > 0)
     safe = lambda x: jnp.where(use, x, jnp.zeros_like(x))  # noqa: E731
     n = jnp.where(use, met.n, jnp.ones_like(met.n))
-    k = model.modal_stiffness(plant)  # (4, B)
+    k = dynamics.modal_stiffness(plant, met.sum_q2.shape[0] // 2)  # (2n, B)
     pe2, e2 = jnp.sum(met.sum_pe2, axis=0), met.sum_e2[0] + met.sum_e2[1]
     if split:  # reaching = whole window - steady window; a phase with no reduced step counts as zero
         pe2_s, e2_s = jnp.sum(met.sum_pe2_steady, axis=0), met.sum_e2_steady[0] + met.sum_e2_steady[1]

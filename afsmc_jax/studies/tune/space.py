@@ -20,9 +20,22 @@ import numpy as np
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core.params import N_DOF, N_RULES, Gains
 
-GROUP = np.array([0, 0, 1, 1, 1, 1])  # angles | modes
+GROUP = np.array([0, 0, 1, 1, 1, 1])  # angles | modes (the paper's 2 modes per beam; group_of(n_dof) in general)
 GROUP_NAMES = ("angles", "modes")
 COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")
+
+
+def group_of(n_dof: int) -> np.ndarray:
+    """(n_dof,) 0 for the two angles, 1 for every mode."""
+    return np.array([0, 0] + [1] * (n_dof - 2))
+
+
+def coords_of(n_dof: int) -> tuple[str, ...]:
+    from afsmc_jax.core.nmode import coords
+
+    return coords((n_dof - 2) // 2)
+
+
 SETS = ("NB", "NS", "ZE", "PS", "PB")
 
 
@@ -34,10 +47,11 @@ class Tunable:
     share: str
     low: float
     high: float
+    n_dof: int = N_DOF  # the controller's axes, 2 + 2 controller.modes
 
     @property
     def raw_shape(self) -> tuple[int, ...]:
-        rows = {"shared": 1, "group": 2, "axis": N_DOF, "full": N_DOF}[self.share]
+        rows = {"shared": 1, "group": 2, "axis": self.n_dof, "full": self.n_dof}[self.share]
         if self.name == "centers":
             return (N_RULES,) if self.share == "shared" else (rows, N_RULES)
         return (rows, N_RULES) if self.share == "full" else (rows,)
@@ -80,14 +94,15 @@ def physical(space: ParamSpace, raw: dict) -> dict:
 
 
 def expand_param(p: Tunable, v):
-    """Compact value -> per-axis gain: (6,) for vectors, (6, 5) for widths and centres."""
+    """Compact value -> per-axis gain: (N,) for vectors, (N, 5) for widths and centres (N = p.n_dof)."""
+    N, group = p.n_dof, group_of(p.n_dof)
     if p.name == "centers":
         v = v[None, :] if p.share == "shared" else v
-        return jnp.broadcast_to(v, (N_DOF, N_RULES)) if p.share == "shared" else (v[GROUP] if p.share == "group" else v)
+        return jnp.broadcast_to(v, (N, N_RULES)) if p.share == "shared" else (v[group] if p.share == "group" else v)
     if p.share == "full":
         return v
-    full = jnp.broadcast_to(v, (N_DOF,)) if p.share == "shared" else (v[GROUP] if p.share == "group" else v)
-    return jnp.broadcast_to(full[:, None], (N_DOF, N_RULES)) if p.name == "widths" else full
+    full = jnp.broadcast_to(v, (N,)) if p.share == "shared" else (v[group] if p.share == "group" else v)
+    return jnp.broadcast_to(full[:, None], (N, N_RULES)) if p.name == "widths" else full
 
 
 def expanded(space: ParamSpace, raw: dict) -> dict:
@@ -107,18 +122,19 @@ def apply_params(space: ParamSpace, raw: dict, gains: Gains) -> Gains:
 
 def _reduce_init(p: Tunable, full: np.ndarray) -> np.ndarray:
     """Starting compact value from the config's per-axis gain (geometric mean over what is shared)."""
+    group = group_of(p.n_dof)
     if p.name == "centers":
         if p.share == "shared":
             return full.mean(axis=0)
         if p.share == "group":
-            return np.stack([full[GROUP == g].mean(axis=0) for g in range(2)])
+            return np.stack([full[group == g].mean(axis=0) for g in range(2)])
         return full
     if p.name == "widths" and p.share != "full":
         full = np.exp(np.log(full).mean(axis=1))
     if p.share == "shared":
         return np.exp(np.log(full).mean()).reshape(1) if full.ndim == 1 else full
     if p.share == "group":
-        return np.stack([np.exp(np.log(full[GROUP == g]).mean()) for g in range(2)])
+        return np.stack([np.exp(np.log(full[group == g]).mean()) for g in range(2)])
     return full
 
 
@@ -155,7 +171,8 @@ def columns(space: ParamSpace, raw: dict) -> dict[str, float]:
     phys = physical(space, raw)
     for p in space.params:
         v = np.asarray(phys[p.name], np.float64)
-        rows = {"shared": ("",), "group": GROUP_NAMES, "axis": COORDS, "full": COORDS}[p.share]
+        names = coords_of(p.n_dof)
+        rows = {"shared": ("",), "group": GROUP_NAMES, "axis": names, "full": names}[p.share]
         v = v.reshape(len(rows), -1)
         sets = SETS if v.shape[1] == N_RULES else ("",)
         for i, r in enumerate(rows):

@@ -340,7 +340,8 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
                 f"tune.params.{name}: controller.kind = {kind!r} does not use "
                 f"{name} (it uses {', '.join(sorted(USES[kind]))})",
             )
-    space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"]) for k, v in opts["params"].items()))
+    n_dof = 2 + 2 * base["controller"]["modes"]
+    space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"], n_dof) for k, v in opts["params"].items()))
     from afsmc_jax.studies.sampling import nominal
 
     setup, sc0 = nominal(train)

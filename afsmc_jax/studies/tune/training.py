@@ -174,7 +174,7 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     raw_init = raw
     t0 = time.perf_counter()
     if ts.scales is None:
-        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales())
+        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales(n_dof=train0.z0.shape[0]))
         scales = calibrate(aux0)
     else:
         scales = ts.scales
