@@ -1,0 +1,277 @@
+"""How many modes are enough: the paper's scenario and its a_B boundary with n modes per beam -> results/modes/.
+
+``python experiments/modes.py [--out results/modes] [--modes 1,2,3,4,6] [--spill 3,4,6] [--t-final 10] [--quick]``
+
+1. **Theory per n** (core/nmode.py): the stiffest mode's frequency, RK4's limit on it alone, the closed loop's
+   stable step (core/stability.py, the linearisation the sweeps use), and the linearised a_B boundary
+   1 + A lam / k_max of a controller that models all n modes with the paper's gains.
+2. **The paper's scenario with n modes** (plant.modes = controller.modes = n, AFSMC at the paper's gains and
+   estimates, RK4 at dt_n = min(1 ms, dt_stable / 2), float64): the platform's and theta2's tracking over the steady
+   window t >= --window-start, the peak and final midspan deflection of each beam (from the trajectory saved at
+   every step: w_i(l_i / 2) = sum_j q_ij sin(j pi / 2)), and chattering (in-scan high-pass fraction of u2's power).
+   Convergence in n: each against the largest n.
+3. **The a_B boundary measured for each n**: one batch on a grid across the prediction (relative to each n's own
+   margin a_B* - 1), classified by the |q| bound and the growth test of experiments/boundary.py.
+4. **Spillover**: the paper's 2-mode controller on plants of --spill modes, all axes actuated against joints only:
+   the same metrics, and the a_B boundary (the unmodelled modes get no feed-forward, so the 2-mode prediction
+   should hold).
+
+Writes results.json (every number), REPORT.md (from results.json alone), config.json and versions.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _config(n: int, n_ctrl: int, sets: list[str]):
+    import afsmc_jax as af
+
+    cfg = af.load_config(None, [f"plant.modes={n}", f"controller.modes={n_ctrl}", *sets])
+    return af.build_run(cfg)
+
+
+def theory(n: int) -> dict:
+    from afsmc_jax.core import nmode
+    from afsmc_jax.core.params import BoomParams
+    from afsmc_jax.core.stability import stable_dt_estimate
+
+    p = BoomParams()
+    setup, sc = _config(n, n, ["sim.t_final=0.01"])
+    return {
+        "n": n,
+        "omega_max": float(np.max(np.asarray(nmode.modal_frequencies(p, n)))),
+        "rk4_modal_limit": float(nmode.rk4_modal_step_limit(p, n)),
+        "dt_stable": float(stable_dt_estimate(setup, sc)),
+        "aB_star": float(nmode.stiffness_boundary(p, 5.0e4, 100.0, n)),
+    }
+
+
+def _midspan(z: np.ndarray, n: int) -> np.ndarray:
+    """(steps, 2) midspan deflection of each beam [m]."""
+    w = np.sin(np.arange(1, n + 1) * np.pi / 2)
+    return np.stack([z[:, 2 : 2 + n] @ w, z[:, 2 + n : 2 + 2 * n] @ w], axis=1)
+
+
+def scenario(n: int, n_ctrl: int, dt: float, t_final: float, window: float, actuated: str = "all") -> dict:
+    import jax
+
+    from afsmc_jax.core import simulate as sim
+    from afsmc_jax.core.metrics import metric_arrays
+
+    sets = [f"sim.dt={dt}", f"sim.t_final={t_final}", "sim.save_every=1", f"sim.transient={window}"]
+    if actuated != "all":
+        sets.append(f'controller.actuated="{actuated}"')
+    setup, sc = _config(n, n_ctrl, sets)
+    t0 = time.perf_counter()
+    sol = jax.device_get(jax.block_until_ready(sim.run(setup, sc)))
+    wall = time.perf_counter() - t0
+    arrs = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    w = _midspan(np.asarray(sol.z), n)
+    return {
+        "n": n,
+        "controller_modes": n_ctrl,
+        "actuated": actuated,
+        "dt": dt,
+        "status": int(sol.status),
+        "wall_s": wall,
+        "rms_platform_norm": float(arrs["rms_platform_norm"]),
+        "max_platform_norm": float(arrs["max_platform_norm"]),
+        "rms_e_theta2": float(arrs["rms_e"][1]),
+        "max_e_theta2": float(arrs["max_e"][1]),
+        "peak_midspan": [float(np.max(np.abs(w[:, i]))) for i in range(2)],
+        "final_midspan": [float(abs(w[-1, i])) for i in range(2)],
+        "hf_frac_u2": float(arrs["hf_frac_u"][1]),
+    }
+
+
+def boundary_sweep(n: int, n_ctrl: int, aB_star: float, dt: float, points: int, t_final: float, window: float) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import afsmc_jax as af
+    from afsmc_jax.core.metrics import metric_arrays
+    from afsmc_jax.core.solution import is_growing
+
+    setup, sc = _config(n, n_ctrl, [f"sim.dt={dt}", f"sim.t_final={t_final}", f"sim.residual_window={window}"])
+    setup = dataclasses.replace(setup, save_every=0)
+    margin = aB_star - 1.0
+    aB = 1.0 + margin * np.linspace(0.9, 1.1, points)
+    B = aB.size
+    batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B, *jnp.shape(x))), sc)
+    batch = batch._replace(estimate=dataclasses.replace(batch.estimate, a_B=jnp.asarray(aB)))
+    t0 = time.perf_counter()
+    sol = jax.device_get(jax.block_until_ready(af.simulate_batch(setup, batch)))
+    wall = time.perf_counter() - t0
+    status = np.asarray(sol.status)
+    arrs = metric_arrays(sol.metrics, setup.dt)
+    unstable = (status != af.STATUS_OK) | is_growing(status, arrs["growth_rate_q"], arrs["max_q_end"])
+    held, gone = aB[~unstable], aB[unstable]
+    mid = 0.5 * (held.max() + gone.min()) if held.size and gone.size else None
+    return {
+        "n": n,
+        "controller_modes": n_ctrl,
+        "aB_star": aB_star,
+        "grid": [float(aB[0]), float(aB[-1]), points],
+        "measured": None if mid is None else float(mid),
+        "resolution": float(aB[1] - aB[0]),
+        "sharp": bool(held.size and gone.size and held.max() < gone.min()),
+        "error_over_margin": None if mid is None else float((mid - aB_star) / margin),
+        "wall_s": wall,
+    }
+
+
+def _f(x, spec="{:.4g}"):
+    return "–" if x is None else spec.format(x)
+
+
+def write_report(d: dict) -> str:
+    a = d["args"]
+    big = max(r["n"] for r in d["scenario"])
+    ref = next(r for r in d["scenario"] if r["n"] == big)
+    lines = [
+        "# How many modes are enough",
+        "",
+        f"`python experiments/modes.py {' '.join(a['argv'])}` ({d['wall_s'] / 60:.0f} min on this machine). "
+        "The paper's scenario (AFSMC at the paper's gains and estimates, RK4, float64) with n assumed modes per "
+        "beam in the plant and, unless stated, in the controller.",
+        "",
+        "## Theory per n",
+        "",
+        "| n | ω_max [rad/s] | RK4 limit on that mode [ms] | closed loop's stable dt [ms] | predicted a_B* |",
+        "|---|---|---|---|---|",
+    ]
+    for t in d["theory"]:
+        lines.append(
+            f"| {t['n']} | {t['omega_max']:.4g} | {1e3 * t['rk4_modal_limit']:.3g} | {1e3 * t['dt_stable']:.3g} | "
+            f"{t['aB_star']:.7f} |"
+        )
+    lines += [
+        "",
+        f"## The paper's scenario with n modes (steady window t >= {a['window_start']} s)",
+        "",
+        "| n | dt [ms] | status | RMS platform error [m] | RMS e_θ2 [rad] | peak midspan w1, w2 [mm] "
+        "| final w1, w2 [mm] "
+        "| u2 power above 20 Hz |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in d["scenario"]:
+        lines.append(
+            f"| {r['n']} | {1e3 * r['dt']:.3g} | {'ok' if r['status'] == 0 else 'failed'} | "
+            f"{r['rms_platform_norm']:.4g} | {r['rms_e_theta2']:.4g} | "
+            f"{1e3 * r['peak_midspan'][0]:.4g}, {1e3 * r['peak_midspan'][1]:.4g} | "
+            f"{1e3 * r['final_midspan'][0]:.3g}, {1e3 * r['final_midspan'][1]:.3g} | {r['hf_frac_u2']:.3g} |"
+        )
+    lines += ["", f"Relative difference from n = {big}:", ""]
+    for r in d["scenario"]:
+        if r["n"] == big:
+            continue
+
+        def rel(k, i=None, r=r):
+            return abs((r[k] if i is None else r[k][i]) / (ref[k] if i is None else ref[k][i]) - 1)
+
+        lines.append(
+            f"- n = {r['n']}: platform {100 * rel('rms_platform_norm'):.2g} %, e_θ2 {100 * rel('rms_e_theta2'):.2g} %, "
+            f"peak w2 {100 * rel('peak_midspan', 1):.2g} %"
+        )
+    lines += [
+        "",
+        "## The a_B boundary, measured and predicted",
+        "",
+        "| plant n | controller n | predicted a_B* | measured | error / margin | grid step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for b in d["boundary"]:
+        lines.append(
+            f"| {b['n']} | {b['controller_modes']} | {b['aB_star']:.7f} | {_f(b['measured'], '{:.7f}')} | "
+            f"{_f(b['error_over_margin'], '{:+.3f}')} | {b['resolution']:.2g} |"
+        )
+    lines += [
+        "",
+        "## Spillover: the paper's 2-mode controller on plants with more modes",
+        "",
+        "| plant n | actuated | status | RMS platform error [m] | RMS e_θ2 [rad] | peak w1, w2 [mm] "
+        "| final w1, w2 [mm] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in d["spillover"]:
+        lines.append(
+            f"| {r['n']} | {r['actuated']} | {'ok' if r['status'] == 0 else 'failed'} | {r['rms_platform_norm']:.4g} | "
+            f"{r['rms_e_theta2']:.4g} | {1e3 * r['peak_midspan'][0]:.4g}, {1e3 * r['peak_midspan'][1]:.4g} | "
+            f"{1e3 * r['final_midspan'][0]:.3g}, {1e3 * r['final_midspan'][1]:.3g} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results/modes")
+    ap.add_argument("--modes", default="1,2,3,4,6")
+    ap.add_argument("--spill", default="3,4,6", help="plant modes under the 2-mode controller")
+    ap.add_argument("--t-final", type=float, default=10.0)
+    ap.add_argument("--window-start", type=float, default=3.0)
+    ap.add_argument("--boundary-points", type=int, default=41)
+    ap.add_argument("--boundary-t-final", type=float, default=8.0)
+    ap.add_argument("--quick", action="store_true", help="n = 1, 2, 3; 1 s; 9-point boundaries (a smoke test)")
+    args = ap.parse_args(argv)
+    modes = [int(x) for x in args.modes.split(",")]
+    spill = [int(x) for x in args.spill.split(",") if x]
+    if args.quick:
+        modes, spill = [1, 2, 3], [3]
+        args.t_final, args.window_start, args.boundary_points, args.boundary_t_final = 1.0, 0.5, 9, 2.0
+    from afsmc_jax.runtime.fileio import OutputError, check_out, publish_dir, staging_dir
+    from afsmc_jax.runtime.provenance import versions
+
+    out = os.path.abspath(args.out)
+    try:
+        check_out(out)
+    except OutputError as exc:
+        ap.error(str(exc))
+    t0 = time.perf_counter()
+    th = [theory(n) for n in modes]
+    dt = {t["n"]: min(1e-3, 0.5 * t["dt_stable"]) for t in th}
+    res = {"theory": th, "scenario": [], "boundary": [], "spillover": []}
+    for n in modes:
+        res["scenario"].append(scenario(n, n, dt[n], args.t_final, args.window_start))
+        print(f"modes: scenario n = {n} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+        aB = next(t["aB_star"] for t in th if t["n"] == n)
+        res["boundary"].append(
+            boundary_sweep(n, n, aB, dt[n], args.boundary_points, args.boundary_t_final, args.boundary_t_final / 2)
+        )
+    aB2 = next((t["aB_star"] for t in th if t["n"] == 2), None) or theory(2)["aB_star"]
+    for n in spill:
+        dtn = dt.get(n) or min(1e-3, 0.5 * theory(n)["dt_stable"])
+        for act in ("all", "joints"):
+            res["spillover"].append(scenario(n, 2, dtn, args.t_final, args.window_start, act))
+        res["boundary"].append(
+            boundary_sweep(n, 2, aB2, dtn, args.boundary_points, args.boundary_t_final, args.boundary_t_final / 2)
+        )
+        print(f"modes: spillover n = {n} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    res["wall_s"] = time.perf_counter() - t0
+    res["args"] = {**vars(args), "argv": argv, "modes": modes, "spill": spill}
+    with staging_dir(out) as tmp:
+        with open(os.path.join(tmp, "results.json"), "w") as fh:
+            json.dump(res, fh, indent=1, allow_nan=False)
+        with open(os.path.join(tmp, "results.json")) as fh:
+            data = json.load(fh)
+        with open(os.path.join(tmp, "config.json"), "w") as fh:
+            json.dump({"args": res["args"], "dt": dt}, fh, indent=1)
+        with open(os.path.join(tmp, "versions.json"), "w") as fh:
+            json.dump(versions(), fh, indent=1)
+        with open(os.path.join(tmp, "REPORT.md"), "w") as fh:
+            fh.write(write_report(data))
+        publish_dir(tmp, out, last="REPORT.md", command="python experiments/modes.py " + " ".join(argv))
+    print(f"modes -> {args.out} ({res['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
