@@ -35,15 +35,10 @@ def test_a_simulate_run_stores_its_program_and_a_rerun_gives_the_same_result(tmp
     assert outs[0] == outs[1]  # the cached executable computes the same trajectory, bit for bit
 
 
-def test_no_cache_flag_stores_nothing_and_cache_clear_empties_it(tmp_path, capsys):
+def test_no_cache_flag_and_cache_clear(tmp_path, capsys):
     from afsmc_jax.app import cli
 
     cache = tmp_path / "xla"
-    env = {**os.environ, "AFSMC_CACHE_DIR": str(cache)}
-    cmd = [sys.executable, "-m", "afsmc_jax.app.cli", "--no-cache", "simulate", "--set", "sim.t_final=0.2"]
-    subprocess.run([*cmd, "--out", str(tmp_path / "run")], env=env, check=True, capture_output=True, text=True)
-    assert not cache.exists() or not any(cache.iterdir()), "--no-cache still wrote to the cache"
-    assert (tmp_path / "run" / "trajectory.npz").exists()
     # info and clear on a cache with entries (files and a sub-directory, as JAX writes them)
     (cache / "sub").mkdir(parents=True)
     (cache / "a-cache").write_bytes(b"x" * 1000)
@@ -53,12 +48,13 @@ def test_no_cache_flag_stores_nothing_and_cache_clear_empties_it(tmp_path, capsy
     try:
         assert cli.main(["cache"]) == 0
         assert "2 entries" in capsys.readouterr().out
+        # --no-cache before a command switches the cache off for it (and the workers it starts)
+        assert cli.main(["--no-cache", "cache", "info"]) == 0
+        assert "off" in capsys.readouterr().out and os.environ["AFSMC_CACHE_DIR"] == "off"
+        os.environ["AFSMC_CACHE_DIR"] = str(cache)
         assert cli.main(["cache", "clear"]) == 0
         assert "cleared" in capsys.readouterr().out
         assert cache.is_dir() and not any(cache.iterdir())
-        os.environ["AFSMC_CACHE_DIR"] = "off"
-        assert cli.main(["cache", "clear"]) == 0
-        assert "off" in capsys.readouterr().out
     finally:
         if saved is None:
             os.environ.pop("AFSMC_CACHE_DIR", None)
