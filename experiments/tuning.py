@@ -271,7 +271,20 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
         if o["mode"] == "forward"
         else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
     )
-    fine = maps["around the tuned gains"]
+    # convergence is judged where the optimiser ended; the tuned gains are the best-validation iterate
+    fine = maps.get("around the last iterate", maps["around the tuned gains"])
+    where = "the last iterate" if "around the last iterate" in maps else "the tuned gains"
+    last = res.rows[-1]
+    picked = res.rows[res.best_iteration]
+    pick_text = (
+        ""
+        if where == "the tuned gains"
+        else f" The tuned gains are validation's pick, iteration {res.best_iteration} (validation loss "
+        f"{picked['val_loss']:.5g} against {last['val_loss']:.5g} at the last iterate); their training loss is "
+        f"{100 * (picked['loss'] / last['loss'] - 1):.2g} % above the last iterate's: the optimiser's further "
+        f"progress on the {ts.options['train']} training samples is not confirmed by the "
+        f"{ts.options['validation']} validation samples."
+    )
     rt = {m: ch[m]["ratio"] for m in ("rms_e_theta2", "rms_u_theta2", "tv_u_per_s_theta2") if m in ch}
     trade_text = (
         "Tracking against effort and chattering (held-out medians, tuned / paper): "
@@ -301,14 +314,16 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
             else "The loss was still falling at the end of the budget. "
         )
         + (
-            "From outside the optimiser, the landscape around the tuned gains (below) has its minimum at the "
-            "centre: a local minimum in lam and A. Verdict: converged."
+            f"From outside the optimiser, the landscape around {where} (below) has its minimum at the "
+            "centre: a local minimum in lam and A (points beyond the parameters' bounds are not evaluated). "
+            "Verdict: converged."
             if fine["centre_is_grid_min"]
-            else f"From outside the optimiser, the landscape around the tuned gains (below) finds a "
+            else f"From outside the optimiser, the landscape around {where} (below) finds a "
             f"{100 * (1 - fine['grid_min'] / fine['centre_loss']):.2g} % lower training loss at factors "
             f"(f_lam, f_A) = ({fine['argmin_factors'][0]:.3g}, {fine['argmin_factors'][1]:.3g}). Verdict: "
             + ("NOT converged." if not conv["converged"] else "stalled short of the minimum, NOT converged.")
         )
+        + pick_text
     )
     brows = "\n".join(
         f"| {lab} | {b['A_modes']:.4g} | {b['lam_modes']:.4g} | {b['predicted']:.6f} | {_fmt(b['measured'], 7)} | "
@@ -472,6 +487,9 @@ def main(argv=None) -> int:
         "around the paper's gains": landscape(ts, res, res.raw_init, factors),
         "around the tuned gains": landscape(ts, res, res.raw_best, fine),
     }
+    if res.best_iteration != res.rows[-1]["iteration"]:
+        # the optimiser's own end point: where convergence is judged (the tuned gains are validation's pick)
+        maps["around the last iterate"] = landscape(ts, res, res.raw_last, fine)
     t_land = time.perf_counter() - t0
     conv = convergence(
         res.rows,
