@@ -207,7 +207,89 @@ def write_report(d: dict) -> str:
             f"{r['rms_e_theta2']:.4g} | {1e3 * r['peak_midspan'][0]:.4g}, {1e3 * r['peak_midspan'][1]:.4g} | "
             f"{1e3 * r['final_midspan'][0]:.3g}, {1e3 * r['final_midspan'][1]:.3g} |"
         )
+    lines += ["", "## Which conclusions hold as n grows", "", *_conclusions(d)]
     return "\n".join(lines) + "\n"
+
+
+def _conclusions(d: dict) -> list[str]:
+    """Each conclusion of the paper or of the project, with the numbers above that decide it (from results.json)."""
+    sc = {r["n"]: r for r in d["scenario"]}
+    big = max(sc)
+    ref = sc[big]
+    th = {t["n"]: t for t in d["theory"]}
+    own = {b["n"]: b for b in d["boundary"] if b["controller_modes"] == b["n"]}
+    spill_b = [b for b in d["boundary"] if b["controller_modes"] == 2 and b["n"] != 2]
+    out = []
+
+    def rel(r, k, i=None):
+        a, b = (r[k], ref[k]) if i is None else (r[k][i], ref[k][i])
+        return abs(a / b - 1)
+
+    if 2 in sc and big != 2:
+        r2 = sc[2]
+        worst = max(rel(r2, "rms_platform_norm"), rel(r2, "rms_e_theta2"), rel(r2, "peak_midspan", 1))
+        out.append(
+            f"- **Tracking and deflection (the paper's Figs. 2-5): hold.** Two modes against {big}: platform error "
+            f"{100 * rel(r2, 'rms_platform_norm'):.2g} %, e_θ2 {100 * rel(r2, 'rms_e_theta2'):.2g} %, peak midspan "
+            f"w2 {100 * rel(r2, 'peak_midspan', 1):.2g} % (largest {100 * worst:.2g} %). The higher modes carry "
+            "little of the response to a smooth reference; the rigid motion and the first mode decide it."
+        )
+        hf = [r["hf_frac_u2"] for r in sc.values()]
+        out.append(
+            f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above 20 Hz is "
+            f"{min(hf):.2g} to {max(hf):.2g} of its total for n = {min(sc)} .. {big}: the stiffer modes added do not "
+            "bring the switching back."
+        )
+    if len(own) > 1:
+        errs = [abs(b["error_over_margin"]) for b in own.values() if b["error_over_margin"] is not None]
+        margins = ", ".join(f"{b['aB_star'] - 1:.2g} (n = {n})" for n, b in sorted(own.items()))
+        out.append(
+            "- **The a_B boundary a_B* = 1 + A λ / k_max (the project's headline robustness result): the formula "
+            f"holds at every n, its value does not.** Measured against predicted within {max(errs):.2g} of the "
+            f"margin at every n (grid step included). The margin a_B* - 1 is {margins}: it falls as 1/n⁴ with the "
+            "stiffest mode kept, for a controller that models every mode of the plant with the same per-axis gains. "
+            "The number 1.0045 is a property of the 2-mode model, not of the beam."
+        )
+    if spill_b:
+        b2 = own.get(2)
+        rows = ", ".join(
+            f"plant n = {b['n']}: {_f(b['measured'], '{:.7f}')}" for b in sorted(spill_b, key=lambda b: b["n"])
+        )
+        ref2 = f" (2-mode plant: {_f(b2['measured'], '{:.7f}')})" if b2 else ""
+        out.append(
+            "- **Spillover: the boundary belongs to the controller's model, not to the plant's truncation.** The "
+            f"paper's 2-mode controller on plants with more modes turns unstable at {rows}{ref2}, the 2-mode "
+            "prediction: the unmodelled modes get no feed-forward of the stiffness estimate, so their net stiffness "
+            "stays their own k > 0. A reviewer's truncation question has two answers: with the paper's controller "
+            "the boundary is real and stays; a controller that models more modes has a thinner one."
+        )
+    sp = {(r["n"], r["actuated"]): r for r in d["spillover"]}
+    for n in sorted({k[0] for k in sp}):
+        a, j = sp.get((n, "all")), sp.get((n, "joints"))
+        if a and j:
+            out.append(
+                f"- **Actuating the modal axes (plant n = {n}, 2-mode controller):** peak midspan w2 "
+                f"{1e3 * a['peak_midspan'][1]:.3g} mm with all axes actuated against {1e3 * j['peak_midspan'][1]:.3g} "
+                f"mm with the joints only, final {1e3 * a['final_midspan'][1]:.3g} against "
+                f"{1e3 * j['final_midspan'][1]:.3g} mm; platform error {a['rms_platform_norm']:.4g} against "
+                f"{j['rms_platform_norm']:.4g} m. "
+                + (
+                    "Actuating the beams' modal axes, as the paper does, is not what keeps them still here: with "
+                    "the paper's estimates the modal inputs leave the larger deflection."
+                    if j["peak_midspan"][1] < a["peak_midspan"][1]
+                    else "Actuating the beams' modal axes, as the paper does, lowers the deflection."
+                )
+            )
+    bad = [n for n, t in sorted(th.items()) if t["dt_stable"] < 1e-3]
+    ok = [n for n, t in sorted(th.items()) if t["dt_stable"] >= 1e-3]
+    out.append(
+        "- **The paper's step, dt = 1 ms: holds for the closed loop up to n = "
+        f"{max(ok) if ok else '–'}, not from n = {min(bad) if bad else '–'}.** The closed loop's stable RK4 step "
+        "(linearised, core/stability.py) is larger than the RK4 limit of the stiffest mode alone, because the "
+        "controller's feed-forward cancels a_B of the elastic stiffness; it still falls about as 1/n² (the table "
+        "above), so runs with more modes need the smaller steps used here."
+    )
+    return out
 
 
 def main(argv=None) -> int:

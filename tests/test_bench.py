@@ -21,3 +21,26 @@ def test_profile_attributes_the_loop_to_its_named_parts():
         assert shares.get(part, 0.0) > 0.0, (part, shares)
         assert kernels.get(part, 0) > 0, (part, kernels)
     assert kernels.get("rest", 0) < 0.5 * pr["kernels_per_step"], kernels
+
+
+def test_modes_table_solves_agree_and_the_loop_runs_at_each_n():
+    from afsmc_jax.bench.modes import bench_loop, bench_solve, text
+
+    # the structured solve and batched LU solve the same system (the timing itself belongs in the bench)
+    for n in (1, 3):
+        s = bench_solve(n, B=8, repeats=1, inner=2)
+        assert s["dof"] == 2 + 2 * n and s["max_rel_diff"] < 1e-4, s
+    r = bench_loop(3, B=4, n_steps=10, repeats=1)
+    assert r["failed"] == 0 and r["dt"] < 1e-3 and r["sample_steps_per_s"] > 0
+    md = text({"modes": {"loop": [r], "solve": [s]}})
+    assert "| 3 | 8 |" in md and "LU / Schur" in md
+
+
+def test_bench_rejects_bad_modes_before_compiling(capsys):
+    from afsmc_jax.bench.main import main
+
+    for bad in ("0", "9", "two", ""):
+        with pytest.raises(SystemExit) as exc:
+            main(["--modes", bad, "--quick", "--out", "/nonexistent/never"])
+        assert exc.value.code == 2
+        assert "--modes" in capsys.readouterr().err

@@ -5,6 +5,7 @@ the loop, and bad combinations are config errors naming the key."""
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import numpy as np
@@ -85,3 +86,20 @@ def test_the_papers_start_from_rest_is_taken_for_any_number_of_modes():
     _, sc2 = af.build_run(af.load_config(None, []))
     np.testing.assert_array_equal(np.asarray(sc.z0)[:2], np.asarray(sc2.z0)[:2])
     assert np.all(np.asarray(sc.z0)[2:] == 0) and sc.z0.shape == (10,)
+
+
+@pytest.mark.parametrize("variant", ["consistent", "full"])
+def test_float32_loop_with_three_modes_computes_in_float32(variant):
+    """No float64 constant of the n-mode model (the per-mode numbers are NumPy float64) promotes a float32 run."""
+    import jax.numpy as jnp
+
+    from afsmc_jax.core.params import as_dtype
+
+    setup, sc = af.build_run(
+        af.load_config(None, [*SHORT, "plant.modes=3", "controller.modes=3", f'plant.model="{variant}"'])
+    )
+    sc = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, sc)
+    sc = sc._replace(plant=as_dtype(sc.plant, jnp.float32), model=as_dtype(sc.model, jnp.float32))
+    jaxpr = str(jax.make_jaxpr(lambda s: sim.run(setup, s))(sc))
+    # (weakly typed Python scalars show as 0.0:f64[] and do not promote; no array of float64 may appear)
+    assert re.search(r"f64\[\d", jaxpr) is None, re.findall(r".*f64\[\d.*", jaxpr)[:3]

@@ -10,7 +10,9 @@ metrics reduced inside the scan, no trajectory kept. Throughput is sample-steps 
 2. :func:`numpy_reference.simulate_numpy`, the same loop in NumPy, batch on the last axis, structured solve;
 3. scipy ``solve_ivp`` (RK45, rtol 1e-6) on one sample at a time;
 4. a plain JAX formulation: ``vmap`` of a per-sample step that assembles D and uses ``jnp.linalg.solve``;
-5. reverse-mode gradient of a batch-mean loss through the (checkpointed) scan, and its peak memory.
+5. reverse-mode gradient of a batch-mean loss through the (checkpointed) scan, and its peak memory;
+6. the throughput against the number of assumed modes per beam, and the structured mass solve against batched LU
+   (:mod:`afsmc_jax.bench.modes`).
 
 Writes ``results/bench/bench.json``, ``BENCHMARKS.md``, ``throughput.png`` and ``REPORT.md``.
 
@@ -31,6 +33,7 @@ import numpy as np
 
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
+from afsmc_jax.bench.modes import bench_modes
 from afsmc_jax.bench.peers import (
     bench_grad,
     bench_numpy,
@@ -48,8 +51,9 @@ from afsmc_jax.runtime.hostdevices import use_all_cores
 DEFAULT_OUT = "results/bench"
 
 
-def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
-    """The batch sizes; every bad option is reported (naming it) before anything is compiled or written."""
+def _check_args(ap: argparse.ArgumentParser, args) -> tuple[list[int], list[int]]:
+    """The batch sizes and the mode counts; every bad option is reported (naming it) before anything is compiled
+    or written."""
     try:
         batches = [int(b) for b in args.batches.split(",")]
     except ValueError:
@@ -66,16 +70,25 @@ def _check_args(ap: argparse.ArgumentParser, args) -> list[int]:
         "memory_samples",
         "memory_steps",
         "lever_batch",
+        "modes_batch",
     ):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    from afsmc_jax.core.nmode import MAX_MODES
+
+    try:
+        modes = [int(n) for n in args.modes.split(",")]
+    except ValueError:
+        modes = []
+    if not modes or min(modes) < 1 or max(modes) > MAX_MODES:
+        ap.error(f"--modes must be a comma-separated list of integers in 1..{MAX_MODES}, got {args.modes!r}")
     if not args.max_sample_steps >= 1:
         ap.error(f"--max-sample-steps must be >= 1, got {args.max_sample_steps}")
     try:
         check_out(os.path.abspath(args.out))
     except OutputError as exc:
         ap.error(str(exc))
-    return batches
+    return batches, modes
 
 
 def main(argv=None) -> int:
@@ -94,12 +107,15 @@ def main(argv=None) -> int:
     ap.add_argument("--memory-samples", type=int, default=256, help="size of the compile-only gradient memory check")
     ap.add_argument("--memory-steps", type=int, default=10_000)
     ap.add_argument("--lever-batch", type=int, default=2048, help="batch (one chunk, one device) of the lever table")
+    ap.add_argument("--modes", default="1,2,3,4,6,8", help="assumed modes per beam of the throughput-against-n table")
+    ap.add_argument("--modes-batch", type=int, default=1024, help="batch (one chunk, one device) of that table")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = ap.parse_args(argv)
-    batches = _check_args(ap, args)
+    batches, modes = _check_args(ap, args)
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
         args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256
+        args.modes_batch, modes = 64, [1, 2, 3]
     devices = jax.devices()
     argv = list(sys.argv[1:] if argv is None else argv)
     res = dict(
@@ -111,7 +127,7 @@ def main(argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
-    say = _stages(2 * len(batches) + 10)  # one call per measurement below: a bar on a terminal, lines in a log
+    say = _stages(2 * len(batches) + 11)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
@@ -144,6 +160,12 @@ def main(argv=None) -> int:
     res["grad_memory"] = bench_grad(args.memory_samples, args.memory_steps, ckm, "memory")
     say(f"  grad memory {res['grad_memory']}")
     res["levers"] = bench_levers(args.lever_batch, max(10, min(args.steps, 300)), jnp.float32, args.repeats)
+    res["modes"] = bench_modes(args.modes_batch, max(10, min(args.steps, 300)), modes, jnp.float32, args.repeats)
+    say(
+        "  modes   "
+        + ", ".join(f"n={r['n']}: {r['sample_steps_per_s']:.3g}" for r in res["modes"]["loop"])
+        + " sample-steps/s"
+    )
     res["profile"] = profile_by_scope(args.lever_batch, 50)
     say(f"  profile {res['profile']}")
     fl, tr = flops_per_sample_step()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from afsmc_jax.bench.modes import text as modes_text
 from afsmc_jax.bench.workload import DT
 
 
@@ -182,6 +183,8 @@ GFLOP/s against {rf["fma_peak_flops_f32"] / 1e9:.3g} GFLOP/s that XLA reaches on
 {_lever_text(res)}
 
 {_profile_text(res)}
+
+{modes_text(res)}
 
 ## Accuracy kept
 

@@ -88,20 +88,20 @@ def mean_shape(n: int) -> np.ndarray:
 
 def _modes(c, like) -> jax.Array:
     """The per-mode constants c (n,) shaped (n, 1, ..) to broadcast against a batch laid out like ``like``[0]."""
-    return jnp.asarray(c).reshape((-1,) + (1,) * (jnp.ndim(like) - 1))
+    return jnp.asarray(c, jnp.result_type(like)).reshape((-1,) + (1,) * (jnp.ndim(like) - 1))
 
 
 def modal_stiffness(p: BoomParams, n: int) -> jax.Array:
     """(2n,) K_ij = EI_i (j pi / l_i)^4 l_i / 2 [N/m], beam 1's modes then beam 2's."""
     j4 = _j(n) ** 4 * _PI**4
-    k1 = jnp.asarray(j4).reshape((-1,) + (1,) * jnp.ndim(p.EI1)) * (p.EI1 / (2 * p.l1**3))
-    k2 = jnp.asarray(j4).reshape((-1,) + (1,) * jnp.ndim(p.EI2)) * (p.EI2 / (2 * p.l2**3))
+    k1 = jnp.asarray(j4, jnp.result_type(p.EI1)).reshape((-1,) + (1,) * jnp.ndim(p.EI1)) * (p.EI1 / (2 * p.l1**3))
+    k2 = jnp.asarray(j4, jnp.result_type(p.EI2)).reshape((-1,) + (1,) * jnp.ndim(p.EI2)) * (p.EI2 / (2 * p.l2**3))
     return jnp.concatenate([k1 + 0.0 * k2, k2 + 0.0 * k1])
 
 
 def modal_mass(p: BoomParams, n: int) -> jax.Array:
     """(2n,) the diagonal of the modal block [kg]: m_i / 2."""
-    one = jnp.ones((n,) + jnp.shape(p.m1 + p.m2))
+    one = jnp.ones((n,) + jnp.shape(p.m1 + p.m2), jnp.result_type(p.m1, p.m2))
     return jnp.concatenate([one * (p.m1 / 2), one * (p.m2 / 2)])
 
 
@@ -280,7 +280,7 @@ def static_sag(p: BoomParams, theta: jax.Array, n: int) -> jax.Array:
     """(2n,) the static deflections of the full model under the beams' own weight with the joints held at angles
     theta (2,): K_ij q_ij = -g m_i c_j cos(theta_i) (the q-rows of B = 0). Beam i's midspan deflection
     sum_j q_ij sin(j pi / 2) converges with n to the Euler-Bernoulli value -5 rho g cos(theta) l^4 / (384 EI)."""
-    cj = mean_shape(n)
+    cj = jnp.asarray(mean_shape(n), jnp.result_type(theta))
     f = jnp.concatenate([-p.g * p.m1 * cj * jnp.cos(theta[0]), -p.g * p.m2 * cj * jnp.cos(theta[1])])
     return f / modal_stiffness(p, n)
 
