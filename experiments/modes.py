@@ -45,11 +45,17 @@ def theory(n: int) -> dict:
 
     p = BoomParams()
     setup, sc = _config(n, n, ["sim.t_final=0.01"])
+    # what sets the step: the same loop without the stiffness feed-forward (a_B = 0), and the paper's 2-mode
+    # controller on this plant (its modes above 2 get no control at all)
+    no_ff = _config(n, n, ["sim.t_final=0.01", "controller.estimate=[0.9, 0.8, 0.0]"])
+    spill = _config(n, min(n, 2), ["sim.t_final=0.01"])
     return {
         "n": n,
         "omega_max": float(np.max(np.asarray(nmode.modal_frequencies(p, n)))),
         "rk4_modal_limit": float(nmode.rk4_modal_step_limit(p, n)),
         "dt_stable": float(stable_dt_estimate(setup, sc)),
+        "dt_stable_aB0": float(stable_dt_estimate(*no_ff)),
+        "dt_stable_2mode_controller": float(stable_dt_estimate(*spill)),
         "aB_star": float(nmode.stiffness_boundary(p, 5.0e4, 100.0, n)),
     }
 
@@ -145,14 +151,21 @@ def write_report(d: dict) -> str:
         "",
         "## Theory per n",
         "",
-        "| n | ω_max [rad/s] | RK4 limit on that mode [ms] | closed loop's stable dt [ms] | predicted a_B* |",
-        "|---|---|---|---|---|",
+        "| n | ω_max [rad/s] | RK4 limit on that mode [ms] | closed loop's stable dt [ms] | same, a_B = 0 [ms] "
+        "| 2-mode controller [ms] | predicted a_B* |",
+        "|---|---|---|---|---|---|---|",
     ]
     for t in d["theory"]:
         lines.append(
             f"| {t['n']} | {t['omega_max']:.4g} | {1e3 * t['rk4_modal_limit']:.3g} | {1e3 * t['dt_stable']:.3g} | "
-            f"{t['aB_star']:.7f} |"
+            f"{1e3 * t['dt_stable_aB0']:.3g} | {1e3 * t['dt_stable_2mode_controller']:.3g} | {t['aB_star']:.7f} |"
         )
+    lines += [
+        "",
+        "The closed loop's stable RK4 step (core/stability.py, linearised at the start) with the paper's estimates "
+        "(a_B = 0.7), with no stiffness feed-forward (a_B = 0), and with the paper's 2-mode controller on this "
+        "plant (the modes above 2 uncontrolled).",
+    ]
     lines += [
         "",
         f"## The paper's scenario with n modes (steady window t >= {a['window_start']} s)",
@@ -235,10 +248,10 @@ def _conclusions(d: dict) -> list[str]:
             "little of the response to a smooth reference; the rigid motion and the first mode decide it."
         )
         hf = [r["hf_frac_u2"] for r in sc.values()]
+        span = f"{min(hf):.2g}" if f"{min(hf):.2g}" == f"{max(hf):.2g}" else f"{min(hf):.2g} to {max(hf):.2g}"
         out.append(
-            f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above 20 Hz is "
-            f"{min(hf):.2g} to {max(hf):.2g} of its total for n = {min(sc)} .. {big}: the stiffer modes added do not "
-            "bring the switching back."
+            f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above 20 Hz is {span} of its "
+            f"total for every n = {min(sc)} .. {big}: the stiffer modes added do not bring the switching back."
         )
     if len(own) > 1:
         errs = [abs(b["error_over_margin"]) for b in own.values() if b["error_over_margin"] is not None]
@@ -264,30 +277,39 @@ def _conclusions(d: dict) -> list[str]:
             "the boundary is real and stays; a controller that models more modes has a thinner one."
         )
     sp = {(r["n"], r["actuated"]): r for r in d["spillover"]}
-    for n in sorted({k[0] for k in sp}):
-        a, j = sp.get((n, "all")), sp.get((n, "joints"))
-        if a and j:
-            out.append(
-                f"- **Actuating the modal axes (plant n = {n}, 2-mode controller):** peak midspan w2 "
-                f"{1e3 * a['peak_midspan'][1]:.3g} mm with all axes actuated against {1e3 * j['peak_midspan'][1]:.3g} "
-                f"mm with the joints only, final {1e3 * a['final_midspan'][1]:.3g} against "
-                f"{1e3 * j['final_midspan'][1]:.3g} mm; platform error {a['rms_platform_norm']:.4g} against "
-                f"{j['rms_platform_norm']:.4g} m. "
-                + (
-                    "Actuating the beams' modal axes, as the paper does, is not what keeps them still here: with "
-                    "the paper's estimates the modal inputs leave the larger deflection."
-                    if j["peak_midspan"][1] < a["peak_midspan"][1]
-                    else "Actuating the beams' modal axes, as the paper does, lowers the deflection."
-                )
+    pairs = [(n, sp[(n, "all")], sp[(n, "joints")]) for n in sorted({k[0] for k in sp}) if (n, "all") in sp]
+    pairs = [(n, a, j) for n, a, j in pairs if j is not None]
+    if pairs:
+        rows = "; ".join(
+            f"plant n = {n}: peak w2 {1e3 * a['peak_midspan'][1]:.3g} against {1e3 * j['peak_midspan'][1]:.3g} mm, "
+            f"final {1e3 * a['final_midspan'][1]:.2g} against {1e3 * j['final_midspan'][1]:.2g} mm, platform error "
+            f"{a['rms_platform_norm']:.4g} against {j['rms_platform_norm']:.4g} m"
+            for n, a, j in pairs
+        )
+        lower = all(j["peak_midspan"][1] < a["peak_midspan"][1] for _, a, j in pairs)
+        out.append(
+            "- **Actuating the beams' modal axes (the paper's u on q) against the joints only, 2-mode controller:** "
+            f"{rows} (all axes against joints only). "
+            + (
+                "The modal inputs are not what keeps the beams still: with the paper's estimates they leave the "
+                "larger deflection, at every n, for the same tracking."
+                if lower
+                else "The modal inputs lower the deflection."
             )
+        )
     bad = [n for n, t in sorted(th.items()) if t["dt_stable"] < 1e-3]
     ok = [n for n, t in sorted(th.items()) if t["dt_stable"] >= 1e-3]
+    t_big = th[max(th)]
     out.append(
         "- **The paper's step, dt = 1 ms: holds for the closed loop up to n = "
         f"{max(ok) if ok else '–'}, not from n = {min(bad) if bad else '–'}.** The closed loop's stable RK4 step "
-        "(linearised, core/stability.py) is larger than the RK4 limit of the stiffest mode alone, because the "
-        "controller's feed-forward cancels a_B of the elastic stiffness; it still falls about as 1/n² (the table "
-        "above), so runs with more modes need the smaller steps used here."
+        "is larger than the RK4 limit of the stiffest mode alone because the controller's feed-forward cancels a_B "
+        "of the elastic stiffness: without it (a_B = 0) the step falls to that limit "
+        f"({1e3 * t_big['dt_stable_aB0']:.3g} against {1e3 * t_big['rk4_modal_limit']:.3g} ms at n = {t_big['n']}), "
+        "and so does it with the 2-mode controller, whose unmodelled modes are open-loop "
+        f"({1e3 * t_big['dt_stable_2mode_controller']:.3g} ms). Either way it falls about as 1/n², so runs with "
+        "more modes need the smaller steps used here; a step that integrates the unmodelled modes' stiffness "
+        "exactly would lift that limit for spillover studies (not built: see docs/model.md)."
     )
     return out
 

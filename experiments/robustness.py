@@ -688,7 +688,10 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         txt += (
             f": {_boundary_words(b_af, aB_star)} -- where the feed-forward B_hat over-cancels the beams' elastic force "
             f"so that the net modal stiffness (1 - a_B) k + A lam turns negative; the linearisation agrees on "
-            f"{_pct(lp['agreement_samples'])} of samples ({lp['false_stable']} failures it calls stable)."
+            f"{_pct(lp['agreement_samples'])} of samples ({lp['false_stable']} failures it calls stable). "
+            "k is the stiffest mode the controller models: this boundary is the paper's 2-mode truncation's. The "
+            "same controller keeps it on a plant with 3, 4 or 6 modes per beam, and a controller that models n modes "
+            "has a margin a_B* - 1 that falls as 1/n^4 (`results/modes/`)."
         )
     else:
         txt += "."

@@ -103,3 +103,64 @@ def test_float32_loop_with_three_modes_computes_in_float32(variant):
     jaxpr = str(jax.make_jaxpr(lambda s: sim.run(setup, s))(sc))
     # (weakly typed Python scalars show as 0.0:f64[] and do not promote; no array of float64 may appear)
     assert re.search(r"f64\[\d", jaxpr) is None, re.findall(r".*f64\[\d.*", jaxpr)[:3]
+
+
+def test_sampled_per_axis_targets_follow_the_numbers_of_modes():
+    """gains.* and controller.* per axis: 2 + 2 controller.modes axes; initial.*, actuator.*: 2 + 2 plant.modes;
+    plant.zeta[j]: 2 plant.modes. The sampled values land on those axes of the batch."""
+    from afsmc_jax.studies import sampling
+    from afsmc_jax.studies.sampling.spec import parse_sweep
+
+    def sweep(extra):
+        return {
+            "plant": {"modes": 3},
+            "controller": {"modes": 3},
+            "actuator": {"kind": "lag", "tau": 0.001},
+            "sweep": {"n": 3, "chunk_size": 3},
+            "sample": {k: {"dist": "uniform", "low": lo, "high": hi} for k, (lo, hi) in extra.items()},
+        }
+
+    targets = {
+        "gains.lam[7]": (80.0, 120.0),
+        "plant.zeta[5]": (0.01, 0.03),
+        "initial.z0[7]": (-1e-3, 1e-3),
+        "actuator.tau[7]": (1e-3, 2e-3),
+    }
+    spec = parse_sweep(sweep(targets))
+    values = sampling.draw(spec, np.arange(3))
+    _, sc = sampling.scenario_batch(spec, values)
+    np.testing.assert_allclose(np.asarray(sc.gains.lam)[:, 7], values["gains.lam[7]"])
+    np.testing.assert_allclose(np.asarray(sc.plant.zeta)[:, 5], values["plant.zeta[5]"])
+    np.testing.assert_allclose(np.asarray(sc.z0)[:, 7], values["initial.z0[7]"])
+    np.testing.assert_allclose(np.asarray(sc.realism.actuator.tau)[:, 7], values["actuator.tau[7]"])
+    for bad, axes in (("gains.lam[8]", "0..7"), ("plant.zeta[6]", "0..5"), ("initial.z0[8]", "0..7")):
+        with pytest.raises(ConfigError, match=re.escape(bad)) as exc:
+            parse_sweep(sweep({bad: (0.01, 0.02)}))
+        assert axes in str(exc.value)
+
+
+def test_tune_scales_are_one_per_axis_of_the_plant():
+    """tune.scales.effort / chattering lists have 2 + 2 plant.modes entries (u lives on every axis of the plant)."""
+    from afsmc_jax.studies.tune.spec import parse_tune
+
+    def data(effort):
+        return {
+            "plant": {"modes": 3},
+            "controller": {"modes": 2},
+            "sim": {"t_final": 0.05},
+            "sample": {"estimate.a_B": {"dist": "uniform", "low": 0.6, "high": 0.8}},
+            "tune": {
+                "train": 2,
+                "validation": 2,
+                "heldout": 2,
+                "iterations": 1,
+                "scales": {"platform": 1.0, "angles": 1.0, "effort": effort, "chattering": 1.0, "vibration": 1.0},
+            },
+        }
+
+    ts = parse_tune(data([1.0] * 8))
+    assert ts.scales.effort.shape == (8,) and ts.scales.chattering.shape == (8,)
+    assert ts.space.params[0].n_dof == 6  # the gains are the 2-mode controller's
+    with pytest.raises(ConfigError, match=r"tune\.scales\.effort.*list of 8") as exc:
+        parse_tune(data([1.0] * 6))
+    assert exc.value.key == "tune.scales.effort"

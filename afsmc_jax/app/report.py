@@ -2,9 +2,9 @@
 
 Each experiment (``experiments/<name>.py``, a ``main(argv)``) writes ``results/<name>/REPORT.md`` with its
 figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as
-``afsmc reproduce``), ablations, robustness, boundary, sensitivity, tuning, realism; each is resumable or
-cheap to rerun -- and then collects every ``results/*/REPORT.md`` in a fixed order (then any others,
-alphabetically), each under its own heading with a link, so the top-level report grows as experiments are
+``afsmc reproduce``), ablations, robustness, boundary, sensitivity, tuning, minmax, worstcase, realism, modes;
+each is resumable or cheap to rerun -- and then collects every ``results/*/REPORT.md`` in a fixed order (then any
+others, alphabetically), each under its own heading with a link, so the top-level report grows as experiments are
 added. ``afsmc bench`` and ``experiments/sweep_scale.py`` are not rerun here (they want the machine to
 themselves); their stored sections are included. ``--assemble-only`` just collects; ``--only a,b`` runs a
 subset. Every section records the commit it was made at (``versions.json``); sections made at different
@@ -32,6 +32,7 @@ ORDER = (
     "minmax",
     "worstcase",
     "realism",
+    "modes",
 )
 # rerun by afsmc report (bench and sweep_scale are measurements that want the machine to themselves: not rerun here)
 EXPERIMENTS = (
@@ -44,6 +45,7 @@ EXPERIMENTS = (
     "minmax",
     "worstcase",
     "realism",
+    "modes",
 )
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 

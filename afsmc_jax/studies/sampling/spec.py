@@ -195,7 +195,7 @@ def _check_realism(key: str, p: ParamSpec, base: dict, lo: float, hi: float) -> 
 
 def _param(name: str, table: Any, base: dict) -> ParamSpec:
     key = f'sample."{name}"'
-    section, field, index = parse_target(key, name)
+    section, field, index = parse_target(key, name, base)
     if not isinstance(table, dict):
         raise ConfigError(key, f"{key} must be a table with a 'dist' key, got {table!r}")
     dist = table.get("dist")

@@ -44,14 +44,25 @@ LOWER_BOUNDS = {
 # from the documented keys (config/schema.py). plant.payload_step is checked against the tip mass: m + step > 0.
 REALISM_TARGETS = {k.name: (k.leaf, k.size, k.lower) for k in schema.KEYS if k.leaf is not None}
 LOWER_BOUNDS.update({k: v[2] for k, v in REALISM_TARGETS.items() if v[2] is not None})
-N_MODES = 4  # plant.zeta[j], j = 0..3 (q11, q12, q21, q22)
+N_MODES = 4  # plant.zeta[j], j = 0..3 (q11, q12, q21, q22) with the paper's 2 modes per beam
 _TARGET_RE = re.compile(
     r"^(plant|estimate|gains|initial|actuator|sensor|disturbance|controller)\.([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$"
 )
 
 
-def parse_target(key: str, name: str) -> tuple[str, str, int | None]:
-    """Check a target name; returns (section, field, index)."""
+def axes(section: str, base: dict | None) -> int:
+    """The number of axes of a per-axis target of ``section`` in the nominal config ``base`` (config.validate's
+    output; None: the paper's 6): the controller's (gains, controller.*) are 2 + 2 controller.modes, the plant's
+    (initial.*, actuator.*, sensor.*) 2 + 2 plant.modes (as config/validate.py checks the lists)."""
+    if base is None:
+        return N_DOF
+    which = "controller" if section in ("gains", "controller") else "plant"
+    return 2 + 2 * int(base[which]["modes"])
+
+
+def parse_target(key: str, name: str, base: dict | None = None) -> tuple[str, str, int | None]:
+    """Check a target name against the nominal config ``base`` (its numbers of modes; None: the paper's 2);
+    returns (section, field, index)."""
     m = _TARGET_RE.match(name)
     known = (
         [f"plant.{k}" for k in PLANT_FIELDS]
@@ -78,6 +89,7 @@ def parse_target(key: str, name: str) -> tuple[str, str, int | None]:
     base_name = f"{section}.{field}"
     if base_name in REALISM_TARGETS:
         size = REALISM_TARGETS[base_name][1]
+        size = axes(section, base) if size == N_DOF else size
         if index is not None and size == 0:
             raise ConfigError(key, f"{key}: {base_name} is a scalar and takes no [index]")
         if index is not None and index >= size:
@@ -86,18 +98,20 @@ def parse_target(key: str, name: str) -> tuple[str, str, int | None]:
     if field not in fields.get(section, ()):
         raise unknown()
     if section == "plant" and field == "zeta" and index is not None:
-        if index >= N_MODES:
+        n_modes = axes("plant", base) - 2
+        if index >= n_modes:
             raise ConfigError(
-                key, f"{key}: plant.zeta[j] is one of the {N_MODES} modes, j = 0..{N_MODES - 1}, got {index}"
+                key, f"{key}: plant.zeta[j] is one of the {n_modes} modes, j = 0..{n_modes - 1}, got {index}"
             )
         return section, field, index
     if section in ("plant", "estimate") and index is not None:
         raise ConfigError(key, f"{key}: {section}.{field} is a scalar and takes no [index]")
-    if section == "gains" and index is not None and index >= N_DOF:
-        raise ConfigError(key, f"{key}: axis index must be 0..{N_DOF - 1}, got {index}")
+    n_axes = axes(section, base)
+    if section == "gains" and index is not None and index >= n_axes:
+        raise ConfigError(key, f"{key}: axis index must be 0..{n_axes - 1}, got {index}")
     if section == "initial":
-        if index is None or index >= N_DOF:
-            raise ConfigError(key, f"{key}: initial.{field} needs a coordinate index [0..{N_DOF - 1}]")
+        if index is None or index >= n_axes:
+            raise ConfigError(key, f"{key}: initial.{field} needs a coordinate index [0..{n_axes - 1}]")
     return section, field, index
 
 

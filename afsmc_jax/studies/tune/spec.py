@@ -25,7 +25,6 @@ import jax.numpy as jnp
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
-from afsmc_jax.core.params import N_DOF
 from afsmc_jax.core.simulate import SimSetup
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
@@ -199,10 +198,11 @@ def _options(t: dict) -> dict:
         for k in objmod.TERMS:
             v = sc[k]
             if k in ("effort", "chattering"):
-                v = v if isinstance(v, list) else [v] * N_DOF
-                if len(v) != N_DOF:
-                    raise ConfigError(f"tune.scales.{k}", f"tune.scales.{k} must be a number or a list of {N_DOF}")
-                norm[k] = [number(f"tune.scales.{k}[{i}]", x, 0.0, lo_open=True) for i, x in enumerate(v)]
+                # a number, or one per axis of the plant (the length is checked against plant.modes in parse_tune)
+                if isinstance(v, list):
+                    norm[k] = [number(f"tune.scales.{k}[{i}]", x, 0.0, lo_open=True) for i, x in enumerate(v)]
+                else:
+                    norm[k] = number(f"tune.scales.{k}", v, 0.0, lo_open=True)
             else:
                 norm[k] = number(f"tune.scales.{k}", v, 0.0, lo_open=True)
         o["scales"] = norm
@@ -356,7 +356,18 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
         box_of(train, opts["minmax"]["coverage"])  # a box to search (no "choice" table, some spread)
     scales = None
     if opts["scales"] != "auto":
-        s = opts["scales"]
+        s = dict(opts["scales"])
+        n_plant = 2 + 2 * base["plant"]["modes"]  # effort and chattering: one scale per axis of the plant
+        for k in ("effort", "chattering"):
+            if not isinstance(s[k], list):
+                s[k] = [s[k]] * n_plant
+            elif len(s[k]) != n_plant:
+                raise ConfigError(
+                    f"tune.scales.{k}",
+                    f"tune.scales.{k} must be a number or a list of {n_plant} (one per axis of the plant, "
+                    f"plant.modes = {base['plant']['modes']}), got {len(s[k])}",
+                )
+        opts["scales"] = s
         scales = Scales(*(jnp.asarray(s[k], jnp.float64) for k in objmod.TERMS))
     return TuneSpec(data, opts, space, obj, scales, train, validation, heldout, setup)
 
