@@ -61,6 +61,18 @@ def _profile_text(res) -> str:
     )
 
 
+def _per_core_row(res, np32) -> str:
+    """The per-core comparison: the lever table's shipped row (one device, one core) against NumPy (one core)."""
+    rows = res.get("levers") or []
+    if not rows:
+        return ""
+    r = rows[0]
+    return (
+        f"| per core: afsmc_jax on one device (the lever table's shipped row, B={r['B']}) against NumPy "
+        f"| {r['sample_steps_per_s']:.3g} ({r['sample_steps_per_s'] / np32:.2g}x per core) | (not measured) |"
+    )
+
+
 def _best(res, dtype):
     rows = [r for r in res["project"] if r["dtype"] == dtype]
     return max(rows, key=lambda r: r["sample_steps_per_s"])
@@ -145,10 +157,11 @@ Medians over repeats, compile reported apart, `block_until_ready`.
 
 | | float32 | float64 |
 |---|---|---|
-| afsmc_jax, best batch | {b32["sample_steps_per_s"]:.3g} (B={b32["B"]}) | {b64["sample_steps_per_s"]:.3g} \
-(B={b64["B"]}) |
-| NumPy reference, batch on last axis (B={res["numpy"][0]["B"]}) | {np32:.3g} \
+| afsmc_jax, best batch, all {b32["devices"]} devices ({m["cores"]} cores) | {b32["sample_steps_per_s"]:.3g} \
+(B={b32["B"]}) | {b64["sample_steps_per_s"]:.3g} (B={b64["B"]}) |
+| NumPy reference, batch on last axis (B={res["numpy"][0]["B"]}), one core | {np32:.3g} \
 ({b32["sample_steps_per_s"] / np32:.2g}x) | {np64:.3g} ({b64["sample_steps_per_s"] / np64:.2g}x) |
+{_per_core_row(res, np32)}
 | plain JAX, vmap + jnp.linalg.solve (B={res["plain_jax"][0]["B"]}) | {pj32:.3g} \
 ({b32["sample_steps_per_s"] / pj32:.2g}x) | {pj64:.3g} ({b64["sample_steps_per_s"] / pj64:.2g}x) |
 | scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64["sample_steps_per_s"] / sp:.3g}x; \
