@@ -15,6 +15,8 @@
 4. **Spillover**: the paper's 2-mode controller on plants of --spill modes, all axes actuated against joints only:
    the same metrics, and the a_B boundary (the unmodelled modes get no feed-forward, so the 2-mode prediction
    should hold).
+5. **The step for spillover runs**: RK4 at its stable step against ``rk4_split`` (the unmodelled modes' stiffness
+   integrated exactly, Strang splitting) at larger steps, for accuracy and cost.
 
 Writes results.json (every number), REPORT.md (from results.json alone), config.json and versions.json.
 """
@@ -134,6 +136,52 @@ def boundary_sweep(n: int, n_ctrl: int, aB_star: float, dt: float, points: int, 
     }
 
 
+def step_study(n: int, dt_rk4: float, t_final: float, window: float) -> dict:
+    """Spillover plant of n modes under the 2-mode controller: RK4 at its stable step against RK4 inside a Strang
+    splitting that integrates the unmodelled modes' stiffness exactly (core/integrators.strang,
+    simulate.modal_split), at 1, 2 and 4 times that step and at 1 ms; each against RK4 at dt_rk4 / 8. Wall time
+    of a second call (compiled)."""
+    import jax
+
+    from afsmc_jax.core import simulate as sim
+    from afsmc_jax.core.metrics import metric_arrays
+    from afsmc_jax.core.stability import stable_dt_estimate
+
+    def run(method, dt):
+        sets = [f"sim.dt={dt}", f"sim.t_final={t_final}", f"sim.transient={window}"]
+        setup, sc = _config(n, 2, sets)
+        setup = dataclasses.replace(setup, save_every=0, method=method)
+        est = float(stable_dt_estimate(setup, sc))
+        fn = jax.jit(lambda s: sim.run(setup, s))
+        jax.block_until_ready(fn(sc))
+        t0 = time.perf_counter()
+        sol = jax.device_get(jax.block_until_ready(fn(sc)))
+        wall = time.perf_counter() - t0
+        a = metric_arrays(sol.metrics, setup.dt, setup.transient)
+        ok = int(sol.status) == 0
+        return {
+            "method": method,
+            "dt": dt,
+            "dt_estimate": est,
+            "status": int(sol.status),
+            "wall_s": wall,
+            "rms_platform_norm": float(a["rms_platform_norm"]) if ok else None,
+            "max_e_theta2": float(a["max_e"][1]) if ok else None,
+            "max_q": [float(x) for x in np.asarray(a["max_q"])] if ok else None,
+        }
+
+    ref = run("rk4", dt_rk4 / 8)
+    rows = [run("rk4", dt_rk4)]
+    for dt in sorted({min(1e-3, k * dt_rk4) for k in (1, 2, 4)} | {1e-3}):
+        rows.append(run("rk4_split", dt))
+    for r in rows:
+        if r["status"] == 0:
+            r["err_platform"] = abs(r["rms_platform_norm"] / ref["rms_platform_norm"] - 1)
+            r["err_e_theta2"] = abs(r["max_e_theta2"] / ref["max_e_theta2"] - 1)
+            r["err_max_q"] = float(np.max(np.abs(np.array(r["max_q"]) - ref["max_q"]) / np.max(ref["max_q"])))
+    return {"n": n, "reference": ref, "rows": rows}
+
+
 def _f(x, spec="{:.4g}"):
     return "–" if x is None else spec.format(x)
 
@@ -220,6 +268,33 @@ def write_report(d: dict) -> str:
             f"{r['rms_e_theta2']:.4g} | {1e3 * r['peak_midspan'][0]:.4g}, {1e3 * r['peak_midspan'][1]:.4g} | "
             f"{1e3 * r['final_midspan'][0]:.3g}, {1e3 * r['final_midspan'][1]:.3g} |"
         )
+    if d.get("step"):
+        lines += [
+            "",
+            "## The step for spillover runs: RK4 against a split step",
+            "",
+            "The 2-mode controller on plants of more modes: the unmodelled modes are open-loop, so their stiffness "
+            "sets RK4's step. `rk4_split` (Strang splitting: the unmodelled modes' undamped stiffness integrated "
+            "exactly, the rest by RK4; order 2) against RK4 at its stable step; errors against RK4 at that step "
+            "/ 8, over t >= the window start; wall time of a compiled call.",
+            "",
+            "| plant n | method | dt [ms] | linearised limit [ms] | status | RMS platform error | max e_θ2 "
+            "| max abs q (worst coordinate) | wall [s] |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for st in d["step"]:
+            for r in st["rows"]:
+                ok = r["status"] == 0
+                lines.append(
+                    f"| {st['n']} | {r['method']} | {1e3 * r['dt']:.3g} | {1e3 * r['dt_estimate']:.3g} | "
+                    f"{'ok' if ok else 'failed'} | "
+                    + (
+                        f"{r['err_platform']:.1e} | {r['err_e_theta2']:.1e} | {r['err_max_q']:.1e} | "
+                        if ok
+                        else "– | – | – | "
+                    )
+                    + f"{r['wall_s']:.2f} |"
+                )
     lines += ["", "## Which conclusions hold as n grows", "", *_conclusions(d)]
     return "\n".join(lines) + "\n"
 
@@ -300,17 +375,42 @@ def _conclusions(d: dict) -> list[str]:
     bad = [n for n, t in sorted(th.items()) if t["dt_stable"] < 1e-3]
     ok = [n for n, t in sorted(th.items()) if t["dt_stable"] >= 1e-3]
     t_big = th[max(th)]
+    held = f"holds for the closed loop up to n = {max(ok)}" if ok else "holds at no n"
+    head = f"{held}, not from n = {min(bad)}" if bad else f"{held} (every n here)"
     out.append(
-        "- **The paper's step, dt = 1 ms: holds for the closed loop up to n = "
-        f"{max(ok) if ok else '–'}, not from n = {min(bad) if bad else '–'}.** The closed loop's stable RK4 step "
+        f"- **The paper's step, dt = 1 ms: {head}.** The closed loop's stable RK4 step "
         "is larger than the RK4 limit of the stiffest mode alone because the controller's feed-forward cancels a_B "
         "of the elastic stiffness: without it (a_B = 0) the step falls to that limit "
         f"({1e3 * t_big['dt_stable_aB0']:.3g} against {1e3 * t_big['rk4_modal_limit']:.3g} ms at n = {t_big['n']}), "
         "and so does it with the 2-mode controller, whose unmodelled modes are open-loop "
         f"({1e3 * t_big['dt_stable_2mode_controller']:.3g} ms). Either way it falls about as 1/n², so runs with "
-        "more modes need the smaller steps used here; a step that integrates the unmodelled modes' stiffness "
-        "exactly would lift that limit for spillover studies (not built: see docs/model.md)."
+        "more modes need the smaller steps used here (the split step below is the measured alternative)."
     )
+    for st in d.get("step") or []:
+        rk = st["rows"][0]
+        split = [r for r in st["rows"][1:]]
+        held = [r for r in split if r["status"] == 0]
+        failed = [r for r in split if r["status"] != 0]
+        best = max(held, key=lambda r: r["dt"]) if held else None
+        out.append(
+            f"- **The split step, plant n = {st['n']} under the 2-mode controller:** RK4 at {1e3 * rk['dt']:.3g} ms "
+            + (f"(platform error off by {rk['err_platform']:.1e}); " if rk["status"] == 0 else "failed; ")
+            + (
+                f"rk4_split held up to {1e3 * best['dt']:.3g} ms (platform error off by {best['err_platform']:.1e}, "
+                f"{best['dt'] / rk['dt']:.2g}x RK4's step)"
+                if best
+                else "rk4_split held at none of the steps tried"
+            )
+            + (" and failed at " + ", ".join(f"{1e3 * r['dt']:.3g}" for r in failed) + " ms" if failed else "")
+            + (
+                ". The exact rotation removes the modes' own stiffness, but the splitting goes unstable at steps "
+                "its linearised estimate (the rest's RK4 limit) allows, as splittings of fast oscillations do once "
+                "omega dt passes about pi (resonances); the step it allows is not reliably larger, so RK4 at the "
+                "stable step stays the scheme of the config."
+                if failed
+                else ". It held at every step tried."
+            )
+        )
     return out
 
 
@@ -324,6 +424,7 @@ def main(argv=None) -> int:
     ap.add_argument("--window-start", type=float, default=3.0)
     ap.add_argument("--boundary-points", type=int, default=41)
     ap.add_argument("--boundary-t-final", type=float, default=8.0)
+    ap.add_argument("--step-t-final", type=float, default=3.0, help="horizon of the step study")
     ap.add_argument("--quick", action="store_true", help="n = 1, 2, 3; 1 s; 9-point boundaries (a smoke test)")
     args = ap.parse_args(argv)
     modes = [int(x) for x in args.modes.split(",")]
@@ -331,6 +432,7 @@ def main(argv=None) -> int:
     if args.quick:
         modes, spill = [1, 2, 3], [3]
         args.t_final, args.window_start, args.boundary_points, args.boundary_t_final = 1.0, 0.5, 9, 2.0
+        args.step_t_final = 0.3
     from afsmc_jax.runtime.fileio import OutputError, check_out, publish_dir, staging_dir
     from afsmc_jax.runtime.provenance import versions
 
@@ -359,6 +461,11 @@ def main(argv=None) -> int:
             boundary_sweep(n, 2, aB2, dtn, args.boundary_points, args.boundary_t_final, args.boundary_t_final / 2)
         )
         print(f"modes: spillover n = {n} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    res["step"] = []
+    for n in spill:
+        dtn = min(1e-3, 0.5 * theory(n)["dt_stable_2mode_controller"])
+        res["step"].append(step_study(n, dtn, args.step_t_final, args.step_t_final / 3))
+        print(f"modes: step study n = {n} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     res["wall_s"] = time.perf_counter() - t0
     res["args"] = {**vars(args), "argv": argv, "modes": modes, "spill": spill}
     with staging_dir(out) as tmp:

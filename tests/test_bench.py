@@ -44,3 +44,19 @@ def test_bench_rejects_bad_modes_before_compiling(capsys):
             main(["--modes", bad, "--quick", "--out", "/nonexistent/never"])
         assert exc.value.code == 2
         assert "--modes" in capsys.readouterr().err
+
+
+def test_diffrax_peer_runs_the_same_closed_loop():
+    pytest.importorskip("diffrax")
+    import jax.numpy as jnp
+
+    from afsmc_jax.bench.diffrax_peer import bench_diffrax, text
+
+    r = bench_diffrax(4, 20, jnp.float64, repeats=1)
+    # fixed-step RK4 in diffrax on the project's right-hand side is the project's own scheme: same final states
+    assert r["rk4"]["max_rel_diff_vs_project"] < 1e-10, r
+    assert r["rk4"]["steps_taken_max"] == 20
+    assert r["tsit5"]["steps_taken_median"] >= 1 and r["tsit5"]["sample_steps_per_s"] > 0
+    md = text({"diffrax": [r]})
+    assert "Tsit5" in md and "project / diffrax" in md
+    assert "not installed" in text({"diffrax": None})

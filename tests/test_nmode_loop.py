@@ -164,3 +164,54 @@ def test_tune_scales_are_one_per_axis_of_the_plant():
     with pytest.raises(ConfigError, match=r"tune\.scales\.effort.*list of 8") as exc:
         parse_tune(data([1.0] * 6))
     assert exc.value.key == "tune.scales.effort"
+
+
+def _split_run(method, dt, t_final=0.1, n=3):
+    setup, sc = af.build_run(af.load_config(None, [f"plant.modes={n}", f"sim.dt={dt}", f"sim.t_final={t_final}"]))
+    setup = dataclasses.replace(setup, save_every=0, method=method)
+    return jax.device_get(sim.run(setup, sc))
+
+
+def test_strang_step_is_exact_on_its_linear_part():
+    """With f = A x the rest is zero, so the split step is the exact flow of the oscillator whatever the step."""
+    import jax.numpy as jnp
+
+    from afsmc_jax.core import integrators
+
+    w = 3.0e3  # omega h = 30: far beyond any explicit method
+
+    def rot(x, h):
+        q, v = x
+        return (q * jnp.cos(w * h) + v / w * jnp.sin(w * h), v * jnp.cos(w * h) - w * q * jnp.sin(w * h))
+
+    lin = lambda x: (x[1], -(w**2) * x[0])  # noqa: E731
+    step = integrators.strang(integrators.rk4, rot, lin)
+    x = (jnp.asarray(1.0), jnp.asarray(0.0))
+    for i in range(10):
+        x, _ = step(lambda t, y: (lin(y), None), i * 1e-2, x, 1e-2)
+    np.testing.assert_allclose([float(x[0]), float(x[1])], [np.cos(w * 0.1), -w * np.sin(w * 0.1)], atol=1e-9 * w)
+
+
+def test_rk4_split_is_second_order_and_holds_beyond_rk4s_step_at_three_modes():
+    """rk4_split (the unmodelled modes' stiffness exact, the rest RK4) on a 3-mode plant under the 2-mode controller:
+    error ratio ~4 per halving of dt (order 2); at dt = 1 ms, beyond RK4's stable step (0.67 ms), RK4 fails and the
+    split step holds, within 2 % of the reference's platform error (results/modes has the full comparison)."""
+    from afsmc_jax.core.metrics import metric_arrays
+
+    ref = _split_run("rk4", 2.5e-5).final[0]
+    e = [np.max(np.abs(_split_run("rk4_split", dt).final[0] - ref)) for dt in (4e-4, 2e-4)]
+    assert 3.0 < e[0] / e[1] < 5.5, e
+    long = dict(t_final=2.0)
+    assert _split_run("rk4", 1e-3, **long).status != 0
+    a, b = _split_run("rk4_split", 1e-3, **long), _split_run("rk4", 1e-4, **long)
+    assert a.status == 0
+    pa, pb = (metric_arrays(s.metrics, d)["rms_platform_norm"] for s, d in ((a, 1e-3), (b, 1e-4)))
+    assert abs(float(pa) / float(pb) - 1) < 0.02
+
+
+def test_rk4_split_needs_unmodelled_modes_and_is_not_a_config_option():
+    with pytest.raises(ValueError, match="rk4_split"):
+        _split_run("rk4_split", 1e-3, n=2)
+    with pytest.raises(ConfigError, match="sim.method") as exc:
+        af.load_config(None, ["plant.modes=3", 'sim.method="rk4_split"'])
+    assert exc.value.key == "sim.method"

@@ -12,7 +12,9 @@ metrics reduced inside the scan, no trajectory kept. Throughput is sample-steps 
 4. a plain JAX formulation: ``vmap`` of a per-sample step that assembles D and uses ``jnp.linalg.solve``;
 5. reverse-mode gradient of a batch-mean loss through the (checkpointed) scan, and its peak memory;
 6. the throughput against the number of assumed modes per beam, and the structured mass solve against batched LU
-   (:mod:`afsmc_jax.bench.modes`).
+   (:mod:`afsmc_jax.bench.modes`);
+7. diffrax (``vmap`` over ``diffeqsolve`` on the project's right-hand side: fixed-step RK4 and Tsit5 at rtol 1e-6)
+   on one device against the project on one device (:mod:`afsmc_jax.bench.diffrax_peer`; the ``bench`` extra).
 
 Writes ``results/bench/bench.json``, ``BENCHMARKS.md``, ``throughput.png`` and ``REPORT.md``.
 
@@ -31,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from afsmc_jax.bench import diffrax_peer
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
 from afsmc_jax.bench.modes import bench_modes
@@ -71,6 +74,7 @@ def _check_args(ap: argparse.ArgumentParser, args) -> tuple[list[int], list[int]
         "memory_steps",
         "lever_batch",
         "modes_batch",
+        "diffrax_batch",
     ):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -109,13 +113,14 @@ def main(argv=None) -> int:
     ap.add_argument("--lever-batch", type=int, default=2048, help="batch (one chunk, one device) of the lever table")
     ap.add_argument("--modes", default="1,2,3,4,6,8", help="assumed modes per beam of the throughput-against-n table")
     ap.add_argument("--modes-batch", type=int, default=1024, help="batch (one chunk, one device) of that table")
+    ap.add_argument("--diffrax-batch", type=int, default=1024, help="batch (one device) of the diffrax peer")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = ap.parse_args(argv)
     batches, modes = _check_args(ap, args)
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
         args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256
-        args.modes_batch, modes = 64, [1, 2, 3]
+        args.modes_batch, modes, args.diffrax_batch = 64, [1, 2, 3], 16
     devices = jax.devices()
     argv = list(sys.argv[1:] if argv is None else argv)
     res = dict(
@@ -127,7 +132,7 @@ def main(argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
-    say = _stages(2 * len(batches) + 11)  # one call per measurement below: a bar on a terminal, lines in a log
+    say = _stages(2 * len(batches) + 12)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
@@ -149,6 +154,23 @@ def main(argv=None) -> int:
     ]
     for r in res["plain_jax"]:
         say(f"  plain   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s")
+    if diffrax_peer.available():
+        nd = max(10, min(args.steps, 500))
+        res["diffrax"] = [
+            diffrax_peer.bench_diffrax(args.diffrax_batch, nd, dt, max(1, args.repeats - 1))
+            for dt in (jnp.float32, jnp.float64)
+        ]
+        say(
+            "  diffrax "
+            + ", ".join(
+                f"{r['dtype']}: rk4 {r['rk4']['sample_steps_per_s']:.3g}, tsit5 {r['tsit5']['sample_steps_per_s']:.3g}"
+                for r in res["diffrax"]
+            )
+            + " sample-steps/s"
+        )
+    else:
+        res["diffrax"] = None
+        say("  diffrax not installed (pip install -e '.[bench]'): not measured")
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
     say(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated")
     ck = int(round(np.sqrt(args.grad_steps)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from afsmc_jax.bench.diffrax_peer import text as diffrax_text
 from afsmc_jax.bench.modes import text as modes_text
 from afsmc_jax.bench.workload import DT
 
@@ -166,6 +167,8 @@ Medians over repeats, compile reported apart, `block_until_ready`.
 ({b32["sample_steps_per_s"] / pj32:.2g}x) | {pj64:.3g} ({b64["sample_steps_per_s"] / pj64:.2g}x) |
 | scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64["sample_steps_per_s"] / sp:.3g}x; \
 {res["scipy"]["s_per_sample"]:.3g} s per sample per {res["scipy"]["t_final"]} s) |
+
+{diffrax_text(res)}
 
 Throughput over batch sizes 1024-65536, worst as a fraction of best: \
 {", ".join(f"{k} {v:.2f}" for k, v in flat.items())}.

@@ -38,8 +38,33 @@ def rk4(f, t, x, dt):
     return _tm(lambda xi, a, b, c, d: xi + dt / 6 * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4), aux
 
 
+def strang(step, rot, lin):
+    """Strang splitting x' = A x + (f(x) - A x): the linear part A exactly, the rest by ``step``, order 2.
+
+    ``rot(x, h)`` is the exact flow of x' = A x over h and ``lin(x)`` is A x (both pytrees like x). The step is
+    rot(h/2), then ``step`` on f - A x over h, then rot(h/2). The aux returned is f's at the rotated state.
+    Used by ``"rk4_split"`` (simulate.py) with A the stiffness of the modes the controller does not model.
+    """
+
+    def split_step(f, t, x, dt):
+        def f_rest(tt, y):
+            d, aux = f(tt, y)
+            return _tm(lambda di, li: di - li, d, lin(y)), aux
+
+        x1, aux = step(f_rest, t, rot(x, 0.5 * dt), dt)
+        return rot(x1, 0.5 * dt), aux
+
+    return split_step
+
+
+# the integrators of the config (sim.method)
 METHODS = {"euler": euler, "heun": heun, "rk4": rk4}
-ORDER = {"euler": 1, "heun": 2, "rk4": 4}
+# "rk4_split": RK4 inside a Strang splitting that integrates the stiffness of the modes the controller does not
+# model exactly (simulate.modal_split). API only, for the measurement of experiments/modes.py: its step is not
+# reliably larger than RK4's (resonance instabilities of the splitting once omega dt exceeds about pi, which the
+# linearised estimate of stability.py does not see), so the config does not offer it (docs/model.md, section 9).
+SPLIT = {"rk4_split": rk4}
+ORDER = {"euler": 1, "heun": 2, "rk4": 4, "rk4_split": 2}
 
 
 def stability_polynomial(method: str):
@@ -48,6 +73,6 @@ def stability_polynomial(method: str):
         return lambda w: 1 + w
     if method == "heun":
         return lambda w: 1 + w + w**2 / 2
-    if method == "rk4":
+    if method in ("rk4", "rk4_split"):  # rk4_split: RK4 on the part that is not split off (stability.py)
         return lambda w: 1 + w + w**2 / 2 + w**3 / 6 + w**4 / 24
     raise ValueError(f"sim.method must be one of {sorted(METHODS)}, got {method!r}")

@@ -81,7 +81,7 @@ class SimSetup:
             raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
         if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()
             raise ValueError(f"plant.model must be one of {model.VARIANTS}, got {self.plant_model!r}")
-        if self.method not in integrators.METHODS:
+        if self.method not in integrators.METHODS and self.method not in integrators.SPLIT:
             raise ValueError(f"sim.method must be one of {sorted(integrators.METHODS)}, got {self.method!r}")
         if not (self.dt > 0):
             raise ValueError(f"sim.dt must be > 0, got {self.dt}")
@@ -242,6 +242,42 @@ def _start(lp: _Loop, sc: Scenario):
     return theta0, Context(sc.z0, sc.zdot0, first_u, batch, dtype)
 
 
+def modal_split(sc: Scenario, n_ctrl: int):
+    """(rot, lin) of the ``"rk4_split"`` step (API only, measured in experiments/modes.py; integrators.SPLIT):
+    the undamped stiffness of the plant's modes that a controller of ``n_ctrl`` modes per beam does not model,
+    q_j'' = -omega_j^2 q_j with omega_j^2 = K_j / M_j (nmode's modal stiffness and mass, per sample). ``lin(x)`` is
+    that linear part of d/dt x for a state x = (z, zdot, ...), ``rot(x, h)`` its exact flow (a rotation of each
+    (q_j, qdot_j / omega_j)); every other coordinate and state is left to RK4. What is left for RK4 on those modes
+    is the inertial coupling with the joints (D's H block), the damping and the forces."""
+    from afsmc_jax.core import nmode
+
+    n = dynamics.modes_of(sc.z0)
+    idx = np.setdiff1d(np.arange(2 + 2 * n), dynamics.controller_index(n, n_ctrl))
+    if idx.size == 0:
+        raise ValueError(
+            f'sim.method = "rk4_split" splits off the modes the controller does not model, and controller.modes = '
+            f"{n_ctrl} models all of plant.modes = {n}: use rk4, or a plant with more modes"
+        )
+    w2 = (nmode.modal_stiffness(sc.plant, n) / nmode.modal_mass(sc.plant, n))[idx - 2]  # (m, batch...)
+    w = jnp.sqrt(w2)
+
+    def lin(x):
+        z, zdot = x[0], x[1]
+        dz = jnp.zeros_like(z).at[idx].set(zdot[idx])
+        dzd = jnp.zeros_like(zdot).at[idx].set(-w2 * z[idx])
+        return (dz, dzd, *jax.tree_util.tree_map(jnp.zeros_like, tuple(x[2:])))
+
+    def rot(x, h):
+        z, zdot = x[0], x[1]
+        c, s_ = jnp.cos(w * h), jnp.sin(w * h)
+        q, v = z[idx], zdot[idx]
+        z = z.at[idx].set(c * q + s_ * v / w)
+        zdot = zdot.at[idx].set(c * v - w * s_ * q)
+        return (z, zdot, *x[2:])
+
+    return rot, lin
+
+
 def closed_loop_rhs(setup: SimSetup, sc: Scenario):
     """f(t, (z, zdot, theta, ode)) -> (d/dt state, ControlOutput): the continuous closed loop of the run at step 0,
     with every option of ``setup`` (ode: the options' continuous states, e.g. the actuator lag's output), and
@@ -280,7 +316,10 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     batch = sc.z0.shape[1:]
     lp = _loop_pieces(setup, sc)
     opt, ctl = lp.opt, lp.ctl
-    step_method = integrators.METHODS[setup.method]
+    if setup.method in integrators.SPLIT:
+        step_method = integrators.strang(integrators.SPLIT[setup.method], *modal_split(sc, lp.modes))
+    else:
+        step_method = integrators.METHODS[setup.method]
     dt = jnp.asarray(setup.dt, dtype)
 
     def sample(x, state, t, i, held):

@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from afsmc_jax.core.integrators import stability_polynomial
-from afsmc_jax.core.simulate import Scenario, SimSetup, closed_loop_rhs
+from afsmc_jax.core.integrators import SPLIT, stability_polynomial
+from afsmc_jax.core.simulate import Scenario, SimSetup, closed_loop_rhs, modal_split
 from afsmc_jax.core.solution import STATUS_OK
 
 
@@ -26,9 +26,17 @@ def _jacobian(setup: SimSetup, sc: Scenario, t):
     dtype = sc.z0.dtype
     f, x0 = closed_loop_rhs(setup, sc)
     flat, unravel = ravel_pytree(x0)
+    if setup.method in SPLIT:
+        # the split-off linear part is integrated exactly: the explicit step's limit is that of the rest
+        _, lin = modal_split(sc, setup.controller.modes)
+    else:
+        lin = None
 
     def g(v):
-        dx, _ = f(t.astype(dtype), unravel(v))
+        x = unravel(v)
+        dx, _ = f(t.astype(dtype), x)
+        if lin is not None:
+            dx = jax.tree_util.tree_map(lambda a, b: a - b, dx, lin(x))
         return ravel_pytree(dx)[0]
 
     return jax.jacfwd(g)(flat)

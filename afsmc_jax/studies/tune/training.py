@@ -174,7 +174,8 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     raw_init = raw
     t0 = time.perf_counter()
     if ts.scales is None:
-        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales(n_dof=train0.z0.shape[0]))
+        n_plant = 2 + 2 * ts.train.base["plant"]["modes"]  # effort and chattering: per axis of the plant
+        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales(n_dof=n_plant))
         scales = calibrate(aux0)
     else:
         scales = ts.scales
