@@ -43,6 +43,7 @@ class Mutant(NamedTuple):
     old: str  # must occur exactly once in the file
     new: str
     why: str
+    tests: tuple[str, ...] = ()  # its own selection (modules beyond the core loop), else --tests / DEFAULT_TESTS
 
 
 MUTANTS = [
@@ -98,8 +99,8 @@ MUTANTS = [
     Mutant(
         "equivalent_control_no_aD",
         "core/controllers.py",
-        "return est.a_D * model.mass_times(D, zddot_r)",
-        "return model.mass_times(D, zddot_r)",
+        "return est.a_D * Dz + est.a_C * Cv + est.a_B * B",
+        "return Dz + est.a_C * Cv + est.a_B * B",
         "D_hat = D instead of a_D D",
     ),
     Mutant(
@@ -168,8 +169,8 @@ MUTANTS = [
     Mutant(
         "qdot_feedback_sign",
         "core/controllers.py",
-        "            opts.qdot_gain\n            * est.a_D",
-        "            -opts.qdot_gain\n            * est.a_D",
+        "fb = opts.qdot_gain * est.a_D * dynamics.joint_coupling(",
+        "fb = -opts.qdot_gain * est.a_D * dynamics.joint_coupling(",
         "deflection-rate feedback with the wrong sign",
     ),
     Mutant(
@@ -213,6 +214,63 @@ MUTANTS = [
         "return (z1, zd1, lp.project(th1)), ode1, opt.update(state, i), out, held",
         "return (z1, zd1, th1), ode1, opt.update(state, i), out, held",
         "the projection's clip after each step is missing",
+    ),
+    # beyond the core loop: the n-mode model, the split step, the metrics, the sampling transforms, the objective
+    Mutant(
+        "nmode_stiffness_j2",
+        "core/nmode.py",
+        "    j4 = _j(n) ** 4 * _PI**4\n",
+        "    j4 = _j(n) ** 2 * _PI**4\n",
+        "the n-mode stiffness K_ij grows as j^2 instead of j^4",
+        ("tests/test_nmode.py",),
+    ),
+    Mutant(
+        "nmode_schur_sign",
+        "core/nmode.py",
+        "    s01 = g12 - iM2 * jnp.sum(hc * a2, axis=0)\n",
+        "    s01 = g12 + iM2 * jnp.sum(hc * a2, axis=0)\n",
+        "a sign of the Schur complement's off-diagonal entry",
+        ("tests/test_nmode.py",),
+    ),
+    Mutant(
+        "spillover_u_on_every_mode",
+        "core/controllers.py",
+        "        return out._replace(u=jnp.zeros_like(z).at[idx].set(out.u))\n",
+        "        return out._replace(u=jnp.zeros_like(z).at[idx].set(out.u).at[idx[-1] + 1 :].add(1.0))\n",
+        "the unmodelled modes of a spillover run get an input",
+        ("tests/test_nmode_loop.py",),
+    ),
+    Mutant(
+        "split_rotation_sign",
+        "core/simulate.py",
+        "        zdot = zdot.at[idx].set(c * v - w * s_ * q)\n",
+        "        zdot = zdot.at[idx].set(c * v + w * s_ * q)\n",
+        "the split step's exact flow rotates the wrong way",
+        ("tests/test_nmode_loop.py",),
+    ),
+    Mutant(
+        "rms_platform_no_sqrt",
+        "core/metrics.py",
+        '        "rms_platform_norm": np.sqrt(np.sum(np.asarray(met.sum_pe2), axis=-1) / n),\n',
+        '        "rms_platform_norm": np.sum(np.asarray(met.sum_pe2), axis=-1) / n,\n',
+        "the RMS platform error is a mean square",
+        ("tests/test_metrics.py",),
+    ),
+    Mutant(
+        "log_uniform_linear",
+        "studies/sampling/design.py",
+        "        return np.exp(lo + (hi - lo) * u)\n",
+        "        return np.exp(lo) + (np.exp(hi) - np.exp(lo)) * u\n",
+        "log-uniform draws uniform in the value, not in its log",
+        ("tests/test_sampling.py",),
+    ),
+    Mutant(
+        "failure_cost_sign",
+        "studies/objective.py",
+        "    return obj.penalty * (1.0 + (t_final - tf) / t_final)\n",
+        "    return obj.penalty * (1.0 - (t_final - tf) / t_final)\n",
+        "an earlier failure costs less, not more",
+        ("tests/test_tune.py::test_failed_samples_never_give_nan_gradients",),
     ),
 ]
 
@@ -278,7 +336,7 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     results = []
     for m in chosen:
-        verdict, wall, detail = run_one(m, args.tests, args.timeout)
+        verdict, wall, detail = run_one(m, list(m.tests) or args.tests, args.timeout)
         results.append((m, verdict, wall, detail))
         print(f"{verdict:9s} {wall:6.1f} s  {m.name:32s} {detail}", flush=True)
     killed = sum(v != "survived" for _, v, _, _ in results)
