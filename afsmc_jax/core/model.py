@@ -35,6 +35,13 @@ VARIANTS = ("paper", "consistent", "full")
 _PI = jnp.pi
 
 
+def _rows(x: jax.Array) -> tuple[jax.Array, ...]:
+    """The rows x[0], x[1], ... of x, split once. Reverse mode then gathers their cotangents with one stack
+    instead of one zero-padded full-size array per indexing (the transpose of a slice), which is what made the
+    gradient of the step several times its forward cost."""
+    return tuple(jnp.unstack(x))
+
+
 def _check_variant(variant: str) -> None:
     if variant not in VARIANTS:
         raise ValueError(f"model variant must be one of {VARIANTS}, got {variant!r}")
@@ -83,7 +90,8 @@ def mass_entries(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -
     every entry is a (B,) vector and the whole model vectorises across samples.
     """
     _check_variant(variant)
-    phi = z[0] - z[1]
+    zr = _rows(z)
+    phi = zr[0] - zr[1]
     c, s = jnp.cos(phi), jnp.sin(phi)
     zero = jnp.zeros_like(c)
     g11 = (p.m1 / 3 + p.m2 + p.m) * p.l1**2 + zero
@@ -93,9 +101,9 @@ def mass_entries(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -
     if variant == "full":
         # Kinetic-energy terms the paper drops: rotation of the deflected beams (w^2 theta'^2) and the
         # coupling of beam 2's deflection with the rotation of beam 1 (w2 theta1' theta2' sin phi).
-        g11 = g11 + p.m1 / 2 * (z[2] ** 2 + z[3] ** 2)
-        g22 = g22 + p.m2 / 2 * (z[4] ** 2 + z[5] ** 2)
-        g12 = g12 + h * s * z[4]
+        g11 = g11 + p.m1 / 2 * (zr[2] ** 2 + zr[3] ** 2)
+        g22 = g22 + p.m2 / 2 * (zr[4] ** 2 + zr[5] ** 2)
+        g12 = g12 + h * s * zr[4]
     return Mass(
         g11=g11,
         g12=g12,
@@ -110,6 +118,7 @@ def mass_entries(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -
 
 def mass_times(D: Mass, v: jax.Array) -> jax.Array:
     """D v, (6, ...)."""
+    v = _rows(v)
     return jnp.stack(
         [
             D.g11 * v[0] + D.g12 * v[1] + D.a1 * (v[2] - 0.5 * v[3]) + D.hc * v[4],
@@ -146,6 +155,7 @@ def solve_mass(D: Mass, r: jax.Array) -> jax.Array:
     elementwise, so a batch with samples on the last axis runs as plain vector arithmetic.
     """
     iM1, iM2 = 1.0 / D.M1, 1.0 / D.M2
+    r = _rows(r)
     # S = G - H M^-1 H^T (SPD because D is)
     s00 = D.g11 - 1.25 * D.a1**2 * iM1 - D.hc**2 * iM2
     s01 = D.g12 - D.hc * D.a2 * iM2
@@ -181,8 +191,11 @@ def coriolis_times(
     transposes) this is 1/2 [D' v (n.zdot) + D' zdot (n.v) - n (zdot^T D' v)], a dozen multiply-adds.
     """
     _check_variant(variant)
-    s = jnp.sin(z[0] - z[1])
+    zr = _rows(z)
+    s = jnp.sin(zr[0] - zr[1])
     o = jnp.zeros_like(s)
+    if variant in ("paper", "consistent"):
+        zdot, v = _rows(zdot), _rows(v)
     if variant == "paper":
         # The printed C = [[U Theta_dot, X], [V^T Theta_dot, 0]]; U21 as printed: -(1/2)(m2 + m), not -(m2/2 + m).
         u12 = (p.m2 / 2 + p.m) * p.l1 * p.l2 * s
@@ -239,15 +252,17 @@ def potential_energy(p: BoomParams, z: jax.Array, variant: Variant = "consistent
 def potential_forces(p: BoomParams, z: jax.Array, variant: Variant = "consistent") -> jax.Array:
     """B(z): (6,) gravity and elastic generalised forces [N m, N m, N, N, N, N] (paper eq. 2)."""
     _check_variant(variant)
-    th1, th2, q = z[0], z[1], z[2:]
+    rigid, q = jnp.split(z, [2])
+    th1, th2 = _rows(rigid)
     c1, c2 = jnp.cos(th1), jnp.cos(th2)
     b1 = (p.m1 / 2 + p.m2 + p.m) * p.g * p.l1 * c1
     b2 = (p.m2 / 2 + p.m) * p.g * p.l2 * c2
     bq = modal_stiffness(p) * q
     if variant == "full":
         s1, s2 = jnp.sin(th1), jnp.sin(th2)
-        b1 = b1 - 2 / _PI * p.g * p.m1 * q[0] * s1
-        b2 = b2 - 2 / _PI * p.g * p.m2 * q[2] * s2
+        qr = _rows(q)
+        b1 = b1 - 2 / _PI * p.g * p.m1 * qr[0] * s1
+        b2 = b2 - 2 / _PI * p.g * p.m2 * qr[2] * s2
         bq = bq + 2 / _PI * p.g * jnp.stack([p.m1 * c1, 0.0 * c1, p.m2 * c2, 0.0 * c2])
     return jnp.concatenate([jnp.stack([b1, b2]), bq])
 
@@ -267,7 +282,8 @@ def damping_forces(p: BoomParams, zdot: jax.Array) -> jax.Array:
     K = modal_stiffness(p)
     omega = jnp.sqrt(K / M)
     c = 2 * p.zeta * omega * M + p.rayleigh_alpha * M + p.rayleigh_beta * K
-    return jnp.concatenate([jnp.zeros_like(zdot[:2]), c * zdot[2:]])
+    rigid, qdot = jnp.split(zdot, [2])
+    return jnp.concatenate([jnp.zeros_like(rigid), c * qdot])
 
 
 def kinetic_energy(p: BoomParams, z: jax.Array, zdot: jax.Array, variant: Variant = "consistent") -> jax.Array:
@@ -295,6 +311,7 @@ def platform_position(p: BoomParams, z: jax.Array) -> jax.Array:
 
     The pinned-pinned modes vanish at both beam ends, so the tip depends on the angles only.
     """
-    x = p.l1 * jnp.cos(z[0]) + p.l2 * jnp.cos(z[1])
-    y = p.l1 * jnp.sin(z[0]) + p.l2 * jnp.sin(z[1])
+    th1, th2 = _rows(z)[:2]
+    x = p.l1 * jnp.cos(th1) + p.l2 * jnp.cos(th2)
+    y = p.l1 * jnp.sin(th1) + p.l2 * jnp.sin(th2)
     return jnp.stack([x, y])
