@@ -465,7 +465,7 @@ def main(argv=None) -> int:
     )
     args = ap.parse_args(argv)
     if args.measure_gradients:
-        cases = [(48, 1500, "reverse", True), (48, 1500, "forward", True), (256, 10000, "reverse", False)]
+        cases = [(48, 4000, "reverse", True), (48, 4000, "forward", True), (256, 10000, "reverse", False)]
         if args.quick:
             cases = [(3, 50, "reverse", True), (3, 50, "forward", True)]
         measure_gradients(args.config, args.out, cases)

@@ -9,7 +9,7 @@ from conftest import make_scenario
 from afsmc_jax.core import model
 from afsmc_jax.core.controllers import ControllerSpec
 from afsmc_jax.core.params import BoomParams, Estimate, Gains
-from afsmc_jax.core.simulate import SimSetup, simulate
+from afsmc_jax.core.simulate import SimSetup, run, simulate
 from afsmc_jax.core.solution import STATUS_OK
 from afsmc_jax.core.stability import classify_failure, stable_dt_estimate
 
@@ -200,6 +200,31 @@ def test_simulate_batch_matches_vmap_and_chunking():
             scale = float(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), initial=1.0))
             np.testing.assert_allclose(y, x, rtol=1e-11, atol=1e-13 * scale)
     assert np.any(np.asarray(ref.status) != STATUS_OK)  # the workload contains diverging samples
+
+
+def test_every_step_rematerialised_gives_the_plain_gradient():
+    """checkpoint >= n_steps (every step rematerialised, no blocks): the same run and, to rounding, the same gradient
+    as the plain scan; a diverging sample in the batch keeps both finite and equal."""
+    import dataclasses
+
+    from afsmc_jax.bench.workload import workload
+    from afsmc_jax.core.batch import to_batch_last
+
+    sc = to_batch_last(workload(3, jnp.float64, seed=3))
+    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[2].set(1.4)))
+    base = SimSetup(n_steps=40, save_every=0)
+    remat = dataclasses.replace(base, checkpoint=40)
+
+    def loss(setup, lam):
+        sol = run(setup, sc._replace(gains=dataclasses.replace(sc.gains, lam=lam)))
+        return jnp.sum(jnp.where(sol.status == STATUS_OK, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0)), sol.status
+
+    (v0, st0), g0 = jax.jit(jax.value_and_grad(lambda x: loss(base, x), has_aux=True))(sc.gains.lam)
+    (v1, st1), g1 = jax.jit(jax.value_and_grad(lambda x: loss(remat, x), has_aux=True))(sc.gains.lam)
+    assert int(st0[2]) != STATUS_OK and np.array_equal(st0, st1)
+    np.testing.assert_allclose(v1, v0, rtol=1e-13)
+    np.testing.assert_allclose(g1, g0, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(g0))))
+    assert np.all(np.isfinite(np.asarray(g1))) and float(jnp.max(jnp.abs(g1))) > 0
 
 
 @pytest.mark.slow  # ~100 s of compilation; the tuner's reverse-mode FD test covers the gradient by default

@@ -204,13 +204,30 @@ def test_reverse_gradient_matches_finite_differences(tiny_path):
     _fd_check(f, raw, g)
 
 
+def test_auto_mode_and_checkpoint_are_chosen_by_cost(tiny_path):
+    """mode "auto": forward mode up to FORWARD_MAX_TANGENTS raw scalars, reverse beyond; checkpoint "auto": every step
+    rematerialised when the batch's stored steps fit the budget (3 samples x 50 steps do), nested sqrt(n) blocks
+    when they do not. Nothing is compiled."""
+    from afsmc_jax.core import simulate as loop
+
+    few = 'tune.params={lam={share="group"}, A={share="shared"}}'  # 2 + 1 raw scalars
+    assert tune.load_tune(tiny_path, [few, 'tune.mode="auto"']).options["mode"] == "forward"
+    ts = tune.load_tune(tiny_path, ['tune.mode="auto"', 'tune.checkpoint="auto"'])  # 2 + 1 + 6 raw scalars
+    assert ts.options["mode"] == "reverse" and ts.setup.checkpoint == 50
+    sc0 = nominal(ts.train)[1]
+    per_step = 8 * (6 + 6 + 6 * 5)  # z, zdot, theta_k of one float64 sample, no option states
+    assert loop.checkpoint_for(ts.setup, sc0, samples=3, budget=50 * 3 * per_step) == 50
+    assert loop.checkpoint_for(ts.setup, sc0, samples=3, budget=50 * 3 * per_step - 1) == 7
+
+
 @pytest.mark.slow
-def test_checkpointed_gradient_is_the_same(tiny_path):
-    """The production path (nested jax.checkpoint, blocks of round(sqrt(50)) = 7 steps + a tail of 1) gives the same
-    gradient as the plain scan, to rounding."""
-    ts = tune.load_tune(tiny_path, ['tune.checkpoint="auto"'])
+@pytest.mark.parametrize("ck", ["auto", "7"])
+def test_checkpointed_gradient_is_the_same(tiny_path, ck):
+    """The production paths (auto: every step rematerialised, 50 = n_steps; 7: nested jax.checkpoint, blocks of 7
+    steps + a tail of 1) give the same gradient as the plain scan, to rounding."""
+    ts = tune.load_tune(tiny_path, ['tune.checkpoint="auto"' if ck == "auto" else f"tune.checkpoint={ck}"])
     plain = dataclasses.replace(ts.setup, checkpoint=0)  # = the FD test's setup: its compiled gradient is reused
-    assert ts.setup.checkpoint == 7
+    assert ts.setup.checkpoint == (50 if ck == "auto" else 7)
     sc = tune.batch(ts.train, np.arange(3))
     sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B.at[0].set(1.3)))
     raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)

@@ -52,10 +52,12 @@ class SimSetup:
     residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
     chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
     reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
-    checkpoint: 0, or a block length k for reverse-mode gradients when save_every == 0: the scan is nested
-    (blocks of k steps), each block and each step inside it is rematerialised (``jax.checkpoint``), so the
+    checkpoint: 0, or a block length k for reverse-mode gradients when save_every == 0. k < n_steps: the scan is
+    nested (blocks of k steps), each block and each step inside it is rematerialised (``jax.checkpoint``), so the
     backward pass stores n_steps / k block carries plus k step carries instead of every RK4 stage of every
-    step -- memory O((n/k + k) * state) for about one extra forward pass of compute. k ~ sqrt(n_steps).
+    step -- memory O((n/k + k) * state) for two extra forward passes of compute; k ~ sqrt(n_steps). k >= n_steps:
+    every step is rematerialised and the inputs of all n_steps steps are stored (memory O(n * state), one extra
+    forward pass): the fastest gradient where it fits (:func:`checkpoint_for` chooses).
     """
 
     plant_model: str = "consistent"
@@ -151,6 +153,9 @@ def _check_and_freeze(setup: SimSetup, status, t_fail, t, x_next, x, aux_next=No
 
 def _scan_metrics_only(setup: SimSetup, step, carry):
     """Run ``step(carry, i) -> carry`` over every step, keeping no trajectory; checkpointed if asked (SimSetup)."""
+    if setup.checkpoint >= setup.n_steps:
+        step_ckpt = jax.checkpoint(lambda c, i: (step(c, i), None), prevent_cse=False)
+        return jax.lax.scan(step_ckpt, carry, jnp.arange(setup.n_steps), unroll=setup.unroll)[0]
     if setup.checkpoint > 0:
         k = setup.checkpoint
         n_blocks, n_tail = divmod(setup.n_steps, k)
@@ -166,6 +171,30 @@ def _scan_metrics_only(setup: SimSetup, step, carry):
         return carry
     carry, _ = jax.lax.scan(lambda c, i: (step(c, i), None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll)
     return carry
+
+
+STEP_STORE_BUDGET = 2**30  # bytes: what checkpoint_for lets the stored steps of a reverse-mode gradient take
+# Forward mode costs one tangent per parameter, reverse mode about a constant: with p tangents jacfwd took
+# (2.6 + 0.85 p) forward runs and the reverse-mode gradient 6.3 (64 samples x 2000 steps, float64, 2 cores; afsmc
+# bench measures both), so "auto" modes use forward mode up to this many parameters.
+FORWARD_MAX_TANGENTS = 4
+
+
+def checkpoint_for(setup: SimSetup, sc: Scenario, samples: int = 1, budget: int = STEP_STORE_BUDGET) -> int:
+    """The ``SimSetup.checkpoint`` of a reverse-mode gradient of this run: n_steps (every step rematerialised, the
+    inputs of every step stored: the fastest) when n_steps times the bytes of one step's state fits ``budget``,
+    else round(sqrt(n_steps)) (nested blocks: memory O(sqrt(n)) for one more forward pass).
+
+    One step's state is the loop state (z, zdot, theta_k) and the options' states of ``sc`` (with its batch, if it
+    has one) times ``samples`` (the batch of a gradient whose ``sc`` is one sample); XLA stores about that per step
+    (``afsmc bench`` measures both variants and this estimate side by side). Nothing is compiled."""
+    lp = _loop_pieces(setup, sc)
+    theta0, ctx = _start(lp, sc)
+    shapes = jax.eval_shape(lambda: (sc.z0, sc.zdot0, theta0, lp.opt.ode_init(ctx), lp.opt.init(ctx)))
+    per_step = sum(int(np.prod(x.shape)) * jnp.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(shapes))
+    if setup.n_steps * per_step * samples <= budget:
+        return setup.n_steps
+    return max(1, round(float(np.sqrt(setup.n_steps))))
 
 
 def _zero_output(theta0, z0) -> ControlOutput:

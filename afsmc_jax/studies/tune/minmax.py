@@ -36,8 +36,7 @@ from afsmc_jax.studies.tune.space import ParamSpace, apply_params, columns
 from afsmc_jax.studies.worstcase.ascent import ascend, distinct_best, lhs_starts
 from afsmc_jax.studies.worstcase.box import Box, box_of
 from afsmc_jax.studies.worstcase.embed import ScenarioMap, scenario_at, scenario_map
-
-FORWARD_MAX_DIMS = 8  # as afsmc worstcase: forward mode (one tangent per dimension) up to 8 box dimensions
+from afsmc_jax.studies.worstcase.spec import FORWARD_MAX_DIMS  # as afsmc worstcase's mode "auto"
 
 
 class MinMax(NamedTuple):

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from typing import Any
 
 import jax.numpy as jnp
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
-from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS, SimSetup, checkpoint_for
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
 from afsmc_jax.studies.tune.space import ParamSpace, Tunable, init_raw
@@ -57,7 +56,7 @@ _TUNE_KEYS: dict[str, Any] = {
     "iterations": 40,
     "seed": 0,
     "resample": False,
-    "mode": "reverse",
+    "mode": "auto",
     "checkpoint": "auto",
     "patience": 10,
     "aggregate": "mean",
@@ -151,7 +150,7 @@ def _options(t: dict) -> dict:
     o["dt_check"] = integer("tune.dt_check", o["dt_check"], 2)
     if not isinstance(o["resample"], bool):
         raise ConfigError("tune.resample", f"tune.resample must be true or false, got {o['resample']!r}")
-    o["mode"] = enum("tune.mode", o["mode"], ("reverse", "forward"))
+    o["mode"] = enum("tune.mode", o["mode"], ("auto", "reverse", "forward"))
     o["aggregate"] = enum("tune.aggregate", o["aggregate"], objmod.AGGREGATES)
     o["alpha"] = number("tune.alpha", o["alpha"], 0.0, 1.0, hi_open=True)
     o["temperature"] = number("tune.temperature", o["temperature"], 0.0, lo_open=True)
@@ -345,11 +344,15 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     from afsmc_jax.studies.sampling import nominal
 
     setup, sc0 = nominal(train)
+    raw0 = init_raw(space, sc0.gains)  # checks the starting gains against the bounds
+    if opts["mode"] == "auto":
+        # forward mode costs a tangent per raw scalar, reverse mode about a constant (simulate.FORWARD_MAX_TANGENTS)
+        n_raw = sum(int(jnp.size(v)) for v in raw0.values())
+        opts["mode"] = "forward" if n_raw <= FORWARD_MAX_TANGENTS else "reverse"
     if opts["mode"] == "reverse" and opts["checkpoint"] != "off":
-        # sqrt(n) blocks of sqrt(n) steps: memory O(sqrt(n)) carries for about one extra forward pass
-        ck = max(1, round(math.sqrt(setup.n_steps))) if opts["checkpoint"] == "auto" else opts["checkpoint"]
+        # auto: every step rematerialised if the training batch's stored steps fit, else sqrt(n) nested blocks
+        ck = checkpoint_for(setup, sc0, samples=opts["train"]) if opts["checkpoint"] == "auto" else opts["checkpoint"]
         setup = dataclasses.replace(setup, checkpoint=ck)
-    init_raw(space, sc0.gains)  # checks the starting gains against the bounds
     if opts["minmax"] is not None:
         from afsmc_jax.studies.worstcase.box import box_of
 

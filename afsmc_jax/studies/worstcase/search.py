@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import sys
 from typing import NamedTuple
 
@@ -32,7 +31,7 @@ import numpy as np
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
 from afsmc_jax.core.metrics import metric_columns
-from afsmc_jax.core.simulate import SimSetup, run
+from afsmc_jax.core.simulate import SimSetup, checkpoint_for, run
 from afsmc_jax.core.solution import STATUS_NAMES
 from afsmc_jax.studies.worstcase.ascent import Ascent, ascend, distinct_best, lhs_starts
 from afsmc_jax.studies.worstcase.box import Box
@@ -79,7 +78,11 @@ def problem(ws, scales=None) -> Problem:
     setup, smap = scenario_map(ws.sweep, ws.box)
     ck = ws.options["checkpoint"]
     if ws.mode == "reverse" and ck != "off":
-        setup = dataclasses.replace(setup, checkpoint=max(1, round(math.sqrt(setup.n_steps))) if ck == "auto" else ck)
+        if ck == "auto":  # every step rematerialised if the starts' stored steps fit, else sqrt(n) nested blocks
+            from afsmc_jax.studies.sampling import nominal
+
+            ck = checkpoint_for(setup, nominal(ws.sweep)[1], samples=ws.options["starts"])
+        setup = dataclasses.replace(setup, checkpoint=ck)
     obj = ws.objective
     pb = Problem(setup, ws.box, obj, ws.mode, smap, ws.options)
     if scales is not None:

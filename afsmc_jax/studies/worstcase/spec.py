@@ -10,8 +10,9 @@ name is used here), so ``afsmc worstcase --config configs/sweeps/paper_uncertain
     seed = 0              # of the Latin hypercube
     coverage = 0.99       # normal / log-normal targets: the central quantile range searched
     mode = "auto"         # gradient: "forward" (one tangent per box dimension), "reverse" (checkpointed); auto:
-                          #   forward up to 8 dimensions
-    checkpoint = "auto"   # reverse mode: block length, "auto" = round(sqrt(n_steps)), or "off"
+                          #   forward up to 4 dimensions (measured: afsmc bench)
+    checkpoint = "auto"   # reverse mode: block length, "auto" = every step if the stored steps fit 1 GiB, else
+                          #   round(sqrt(n_steps)) (simulate.checkpoint_for); an integer; or "off"
     penalty = 10.0        # a failed point costs penalty * (1 + (t_final - t_fail) / t_final), in units of J
     scales = "nominal"    # S_k: the term at the nominal config ("nominal"), 1 ("none"), or a table {column = S}
     surrogate = "none"    # "rms": ascend the rms in place of a max over time (the true J is reported)
@@ -42,12 +43,13 @@ from typing import Any
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
+from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS
 from afsmc_jax.studies.worstcase.ascent import OPTIMIZERS, SCHEDULES
 from afsmc_jax.studies.worstcase.box import Box, box_of
 from afsmc_jax.studies.worstcase.objective import SURROGATES, WorstObjective, parse_column
 
 MODES = ("auto", "forward", "reverse")
-FORWARD_MAX_DIMS = 8  # mode "auto": forward mode costs one tangent per dimension, reverse mode ~ a constant
+FORWARD_MAX_DIMS = FORWARD_MAX_TANGENTS  # mode "auto": forward mode costs a tangent per dimension, reverse ~ constant
 
 _KEYS: dict[str, Any] = {
     "starts": 16,
