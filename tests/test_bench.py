@@ -60,3 +60,29 @@ def test_diffrax_peer_runs_the_same_closed_loop():
     md = text({"diffrax": [r]})
     assert "Tsit5" in md and "project / diffrax" in md
     assert "not installed" in text({"diffrax": None})
+
+
+def test_numpy_pool_deals_every_sample_to_a_worker():
+    import numpy as np
+
+    from afsmc_jax.bench.peers import bench_numpy_pool
+
+    r = bench_numpy_pool(8, 3, np.float64, workers=3, repeats=1)
+    assert r["workers"] == 3 and r["B"] == 8 and r["sample_steps_per_s"] > 0
+
+
+def test_gradient_crossover_is_fitted_from_the_forward_rows():
+    from afsmc_jax.bench.grad_memory import crossover, text
+
+    def row(mode, ratio, tangents=None, ck=100):
+        return dict(
+            B=4, n_steps=100, mode=mode, checkpoint=ck, remat="every step", tangents=tangents, grad_over_forward=ratio,
+            grad_s=1.0, forward_s=0.1, grad_compile_plus_first_s=1.0, xla_temp_plus_output_mb=1.0,
+            estimated_store_mb=1.0, peak_rss_mb=10.0, finite=True,
+        )  # fmt: skip
+
+    rows = [row("forward", 1.0 + 2.0 * p, p, 0) for p in (1, 2, 4)] + [row("reverse", 9.0)]
+    c = crossover(rows)
+    assert abs(c["a"] - 1.0) < 1e-9 and abs(c["b"] - 2.0) < 1e-9 and abs(c["p_equal"] - 4.0) < 1e-9
+    assert "equal at p = 4.0" in text({"gradients": rows})
+    assert crossover(rows[-1:]) is None  # no forward rows: no fit

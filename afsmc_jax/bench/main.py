@@ -33,13 +33,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.bench import diffrax_peer
+from afsmc_jax.bench import diffrax_peer, numba_peer
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
 from afsmc_jax.bench.modes import bench_modes
 from afsmc_jax.bench.peers import (
     bench_grad,
     bench_numpy,
+    bench_numpy_pool,
     bench_plain_jax,
     bench_project,
     bench_scipy,
@@ -70,6 +71,9 @@ def _check_args(ap: argparse.ArgumentParser, args) -> tuple[list[int], list[int]
         "plain_batch",
         "grad_samples",
         "grad_steps",
+        "grad_small_samples",
+        "grad_small_steps",
+        "numpy_workers",
         "memory_samples",
         "memory_steps",
         "lever_batch",
@@ -106,8 +110,13 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=2048)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--plain-batch", type=int, default=256, help="batch of the plain vmap+solve baseline")
-    ap.add_argument("--grad-samples", type=int, default=256)
-    ap.add_argument("--grad-steps", type=int, default=10_000)
+    ap.add_argument("--grad-samples", type=int, default=256, help="batch of the large gradient case")
+    ap.add_argument("--grad-steps", type=int, default=10_000, help="steps of the large gradient case")
+    ap.add_argument("--grad-small-samples", type=int, default=64, help="batch of the small gradient case")
+    ap.add_argument("--grad-small-steps", type=int, default=2000, help="steps of the small gradient case")
+    ap.add_argument(
+        "--numpy-workers", type=int, default=os.cpu_count() or 1, help="processes of the NumPy twin's all-cores row"
+    )
     ap.add_argument("--memory-samples", type=int, default=256, help="size of the compile-only gradient memory check")
     ap.add_argument("--memory-steps", type=int, default=10_000)
     ap.add_argument("--lever-batch", type=int, default=2048, help="batch (one chunk, one device) of the lever table")
@@ -119,6 +128,7 @@ def main(argv=None) -> int:
     batches, modes = _check_args(ap, args)
     if args.quick:
         batches, args.steps, args.repeats, args.grad_samples, args.grad_steps = [1, 64, 1024], 100, 1, 16, 200
+        args.grad_small_samples, args.grad_small_steps = 8, 100
         args.memory_samples, args.memory_steps, args.lever_batch = 16, 400, 256
         args.modes_batch, modes, args.diffrax_batch = 64, [1, 2, 3], 16
     devices = jax.devices()
@@ -132,7 +142,7 @@ def main(argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
-    say = _stages(2 * len(batches) + 12)  # one call per measurement below: a bar on a terminal, lines in a log
+    say = _stages(2 * len(batches) + 23)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
@@ -143,11 +153,41 @@ def main(argv=None) -> int:
                 f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)"
             )
     nb = min(1024, max(batches))
+    # per core: the project on one device, one chunk, the batch of the NumPy and Numba rows
+    res["project_one_device"] = [
+        bench_project(nb, min(args.steps, max(10, int(args.max_sample_steps // nb))), dt, nb, args.repeats, devices[:1])
+        for dt in (jnp.float32, jnp.float64)
+    ]
+    for r in res["project_one_device"]:
+        say(f"  project one device {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s")
     res["numpy"] = [
         bench_numpy(nb, max(10, args.steps // 5), dt, max(1, args.repeats - 1)) for dt in (np.float32, np.float64)
     ]
     for r in res["numpy"]:
         say(f"  numpy   {r['dtype']} B={r['B']}: {r['sample_steps_per_s']:.3g} sample-steps/s")
+    res["numpy_pool"] = [
+        bench_numpy_pool(nb * args.numpy_workers, max(10, args.steps // 5), dt, args.numpy_workers)
+        for dt in (np.float32, np.float64)
+    ]
+    say(
+        f"  numpy x {args.numpy_workers} processes: "
+        + ", ".join(f"{r['dtype']} {r['sample_steps_per_s']:.3g}" for r in res["numpy_pool"])
+        + " sample-steps/s"
+    )
+    if numba_peer.available():
+        res["numba"] = [numba_peer.bench_numba(nb, args.steps, dt, args.repeats) for dt in (np.float32, np.float64)]
+        say(
+            "  numba   "
+            + ", ".join(
+                f"{r['dtype']}: {r['all_threads']['sample_steps_per_s']:.3g} ({r['threads']} threads), "
+                f"{r['one_thread']['sample_steps_per_s']:.3g} (one)"
+                for r in res["numba"]
+            )
+            + " sample-steps/s"
+        )
+    else:
+        res["numba"] = None
+        say("  numba not installed (pip install -e '.[bench]'): not measured")
     res["plain_jax"] = [
         bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats)
         for dt in (jnp.float32, jnp.float64)
@@ -173,11 +213,21 @@ def main(argv=None) -> int:
         say("  diffrax not installed (pip install -e '.[bench]'): not measured")
     res["scipy"] = bench_scipy(2 if not args.quick else 1, 0.2 if not args.quick else 0.02)
     say(f"  scipy   {res['scipy']['s_per_sample']:.3g} s per sample for {res['scipy']['t_final']} s simulated")
-    ck = int(round(np.sqrt(args.grad_steps)))
-    res["grad"] = bench_grad(args.grad_samples, args.grad_steps, ck, "reverse")
-    say(f"  grad    {res['grad']}")
-    res["grad_forward"] = bench_grad(args.grad_samples, args.grad_steps, ck, "forward")
-    say(f"  grad fwd {res['grad_forward']}")
+    res["gradients"] = []
+    for B, n, tangents in (
+        (args.grad_small_samples, args.grad_small_steps, (1, 2, 4, 8)),
+        (args.grad_samples, args.grad_steps, (2,)),
+    ):
+        ck = int(round(np.sqrt(n)))
+        cases = [(n, "reverse", 2), (ck, "reverse", 2)] + [(0, "forward", p) for p in tangents]
+        for c, mode, p in cases:
+            r = bench_grad(B, n, c, mode, p)
+            res["gradients"].append(r)
+            say(
+                f"  grad    {B} x {n} {mode} ({r['remat'] if mode == 'reverse' else f'{p} tangents'}): "
+                f"{r['grad_over_forward']:.3g}x the forward, {r['grad_s']:.3g} s, "
+                f"XLA {r['xla_temp_plus_output_mb']:.3g} MB"
+            )
     ckm = int(round(np.sqrt(args.memory_steps)))
     res["grad_memory"] = bench_grad(args.memory_samples, args.memory_steps, ckm, "memory")
     say(f"  grad memory {res['grad_memory']}")

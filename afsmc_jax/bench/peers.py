@@ -110,6 +110,50 @@ def bench_numpy(B, n_steps, dtype, repeats):
     return dict(B=B, n_steps=n_steps, dtype=np.dtype(dtype).name, median_s=med, sample_steps_per_s=B * n_steps / med)
 
 
+def _numpy_chunk(args):
+    """One worker's share of :func:`bench_numpy_pool`: its leaves, run once untimed, then timed."""
+    from afsmc_jax.numpy_reference import simulate_numpy
+
+    leaves, n_steps, dtype, start = args
+    run = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
+    if start is None:  # warm-up call: imports done, caches filled
+        run()
+        return None
+    while time.time() < start:  # every worker starts together
+        time.sleep(1e-3)
+    t0 = time.perf_counter()
+    run()
+    return time.perf_counter() - t0
+
+
+def bench_numpy_pool(B, n_steps, dtype, workers, repeats=2):
+    """The NumPy twin on all cores: B samples dealt to ``workers`` processes (spawned, so none inherits JAX's
+    threads), each running its share as one batch; rate = B x n_steps / the slowest worker's time (median over
+    ``repeats``). The processes are started and warmed before the clock runs."""
+    import multiprocessing as mp
+
+    leaves = _numpy_leaves(workload(B, dtype))
+    share = -(-B // workers)
+    parts = [
+        [jax.tree_util.tree_map(lambda x, lo=lo: x[lo : lo + share], t) for t in leaves] for lo in range(0, B, share)
+    ]
+    with mp.get_context("spawn").Pool(len(parts)) as pool:
+        pool.map(_numpy_chunk, [(p, n_steps, dtype, None) for p in parts])
+        walls = []
+        for _ in range(repeats):
+            start = time.time() + 0.5
+            walls.append(max(pool.map(_numpy_chunk, [(p, n_steps, dtype, start) for p in parts])))
+    med = float(np.median(walls))
+    return dict(
+        B=B,
+        n_steps=n_steps,
+        dtype=np.dtype(dtype).name,
+        workers=len(parts),
+        median_s=med,
+        sample_steps_per_s=B * n_steps / med,
+    )
+
+
 def bench_scipy(n_samples, t_final):
     from afsmc_jax.numpy_reference import simulate_scipy
 
@@ -168,11 +212,21 @@ def fma_peak(dtype=jnp.float32, n=1 << 14, iters=4000):
     return 2.0 * n * iters * len(devs) / dt
 
 
-def bench_grad(B, n_steps, checkpoint, mode="reverse"):
-    """Gradient cost in a fresh process (so its peak RSS is its own); mode "reverse" or "forward"."""
+def bench_grad(B, n_steps, checkpoint, mode="reverse", tangents=2):
+    """Gradient cost in a fresh process (so its peak RSS is its own); mode "reverse", "forward" (with ``tangents``)
+    or "memory" (compile only)."""
     env = dict(os.environ, XLA_FLAGS="")
     out = subprocess.run(
-        [sys.executable, "-m", "afsmc_jax.bench.grad_memory", str(B), str(n_steps), str(checkpoint), mode],
+        [
+            sys.executable,
+            "-m",
+            "afsmc_jax.bench.grad_memory",
+            str(B),
+            str(n_steps),
+            str(checkpoint),
+            mode,
+            str(tangents),
+        ],
         capture_output=True,
         text=True,
         env=env,

@@ -5,7 +5,9 @@ from __future__ import annotations
 import os
 
 from afsmc_jax.bench.diffrax_peer import text as diffrax_text
+from afsmc_jax.bench.grad_memory import text as gradients_text
 from afsmc_jax.bench.modes import text as modes_text
+from afsmc_jax.bench.numba_peer import text as numba_text
 from afsmc_jax.bench.workload import DT
 
 
@@ -62,16 +64,67 @@ def _profile_text(res) -> str:
     )
 
 
-def _per_core_row(res, np32) -> str:
-    """The per-core comparison: the lever table's shipped row (one device, one core) against NumPy (one core)."""
-    rows = res.get("levers") or []
-    if not rows:
-        return ""
-    r = rows[0]
-    return (
-        f"| per core: afsmc_jax on one device (the lever table's shipped row, B={r['B']}) against NumPy "
-        f"| {r['sample_steps_per_s']:.3g} ({r['sample_steps_per_s'] / np32:.2g}x per core) | (not measured) |"
-    )
+def _peers_table(res) -> str:
+    """The project against its peers, all cores against all cores and one core against one core."""
+    m = res["machine"]
+    b = {d: _best(res, d)["sample_steps_per_s"] for d in ("float32", "float64")}
+    one = {r["dtype"]: r["sample_steps_per_s"] for r in res.get("project_one_device") or []}
+    npy = {r["dtype"]: r for r in res["numpy"]}
+    pool = {r["dtype"]: r for r in res.get("numpy_pool") or []}
+    nba = {r["dtype"]: r for r in res.get("numba") or [] if r is not None}
+
+    def cell(x, ref):
+        return f"{x:.3g} (project {ref / x:.2g}x)" if x and ref else "not measured"
+
+    def row(label, vals, refs):
+        return f"| {label} | " + " | ".join(cell(vals.get(d), refs.get(d)) for d in ("float32", "float64")) + " |"
+
+    best_b = {d: _best(res, d)["B"] for d in b}
+    lines = [
+        f"| **all cores** ({m['cores']}): afsmc_jax, best batch, {len(m['devices'])} devices | "
+        + " | ".join(f"{b[d]:.3g} (B={best_b[d]})" for d in ("float32", "float64"))
+        + " |"
+    ]
+    if pool:
+        w = next(iter(pool.values()))
+        lines.append(
+            row(
+                f"NumPy twin, {w['workers']} processes (B={w['B']})",
+                {d: r["sample_steps_per_s"] for d, r in pool.items()},
+                b,
+            )
+        )
+    if nba:
+        r0 = next(iter(nba.values()))
+        lines.append(
+            row(
+                f"Numba hand-fused kernel, {r0['threads']} threads (B={r0['B']})",
+                {d: r["all_threads"]["sample_steps_per_s"] for d, r in nba.items()},
+                b,
+            )
+        )
+    if one:
+        lines.append(
+            f"| **one core**: afsmc_jax, one device, one chunk (B={res['project_one_device'][0]['B']}) | "
+            + " | ".join(f"{one[d]:.3g}" for d in ("float32", "float64"))
+            + " |"
+        )
+        lines.append(
+            row(
+                f"NumPy twin, batch on the last axis, one process (B={res['numpy'][0]['B']})",
+                {d: r["sample_steps_per_s"] for d, r in npy.items()},
+                one,
+            )
+        )
+        if nba:
+            lines.append(
+                row(
+                    "Numba hand-fused kernel, one thread",
+                    {d: r["one_thread"]["sample_steps_per_s"] for d, r in nba.items()},
+                    one,
+                )
+            )
+    return "| | float32 | float64 |\n|---|---|---|\n" + "\n".join(lines)
 
 
 def _best(res, dtype):
@@ -105,6 +158,13 @@ def write_outputs(res, out):
         ax.axhline(r["sample_steps_per_s"], color="C2", ls=ls, label=f"NumPy reference {r['dtype']} (B={r['B']})")
     for r, ls in zip(res["plain_jax"], ("--", ":"), strict=True):
         ax.axhline(r["sample_steps_per_s"], color="C3", ls=ls, label=f"plain JAX vmap+solve {r['dtype']} (B={r['B']})")
+    for r, ls in zip(res.get("numba") or [], ("--", ":"), strict=False):
+        ax.axhline(
+            r["all_threads"]["sample_steps_per_s"],
+            color="C5",
+            ls=ls,
+            label=f"Numba kernel {r['dtype']}, {r['threads']} threads (B={r['B']})",
+        )
     ax.axhline(res["scipy"]["equivalent_sample_steps_per_s"], color="C4", label="scipy solve_ivp RK45 (per sample)")
     ax.set(xlabel="batch size", ylabel="sample-steps / s", title="Closed-loop throughput (this machine)")
     ax.grid(alpha=0.3, which="both")
@@ -114,8 +174,6 @@ def write_outputs(res, out):
     plt.close(fig)
 
     b32, b64 = _best(res, "float32"), _best(res, "float64")
-    np32 = res["numpy"][0]["sample_steps_per_s"]
-    np64 = res["numpy"][1]["sample_steps_per_s"]
     pj32 = res["plain_jax"][0]["sample_steps_per_s"]
     pj64 = res["plain_jax"][1]["sample_steps_per_s"]
     sp = res["scipy"]["equivalent_sample_steps_per_s"]
@@ -131,10 +189,6 @@ def write_outputs(res, out):
         for d in ("float32", "float64")
         if any(r["dtype"] == d for r in big)
     }
-    g = res["grad"]
-    gf = res.get("grad_forward") or dict(
-        grad_s=float("nan"), grad_over_forward=float("nan"), finite=None, peak_rss_mb=float("nan")
-    )
     m = res["machine"]
     no_accelerator = (
         "No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. "
@@ -156,33 +210,25 @@ Medians over repeats, compile reported apart, `block_until_ready`.
 
 ## Against the alternatives (same workload, same run)
 
-| | float32 | float64 |
-|---|---|---|
-| afsmc_jax, best batch, all {b32["devices"]} devices ({m["cores"]} cores) | {b32["sample_steps_per_s"]:.3g} \
-(B={b32["B"]}) | {b64["sample_steps_per_s"]:.3g} (B={b64["B"]}) |
-| NumPy reference, batch on last axis (B={res["numpy"][0]["B"]}), one core | {np32:.3g} \
-({b32["sample_steps_per_s"] / np32:.2g}x) | {np64:.3g} ({b64["sample_steps_per_s"] / np64:.2g}x) |
-{_per_core_row(res, np32)}
-| plain JAX, vmap + jnp.linalg.solve (B={res["plain_jax"][0]["B"]}) | {pj32:.3g} \
-({b32["sample_steps_per_s"] / pj32:.2g}x) | {pj64:.3g} ({b64["sample_steps_per_s"] / pj64:.2g}x) |
-| scipy solve_ivp RK45 rtol 1e-6, one sample | | {sp:.3g} equivalent ({b64["sample_steps_per_s"] / sp:.3g}x; \
-{res["scipy"]["s_per_sample"]:.3g} s per sample per {res["scipy"]["t_final"]} s) |
+Each ratio compares equal hardware: all cores against all cores, one core against one core.
+
+{_peers_table(res)}
+
+Beside them (as the first thing a user might write, not equal hardware): plain JAX, `vmap` + `jnp.linalg.solve`
+(B={res["plain_jax"][0]["B"]}, one device): {pj32:.3g} float32, {pj64:.3g} float64 sample-steps/s; scipy `solve_ivp`
+RK45 rtol 1e-6 on one sample: {sp:.3g} equivalent sample-steps/s ({res["scipy"]["s_per_sample"]:.3g} s per sample
+per {res["scipy"]["t_final"]} s).
+
+{numba_text(res.get("numba"))}
 
 {diffrax_text(res)}
 
 Throughput over batch sizes 1024-65536, worst as a fraction of best: \
 {", ".join(f"{k} {v:.2f}" for k, v in flat.items())}.
 
-Gradient (reverse mode through the scan, nested checkpointing with blocks of {g["checkpoint"]} steps, float64,
-{g["B"]} samples x {g["n_steps"]} steps): forward {g["forward_s"]:.3g} s, gradient {g["grad_s"]:.3g} s
-(**{g["grad_over_forward"]:.2g}x** the forward), finite: {g["finite"]}, peak RSS of the process \
-{g["peak_rss_mb"]:.0f} MB
-(compilation included), XLA's buffers of the compiled gradient {_fmt_mb(g.get("xla_temp_plus_output_mb"))}. The \
-gradient is
-with respect to every sample's own lam and A (12 B parameters), so reverse mode is the only sensible mode.
-Forward mode for two common factors on lam and A (`jax.jacfwd`, 2 tangents, no checkpointing needed), as a tuner
-with few shared gains would use it: gradient {gf["grad_s"]:.3g} s (**{gf["grad_over_forward"]:.2g}x** the forward),
-finite: {gf["finite"]}, peak RSS {gf["peak_rss_mb"]:.0f} MB, XLA buffers {_fmt_mb(gf.get("xla_temp_plus_output_mb"))}.
+## Gradients
+
+{gradients_text(res)}
 
 Roofline: XLA's cost analysis counts {rf["flops_per_sample_step"]:.0f} flops and \
 {rf["transcendentals_per_sample_step"]:.0f}

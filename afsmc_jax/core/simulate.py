@@ -180,6 +180,15 @@ STEP_STORE_BUDGET = 2**30  # bytes: what checkpoint_for lets the stored steps of
 FORWARD_MAX_TANGENTS = 4
 
 
+def step_state_bytes(setup: SimSetup, sc: Scenario) -> int:
+    """Bytes of one step's state of ``sc`` (with its batch, if it has one): the loop state (z, zdot, theta_k) and the
+    options' states. Nothing is computed (``jax.eval_shape``)."""
+    lp = _loop_pieces(setup, sc)
+    theta0, ctx = _start(lp, sc)
+    shapes = jax.eval_shape(lambda: (sc.z0, sc.zdot0, theta0, lp.opt.ode_init(ctx), lp.opt.init(ctx)))
+    return sum(int(np.prod(x.shape)) * jnp.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(shapes))
+
+
 def checkpoint_for(setup: SimSetup, sc: Scenario, samples: int = 1, budget: int = STEP_STORE_BUDGET) -> int:
     """The ``SimSetup.checkpoint`` of a reverse-mode gradient of this run: n_steps (every step rematerialised, the
     inputs of every step stored: the fastest) when n_steps times the bytes of one step's state fits ``budget``,
@@ -188,11 +197,7 @@ def checkpoint_for(setup: SimSetup, sc: Scenario, samples: int = 1, budget: int 
     One step's state is the loop state (z, zdot, theta_k) and the options' states of ``sc`` (with its batch, if it
     has one) times ``samples`` (the batch of a gradient whose ``sc`` is one sample); XLA stores about that per step
     (``afsmc bench`` measures both variants and this estimate side by side). Nothing is compiled."""
-    lp = _loop_pieces(setup, sc)
-    theta0, ctx = _start(lp, sc)
-    shapes = jax.eval_shape(lambda: (sc.z0, sc.zdot0, theta0, lp.opt.ode_init(ctx), lp.opt.init(ctx)))
-    per_step = sum(int(np.prod(x.shape)) * jnp.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(shapes))
-    if setup.n_steps * per_step * samples <= budget:
+    if setup.n_steps * step_state_bytes(setup, sc) * samples <= budget:
         return setup.n_steps
     return max(1, round(float(np.sqrt(setup.n_steps))))
 
