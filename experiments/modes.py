@@ -182,6 +182,17 @@ def step_study(n: int, dt_rk4: float, t_final: float, window: float) -> dict:
     return {"n": n, "reference": ref, "rows": rows}
 
 
+ACCURATE = 1e-2  # a step "holds" if the run holds and every error against the reference is within this
+
+
+def _worst(r) -> float:
+    return max(r["err_platform"], r["err_e_theta2"], r["err_max_q"])
+
+
+def _accurate(r) -> bool:
+    return r["status"] == 0 and _worst(r) <= ACCURATE
+
+
 def _f(x, spec="{:.4g}"):
     return "–" if x is None else spec.format(x)
 
@@ -388,27 +399,33 @@ def _conclusions(d: dict) -> list[str]:
     )
     for st in d.get("step") or []:
         rk = st["rows"][0]
-        split = [r for r in st["rows"][1:]]
-        held = [r for r in split if r["status"] == 0]
+        split = st["rows"][1:]
+        good = [r for r in split if _accurate(r)]
+        off = [r for r in split if r["status"] == 0 and not _accurate(r)]
         failed = [r for r in split if r["status"] != 0]
-        best = max(held, key=lambda r: r["dt"]) if held else None
+        best = max(good, key=lambda r: r["dt"]) if good else None
         out.append(
             f"- **The split step, plant n = {st['n']} under the 2-mode controller:** RK4 at {1e3 * rk['dt']:.3g} ms "
             + (f"(platform error off by {rk['err_platform']:.1e}); " if rk["status"] == 0 else "failed; ")
             + (
-                f"rk4_split held up to {1e3 * best['dt']:.3g} ms (platform error off by {best['err_platform']:.1e}, "
-                f"{best['dt'] / rk['dt']:.2g}x RK4's step)"
+                f"rk4_split was accurate (every error within {ACCURATE:.0%} of the reference) up to "
+                f"{1e3 * best['dt']:.3g} ms ({best['dt'] / rk['dt']:.2g}x RK4's step; largest error {_worst(best):.1e})"
                 if best
-                else "rk4_split held at none of the steps tried"
+                else f"rk4_split was accurate (within {ACCURATE:.0%}) at none of the steps tried"
             )
-            + (" and failed at " + ", ".join(f"{1e3 * r['dt']:.3g}" for r in failed) + " ms" if failed else "")
             + (
-                ". The exact rotation removes the modes' own stiffness, but the splitting goes unstable at steps "
-                "its linearised estimate (the rest's RK4 limit) allows, as splittings of fast oscillations do once "
-                "omega dt passes about pi (resonances); the step it allows is not reliably larger, so RK4 at the "
-                "stable step stays the scheme of the config."
-                if failed
-                else ". It held at every step tried."
+                "; it ran but was off at "
+                + ", ".join(f"{1e3 * r['dt']:.3g} ms (largest error {_worst(r):.1e})" for r in off)
+                if off
+                else ""
+            )
+            + ("; it failed at " + ", ".join(f"{1e3 * r['dt']:.3g}" for r in failed) + " ms" if failed else "")
+            + (
+                ". The exact rotation removes the modes' own stiffness, but beyond about twice RK4's step the "
+                "splitting loses either stability or accuracy (splittings of fast oscillations resonate once omega dt "
+                "passes about pi), so RK4 at the stable step stays the scheme of the config."
+                if failed or off
+                else ". It was accurate at every step tried."
             )
         )
     return out
