@@ -78,6 +78,23 @@ def test_printed_coriolis_breaks_property2():
     assert np.median(res) > 0.1
 
 
+def test_printed_coriolis_is_the_papers_matrix_times_v():
+    """The printed C(z, zdot) = [[U theta_dot, X], [V^T theta_dot, 0]] (below eq. 2) assembled as a 6x6 matrix from
+    the paper's entries, applied to a v other than zdot: which argument is the velocity matters for the printed C
+    (the Christoffel forms are symmetric in zdot and v)."""
+    zs, zds = random_states(20, seed=11)
+    vs, _ = random_states(20, seed=12)
+    for z, zd, v in zip(zs, zds, vs, strict=True):
+        s = np.sin(z[0] - z[1])
+        C = np.zeros((6, 6))
+        C[0, 1] = (P.m2 / 2 + P.m) * P.l1 * P.l2 * s * zd[1]  # U12 theta2'
+        C[1, 0] = -0.5 * (P.m2 + P.m) * P.l1 * P.l2 * s * zd[0]  # U21 theta1', as printed
+        C[0, 4] = 2 / np.pi * P.m2 * P.l1 * s * (zd[0] + zd[1])  # X15
+        C[4, 0] = -2 * P.m2 * P.l1 * s / np.pi * zd[0]  # V51 theta1'
+        got = np.asarray(model.coriolis_times(P, jnp.asarray(z), jnp.asarray(zd), jnp.asarray(v), "paper"))
+        np.testing.assert_allclose(got, C @ np.asarray(v), rtol=1e-12, atol=1e-9)
+
+
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_potential_forces_are_gradient_of_potential(variant):
     zs, _ = random_states(30, seed=7)

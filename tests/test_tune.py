@@ -212,6 +212,9 @@ def test_auto_mode_and_checkpoint_are_chosen_by_cost(tiny_path):
 
     few = 'tune.params={lam={share="group"}, A={share="shared"}}'  # 2 + 1 raw scalars
     assert tune.load_tune(tiny_path, [few, 'tune.mode="auto"']).options["mode"] == "forward"
+    four = 'tune.params={lam={share="group"}, A={share="group"}}'  # 2 + 2 = FORWARD_MAX_TANGENTS raw scalars
+    assert loop.FORWARD_MAX_TANGENTS == 4
+    assert tune.load_tune(tiny_path, [four, 'tune.mode="auto"']).options["mode"] == "forward"
     ts = tune.load_tune(tiny_path, ['tune.mode="auto"', 'tune.checkpoint="auto"'])  # 2 + 1 + 6 raw scalars
     assert ts.options["mode"] == "reverse" and ts.setup.checkpoint == 50
     sc0 = nominal(ts.train)[1]

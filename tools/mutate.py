@@ -272,6 +272,30 @@ MUTANTS = [
         "an earlier failure costs less, not more",
         ("tests/test_tune.py::test_failed_samples_never_give_nan_gradients",),
     ),
+    Mutant(
+        "coriolis_rows_swapped",
+        "core/model.py",
+        "        zdot, v = _rows(zdot), _rows(v)\n",
+        "        zdot, v = _rows(v), _rows(zdot)\n",
+        "C(z, v) zdot for C(z, zdot) v (the rows split once per function)",
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "checkpoint_budget_flipped",
+        "core/simulate.py",
+        "    if setup.n_steps * step_state_bytes(setup, sc) * samples <= budget:\n",
+        "    if setup.n_steps * step_state_bytes(setup, sc) * samples > budget:\n",
+        "auto checkpointing stores every step exactly when it does not fit",
+        ("tests/test_tune.py::test_auto_mode_and_checkpoint_are_chosen_by_cost",),
+    ),
+    Mutant(
+        "forward_max_strict",
+        "studies/tune/spec.py",
+        '        opts["mode"] = "forward" if n_raw <= FORWARD_MAX_TANGENTS else "reverse"\n',
+        '        opts["mode"] = "forward" if n_raw < FORWARD_MAX_TANGENTS else "reverse"\n',
+        "mode auto takes reverse mode at the crossover itself",
+        ("tests/test_tune.py::test_auto_mode_and_checkpoint_are_chosen_by_cost",),
+    ),
 ]
 
 
