@@ -235,6 +235,7 @@ def _fmt(x, d=4):
 
 
 def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, shift):
+    from afsmc_jax.core import simulate
     from afsmc_jax.studies import tune
 
     init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
@@ -267,9 +268,7 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
     grad_s = res.timings.get("grad_median_s")
     n_raw = int(sum(np.size(v) for v in res.raw_init.values()))
     mode_text = (
-        f"jax.jacfwd, {n_raw} tangents"
-        if o["mode"] == "forward"
-        else f"reverse with nested checkpointing, blocks of {ts.setup.checkpoint} steps"
+        f"jax.jacfwd, {n_raw} tangents" if o["mode"] == "forward" else f"reverse, {simulate.remat_text(ts.setup)}"
     )
     # convergence is judged where the optimiser ended; the tuned gains are the best-validation iterate
     fine = maps.get("around the last iterate", maps["around the tuned gains"])
@@ -374,12 +373,9 @@ Samples: {o["train"]} training (fixed set, common random numbers: every iteratio
 objective is deterministic), {o["validation"]} validation (early stopping, patience {o["patience"]}), {o["heldout"]}
 held-out; independent seeded streams ({o["seed"]}, {o["seed"] + 1}, {o["seed"] + 2}). Optimiser: {o["optimizer"]}.
 
-Budget: gradient mode {o["mode"]} ({mode_text}); on this 2-core machine a forward run reaches
-3e5-6e5 sample-steps/s, so {o["train"]} samples x {ts.setup.n_steps} steps is
-~{o["train"] * ts.setup.n_steps / 4e5:.2g} s forward and, at ~10-30x that per gradient, {o["iterations"]}
-iterations fit in a few minutes
-next to the compile (measured here: {_fmt(grad_s, 3)} s per gradient after a
-{_fmt(res.timings["grad_first_s"], 3)} s first call that includes the compile).
+Budget: gradient mode {o["mode"]} ({mode_text}), {o["iterations"]} iterations; measured here:
+{_fmt(grad_s, 3)} s per gradient after a {_fmt(res.timings["grad_first_s"], 3)} s first call that includes the
+compile (the gradient against a forward run of this problem, both modes: `--measure-gradients`, gradients.json).
 The horizon, t_final = {ts.setup.n_steps * ts.setup.dt:g} s, holds the reaching phase and steady tracking, weighted
 separately: with sim.steady_start = {ts.setup.steady_start:g} s the platform and angle terms are split into a reaching
 part (t < {ts.setup.steady_start:g} s; weights platform {o["weights"]["platform"]:g}, angles {o["weights"]["angles"]:g})

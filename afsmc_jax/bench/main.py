@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.bench import diffrax_peer, numba_peer
+from afsmc_jax.bench import diffrax_peer, numba_peer, simd_peer
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
 from afsmc_jax.bench.modes import bench_modes
@@ -188,6 +188,20 @@ def main(argv=None) -> int:
     else:
         res["numba"] = None
         say("  numba not installed (pip install -e '.[bench]'): not measured")
+    if simd_peer.available():
+        res["simd"] = [simd_peer.bench_simd(nb, args.steps, dt, args.repeats) for dt in (np.float32, np.float64)]
+        say(
+            "  simd    "
+            + ", ".join(
+                f"{r['dtype']} x {r['lanes']} lanes: {r['all_threads']['sample_steps_per_s']:.3g} ({r['threads']} "
+                f"threads), {r['one_thread']['sample_steps_per_s']:.3g} (one)"
+                for r in res["simd"]
+            )
+            + " sample-steps/s"
+        )
+    else:
+        res["simd"] = None
+        say(f"  simd kernel not measured: {simd_peer.why_not()}")
     res["plain_jax"] = [
         bench_plain_jax(args.plain_batch, max(10, args.steps // 10), dt, args.repeats)
         for dt in (jnp.float32, jnp.float64)

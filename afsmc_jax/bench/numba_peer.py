@@ -375,7 +375,7 @@ def _sample_constants(leaves: dict, B: int, dtype) -> tuple[np.ndarray, bool]:
     return P, lp.f_uniform
 
 
-def simulate_numba(
+def prepare(
     plant: Any,
     model_params: Any,
     gains: Any,
@@ -392,13 +392,9 @@ def simulate_numba(
     chatter_cutoff: float = 20.0,
     reach_tol: float = 0.5,
     batch_axis: str = "first",
-) -> dict[str, np.ndarray]:
-    """:func:`numpy_reference.simulate_numpy` (same inputs, see its module docstring) as one Numba kernel.
-
-    Returns, with a leading batch axis, the metrics of :data:`METRIC_KEYS` (shapes as from simulate_numpy),
-    ``status`` (B,) int32, ``t_fail`` (B,) (inf if none), ``z_final``, ``zdot_final`` (B, 6) and ``theta_final``
-    (B, 6, 5). float32 or float64 throughout.
-    """
+) -> tuple:
+    """The kernel's arguments (P, G, TT, X, M, status, t_fail, uniform) for :func:`simulate_numba`'s inputs; also
+    those of the SIMD kernel (:mod:`afsmc_jax.bench.simd_peer`), which takes the same layout."""
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     dtype = np.dtype(dtype)
@@ -429,8 +425,12 @@ def simulate_numba(
     M = np.zeros((B, N_M), dtype)
     status = np.zeros(B, np.int32)
     t_fail = np.full(B, np.inf, dtype)
-    _kernel()(P, G, TT, X, M, status, t_fail, bool(uniform))
+    return P, G, TT, X, M, status, t_fail, bool(uniform)
 
+
+def outputs(X: np.ndarray, M: np.ndarray, status: np.ndarray, t_fail: np.ndarray) -> dict[str, np.ndarray]:
+    """The result dict of :func:`simulate_numba` from the kernel's arrays after the run."""
+    B = X.shape[0]
     out = {k: M[:, o : o + (int(np.prod(s)) if s else 1)].reshape((B, *s)).copy() for k, o, s in _METRICS}
     out["status"] = status
     out["t_fail"] = t_fail
@@ -438,6 +438,19 @@ def simulate_numba(
     out["zdot_final"] = X[:, 6:12].copy()
     out["theta_final"] = X[:, 12:].reshape(B, N_DOF, N_RULES).copy()
     return out
+
+
+def simulate_numba(*args: Any, **kw: Any) -> dict[str, np.ndarray]:
+    """:func:`numpy_reference.simulate_numpy` (same inputs, see its module docstring; :func:`prepare`) as one Numba
+    kernel.
+
+    Returns, with a leading batch axis, the metrics of :data:`METRIC_KEYS` (shapes as from simulate_numpy),
+    ``status`` (B,) int32, ``t_fail`` (B,) (inf if none), ``z_final``, ``zdot_final`` (B, 6) and ``theta_final``
+    (B, 6, 5). float32 or float64 throughout.
+    """
+    P, G, TT, X, M, status, t_fail, uniform = prepare(*args, **kw)
+    _kernel()(P, G, TT, X, M, status, t_fail, uniform)
+    return outputs(X, M, status, t_fail)
 
 
 def bench_numba(B: int, n_steps: int, dtype, repeats: int = 3) -> dict | None:

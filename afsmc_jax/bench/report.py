@@ -8,6 +8,7 @@ from afsmc_jax.bench.diffrax_peer import text as diffrax_text
 from afsmc_jax.bench.grad_memory import text as gradients_text
 from afsmc_jax.bench.modes import text as modes_text
 from afsmc_jax.bench.numba_peer import text as numba_text
+from afsmc_jax.bench.simd_peer import text as simd_text
 from afsmc_jax.bench.workload import DT
 
 
@@ -17,10 +18,9 @@ def _grad_memory_text(res) -> str:
         return ""
     return (
         f"Gradient memory at the issue's size ({gm['B']} samples x {gm['n_steps']} steps = {gm['n_steps'] * DT:g} s, "
-        f"reverse mode, nested checkpointing with blocks of {gm['checkpoint']}; compiled, not run): XLA's buffers "
+        f"reverse mode, {gm['remat']}; compiled, not run): XLA's buffers "
         f"{_fmt_mb(gm.get('xla_temp_plus_output_mb'))} (target <= 2 GB); compile {gm['compile_s']:.0f} s, peak RSS of "
-        f"that process {gm['peak_rss_mb']:.0f} MB. Scheme: sqrt(n) blocks, each block and each step inside it "
-        "rematerialised, so the backward pass keeps n/k block carries and k step carries."
+        f"that process {gm['peak_rss_mb']:.0f} MB."
     )
 
 
@@ -72,6 +72,7 @@ def _peers_table(res) -> str:
     npy = {r["dtype"]: r for r in res["numpy"]}
     pool = {r["dtype"]: r for r in res.get("numpy_pool") or []}
     nba = {r["dtype"]: r for r in res.get("numba") or [] if r is not None}
+    simd = {r["dtype"]: r for r in res.get("simd") or [] if r is not None}
 
     def cell(x, ref):
         return f"{x:.3g} (project {ref / x:.2g}x)" if x and ref else "not measured"
@@ -103,6 +104,15 @@ def _peers_table(res) -> str:
                 b,
             )
         )
+    if simd:
+        r0 = next(iter(simd.values()))
+        lines.append(
+            row(
+                f"C++ kernel fused and vectorised across samples, {r0['threads']} threads (B={r0['B']})",
+                {d: r["all_threads"]["sample_steps_per_s"] for d, r in simd.items()},
+                b,
+            )
+        )
     if one:
         lines.append(
             f"| **one core**: afsmc_jax, one device, one chunk (B={res['project_one_device'][0]['B']}) | "
@@ -121,6 +131,14 @@ def _peers_table(res) -> str:
                 row(
                     "Numba hand-fused kernel, one thread",
                     {d: r["one_thread"]["sample_steps_per_s"] for d, r in nba.items()},
+                    one,
+                )
+            )
+        if simd:
+            lines.append(
+                row(
+                    "C++ fused SIMD kernel, one thread",
+                    {d: r["one_thread"]["sample_steps_per_s"] for d, r in simd.items()},
                     one,
                 )
             )
@@ -164,6 +182,13 @@ def write_outputs(res, out):
             color="C5",
             ls=ls,
             label=f"Numba kernel {r['dtype']}, {r['threads']} threads (B={r['B']})",
+        )
+    for r, ls in zip(res.get("simd") or [], ("--", ":"), strict=False):
+        ax.axhline(
+            r["all_threads"]["sample_steps_per_s"],
+            color="C6",
+            ls=ls,
+            label=f"C++ fused SIMD kernel {r['dtype']}, {r['threads']} threads (B={r['B']})",
         )
     ax.axhline(res["scipy"]["equivalent_sample_steps_per_s"], color="C4", label="scipy solve_ivp RK45 (per sample)")
     ax.set(xlabel="batch size", ylabel="sample-steps / s", title="Closed-loop throughput (this machine)")
@@ -220,6 +245,8 @@ RK45 rtol 1e-6 on one sample: {sp:.3g} equivalent sample-steps/s ({res["scipy"][
 per {res["scipy"]["t_final"]} s).
 
 {numba_text(res.get("numba"))}
+
+{simd_text(res.get("simd"))}
 
 {diffrax_text(res)}
 

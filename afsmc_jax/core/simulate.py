@@ -180,6 +180,15 @@ STEP_STORE_BUDGET = 2**30  # bytes: what checkpoint_for lets the stored steps of
 FORWARD_MAX_TANGENTS = 4
 
 
+def remat_text(setup: SimSetup) -> str:
+    """How a reverse-mode gradient of ``setup`` rematerialises the loop, in words (reports)."""
+    if setup.checkpoint >= setup.n_steps:
+        return "every step rematerialised, the state of every step stored"
+    if setup.checkpoint > 0:
+        return f"nested checkpointing, blocks of {setup.checkpoint} steps"
+    return "no checkpointing, every intermediate of every step stored"
+
+
 def step_state_bytes(setup: SimSetup, sc: Scenario) -> int:
     """Bytes of one step's state of ``sc`` (with its batch, if it has one): the loop state (z, zdot, theta_k) and the
     options' states. Nothing is computed (``jax.eval_shape``)."""
