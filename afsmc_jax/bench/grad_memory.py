@@ -53,7 +53,11 @@ def _peak_rss_mb() -> float:
 
 def measure(B: int, n: int, ck: int, mode: str, tangents: int = 2) -> dict:
     sc = to_batch_last(workload(B, jnp.float64))
-    setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0)
+    # the XLA loop for the forward run too: derivatives always go through it (native/fused.py), so the ratio is
+    # the cost of differentiating that loop; the fused forward run is in the throughput table
+    setup = SimSetup(
+        dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0, kernel="xla"
+    )
     # the stored steps as checkpoint_for counts them (it picks every step when this fits its budget)
     plain = dataclasses.replace(setup, checkpoint=0)
     est_mb = n * step_state_bytes(plain, sc) / 2**20
@@ -157,7 +161,9 @@ def text(res) -> str:
     return (
         "Float64, the loss is the batch mean of the summed squared tracking error of the samples that held; reverse "
         "mode differentiates every sample's own lam and A (12 B parameters), forward mode p common factors on rows of "
-        "lam and A. Each row ran in a process of its own (`python -m afsmc_jax.bench.grad_memory`), on one device, "
+        "lam and A. Derivatives go through the XLA loop whatever `sim.kernel` (native/fused.py), so the forward run "
+        "here is the XLA loop's too (`sim.kernel = 'xla'`; the default fused forward run is in the throughput "
+        "table). Each row ran in a process of its own (`python -m afsmc_jax.bench.grad_memory`), on one device, "
         "times the best of two (gradient) and three (forward) runs after the first:\n\n"
         "| samples x steps | mode | rematerialisation | gradient / forward | gradient [s] | forward [s] "
         "| compile + first [s] | XLA buffers | stored steps, estimated | peak RSS | finite |\n"

@@ -18,25 +18,30 @@ from afsmc_jax.core.simulate import SimSetup
 def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     """The levers of the issue, one at a time, on one device and one compiled chunk of B (same run, same workload).
 
-    Each row changes one thing against the shipped configuration (batch on the last axis, Schur solve, scan
-    unroll 1, AFSMC): scan unroll, batch-first layout (``vmap`` of the per-sample code; the plain-JAX baseline
-    adds the generic ``jnp.linalg.solve`` on the assembled D to it), no fuzzy basis (SMC-sat has the same
-    loop without it: the difference is the basis's cost), the controller sampled once per step with zero-order
-    hold (``control_every = 1``: a different closed loop, for digital controllers at 1/dt), the chunk size of
-    ``simulate_batch`` on a batch of 4 B (cache), and batches where every sample diverges early or none does
-    (frozen samples keep computing finite numbers: they should cost the same, not more).
+    Each row changes one thing against the XLA loop (``sim.kernel = "xla"``: batch on the last axis, Schur
+    solve, scan unroll 1, AFSMC): the fused step (``sim.kernel = "auto"``, the default: one native call per RK4
+    step, :mod:`afsmc_jax.native.fused`), scan unroll, batch-first layout (``vmap`` of the per-sample code; the
+    plain-JAX baseline adds the generic ``jnp.linalg.solve`` on the assembled D to it), no fuzzy basis (SMC-sat
+    has the same loop without it: the difference is the basis's cost), the controller sampled once per step
+    with zero-order hold (``control_every = 1``: a different closed loop, for digital controllers at 1/dt), the
+    chunk size of ``simulate_batch`` on a batch of 4 B (cache), and batches where every sample diverges early
+    or none does (frozen samples keep computing finite numbers: they should cost the same, not more).
     """
     from dataclasses import replace
 
     from afsmc_jax.core import simulate as sim
     from afsmc_jax.core.controllers import ControllerSpec
 
-    base = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    base = SimSetup(dt=DT, n_steps=n_steps, save_every=0, kernel="xla")
     sc = workload(B, dtype)
     last = to_batch_last(sc)
     fresh = lambda setup: jax.jit(lambda a: sim.run(setup, a))  # noqa: E731  (a new cache entry per lever)
     shipped = fresh(base)
-    cases = [("shipped (batch last, Schur, unroll 1)", shipped, last, "")]
+    cases = [("XLA loop (batch last, Schur, unroll 1)", shipped, last, 'sim.kernel = "xla"')]
+    from afsmc_jax.native import fused
+
+    if fused.available():
+        cases.append(("fused step (the default where it applies)", fresh(replace(base, kernel="auto")), last, ""))
     for u in (2, 4):
         cases.append((f"scan unroll {u}", fresh(replace(base, unroll=u)), last, ""))
     cases.append(("batch first (vmap of one sample)", jax.jit(jax.vmap(lambda a: sim.run(base, a))), sc, ""))
@@ -108,7 +113,8 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
 def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
     """Where the time of one compiled chunk goes: XLA's per-kernel times (jax.profiler) summed by named scope.
 
-    Each kernel of the compiled loop is attributed to the ``jax.named_scope`` of its root operation (from the
+    The XLA loop (``sim.kernel = "xla"``). Each kernel of the compiled loop is attributed to the
+    ``jax.named_scope`` of its root operation (from the
     compiled HLO's metadata): fuzzy basis, controller (the rest of the law), plant (dynamics and solve), metrics,
     status checks, and the rest (RK4 stage arithmetic, state freezing, loop). Returns None if the trace cannot
     be read on this JAX build.
@@ -120,7 +126,7 @@ def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
 
     from afsmc_jax.core import simulate as sim
 
-    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0)
+    setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, kernel="xla")  # the XLA loop's kernels
     last = to_batch_last(workload(B, dtype))
     run = jax.jit(lambda a: sim.run(setup, a))
     jax.block_until_ready(run(last))

@@ -32,7 +32,8 @@ def _scenario(n: int, B: int, n_steps: int, dtype, seed: int = 0):
     cfg = af.load_config(None, [f"plant.modes={n}", f"controller.modes={n}", "sim.t_final=0.01"])
     setup, sc = af.build_run(cfg)
     dt = min(1e-3, 0.5 * float(stable_dt_estimate(setup, sc)))
-    setup = dataclasses.replace(setup, dt=dt, n_steps=n_steps, save_every=0, transient=0.0)
+    # the XLA loop for every n (the fused step has n = 2 only), so that the rows compare the number of modes alone
+    setup = dataclasses.replace(setup, dt=dt, n_steps=n_steps, save_every=0, transient=0.0, kernel="xla")
     rng = np.random.default_rng(seed)
     sc = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B, *jnp.shape(x))), sc)
     a_B = jnp.asarray(rng.uniform(0.9, 1.0, B), dtype)
@@ -129,8 +130,9 @@ def text(res) -> str:
     )
     return f"""## Throughput against the number of modes (`afsmc_jax/bench/modes.py`)
 
-The paper's closed loop with n assumed modes per beam in plant and controller, {lp[0]["dtype"]}, one device, one \
-chunk of {lp[0]["B"]}, {lp[0]["n_steps"]} steps at each n's stable step min(1 ms, dt_stable / 2):
+The paper's closed loop with n assumed modes per beam in plant and controller, the XLA loop for every n \
+(`sim.kernel = "xla"`; the fused step has n = 2 only), {lp[0]["dtype"]}, one device, one chunk of \
+{lp[0]["B"]}, {lp[0]["n_steps"]} steps at each n's stable step min(1 ms, dt_stable / 2):
 
 | n | DOF | dt [ms] | sample-steps/s | vs n = 2 | simulated s per s | compile [s] | diverged |
 |---|---|---|---|---|---|---|---|

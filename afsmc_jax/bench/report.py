@@ -35,7 +35,7 @@ def _lever_text(res) -> str:
         for r in rows
     )
     return (
-        "| lever | batch | sample-steps/s | vs shipped | compile [s] | note |\n|---|---|---|---|---|---|\n"
+        "| lever | batch | sample-steps/s | vs the XLA loop | compile [s] | note |\n|---|---|---|---|---|---|\n"
         + body
         + "\n\n"
         f"{rows[0]['n_steps']} steps. The structured (Schur) solve against a generic one is "

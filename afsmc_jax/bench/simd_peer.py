@@ -7,71 +7,39 @@ together, every intermediate a W-vector in registers or L1, the tiles spread ove
 / ``cos`` from glibc's vector math. It is the measured answer to "what would a loop body fused into one kernel per
 step reach on this CPU", the lever that XLA:CPU does not produce from the project's graph (docs/performance.md).
 
-It is compiled at first use in this process (``$CXX`` or ``g++``, ``-O3 -march=native -fopenmp -ffp-contract=off``,
-no fast-math) into a temporary directory and loaded with ctypes; without a C++ compiler (or if the build fails)
-:func:`available` is False, :func:`bench_simd` returns None and the bench says so.
+The loop body is ``afsmc_jax/native/closed_loop.h``, shared with the project's fused step. It is compiled at first use
+(:mod:`afsmc_jax.native.build`, with ``-fopenmp``) and loaded with ctypes; without a C++ compiler (or if the build
+fails) :func:`available` is False, :func:`bench_simd` returns None and the bench says so.
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
-import time
 from typing import Any
 
 import numpy as np
 
 from afsmc_jax.bench import numba_peer
+from afsmc_jax.native import build
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "simd_kernel.cpp")
-FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c++17")
-LIBS = ("-lmvec", "-lm")
-
-
-def _constants() -> str:
-    """numba_peer's index constants as C++ (the one definition of the layouts both kernels read)."""
-    names = {k: v for k, v in vars(numba_peer).items() if k.isupper() and not k.startswith("_") and isinstance(v, int)}
-    return "".join(f"constexpr int {k} = {v};\n" for k, v in sorted(names.items()))
-
-
-def compiler() -> str | None:
-    return shutil.which(os.environ.get("CXX", "g++"))
 
 
 @functools.cache
 def _library() -> tuple[ctypes.CDLL | None, str, float]:
-    """(the loaded library or None, the compiler's message or the vector math used, compile seconds)."""
-    cxx = compiler()
-    if cxx is None:
-        return None, "no C++ compiler ($CXX or g++) on PATH", 0.0
-    with open(SOURCE) as fh:
-        src = _constants() + fh.read()
-    tag = hashlib.sha256((src + " ".join(FLAGS)).encode()).hexdigest()[:16]
-    d = tempfile.mkdtemp(prefix="afsmc_simd_")
-    cpp, so = os.path.join(d, f"k{tag}.cpp"), os.path.join(d, f"k{tag}.so")
-    with open(cpp, "w") as fh:
-        fh.write(src)
-    t0 = time.perf_counter()
-    try:
-        res = subprocess.run([cxx, *FLAGS, cpp, "-o", so, *LIBS], capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.TimeoutExpired) as e:
-        return None, f"compile failed: {e}", 0.0
-    dt = time.perf_counter() - t0
-    if res.returncode != 0:
-        return None, "compile failed: " + (res.stderr.strip().splitlines() or ["?"])[-1], dt
-    lib = ctypes.CDLL(so)
+    """(the loaded library or None, the vector math used or why not, compile seconds in this process)."""
+    lib, why = build.library("simd_peer", SOURCE, openmp=True)
+    if lib is None:
+        return None, why, 0.0
     lib.simd_math.restype = ctypes.c_char_p
     ptr = ctypes.c_void_p
     for name in ("simd_run_f64", "simd_run_f32"):
         fn = getattr(lib, name)
         fn.argtypes = [ptr] * 7 + [ctypes.c_int64, ctypes.c_int64, ctypes.c_int, ctypes.c_int]
         fn.restype = None
-    return lib, lib.simd_math().decode(), dt
+    return lib, lib.simd_math().decode(), build.build_seconds("simd_peer")
 
 
 def available() -> bool:
@@ -143,7 +111,7 @@ def text(res) -> str:
     return (
         "The same closed loop hand-fused and vectorised across samples (C++, a tile of W samples per vector, "
         f"OpenMP threads over the tiles, {b['vector_math']} for exp / sin / cos, no fast-math; "
-        f"`afsmc_jax/bench/simd_kernel.cpp`, compiled in {b['compile_s']:.1f} s), B = {b['B']}, "
+        f"`afsmc_jax/bench/simd_kernel.cpp`, compiled in {b['compile_s']:.1f} s (0: from the cache)), B = {b['B']}, "
         f"{b['n_steps']} steps of the workload:\n\n"
         "| dtype | lanes W | sample-steps/s, all threads | one thread | samples failed |\n"
         "|---|---|---|---|---|\n" + "\n".join(rows)

@@ -310,6 +310,14 @@ KEYS: tuple[Key, ...] = (
     Key("sim.method", "rk4", "-", 'fixed-step integrator: "euler", "heun" or "rk4"', "heun"),
     Key("sim.x64", True, "-", "float64 (true) or float32 (false) arithmetic", False),
     Key(
+        "sim.kernel",
+        "auto",
+        "-",
+        '"auto": the fused step (one native call per RK4 step, docs/performance.md) where it applies, else the XLA '
+        'loop; "xla": always the XLA loop; "fused": the fused step or an error naming why not',
+        "xla",
+    ),
+    Key(
         "sim.control_period",
         0.0,
         "s",

@@ -36,6 +36,7 @@ from afsmc_jax.core.params import N_RULES, BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
+from afsmc_jax.native import fused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +78,17 @@ class SimSetup:
     chatter_cutoff: float = 20.0
     reach_tol: float = 0.5
     realism: RealismSpec = RealismSpec()
+    kernel: str = "auto"
 
     def __post_init__(self):
+        if self.kernel not in fused.KERNELS:
+            raise ValueError(f"sim.kernel must be one of {fused.KERNELS}, got {self.kernel!r}")
+        if self.kernel == "fused":
+            why = fused.unsupported_setup(self)
+            if why is None and not fused.available():
+                why = fused.description()
+            if why is not None:
+                raise ValueError(f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto" or "xla"')
         if self.realism.delay > 0 and self.control_every == 0:
             raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
         if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()
@@ -364,6 +374,19 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     else:
         step_method = integrators.METHODS[setup.method]
     dt = jnp.asarray(setup.dt, dtype)
+    if fused.use(setup, sc):  # the paper's loop on a CPU: each step one call of the fused kernel (native/fused.py)
+        P, G = fused.coefficients(setup, sc)
+
+        def xla_step(sc_, t, i, state, ode, x):  # closes over nothing traced: the jvp rule traces it on its own
+            f, _ = _loop_pieces(setup, sc_).rhs(i, state)
+            (z1, zd1, th1, _), out = step_method(f, t, (*x, ode), jnp.asarray(setup.dt, dtype))
+            return (z1, zd1, th1), (out.u, out.s)
+
+        def fused_step(x, ode, state, t, i):
+            (z1, zd1, th1), (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x)
+            return (z1, zd1, lp.project(th1)), ode, ControlOutput(u=u, s=s, k=None, theta_dot=None)
+    else:
+        fused_step = None
 
     def sample(x, state, t, i, held):
         """A sampled controller's (held output, option state, theta) after step i's sample instant, if it is one:
@@ -383,6 +406,9 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
         The output's u is the u applied to the plant (after the actuator)."""
         z, zdot, theta = x
         f, accel = lp.rhs(i, state)
+        if fused_step is not None:
+            x1, ode1, out = fused_step(x, ode, state, t, i)
+            return x1, ode1, opt.update(state, i), out, held
         if setup.control_every == 0:
             # Continuous controller inside the right-hand side (as in Simulink).
             (z1, zd1, th1, ode1), out = step_method(f, t, (z, zdot, theta, ode), dt)

@@ -65,7 +65,15 @@ def versions() -> dict:
         "cpu_count": os.cpu_count(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
+        "fused_kernel": _fused(),
     }
+
+
+def _fused() -> str:
+    """What sim.kernel = "auto" / "fused" runs here (afsmc_jax/native/fused.py): lanes and math, or why not."""
+    from afsmc_jax.native import fused
+
+    return fused.description()
 
 
 def _jaxlib_version():

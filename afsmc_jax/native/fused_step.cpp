@@ -1,0 +1,122 @@
+// One classical RK4 step of the paper's closed loop for a batch, fused into one XLA FFI call (jax.ffi).
+//
+// Inputs (batch on the last axis, N samples, any leading axes L... that vmap adds, all of the run's dtype):
+//   P (L..., N_P, N) the per-sample constants (afsmc_jax/native/layout.py; built in JAX by fused.py),
+//   G (L..., N_G) the run's constants, t (L...) the step's start time,
+//   z, zdot (L..., 6, N) and theta_k (L..., 6, 5, N).
+// Outputs: z, zdot, theta_k after the step, and u, s (L..., 6, N) of the first stage (the step start), which the
+// loop's metrics read. The status check, the freeze and the metrics stay in the XLA loop (simulate.py).
+//
+// A tile of W samples (W lanes of the vector unit) goes through the four stages in registers and L1: one pass over
+// memory per step instead of one per XLA kernel. The stages are integrators.rk4's: k1 at t, k2 and k3 at t + dt/2
+// from x + dt/2 k, k4 at t + dt from x + dt k3, x + dt/6 (k1 + 2 k2 + 2 k3 + k4).
+
+#include <cstring>
+
+#include "closed_loop.h"
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+template <class T, class V>
+static inline V load(const T *src, int nb) {
+  V v;
+  if (nb == (int)(sizeof(V) / sizeof(T))) {
+    std::memcpy(&v, src, sizeof(V));
+  } else {
+    for (int l = 0; l < (int)(sizeof(V) / sizeof(T)); ++l) v[l] = src[l < nb ? l : 0];
+  }
+  return v;
+}
+
+template <class T, class V>
+static inline void store(T *dst, V v, int nb) {
+  if (nb == (int)(sizeof(V) / sizeof(T))) {
+    std::memcpy(dst, &v, sizeof(V));
+  } else {
+    for (int l = 0; l < nb; ++l) dst[l] = v[l];
+  }
+}
+
+template <class T, class V>
+static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, const T *th, T *z1, T *zd1, T *th1,
+                 T *u, T *s, int64_t L, int64_t N) {
+  constexpr int W = sizeof(V) / sizeof(T);
+  for (int64_t o = 0; o < L; ++o) {
+    const T *g = G + o * N_G;
+    const T t = tp[o], hdt = g[G_HDT], dt = g[G_DT], sixth = g[G_SIXTH], rate = g[G_RATE];
+    const T t_half = t + hdt, t_end = t + dt;
+    const T *Po = P + o * N_P * N;
+    const int64_t o6 = o * 6 * N, o30 = o * 30 * N;
+    V p[N_P], x[N_STATE], xs[N_STATE], acc[N_STATE], k[N_STATE], aux[N_AUX], u1[6], s1[6];
+    for (int64_t b0 = 0; b0 < N; b0 += W) {
+      const int nb = (int)(N - b0 < W ? N - b0 : W);
+      for (int j = 0; j < N_P; ++j) p[j] = load<T, V>(Po + j * N + b0, nb);
+      for (int j = 0; j < 6; ++j) {
+        x[j] = load<T, V>(z + o6 + j * N + b0, nb);
+        x[6 + j] = load<T, V>(zd + o6 + j * N + b0, nb);
+      }
+      for (int j = 0; j < 30; ++j) x[12 + j] = load<T, V>(th + o30 + j * N + b0, nb);
+      rhs<T, V>(rate * t, x, p, g, acc, aux, false);
+      for (int j = 0; j < 6; ++j) u1[j] = aux[A_U + j], s1[j] = aux[A_S + j];
+      for (int j = 0; j < N_STATE; ++j) xs[j] = acc[j] * hdt + x[j];
+      rhs<T, V>(rate * t_half, xs, p, g, k, aux, false);
+      for (int j = 0; j < N_STATE; ++j) {
+        xs[j] = k[j] * hdt + x[j];
+        acc[j] += k[j] + k[j];
+      }
+      rhs<T, V>(rate * t_half, xs, p, g, k, aux, false);
+      for (int j = 0; j < N_STATE; ++j) {
+        xs[j] = k[j] * dt + x[j];
+        acc[j] += k[j] + k[j];
+      }
+      rhs<T, V>(rate * t_end, xs, p, g, k, aux, false);
+      for (int j = 0; j < N_STATE; ++j) x[j] = (acc[j] + k[j]) * sixth + x[j];
+      for (int j = 0; j < 6; ++j) {
+        store<T, V>(z1 + o6 + j * N + b0, x[j], nb);
+        store<T, V>(zd1 + o6 + j * N + b0, x[6 + j], nb);
+        store<T, V>(u + o6 + j * N + b0, u1[j], nb);
+        store<T, V>(s + o6 + j * N + b0, s1[j], nb);
+      }
+      for (int j = 0; j < 30; ++j) store<T, V>(th1 + o30 + j * N + b0, x[12 + j], nb);
+    }
+  }
+}
+
+template <ffi::DataType DT, class T, class V>
+static ffi::Error step_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT> t, ffi::Buffer<DT> z,
+                          ffi::Buffer<DT> zd, ffi::Buffer<DT> th, ffi::ResultBuffer<DT> z1, ffi::ResultBuffer<DT> zd1,
+                          ffi::ResultBuffer<DT> th1, ffi::ResultBuffer<DT> u, ffi::ResultBuffer<DT> s) {
+  auto dims = z.dimensions();
+  if (dims.size() < 2 || dims[dims.size() - 2] != 6) return ffi::Error::InvalidArgument("z must be (..., 6, N)");
+  const int64_t N = dims[dims.size() - 1];
+  const int64_t L = N ? (int64_t)z.element_count() / (6 * N) : 0;
+  if ((int64_t)P.element_count() != L * N_P * N || (int64_t)G.element_count() != L * N_G ||
+      (int64_t)t.element_count() != L || (int64_t)zd.element_count() != L * 6 * N ||
+      (int64_t)th.element_count() != L * 30 * N)
+    return ffi::Error::InvalidArgument("fused_step: inconsistent input shapes");
+  step<T, V>(P.typed_data(), G.typed_data(), t.typed_data(), z.typed_data(), zd.typed_data(), th.typed_data(),
+             z1->typed_data(), zd1->typed_data(), th1->typed_data(), u->typed_data(), s->typed_data(), L, N);
+  return ffi::Error::Success();
+}
+
+#define BIND(DT)                                                                                            \
+  ffi::Ffi::Bind()                                                                                          \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_step_f64, (step_ffi<ffi::F64, double, vd>), BIND(ffi::F64));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_step_f32, (step_ffi<ffi::F32, float, vf>), BIND(ffi::F32));
+
+extern "C" int afsmc_fused_lanes_f64() { return sizeof(vd) / sizeof(double); }
+extern "C" int afsmc_fused_lanes_f32() { return sizeof(vf) / sizeof(float); }
+extern "C" const char *afsmc_fused_math() { return VECTOR_MATH; }
