@@ -107,7 +107,12 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", default="1,64,1024,4096,16384,65536")
     ap.add_argument("--steps", type=int, default=1000, help="steps per timed run (sample-steps/s is reported)")
     ap.add_argument("--max-sample-steps", type=float, default=2e7, help="cap on B x steps per timed run")
-    ap.add_argument("--chunk", type=int, default=2048)
+    ap.add_argument(
+        "--chunk",
+        type=int,
+        default=256,
+        help="compiled chunk of the project's rows (256: the fused step's working set stays in L2, as the sweep tile)",
+    )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--plain-batch", type=int, default=256, help="batch of the plain vmap+solve baseline")
     ap.add_argument("--grad-samples", type=int, default=256, help="batch of the large gradient case")
@@ -153,9 +158,11 @@ def main(argv=None) -> int:
                 f"(compile {r['compile_s']:.1f} s, {r['failed']} diverged)"
             )
     nb = min(1024, max(batches))
-    # per core: the project on one device, one chunk, the batch of the NumPy and Numba rows
+    # per core: the project on one device (chunks of --chunk), the batch of the NumPy and Numba rows
     res["project_one_device"] = [
-        bench_project(nb, min(args.steps, max(10, int(args.max_sample_steps // nb))), dt, nb, args.repeats, devices[:1])
+        bench_project(
+            nb, min(args.steps, max(10, int(args.max_sample_steps // nb))), dt, args.chunk, args.repeats, devices[:1]
+        )
         for dt in (jnp.float32, jnp.float64)
     ]
     for r in res["project_one_device"]:

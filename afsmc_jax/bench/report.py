@@ -115,7 +115,8 @@ def _peers_table(res) -> str:
         )
     if one:
         lines.append(
-            f"| **one core**: afsmc_jax, one device, one chunk (B={res['project_one_device'][0]['B']}) | "
+            f"| **one core**: afsmc_jax, one device (B={res['project_one_device'][0]['B']}, chunks of "
+            f"{res['project_one_device'][0]['chunk']}) | "
             + " | ".join(f"{one[d]:.3g}" for d in ("float32", "float64"))
             + " |"
         )

@@ -26,7 +26,10 @@ import numpy as np
 from afsmc_jax.core.metrics import metric_columns
 
 CHUNKS = "chunks"
-TILE = 512  # samples per compiled call; a chunk of more is split into tiles spread over the devices
+# samples per compiled call; a chunk of more is split into tiles spread over the devices. 256: the fused step's
+# working set (its constants, the state and the metrics of a tile) stays in L2; on this project's 2-core machine
+# 256 ran 1.3-1.8x faster than 512-1024 in float64 (the XLA loop is the same at 256-1024)
+TILE = 256
 
 
 def net_modal_stiffness(sc) -> np.ndarray:
