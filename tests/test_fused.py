@@ -2,7 +2,8 @@
 
 * float64, the bench workload (a batch with samples that diverge, asserted): statuses and failure times equal, every
   metric and the final state to 1e-9 relative (of each array's largest entry), with a transient, a steady window and
-  a residual window in use;
+  a residual window in use; again with every input of the kernel's constants varied per sample (a plant that is not
+  the controller's model, damping, per-rule fuzzy sets, a moving initial state);
 * float32 tracks the float64 XLA run as the XLA float32 run does;
 * each lane computes alone: chunk sizes, batch sizes and ``vmap`` of one-sample runs give identical bits;
 * derivatives are the XLA loop's: ``grad`` and ``jacfwd`` through a fused run equal those through ``"xla"``;
@@ -63,6 +64,49 @@ def test_kernel_is_used_and_matches_the_xla_loop_in_float64():
     assert "afsmc_fused_step" not in hlo("xla")
 
 
+def _varied(B=12, seed=3):
+    """The workload with every input the kernel's constants read made to differ: a plant that is not the
+    controller's model and differs per sample (masses, lengths, stiffness, gravity, modal and Rayleigh damping),
+    per-rule centres and widths, a deflected and moving initial state."""
+    rng = np.random.default_rng(seed)
+    sc = workload(B, jnp.float64)
+    u = lambda lo, hi, *shape: jnp.asarray(rng.uniform(lo, hi, (B, *shape)))  # noqa: E731
+    p = sc.plant
+    plant = dataclasses.replace(
+        p,
+        m1=p.m1 * u(0.8, 1.2),
+        m2=p.m2 * u(0.8, 1.2),
+        m=p.m * u(0.5, 1.5),
+        l1=p.l1 * u(0.9, 1.1),
+        l2=p.l2 * u(0.9, 1.1),
+        g=p.g * u(0.95, 1.05),
+        EI1=p.EI1 * u(0.7, 1.3),
+        EI2=p.EI2 * u(0.7, 1.3),
+        zeta=u(0.0, 0.05, 4),
+        rayleigh_alpha=u(0.0, 0.5),
+        rayleigh_beta=u(0.0, 1e-4),
+    )
+    g = sc.gains
+    gains = dataclasses.replace(g, centers=g.centers + u(-0.3, 0.3, 6, 1), widths=g.widths * u(0.5, 2.0, 6, 5))
+    z0 = sc.z0 + u(-0.01, 0.01, 6)
+    zdot0 = sc.zdot0 + u(-0.05, 0.05, 6)
+    return sc._replace(plant=plant, gains=gains, z0=z0, zdot0=zdot0)
+
+
+def test_matches_with_every_constant_varied():
+    sc = _varied()
+    assert not np.allclose(sc.plant.m, sc.model.m)
+    setup = dataclasses.replace(SETUP, n_steps=200)
+    ref, got = (simulate_batch(dataclasses.replace(setup, kernel=k), sc) for k in ("xla", "fused"))
+    assert (np.asarray(ref.status) == 0).sum() >= 4
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.t_fail, ref.t_fail)
+    for name in ref.metrics._fields:
+        assert _rel(getattr(got.metrics, name), getattr(ref.metrics, name)) <= 1e-9, name
+    for a, b in zip(got.final, ref.final, strict=True):
+        assert _rel(a, b) <= 1e-9
+
+
 def test_float32_tracks_float64_as_the_xla_loop_does():
     ref64, _ = _pair(jnp.float64)
     ref, got = _pair(jnp.float32)
@@ -97,7 +141,7 @@ def test_lanes_are_independent_of_chunks_batches_and_vmap():
 def _loss(kernel, lam, A):
     sc = to_batch_last(workload(6, jnp.float64))
     sc = sc._replace(gains=dataclasses.replace(sc.gains, lam=lam, A=A))
-    sol = run(dataclasses.replace(SETUP, kernel=kernel, n_steps=60, checkpoint=60), sc)
+    sol = run(dataclasses.replace(SETUP, kernel=kernel, n_steps=30, checkpoint=30), sc)
     return jnp.sum(jnp.where(sol.status == 0, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0))
 
 

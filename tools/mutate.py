@@ -296,6 +296,47 @@ MUTANTS = [
         "mode auto takes reverse mode at the crossover itself",
         ("tests/test_tune.py::test_auto_mode_and_checkpoint_are_chosen_by_cost",),
     ),
+    # the fused step (native/): its constants built in JAX, its C++ right-hand side, its RK4 stages and tile edges
+    Mutant(
+        "fused_damping_factor",
+        "native/fused.py",
+        "damping = 2 * p.zeta * omega * M",
+        "damping = p.zeta * omega * M",
+        "c_n = 2 zeta_n omega_n M_n (+ Rayleigh) in the kernel's constants",
+        ("tests/test_fused.py",),
+    ),
+    Mutant(
+        "fused_plant_as_model",
+        "native/fused.py",
+        "q, e = sc.model, sc.estimate",
+        "q, e = sc.plant, sc.estimate",
+        "the controller's constants come from its model, not from the plant",
+        ("tests/test_fused.py",),
+    ),
+    Mutant(
+        "kernel_coriolis_sign",
+        "native/closed_loop.h",
+        "r1 = r1 + ((p[PKC] * w0 + h * w4) * w0) * sn;",
+        "r1 = r1 - ((p[PKC] * w0 + h * w4) * w0) * sn;",
+        "C(z, zdot) zdot, row 1: + (kc w0 + h w4) w0 sin(phi)",
+        ("tests/test_fused.py", "tests/test_simd_peer.py"),
+    ),
+    Mutant(
+        "kernel_stage4_time",
+        "native/fused_step.cpp",
+        "rhs<T, V>(rate * t_end, xs, p, g, k, aux, false);",
+        "rhs<T, V>(rate * t_half, xs, p, g, k, aux, false);",
+        "RK4's fourth stage is at t + dt",
+        ("tests/test_fused.py",),
+    ),
+    Mutant(
+        "kernel_tail_lane",
+        "native/fused_step.cpp",
+        "for (int l = 0; l < nb; ++l) dst[l] = v[l];",
+        "for (int l = 0; l < nb; ++l) dst[l] = v[0];",
+        "a partial tile stores each lane's own result",
+        ("tests/test_fused.py",),
+    ),
 ]
 
 
