@@ -377,14 +377,17 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     if fused.use(setup, sc):  # the paper's loop on a CPU: each step one call of the fused kernel (native/fused.py)
         P, G = fused.coefficients(setup, sc)
 
-        def xla_step(sc_, t, i, state, ode, x):  # closes over nothing traced: the jvp rule traces it on its own
+        def xla_step(sc_, t, i, state, ode, x, status, t_fail):  # closes over nothing traced (the jvp rule)
             f, _ = _loop_pieces(setup, sc_).rhs(i, state)
             (z1, zd1, th1, _), out = step_method(f, t, (*x, ode), jnp.asarray(setup.dt, dtype))
-            return (z1, zd1, th1), (out.u, out.s)
+            x1, _, status, t_fail = _check_and_freeze(setup, status, t_fail, t, (z1, zd1, th1), x)
+            return x1, status, t_fail, (out.u, out.s)
 
-        def fused_step(x, ode, state, t, i):
-            (z1, zd1, th1), (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x)
-            return (z1, zd1, lp.project(th1)), ode, ControlOutput(u=u, s=s, k=None, theta_dot=None)
+        def fused_step(x, ode, state, t, i, status, t_fail):
+            """(x, ode, state after the step, checked and frozen; status; t_fail; the output at the step start)"""
+            x1, status, t_fail, (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x, status, t_fail)
+            return x1, ode, state, status, t_fail, ControlOutput(u=u, s=s, k=None, theta_dot=None)
+
     else:
         fused_step = None
 
@@ -406,9 +409,6 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
         The output's u is the u applied to the plant (after the actuator)."""
         z, zdot, theta = x
         f, accel = lp.rhs(i, state)
-        if fused_step is not None:
-            x1, ode1, out = fused_step(x, ode, state, t, i)
-            return x1, ode1, opt.update(state, i), out, held
         if setup.control_every == 0:
             # Continuous controller inside the right-hand side (as in Simulink).
             (z1, zd1, th1, ode1), out = step_method(f, t, (z, zdot, theta, ode), dt)
@@ -433,6 +433,11 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     def one_step(carry, i):
         x, ode, state, status, t_fail, met, held = carry
         t = i.astype(dtype) * dt
+        if fused_step is not None:  # the kernel steps, checks and freezes; the metrics read the status before
+            use = (status == STATUS_OK) & (t >= setup.transient)
+            x1, ode, state, status1, t_fail, out = fused_step(x, ode, state, t, i, status, t_fail)
+            met = metrics.update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
+            return x1, ode, state, status1, t_fail, met, held
         x_next, ode_next, state_next, out, held = plant_step(x, ode, state, t, i, held)
         use = (status == STATUS_OK) & (t >= setup.transient)
         met = metrics.update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)

@@ -3,7 +3,8 @@
 XLA:CPU runs the loop body as ~140 kernels per step, each a pass over the batch through memory
 (docs/performance.md). ``fused_step.cpp`` does the whole step -- four stages of plant and controller -- for a tile
 of W samples in the vector registers (8 float64 or 16 float32 lanes with AVX-512), one pass over memory per step.
-The loop around it (status, freeze, metrics, chunks, devices) is the project's, unchanged (simulate.py).
+The check after the step (status, t_fail, freeze) is done in the same call, by simulate._check_and_freeze's rule; the
+loop around it (metrics, chunks, devices) is the project's, unchanged (simulate.py).
 
 * **What it covers** (:func:`unsupported` says why not, naming the setting): the paper's loop -- plant and
   controller model ``"consistent"``, AFSMC with none of the adaptation changes, every axis actuated, two modes per
@@ -235,36 +236,41 @@ def coefficients(setup, sc) -> tuple[jax.Array, jax.Array]:
     G = np.zeros(L.N_G, dtype)
     G[L.G_TH1D], G[L.G_RATE], G[L.G_HDT], G[L.G_DT] = 2 * math.pi / 3, math.pi / 180, ty(0.5) * dt, dt
     G[L.G_SIXTH], G[L.G_FLOOR], G[L.G_ONE] = dt / ty(6), _EXP_FLOOR[np.dtype(dtype).itemsize], 1
+    G[L.G_QMAX], G[L.G_RMAX] = setup.max_deflection, setup.max_rate
     return jnp.stack(P), jnp.asarray(G)
 
 
-def _call(P, G, t, z, zdot, theta):
-    """The FFI call on batch-last arrays: z, zdot (6, batch...), theta (6, 5, batch...)."""
+def _call(P, G, t, z, zdot, theta, status, t_fail):
+    """The FFI call on batch-last arrays: z, zdot (6, batch...), theta (6, 5, batch...), status, t_fail (batch...)."""
     batch = z.shape[1:]
     n = int(np.prod(batch, dtype=int))
     zf, zdf, thf = z.reshape(6, n), zdot.reshape(6, n), theta.reshape(6 * L.N_RULES, n)
+    stf, tff = status.reshape(n), t_fail.reshape(n)
     sd = lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype)  # noqa: E731
     call = jax.ffi.ffi_call(
-        _TARGETS[np.dtype(z.dtype)], (sd(zf), sd(zf), sd(thf), sd(zf), sd(zf)), vmap_method="broadcast_all"
+        _TARGETS[np.dtype(z.dtype)],
+        (sd(zf), sd(zf), sd(thf), sd(stf), sd(tff), sd(zf), sd(zf)),
+        vmap_method="broadcast_all",
     )
-    z1, zd1, th1, u, s = call(P, G, jnp.asarray(t, z.dtype), zf, zdf, thf)
+    z1, zd1, th1, st1, tf1, u, s = call(P, G, jnp.asarray(t, z.dtype), zf, zdf, thf, stf, tff)
     back = lambda a: a.reshape((6,) + batch)  # noqa: E731
-    return (back(z1), back(zd1), th1.reshape(theta.shape)), (back(u), back(s))
+    return (back(z1), back(zd1), th1.reshape(theta.shape)), st1.reshape(batch), tf1.reshape(batch), (back(u), back(s))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def rk4_step(xla_step, P, G, args, x):
-    """((z, zdot, theta) after one RK4 step from x = (z, zdot, theta), (u, s) at the step start) by the kernel.
+def rk4_step(xla_step, P, G, args, x, status, t_fail):
+    """One RK4 step from x = (z, zdot, theta) by the kernel, checked and frozen as simulate._check_and_freeze does:
+    ((z, zdot, theta) after it, status, t_fail, (u, s) at the step start).
 
     ``args`` = (scenario, t, ...); ``xla_step(*args, x)`` is the same step in XLA and P, G are
     :func:`coefficients` of that scenario: derivatives are the XLA step's (the custom_jvp rule below), and P and G
     get none of their own (they are functions of the scenario, whose tangent the rule already follows)."""
     t = args[1]
-    return _call(P, G, t, *x)
+    return _call(P, G, t, *x, status, t_fail)
 
 
 @rk4_step.defjvp
 def _rk4_step_jvp(xla_step, primals, tangents):
-    _, _, args, x = primals
-    _, _, dargs, dx = tangents
-    return jax.jvp(lambda a, y: xla_step(*a, y), (args, x), (dargs, dx))
+    _, _, args, x, status, t_fail = primals
+    _, _, dargs, dx, _, dt_fail = tangents
+    return jax.jvp(lambda a, y, tf: xla_step(*a, y, status, tf), (args, x, t_fail), (dargs, dx, dt_fail))

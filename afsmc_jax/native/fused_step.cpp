@@ -3,9 +3,12 @@
 // Inputs (batch on the last axis, N samples, any leading axes L... that vmap adds, all of the run's dtype):
 //   P (L..., N_P, N) the per-sample constants (afsmc_jax/native/layout.py; built in JAX by fused.py),
 //   G (L..., N_G) the run's constants, t (L...) the step's start time,
-//   z, zdot (L..., 6, N) and theta_k (L..., 6, 5, N).
-// Outputs: z, zdot, theta_k after the step, and u, s (L..., 6, N) of the first stage (the step start), which the
-// loop's metrics read. The status check, the freeze and the metrics stay in the XLA loop (simulate.py).
+//   z, zdot (L..., 6, N), theta_k (L..., 6, 5, N), status (L..., N) int32 and t_fail (L..., N).
+// Outputs: z, zdot, theta_k after the step, status and t_fail after it, and u, s (L..., 6, N) of the first stage
+// (the step start), which the loop's metrics read. The check after the step is simulate._check_and_freeze's: a
+// sample still OK whose new state is not finite, or has |q| > max_deflection or |zdot| > max_rate, gets status
+// BOUND (finite) or NONFINITE and t_fail = t + dt; a sample that is not OK keeps its state. The metrics stay in the
+// XLA loop (simulate.py).
 //
 // A tile of W samples (W lanes of the vector unit) goes through the four stages in registers and L1: one pass over
 // memory per step instead of one per XLA kernel. The stages are integrators.rk4's: k1 at t, k2 and k3 at t + dt/2
@@ -39,16 +42,18 @@ static inline void store(T *dst, V v, int nb) {
 }
 
 template <class T, class V>
-static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, const T *th, T *z1, T *zd1, T *th1,
-                 T *u, T *s, int64_t L, int64_t N) {
+static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, const T *th, const int32_t *st,
+                 const T *tf, T *z1, T *zd1, T *th1, int32_t *st1, T *tf1, T *u, T *s, int64_t L, int64_t N) {
   constexpr int W = sizeof(V) / sizeof(T);
+  typedef decltype(V{} < V{}) Mk;
   for (int64_t o = 0; o < L; ++o) {
     const T *g = G + o * N_G;
     const T t = tp[o], hdt = g[G_HDT], dt = g[G_DT], sixth = g[G_SIXTH], rate = g[G_RATE];
+    const T qmax = g[G_QMAX], rmax = g[G_RMAX];
     const T t_half = t + hdt, t_end = t + dt;
     const T *Po = P + o * N_P * N;
-    const int64_t o6 = o * 6 * N, o30 = o * 30 * N;
-    V p[N_P], x[N_STATE], xs[N_STATE], acc[N_STATE], k[N_STATE], aux[N_AUX], u1[6], s1[6];
+    const int64_t o6 = o * 6 * N, o30 = o * 30 * N, o1 = o * N;
+    V p[N_P], x[N_STATE], xs[N_STATE], acc[N_STATE], k[N_STATE], xn[N_STATE], aux[N_AUX], u1[6], s1[6];
     for (int64_t b0 = 0; b0 < N; b0 += W) {
       const int nb = (int)(N - b0 < W ? N - b0 : W);
       for (int j = 0; j < N_P; ++j) p[j] = load<T, V>(Po + j * N + b0, nb);
@@ -71,7 +76,28 @@ static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, c
         acc[j] += k[j] + k[j];
       }
       rhs<T, V>(rate * t_end, xs, p, g, k, aux, false);
-      for (int j = 0; j < N_STATE; ++j) x[j] = (acc[j] + k[j]) * sixth + x[j];
+      Mk finite = bc<V>(T(0)) == 0, bound = finite;
+      for (int j = 0; j < N_STATE; ++j) {
+        xn[j] = (acc[j] + k[j]) * sixth + x[j];
+        finite = finite & ((xn[j] - xn[j]) == 0);  // false for inf and NaN
+      }
+      for (int j = 2; j < 6; ++j) bound = bound & (vabs(xn[j]) <= qmax);
+      for (int j = 6; j < 12; ++j) bound = bound & (vabs(xn[j]) <= rmax);
+      // status and t_fail lane by lane (int32 status, T t_fail), then the freeze as a vector select
+      Mk keep = finite & ~finite;  // the lanes still OK after the step take the new state
+      for (int l = 0; l < nb; ++l) {
+        const int32_t s0 = st[o1 + b0 + l];
+        int32_t s1n = s0;
+        T f1 = tf[o1 + b0 + l];
+        if (s0 == 0 && !(finite[l] && bound[l])) {
+          s1n = finite[l] ? STATUS_BOUND : STATUS_NONFINITE;
+          f1 = t + dt;
+        }
+        st1[o1 + b0 + l] = s1n;
+        tf1[o1 + b0 + l] = f1;
+        keep[l] = s1n == 0 ? -1 : 0;
+      }
+      for (int j = 0; j < N_STATE; ++j) x[j] = keep ? xn[j] : x[j];
       for (int j = 0; j < 6; ++j) {
         store<T, V>(z1 + o6 + j * N + b0, x[j], nb);
         store<T, V>(zd1 + o6 + j * N + b0, x[6 + j], nb);
@@ -85,18 +111,22 @@ static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, c
 
 template <ffi::DataType DT, class T, class V>
 static ffi::Error step_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT> t, ffi::Buffer<DT> z,
-                          ffi::Buffer<DT> zd, ffi::Buffer<DT> th, ffi::ResultBuffer<DT> z1, ffi::ResultBuffer<DT> zd1,
-                          ffi::ResultBuffer<DT> th1, ffi::ResultBuffer<DT> u, ffi::ResultBuffer<DT> s) {
+                          ffi::Buffer<DT> zd, ffi::Buffer<DT> th, ffi::Buffer<ffi::S32> st, ffi::Buffer<DT> tf,
+                          ffi::ResultBuffer<DT> z1, ffi::ResultBuffer<DT> zd1, ffi::ResultBuffer<DT> th1,
+                          ffi::ResultBuffer<ffi::S32> st1, ffi::ResultBuffer<DT> tf1, ffi::ResultBuffer<DT> u,
+                          ffi::ResultBuffer<DT> s) {
   auto dims = z.dimensions();
   if (dims.size() < 2 || dims[dims.size() - 2] != 6) return ffi::Error::InvalidArgument("z must be (..., 6, N)");
   const int64_t N = dims[dims.size() - 1];
   const int64_t L = N ? (int64_t)z.element_count() / (6 * N) : 0;
   if ((int64_t)P.element_count() != L * N_P * N || (int64_t)G.element_count() != L * N_G ||
       (int64_t)t.element_count() != L || (int64_t)zd.element_count() != L * 6 * N ||
-      (int64_t)th.element_count() != L * 30 * N)
+      (int64_t)th.element_count() != L * 30 * N || (int64_t)st.element_count() != L * N ||
+      (int64_t)tf.element_count() != L * N)
     return ffi::Error::InvalidArgument("fused_step: inconsistent input shapes");
   step<T, V>(P.typed_data(), G.typed_data(), t.typed_data(), z.typed_data(), zd.typed_data(), th.typed_data(),
-             z1->typed_data(), zd1->typed_data(), th1->typed_data(), u->typed_data(), s->typed_data(), L, N);
+             st.typed_data(), tf.typed_data(), z1->typed_data(), zd1->typed_data(), th1->typed_data(),
+             st1->typed_data(), tf1->typed_data(), u->typed_data(), s->typed_data(), L, N);
   return ffi::Error::Success();
 }
 
@@ -108,8 +138,12 @@ static ffi::Error step_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT>
       .Arg<ffi::Buffer<DT>>()                                                                               \
       .Arg<ffi::Buffer<DT>>()                                                                               \
       .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<ffi::S32>>()                                                                         \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
       .Ret<ffi::Buffer<DT>>()                                                                               \
       .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<ffi::S32>>()                                                                         \
       .Ret<ffi::Buffer<DT>>()                                                                               \
       .Ret<ffi::Buffer<DT>>()                                                                               \
       .Ret<ffi::Buffer<DT>>()
