@@ -40,7 +40,7 @@ DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "robust.toml")
 
 # One measurement per subprocess, so that ru_maxrss (a high-water mark) belongs to that case alone.
 GRAD_CHILD = r"""
-import json, resource, sys, time
+import dataclasses, json, resource, sys, time
 import numpy as np, jax
 from afsmc_jax.studies import tune, objective as om
 from afsmc_jax.studies.sampling import nominal
@@ -61,13 +61,18 @@ if run_it:
     ts_ = []
     for _ in range(3):
         t0 = time.perf_counter(); jax.block_until_ready(c(*args[3:])); ts_.append(time.perf_counter() - t0)
-    ev = tune.evaluate.lower(*args).compile()
-    jax.block_until_ready(ev(*args[3:]))
-    tf = []
-    for _ in range(3):
-        t0 = time.perf_counter(); jax.block_until_ready(ev(*args[3:])); tf.append(time.perf_counter() - t0)
-    res.update(grad_s=float(np.median(ts_)), forward_s=float(np.median(tf)),
-               grad_over_forward=float(np.median(ts_) / np.median(tf)),
+    def forward(setup):  # the forward run of the loss: the XLA loop (what the gradient differentiates), the default
+        a = (setup,) + args[1:]
+        ev = tune.evaluate.lower(*a).compile()
+        jax.block_until_ready(ev(*a[3:]))
+        tf = []
+        for _ in range(3):
+            t0 = time.perf_counter(); jax.block_until_ready(ev(*a[3:])); tf.append(time.perf_counter() - t0)
+        return float(np.median(tf))
+    f_xla, f_default = forward(dataclasses.replace(ts.setup, kernel="xla")), forward(ts.setup)
+    res.update(grad_s=float(np.median(ts_)), forward_s=f_xla, forward_default_s=f_default,
+               default_kernel=ts.setup.kernel, grad_over_forward=float(np.median(ts_) / f_xla),
+               grad_over_default_forward=float(np.median(ts_) / f_default),
                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 print(json.dumps(res))
 """

@@ -34,6 +34,9 @@ DEFAULT_TESTS = [
     "tests/test_convergence_order.py",
     "tests/test_controller_properties.py",
     "tests/test_option_behaviour.py",
+    # the paper's loop runs the fused step by default (sim.kernel = "auto"): the closed-loop tests above see the
+    # native kernel, and this one holds the XLA loop's step (model.py, controllers.py, fuzzy.py, integrators.py) to it
+    "tests/test_fused.py",
 ]
 
 

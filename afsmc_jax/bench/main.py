@@ -99,6 +99,15 @@ def _check_args(ap: argparse.ArgumentParser, args) -> tuple[list[int], list[int]
     return batches, modes
 
 
+def _kernel_text() -> str:
+    """How the project's rows integrate a step (the default sim.kernel = "auto")."""
+    from afsmc_jax.native import fused
+
+    if fused.available():
+        return f'the fused step (sim.kernel = "auto", the default: one native call per RK4 step, {fused.description()})'
+    return f'the XLA loop (sim.kernel = "auto" without the fused step: {fused.description()})'
+
+
 def main(argv=None) -> int:
     # one host device per core, requested before the JAX backend starts (importing this module does not start it)
     use_all_cores()
@@ -144,6 +153,7 @@ def main(argv=None) -> int:
         dt=DT,
         workload="AFSMC, consistent plant+model, RK4, dt=1 ms, own a_D/a_C/a_B "
         "(a_B in [0.5, 1.03]) and lam/A per sample, metrics reduced in the scan",
+        kernel=_kernel_text(),
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)

@@ -228,6 +228,7 @@ Rerun: `{res.get("command", "afsmc bench")}` (code: `afsmc_jax/bench/main.py`; r
 `bench.json`). Machine: {m["cpu"]},
 {m["cores"]} cores, SIMD {", ".join(m["simd"])}; jax {m["jax"]}, {len(m["devices"])} host devices. Workload: \
 {res["workload"]}.
+The project's rows run {res.get("kernel", "the XLA loop")}.
 Medians over repeats, compile reported apart, `block_until_ready`.
 
 | dtype | batch | steps | chunk | devices | sample-steps/s | compile [s] | diverged |
