@@ -181,12 +181,14 @@ def bench_scipy(n_samples, t_final):
 
 
 def flops_per_sample_step(B=1024, dtype=jnp.float32):
-    """XLA's cost analysis of one compiled RK4 step of the batched loop, divided by the batch size."""
+    """XLA's cost analysis of one compiled RK4 step of the batched loop, divided by the batch size: the XLA loop
+    (``sim.kernel = "xla"``), whose graph holds the whole step -- XLA cannot count inside the fused step's native
+    call, so the flop count of the default loop would be that of the metrics around it only."""
     from afsmc_jax.core.batch import to_batch_last
     from afsmc_jax.core.simulate import run
 
     sc = to_batch_last(workload(B, dtype))
-    setup = SimSetup(dt=DT, n_steps=1, save_every=0)
+    setup = SimSetup(dt=DT, n_steps=1, save_every=0, kernel="xla")
     c = jax.jit(lambda s: run(setup, s)).lower(sc).compile()
     ca = c.cost_analysis()
     ca = ca[0] if isinstance(ca, (list, tuple)) else ca

@@ -58,7 +58,8 @@ def _profile_text(res) -> str:
     )
     body = "\n".join(f"| {names.get(k, k)} | {100 * v:.0f} % |" for k, v in order)
     return (
-        f"Where the time goes (XLA's per-kernel times from `jax.profiler`, summed by `jax.named_scope`; B = {pr['B']}, "
+        "Where the time goes in the XLA loop (XLA's per-kernel times from `jax.profiler`, summed by "
+        f"`jax.named_scope`; B = {pr['B']}, "
         f"{pr['n_steps']} steps, {pr['dtype']}, {pr['kernels_per_step']} distinct kernels in the loop body):\n\n"
         "| part | share |\n|---|---|\n" + body
     )
@@ -259,7 +260,8 @@ Throughput over batch sizes 1024-65536, worst as a fraction of best: \
 
 {gradients_text(res)}
 
-Roofline: XLA's cost analysis counts {rf["flops_per_sample_step"]:.0f} flops and \
+Roofline: XLA's cost analysis of the XLA loop's step (the fused step's native call is opaque to it) counts \
+{rf["flops_per_sample_step"]:.0f} flops and \
 {rf["transcendentals_per_sample_step"]:.0f}
 transcendentals per sample-step; at the best float32 rate that is \
 {rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / 1e9:.2g}
