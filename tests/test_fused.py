@@ -42,6 +42,16 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30)) if b.size else 0.0
 
 
+def _assert_matches(got, ref, tol=1e-9):
+    """Statuses and failure times equal; every metric and the final state to ``tol`` (of each array's largest)."""
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.t_fail, ref.t_fail)
+    for name in ref.metrics._fields:
+        assert _rel(getattr(got.metrics, name), getattr(ref.metrics, name)) <= tol, name
+    for a, b in zip(got.final, ref.final, strict=True):
+        assert _rel(a, b) <= tol
+
+
 def _pair(dtype, setup=SETUP, n=B):
     sc = workload(n, dtype)
     out = {k: simulate_batch(dataclasses.replace(setup, kernel=k), sc) for k in ("xla", "fused")}
@@ -51,12 +61,7 @@ def _pair(dtype, setup=SETUP, n=B):
 def test_kernel_is_used_and_matches_the_xla_loop_in_float64():
     ref, got = _pair(jnp.float64)
     assert (np.asarray(ref.status) != 0).any() and (np.asarray(ref.status) == 0).any()
-    np.testing.assert_array_equal(got.status, ref.status)
-    np.testing.assert_array_equal(got.t_fail, ref.t_fail)
-    for name in ref.metrics._fields:
-        assert _rel(getattr(got.metrics, name), getattr(ref.metrics, name)) <= 1e-9, name
-    for a, b in zip(got.final, ref.final, strict=True):
-        assert _rel(a, b) <= 1e-9
+    _assert_matches(got, ref)
     # the compiled loop calls the kernel (and "xla" does not)
     sc = to_batch_last(workload(4, jnp.float64))
     hlo = lambda k: jax.jit(lambda s: run(dataclasses.replace(SETUP, kernel=k), s).status).lower(sc).as_text()  # noqa: E731
@@ -99,12 +104,7 @@ def test_matches_with_every_constant_varied():
     setup = dataclasses.replace(SETUP, n_steps=200)
     ref, got = (simulate_batch(dataclasses.replace(setup, kernel=k), sc) for k in ("xla", "fused"))
     assert (np.asarray(ref.status) == 0).sum() >= 4
-    np.testing.assert_array_equal(got.status, ref.status)
-    np.testing.assert_array_equal(got.t_fail, ref.t_fail)
-    for name in ref.metrics._fields:
-        assert _rel(getattr(got.metrics, name), getattr(ref.metrics, name)) <= 1e-9, name
-    for a, b in zip(got.final, ref.final, strict=True):
-        assert _rel(a, b) <= 1e-9
+    _assert_matches(got, ref)
 
 
 def test_float32_tracks_float64_as_the_xla_loop_does():
