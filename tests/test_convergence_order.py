@@ -3,7 +3,8 @@
 The reference is scipy's DOP853 (an 8th-order embedded pair, adaptive steps, rtol 1e-13, atol 1e-15) on the same
 right-hand side (``closed_loop_rhs``: plant, AFSMC controller and adaptive law). The fixed-step runs use the
 package's integrators at step sizes in their asymptotic range, so the observed orders sit at the nominal ones
-(RK4: 4.03-4.06, Heun: 2.02) and a method one order short fails the bar (an RK4 with a wrong stage measures ~3).
+(RK4: 4.03-4.06, Heun: 2.02, Euler: 1.01), and a method one order short fails the bar (an RK4 with a wrong stage
+measures ~3).
 """
 
 import functools
@@ -75,6 +76,7 @@ def _errors(method, dts):
         # the finest step's error (1.6e-9) stays 15 times above the reference's (1e-10 at most)
         ("rk4", [5.0e-5, 2.5e-5, 1.25e-5], (3.7, 4.3)),
         ("heun", [1.0e-4, 5.0e-5, 2.5e-5], (1.8, 2.2)),
+        ("euler", [2.0e-6, 1.0e-6, 5.0e-7], (0.9, 1.1)),
     ],
 )
 def test_observed_order_against_dop853(method, dts, bar):
@@ -82,3 +84,13 @@ def test_observed_order_against_dop853(method, dts, bar):
     orders = np.log2(errs[:-1] / errs[1:])
     print(f"{method}: errors {errs}, observed orders {orders}")
     assert np.all((orders > bar[0]) & (orders < bar[1])), orders
+    assert bar[0] < integrators.ORDER[method] < bar[1]  # the order the package states is the one observed
+
+
+@pytest.mark.parametrize("method", sorted(integrators.METHODS))
+def test_stability_polynomial_is_the_step_on_the_linear_test_equation(method):
+    # y' = lambda y: one step multiplies y by R(h lambda); R from the integrator itself, at real and complex h lambda
+    w = np.array([-2.7, -1.0, -0.3, 0.4, -0.5 + 2.0j, -1.5 - 0.8j, 2.5j])
+    for wi in w:
+        y1, _ = integrators.METHODS[method](lambda t, y, wi=wi: (wi * y, None), 0.0, jnp.asarray(1.0 + 0.0j), 1.0)
+        np.testing.assert_allclose(complex(y1), integrators.stability_polynomial(method)(wi), rtol=1e-13)

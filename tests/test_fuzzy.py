@@ -50,3 +50,27 @@ def test_gradient_finite_everywhere():
     assert np.all(np.isfinite(g))
     gw = jax.grad(lambda w: jnp.sum(fuzzy_basis(s, G.centers, w) * G.centers))(jnp.asarray(G.widths))
     assert np.all(np.isfinite(gw))
+
+
+def _softmax_reference(s, c, w):
+    # the same ratio in log space, unclipped: an independent route to xi wherever the textbook one underflows
+    logits = -(((s[:, None] - c) / w) ** 2)
+    e = np.exp(logits - logits.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
+
+
+def test_matches_log_space_reference_beyond_the_outer_centres_at_any_width_scale():
+    # the clip at 1e4 widths beyond the outermost centres must not change xi, whatever the widths' unit: sets a
+    # thousand times wider or narrower than the paper's, s from the outer centre out to 40 widths beyond it
+    steps = np.linspace(0.0, 40.0, 81)
+    for k in (1e-3, 1.0, 1e3):
+        c, w = np.asarray(G.centers) * k, np.asarray(G.widths) * k
+        for j in steps:
+            s = np.where(np.arange(6) % 2 == 0, c[:, 0] - j * w.max(1), c[:, -1] + j * w.max(1))
+            np.testing.assert_allclose(
+                fuzzy_basis(jnp.asarray(s), jnp.asarray(c), jnp.asarray(w)),
+                _softmax_reference(s, c, w),
+                rtol=1e-10,
+                atol=1e-300,
+                err_msg=f"width scale {k}, {j} widths beyond",
+            )

@@ -106,6 +106,11 @@ def test_potential_forces_are_gradient_of_potential(variant):
 def test_platform_position_geometry():
     z = jnp.array([np.pi / 2, 0.0, 0.01, -0.02, 0.03, 0.04])
     np.testing.assert_allclose(model.platform_position(P, z), [8.5, 7.5], atol=1e-12)
+    # generic angles (at pi/2 a wrong factor of sin or cos can hide): l1 = 7.5 m, l2 = 8.5 m by hand
+    for th1, th2 in ((np.pi / 3, -np.pi / 6), (0.4, 2.3), (-0.7, 0.2)):
+        z = jnp.array([th1, th2, 0.01, -0.02, 0.03, 0.04])
+        expected = [7.5 * np.cos(th1) + 8.5 * np.cos(th2), 7.5 * np.sin(th1) + 8.5 * np.sin(th2)]
+        np.testing.assert_allclose(model.platform_position(P, z), expected, atol=1e-12)
 
 
 def _free_energy_drift(variant, dt, t_final=0.5):

@@ -1,0 +1,436 @@
+"""A cosmic-ray mutation campaign of the physics and control core, sized for a small machine.
+
+cosmic-ray (https://cosmic-ray.readthedocs.io) makes the mutants and runs a test command for each; this script
+chooses what it mutates, what judges the mutants and how the work is spread, and reports the score per module.
+
+- **Operators: one replacement per site.** cosmic-ray's core set makes ~10 mutants of every binary operator
+  (``*`` -> ``+ - / // % ** << >> | & ^``). Kept here: the one plausible slip per operator (``+``<->``-``,
+  ``*``<->``/``, ``**`` -> ``*``), each comparison negated (``<`` -> ``>=``, ``==`` -> ``!=``, ``is`` -> ``is not``
+  ...), a unary minus dropped, ``not`` dropped or added, ``True``<->``False``, ``and``<->``or``, a loop run zero
+  times, ``break``<->``continue`` and every number literal plus one (``NumberReplacer``'s first occurrence: a wrong
+  index, coefficient or exponent). Left out: bit operators on floats (type errors, killed by any test),
+  boundary shifts of float comparisons (``<`` -> ``<=``, equivalent on continuous data), removed decorators
+  (``jax.jit`` / ``named_scope`` change no value), the exception and variable operators.
+- **Tests: one fast selection per module**, ordered so that the cheapest discriminating test comes first
+  (``pytest -x`` stops a killed mutant there). Every run shares one compilation cache (``AFSMC_CACHE_DIR``): XLA
+  programs a mutant does not change, and the native kernel, are cache hits.
+- **Work: one scratch copy of the repository per worker** (cosmic-ray writes each mutant into the file on disk),
+  modules spread over ``--jobs`` workers. The session files keep every result: rerunning the same command resumes
+  where it stopped.
+
+    .venv/bin/pip install -r tools/mutation-requirements.txt
+    .venv/bin/python tools/cosmic_campaign.py --count               # mutants per module, nothing run
+    .venv/bin/python tools/cosmic_campaign.py --jobs 2              # every module (resumes a stopped campaign)
+    .venv/bin/python tools/cosmic_campaign.py fuzzy integrators     # some modules
+    .venv/bin/python tools/cosmic_campaign.py --report              # score and survivors of what has run
+
+Not part of CI. docs/testing.md has the last score, its command and the time it took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from typing import NamedTuple
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEFAULT_WORK = os.path.join(os.environ.get("TMPDIR", "/tmp"), "afsmc-cosmic-ray")
+
+KEEP_OPERATORS = (
+    "core/ReplaceBinaryOperator_Add_Sub",
+    "core/ReplaceBinaryOperator_Sub_Add",
+    "core/ReplaceBinaryOperator_Mul_Div",
+    "core/ReplaceBinaryOperator_Div_Mul",
+    "core/ReplaceBinaryOperator_FloorDiv_Mul",
+    "core/ReplaceBinaryOperator_Pow_Mul",
+    "core/ReplaceComparisonOperator_Lt_GtE",
+    "core/ReplaceComparisonOperator_LtE_Gt",
+    "core/ReplaceComparisonOperator_Gt_LtE",
+    "core/ReplaceComparisonOperator_GtE_Lt",
+    "core/ReplaceComparisonOperator_Eq_NotEq",
+    "core/ReplaceComparisonOperator_NotEq_Eq",
+    "core/ReplaceComparisonOperator_Is_IsNot",
+    "core/ReplaceComparisonOperator_IsNot_Is",
+    "core/ReplaceUnaryOperator_USub_UAdd",
+    "core/ReplaceUnaryOperator_Delete_Not",
+    "core/AddNot",
+    "core/ReplaceTrueWithFalse",
+    "core/ReplaceFalseWithTrue",
+    "core/ReplaceAndWithOr",
+    "core/ReplaceOrWithAnd",
+    "core/ReplaceBreakWithContinue",
+    "core/ReplaceContinueWithBreak",
+    "core/ZeroIterationForLoop",
+    "core/NumberReplacer",
+)
+
+
+class Module(NamedTuple):
+    name: str
+    path: str  # relative to the repository
+    tests: tuple[str, ...]  # pytest node ids / files, cheapest discriminating first
+
+
+_LOOP = ("tests/test_lyapunov.py", "tests/test_fused.py", "tests/test_controller_properties.py")
+MODULES = [
+    Module(
+        "model",
+        "afsmc_jax/core/model.py",
+        ("tests/test_model.py", "tests/test_symbolic.py", "tests/test_lyapunov.py", "tests/test_fused.py"),
+    ),
+    Module("fuzzy", "afsmc_jax/core/fuzzy.py", ("tests/test_fuzzy.py", *_LOOP)),
+    Module(
+        "integrators",
+        "afsmc_jax/core/integrators.py",
+        (
+            "tests/test_convergence_order.py",
+            "tests/test_nmode_loop.py::test_strang_step_is_exact_on_its_linear_part",
+            "tests/test_nmode_loop.py::test_rk4_split_is_second_order_and_holds_beyond_rk4s_step_at_three_modes",
+            "tests/test_fused.py",
+            "tests/test_simulate.py",
+        ),
+    ),
+    Module(
+        "controllers",
+        "afsmc_jax/core/controllers.py",
+        (
+            *_LOOP,
+            "tests/test_option_behaviour.py",
+            "tests/test_nmode_loop.py::test_a_two_mode_controller_on_a_four_mode_plant_leaves_the_extra_modes_alone",
+            "tests/test_nmode_loop.py::test_a_controller_of_all_the_modes_acts_on_every_axis",
+            "tests/test_simulate.py",
+        ),
+    ),
+    Module("metrics", "afsmc_jax/core/metrics.py", ("tests/test_metrics.py", "tests/test_steady_window.py")),
+    Module("sampling", "afsmc_jax/studies/sampling/design.py", ("tests/test_sampling.py",)),
+    Module("objective", "afsmc_jax/studies/objective.py", ("tests/test_tune.py", "tests/test_tune_minmax.py")),
+    Module(
+        "simulate",
+        "afsmc_jax/core/simulate.py",
+        ("tests/test_simulate.py", "tests/test_fused.py", "tests/test_option_behaviour.py", "tests/test_lyapunov.py"),
+    ),
+]
+BY_NAME = {m.name: m for m in MODULES}
+
+# Survivors shown equivalent (no input of the code's domain tells them apart), keyed by where cosmic-ray put them:
+# (file, line, column, operator) -> why. The line numbers are those of the code the campaign ran on.
+EQUIVALENT = {
+    ("afsmc_jax/core/fuzzy.py", 20, 15, "core/NumberReplacer"): (
+        "clip at 10001 widths for 1e4: beyond a few widths xi is one-hot to the last bit, either way"
+    ),
+    ("afsmc_jax/core/model.py", 115, 20, "core/ReplaceBinaryOperator_Add_Sub"): (
+        "m2/2 - zero for m2/2 + zero: `zero` is an array of zeros that only sets the batch shape"
+    ),
+}
+
+
+def _exclude_regexes() -> list[str]:
+    # cr-filter-operators skips what matches; the complement of KEEP_OPERATORS, as one anchored alternative
+    keep = "|".join(op.replace("/", "/") for op in KEEP_OPERATORS)
+    return [f"(?!(?:{keep})$).*"]
+
+
+# the fused step's derivatives are jax.jvp of the XLA step by construction: a mutant of the core changes both sides
+# of that comparison, and the test is a third of the selection's time
+_DESELECT = "--deselect tests/test_fused.py::test_derivatives_are_those_of_the_xla_loop"
+
+
+def _test_command(module: Module) -> str:
+    return f"{sys.executable} -m pytest -x -q -p no:cacheprovider -m 'not slow' {_DESELECT} {' '.join(module.tests)}"
+
+
+def _config(module: Module, timeout: float) -> str:
+    cmd = _test_command(module)
+    exclude = json.dumps(_exclude_regexes())
+    return f"""[cosmic-ray]
+module-path = "{module.path}"
+timeout = {timeout}
+excluded-modules = []
+test-command = "{cmd}"
+
+[cosmic-ray.distributor]
+name = "local"
+
+[cosmic-ray.filters.operators-filter]
+exclude-operators = {exclude}
+"""
+
+
+def _copy_repo(dest: str) -> None:
+    # the working tree as it is (uncommitted tests included), without the environment, results or git
+    skip = {".venv", ".git", "results", ".ruff_cache", ".pytest_cache", "__pycache__", "build", "dist"}
+    shutil.copytree(ROOT, dest, ignore=lambda d, names: [n for n in names if n in skip or n.endswith(".egg-info")])
+
+
+def _env(work: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env["AFSMC_CACHE_DIR"] = os.path.join(work, "cache")  # shared by every mutant run: unchanged programs are hits
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    # the tests compile in-process, outside the command-line cache: XLA's persistent cache on for them too
+    env["JAX_COMPILATION_CACHE_DIR"] = os.path.join(work, "cache", "xla")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    return env
+
+
+def _cr(args: list[str], cwd: str, env: dict[str, str], log) -> None:
+    exe = os.path.join(os.path.dirname(sys.executable), args[0])
+    subprocess.run([exe, *args[1:]], cwd=cwd, env=env, check=True, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _session(work: str, module: Module) -> tuple[str, str, str]:
+    scratch = os.path.join(work, module.name)
+    return scratch, os.path.join(scratch, "cr.toml"), os.path.join(work, f"{module.name}.sqlite")
+
+
+def prepare(work: str, module: Module, timeout: float, sample: int | None = None) -> str:
+    """Scratch copy, config, mutants (init) and the operator filter; a session that exists is kept (resume)."""
+    scratch, cfg, db = _session(work, module)
+    if not os.path.isdir(scratch):
+        _copy_repo(scratch)
+    else:
+        # a campaign stopped mid-mutant leaves that mutant on disk: the package comes back from the working tree;
+        # the tests stay as the campaign began with them (tests added since are for --recheck)
+        shutil.rmtree(os.path.join(scratch, "afsmc_jax"))
+        shutil.copytree(os.path.join(ROOT, "afsmc_jax"), os.path.join(scratch, "afsmc_jax"))
+    with open(cfg, "w") as f:
+        f.write(_config(module, timeout))
+    if not os.path.exists(db):
+        with open(os.path.join(work, f"{module.name}.log"), "a") as log:
+            _cr(["cosmic-ray", "init", cfg, db + ".part"], scratch, _env(work), log)
+            _cr(["cr-filter-operators", db + ".part", cfg], scratch, _env(work), log)
+            _skip_second_number_offsets(db + ".part")
+        os.replace(db + ".part", db)
+    apply_sample(db, sample)
+    return db
+
+
+NOT_IN_SAMPLE = "Not in the sample"
+
+
+def apply_sample(db: str, n: int | None, seed: int = 0) -> None:
+    """Keep a uniform random sample of ``n`` of the module's mutants (all of them for ``None``); skip the rest.
+
+    The sample is drawn once from a seeded shuffle of every mutant the filters kept, so a larger ``n`` later adds
+    mutants to it (the next ones of the same shuffle) and keeps every result so far.
+    """
+    import random
+
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    with sqlite3.connect(db) as con:
+        con.execute("DELETE FROM work_results WHERE output = ?", (NOT_IN_SAMPLE,))
+        rows = con.execute(
+            "SELECT w.job_id FROM work_items w JOIN mutation_specs m ON w.job_id = m.job_id "
+            "LEFT JOIN work_results r ON w.job_id = r.job_id WHERE r.job_id IS NULL OR LOWER(r.worker_outcome) != "
+            "'skipped' ORDER BY m.start_pos_row, m.start_pos_col, m.operator_name, m.occurrence"
+        ).fetchall()
+    if n is None or len(rows) <= n:
+        return
+    order = [r[0] for r in rows]
+    random.Random(seed).shuffle(order)
+    with use_db(db, WorkDB.Mode.open) as wdb:
+        done = {job for job, r in wdb.results if r.worker_outcome != WorkerOutcome.SKIPPED}
+        # the results so far are a uniform sample too (cosmic-ray runs the pending mutants in a random order): they
+        # count towards n, and the rest of the sample comes in the shuffle's order
+        keep = done | set([j for j in order if j not in done][: max(0, n - len(done))])
+        skip = WorkResult(output=NOT_IN_SAMPLE, worker_outcome=WorkerOutcome.SKIPPED)
+        wdb.set_multiple_results([j for j in order if j not in keep], skip)
+
+
+def _skip_second_number_offsets(db: str) -> None:
+    # NumberReplacer makes n+1 (occurrence 0) and n-1 (occurrence 1) at every literal: one per site is kept
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    with use_db(db, WorkDB.Mode.open) as wdb:
+        for item in list(wdb.pending_work_items):
+            if any(m.operator_name == "core/NumberReplacer" and m.occurrence % 2 for m in item.mutations):
+                skip = WorkResult(output="One offset per site", worker_outcome=WorkerOutcome.SKIPPED)
+                wdb.set_result(item.job_id, skip)
+
+
+def run_module(work: str, module: Module, timeout: float, sample: int | None) -> str:
+    scratch, cfg, db = _session(work, module)
+    prepare(work, module, timeout, sample)
+    t0 = time.time()
+    with open(os.path.join(work, f"{module.name}.log"), "a") as log:
+        _cr(["cosmic-ray", "baseline", cfg], scratch, _env(work), log)
+        _cr(["cosmic-ray", "exec", cfg, db], scratch, _env(work), log)
+    with open(os.path.join(work, f"{module.name}.time"), "a") as f:
+        f.write(f"{time.time() - t0:.0f}\n")
+    return module.name
+
+
+def counts(db: str) -> dict[str, int]:
+    with sqlite3.connect(db) as con:
+        total = con.execute("SELECT COUNT(*) FROM work_items").fetchone()[0]
+        unsampled = con.execute("SELECT COUNT(*) FROM work_results WHERE output = ?", (NOT_IN_SAMPLE,)).fetchone()[0]
+        res = dict(
+            con.execute(
+                "SELECT LOWER(COALESCE(test_outcome, worker_outcome)), COUNT(*) FROM work_results GROUP BY 1"
+            ).fetchall()
+        )
+    skipped = res.pop("skipped", 0)
+    done = sum(res.values())
+    return {
+        "kept": total - skipped + unsampled,
+        "sample": total - skipped,
+        "done": done,
+        "killed": res.get("killed", 0) + res.get("incompetent", 0) + res.get("timeout", 0),
+        "survived": res.get("survived", 0),
+        "other": sum(v for k, v in res.items() if k not in ("killed", "incompetent", "timeout", "survived")),
+    }
+
+
+def survivors(db: str) -> list[dict]:
+    with sqlite3.connect(db) as con:
+        rows = con.execute(
+            "SELECT m.job_id, m.module_path, m.operator_name, m.occurrence, m.start_pos_row, m.start_pos_col, r.diff "
+            "FROM mutation_specs m JOIN work_results r ON m.job_id = r.job_id WHERE LOWER(r.test_outcome) = 'survived' "
+            "ORDER BY m.start_pos_row, m.start_pos_col"
+        ).fetchall()
+    keys = ("job_id", "module", "operator", "occurrence", "line", "col", "diff")
+    return [dict(zip(keys, r, strict=True)) for r in rows]
+
+
+def _recheck_file(work: str, module: Module) -> str:
+    return os.path.join(work, f"{module.name}.recheck.json")
+
+
+def recheck(work: str, module: Module, timeout: float) -> None:
+    """Rerun the module's survivors against the tests as they are now (a fresh copy of the working tree).
+
+    Tests are only ever added after a campaign, so a mutant the campaign killed stays killed; the survivors are all
+    that a new test can change. The outcomes go to ``<module>.recheck.json`` beside the session.
+    """
+    _, cfg, db = _session(work, module)
+    if not os.path.exists(db):
+        return
+    copy = os.path.join(work, f"recheck-{module.name}")
+    shutil.rmtree(copy, ignore_errors=True)
+    _copy_repo(copy)
+    cmd = _test_command(module)
+    done = {}
+    if os.path.exists(_recheck_file(work, module)):
+        done = json.load(open(_recheck_file(work, module)))
+    for sv in survivors(db):
+        if sv["job_id"] in done or _equivalent(sv):
+            continue
+        rel = sv["module"]
+        exe = os.path.join(os.path.dirname(sys.executable), "cosmic-ray")
+        out = subprocess.run(
+            [exe, "mutate-and-test", rel, sv["operator"], str(sv["occurrence"]), cmd],
+            cwd=copy,
+            env=_env(work),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+        outcome = json.loads(out.stdout.strip().splitlines()[-1]).get("test_outcome", "error")
+        done[sv["job_id"]] = outcome
+        print(f"  {sv['module']}:{sv['line']} {sv['operator']} -> {outcome}", flush=True)
+        with open(_recheck_file(work, module), "w") as f:
+            json.dump(done, f, indent=1)
+
+
+def _equivalent(sv: dict) -> str | None:
+    return EQUIVALENT.get((sv["module"], sv["line"], sv["col"], sv["operator"]))
+
+
+def report(work: str, modules: list[Module], show: bool) -> None:
+    """Per module: the campaign's kills, then its survivors split into killed on recheck, equivalent and open.
+
+    score = killed / done (the campaign, its tests as they were); final = (killed + killed on recheck) /
+    (done - equivalent).
+    """
+    head = f"{'module':<12} {'mutants':>7} {'sample':>6} {'done':>5} {'killed':>6} {'surv.':>5} {'score':>6}"
+    print(f"{head} {'rechk':>5} {'equiv':>5} {'open':>4} {'final':>6}  time")
+    tot = dict.fromkeys(("done", "killed", "rk", "eq", "open"), 0)
+    for m in modules:
+        _, _, db = _session(work, m)
+        if not os.path.exists(db):
+            print(f"{m.name:<12} (not started)")
+            continue
+        c = counts(db)
+        tfile = os.path.join(work, f"{m.name}.time")
+        secs = sum(float(x) for x in open(tfile).read().split()) if os.path.exists(tfile) else float("nan")
+        rk_file = _recheck_file(work, m)
+        rechecked = json.load(open(rk_file)) if os.path.exists(rk_file) else {}
+        svs = survivors(db)
+        eq = [sv for sv in svs if _equivalent(sv)]
+        rk = [sv for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) == "killed"]
+        still = [sv for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) != "killed"]
+        score = c["killed"] / c["done"] if c["done"] else float("nan")
+        final = (c["killed"] + len(rk)) / (c["done"] - len(eq)) if c["done"] > len(eq) else float("nan")
+        row = f"{m.name:<12} {c['kept']:>7} {c['sample']:>6} {c['done']:>5} {c['killed']:>6} {c['survived']:>5}"
+        row += f" {score:>6.1%}"
+        print(f"{row} {len(rk):>5} {len(eq):>5} {len(still):>4} {final:>6.1%}  {secs:.0f} s")
+        for k, v in (("done", c["done"]), ("killed", c["killed"]), ("rk", len(rk)), ("eq", len(eq))):
+            tot[k] += v
+        tot["open"] += len(still)
+        if show:
+            for sv in svs:
+                tag = _equivalent(sv) and "equivalent: " + _equivalent(sv)
+                tag = tag or ("killed on recheck" if sv in rk else "OPEN")
+                print(f"    {sv['module']}:{sv['line']}:{sv['col']} {sv['operator']}  [{tag}]")
+                for line in (sv["diff"] or "").splitlines():
+                    if line.startswith(("+", "-")) and not line.startswith(("+++", "---")):
+                        print(f"        {line}")
+    if tot["done"]:
+        score = tot["killed"] / tot["done"]
+        final = (tot["killed"] + tot["rk"]) / (tot["done"] - tot["eq"])
+        row = f"{'all':<12} {'':>7} {'':>6} {tot['done']:>5} {tot['killed']:>6} {tot['done'] - tot['killed']:>5}"
+        row += f" {score:>6.1%}"
+        print(f"{row} {tot['rk']:>5} {tot['eq']:>5} {tot['open']:>4} {final:>6.1%}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", choices=[[], *BY_NAME], help="default: all")
+    ap.add_argument("--jobs", type=int, default=2, help="modules run at once, each in its own scratch copy")
+    ap.add_argument("--work", default=DEFAULT_WORK, help="scratch copies, sessions and logs (resume from here)")
+    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per mutant (a timeout counts as killed)")
+    ap.add_argument(
+        "--sample", type=int, help="a uniform random sample of this many mutants per module (all if absent)"
+    )
+    ap.add_argument("--count", action="store_true", help="make the sessions and count the mutants; run nothing")
+    ap.add_argument("--report", action="store_true", help="score of what has run; --survivors lists them")
+    ap.add_argument("--survivors", action="store_true")
+    ap.add_argument("--recheck", action="store_true", help="rerun the survivors against the tests as they are now")
+    args = ap.parse_args(argv)
+    modules = [BY_NAME[n] for n in args.modules] if args.modules else MODULES
+    os.makedirs(args.work, exist_ok=True)
+    if args.recheck:
+        for m in modules:
+            recheck(args.work, m, args.timeout)
+        report(args.work, modules, True)
+        return 0
+    if args.report or args.survivors:
+        report(args.work, modules, args.survivors)
+        return 0
+    if args.count:
+        for m in modules:
+            prepare(args.work, m, args.timeout, args.sample)
+        report(args.work, modules, False)
+        return 0
+    for m in modules:  # every scratch copy now, so that all the modules see the same tests
+        prepare(args.work, m, args.timeout, args.sample)
+    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+        futures = {pool.submit(run_module, args.work, m, args.timeout, args.sample): m for m in modules}
+        for fut in concurrent.futures.as_completed(futures):
+            print(f"done: {fut.result()}", flush=True)
+    report(args.work, modules, False)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
