@@ -16,6 +16,7 @@ hold exactly (Delta f = 0) and with a switching gain per axis that reaches the s
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import make_scenario
 from test_lyapunov import loop_setup
 
@@ -127,3 +128,32 @@ def test_modal_stiffness_gives_the_textbook_pinned_pinned_frequencies():
     ):
         textbook = (n * np.pi / float(length)) ** 2 * np.sqrt(float(EI) * float(length) / float(m))
         np.testing.assert_allclose(omega[j], textbook, rtol=1e-12)
+
+
+def test_every_switching_law_is_zero_on_its_surface_and_odd():
+    # s_i = 0 exactly (a state on the surface, or a start there): no switching; and k(-s) = -k(s) off it
+    from afsmc_jax.core.controllers import switching_term
+
+    gains = Gains.create()
+    s = jnp.array([0.0, -0.3, 0.0, 2.0e-3, 0.0, -5.0])
+    theta = jnp.asarray(np.random.default_rng(0).normal(size=(6, 5)))
+    for kind in ("smc", "smc_sat", "fsmc"):
+        k, _ = switching_term(ControllerSpec(kind=kind), gains, s, theta)
+        k_neg, _ = switching_term(ControllerSpec(kind=kind), gains, -s, theta)
+        assert np.all(np.isfinite(k)), kind
+        np.testing.assert_allclose(np.asarray(k)[np.asarray(s) == 0], 0.0, atol=1e-12, err_msg=kind)
+        np.testing.assert_allclose(k_neg, -np.asarray(k), rtol=1e-12, atol=1e-12, err_msg=kind)
+
+
+def test_options_beyond_the_paper_without_their_arrays_are_refused():
+    # either switch alone (rate feedback on the joints, or a modified adaptive law) needs ControllerOptions
+    from afsmc_jax.core.controllers import control
+    from afsmc_jax.core.reference import paper_initial_state, paper_reference
+
+    z, zdot = paper_initial_state()
+    theta = jnp.zeros((6, 5))
+    args = (Gains.create(), Estimate(), model.BoomParams(), paper_reference, jnp.asarray(0.0), z, zdot, theta)
+    for spec in (ControllerSpec(actuated="joints"), ControllerSpec(adaptation=("sigma",))):
+        with pytest.raises(ValueError, match="need ControllerOptions"):
+            control(spec, *args)
+    assert np.all(np.isfinite(np.asarray(control(ControllerSpec(), *args).u)))  # the paper's law needs none

@@ -94,3 +94,26 @@ def test_stability_polynomial_is_the_step_on_the_linear_test_equation(method):
     for wi in w:
         y1, _ = integrators.METHODS[method](lambda t, y, wi=wi: (wi * y, None), 0.0, jnp.asarray(1.0 + 0.0j), 1.0)
         np.testing.assert_allclose(complex(y1), integrators.stability_polynomial(method)(wi), rtol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "method, n_steps, bar",
+    [
+        ("rk4", (10, 20, 40), (3.8, 4.2)),
+        ("heun", (50, 100, 200), (1.9, 2.1)),
+        ("euler", (500, 1000, 2000), (0.95, 1.05)),
+    ],
+)
+def test_observed_order_on_a_time_dependent_equation(method, n_steps, bar):
+    # y' = cos(t) y, y(0) = 1, exact y(1) = exp(sin 1): the stages' times matter here (the paper's loop tracks a
+    # constant set point, so its right-hand side hardly depends on t)
+    step = integrators.METHODS[method]
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def final(n):
+        dt = 1.0 / n
+        return jax.lax.fori_loop(0, n, lambda i, y: step(lambda t, y: (jnp.cos(t) * y, None), i * dt, y, dt)[0], 1.0)
+
+    errs = np.array([abs(float(final(n)) - np.exp(np.sin(1.0))) for n in n_steps])
+    orders = np.log2(errs[:-1] / errs[1:])
+    assert np.all((orders > bar[0]) & (orders < bar[1])), orders

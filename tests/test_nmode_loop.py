@@ -13,6 +13,7 @@ import pytest
 
 import afsmc_jax as af
 from afsmc_jax.config import ConfigError
+from afsmc_jax.core import integrators
 from afsmc_jax.core import simulate as sim
 
 SHORT = ["sim.t_final=0.1", "sim.dt=2.0e-4", "sim.save_every=1"]
@@ -176,8 +177,6 @@ def test_strang_step_is_exact_on_its_linear_part():
     """With f = A x the rest is zero, so the split step is the exact flow of the oscillator whatever the step."""
     import jax.numpy as jnp
 
-    from afsmc_jax.core import integrators
-
     w = 3.0e3  # omega h = 30: far beyond any explicit method
 
     def rot(x, h):
@@ -201,6 +200,7 @@ def test_rk4_split_is_second_order_and_holds_beyond_rk4s_step_at_three_modes():
     ref = _split_run("rk4", 2.5e-5).final[0]
     e = [np.max(np.abs(_split_run("rk4_split", dt).final[0] - ref)) for dt in (4e-4, 2e-4)]
     assert 3.0 < e[0] / e[1] < 5.5, e
+    assert 2 ** integrators.ORDER["rk4_split"] == 4  # the order the package states is the one observed
     long = dict(t_final=2.0)
     assert _split_run("rk4", 1e-3, **long).status != 0
     a, b = _split_run("rk4_split", 1e-3, **long), _split_run("rk4", 1e-4, **long)

@@ -135,9 +135,10 @@ def test_projection_rate_rule():
     spec = ControllerSpec(adaptation=("projection",))
     opts = ControllerOptions(theta_max=np.full(6, 2.0))
     theta = jnp.array([[2.0, 2.0, -2.0, -2.0, 1.0]] * 6)
-    rate = jnp.array([[1.0, -1.0, -1.0, 1.0, 1.0]] * 6)
-    out = np.asarray(modify_adaptation(spec, opts, jnp.zeros(6), theta, rate))
-    np.testing.assert_array_equal(out[0], [0.0, -1.0, 0.0, 1.0, 1.0])
+    for scale in (0.25, 1.0, 3.0):  # the rule is on the sign of the rate, whatever its size
+        rate = scale * jnp.array([[1.0, -1.0, -1.0, 1.0, 1.0]] * 6)
+        out = np.asarray(modify_adaptation(spec, opts, jnp.zeros(6), theta, rate))
+        np.testing.assert_array_equal(out[0], scale * np.array([0.0, -1.0, 0.0, 1.0, 1.0]))
 
 
 def test_projection_bounds_value_and_rate_in_the_run(neutral_run):

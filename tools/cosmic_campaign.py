@@ -128,6 +128,9 @@ EQUIVALENT = {
     ("afsmc_jax/core/model.py", 115, 20, "core/ReplaceBinaryOperator_Add_Sub"): (
         "m2/2 - zero for m2/2 + zero: `zero` is an array of zeros that only sets the batch shape"
     ),
+    ("afsmc_jax/core/controllers.py", 200, 64, "core/NumberReplacer"): (
+        "r.shape[2:] for r.shape[1:]: the reference is (6,), common to a batch, so both are ()"
+    ),
 }
 
 
@@ -323,7 +326,7 @@ def recheck(work: str, module: Module, timeout: float) -> None:
     if os.path.exists(_recheck_file(work, module)):
         done = json.load(open(_recheck_file(work, module)))
     for sv in survivors(db):
-        if sv["job_id"] in done or _equivalent(sv):
+        if done.get(sv["job_id"]) == "killed" or _equivalent(sv):
             continue
         rel = sv["module"]
         exe = os.path.join(os.path.dirname(sys.executable), "cosmic-ray")
