@@ -157,3 +157,8 @@ def test_options_beyond_the_paper_without_their_arrays_are_refused():
         with pytest.raises(ValueError, match="need ControllerOptions"):
             control(spec, *args)
     assert np.all(np.isfinite(np.asarray(control(ControllerSpec(), *args).u)))  # the paper's law needs none
+
+
+def test_only_the_afsmc_adapts():
+    assert ControllerSpec(kind="afsmc").adaptive
+    assert not any(ControllerSpec(kind=k).adaptive for k in ("smc", "smc_sat", "fsmc"))

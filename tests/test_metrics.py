@@ -109,6 +109,36 @@ def test_t_reach_inf_when_not_reached_and_platform_norm():
     assert rms_norm == pytest.approx(math.hypot(arr["rms_platform_x"], arr["rms_platform_y"]), rel=1e-12)
     summ = summarize(sol, setup.dt)
     assert summ["t_reach"]["theta1"] == math.inf and set(summ["max_q_end"]) == {"q11", "q12", "q21", "q22"}
+    assert summ["status"] == "ok" and summ["t_fail"] is None  # JSON null for a run that did not fail
+    # transient's default is SimSetup's (0): the same arrays as with it given
+    for key, val in metric_arrays(sol.metrics, setup.dt).items():
+        np.testing.assert_array_equal(val, arr[key], err_msg=key)
+
+
+def test_metric_arrays_from_the_saved_trajectory(run):
+    """The per-second and reaching metrics of metric_arrays against the trajectory (the raw sums are checked by
+    test_new_reductions_match_trajectory): total variation of u per second of the window, t_reach where reached."""
+    setup, sol = run
+    t = np.asarray(sol.t)[:-1]
+    u, s = (np.asarray(a)[:-1] for a in (sol.u, sol.s))
+    use = t >= setup.transient
+    arr = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    duration = use.sum() * setup.dt
+    np.testing.assert_allclose(arr["tv_u_per_s"], np.abs(np.diff(u[use], axis=0)).sum(0) / duration, rtol=1e-9)
+    above = (np.abs(s) > setup.reach_tol) & use[:, None]
+    reached = ~above[-1]  # below reach_tol at the last step: reached for good at the end of the last step above
+    assert reached.any()
+    expect = np.array([t[above[:, i]].max() + setup.dt if above[:, i].any() else 0.0 for i in range(6)])
+    np.testing.assert_allclose(arr["t_reach"][reached], expect[reached], rtol=1e-12)
+    assert np.all(np.isinf(arr["t_reach"][~reached]))
+
+
+@pytest.mark.parametrize("n_steps, verdict", [(2000, True), (1999, False)])
+def test_growth_fit_needs_a_run_of_twice_the_window(n_steps, verdict):
+    # residual_window 1 s: a 2 s run is fitted over its last second, a shorter one gets no verdict (nan)
+    setup = SimSetup(dt=1e-3, n_steps=n_steps, save_every=0, residual_window=1.0)
+    sol = simulate(setup, make_scenario())
+    assert np.isfinite(metric_arrays(sol.metrics, setup.dt)["growth_rate_q"]) == verdict
 
 
 def test_float32_metrics_stay_float32():

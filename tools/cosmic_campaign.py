@@ -128,6 +128,12 @@ EQUIVALENT = {
     ("afsmc_jax/core/model.py", 115, 20, "core/ReplaceBinaryOperator_Add_Sub"): (
         "m2/2 - zero for m2/2 + zero: `zero` is an array of zeros that only sets the batch shape"
     ),
+    ("afsmc_jax/core/metrics.py", 232, 35, "core/NumberReplacer"): (
+        "a.reshape(-2) for a.reshape(-1): NumPy takes any negative size as the one to infer"
+    ),
+    ("afsmc_jax/core/metrics.py", 202, 105, "core/ReplaceTrueWithFalse"): (
+        "zip(..., strict=False): the names are made for z_final[2:]'s length, so the lengths always agree"
+    ),
     ("afsmc_jax/core/controllers.py", 200, 64, "core/NumberReplacer"): (
         "r.shape[2:] for r.shape[1:]: the reference is (6,), common to a batch, so both are ()"
     ),
