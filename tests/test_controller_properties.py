@@ -162,3 +162,36 @@ def test_options_beyond_the_paper_without_their_arrays_are_refused():
 def test_only_the_afsmc_adapts():
     assert ControllerSpec(kind="afsmc").adaptive
     assert not any(ControllerSpec(kind=k).adaptive for k in ("smc", "smc_sat", "fsmc"))
+
+
+def test_a_spec_names_the_field_it_refuses():
+    for kwargs, field in (
+        ({"adaptation": ("sigma", "bogus")}, "controller.adaptation"),
+        ({"actuated": "beams"}, "controller.actuated"),
+        ({"kind": "pid"}, "controller.kind"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            ControllerSpec(**kwargs)
+
+
+def test_rate_feedback_is_off_by_default():
+    # ControllerOptions() is the paper's joint law (K_qd = 0); a gain acts on the deflection rates
+    from afsmc_jax.core.controllers import ControllerOptions, control
+    from afsmc_jax.core.reference import paper_initial_state, paper_reference
+
+    z, _ = paper_initial_state()
+    zdot = jnp.array([0.0, 0.0, 0.3, -0.2, 0.1, 0.4])
+    args = (
+        Gains.create(),
+        Estimate(),
+        model.BoomParams(),
+        paper_reference,
+        jnp.asarray(0.0),
+        z,
+        zdot,
+        jnp.zeros((6, 5)),
+    )
+    spec = ControllerSpec(actuated="joints")
+    u = lambda opts: np.asarray(control(spec, *args, opts).u)  # noqa: E731
+    np.testing.assert_array_equal(u(ControllerOptions()), u(ControllerOptions(qdot_gain=0.0)))
+    assert not np.allclose(u(ControllerOptions()), u(ControllerOptions(qdot_gain=300.0)))

@@ -125,12 +125,39 @@ def test_metric_arrays_from_the_saved_trajectory(run):
     arr = metric_arrays(sol.metrics, setup.dt, setup.transient)
     duration = use.sum() * setup.dt
     np.testing.assert_allclose(arr["tv_u_per_s"], np.abs(np.diff(u[use], axis=0)).sum(0) / duration, rtol=1e-9)
+    z = np.asarray(sol.z)[:-1]
+    np.testing.assert_allclose(arr["rms_u"], np.sqrt(np.mean(u[use] ** 2, axis=0)), rtol=1e-9)
+    # the platform's error from the reference's angles (2 pi / 3, pi t / 180) by hand, l1 = 7.5 m, l2 = 8.5 m
+    th1, th2 = 2 * np.pi / 3, np.pi * t / 180
+    ref = np.stack([7.5 * np.cos(th1) + 8.5 * np.cos(th2), 7.5 * np.sin(th1) + 8.5 * np.sin(th2)], axis=1)
+    tip = np.stack([7.5 * np.cos(z[:, 0]) + 8.5 * np.cos(z[:, 1]), 7.5 * np.sin(z[:, 0]) + 8.5 * np.sin(z[:, 1])], 1)
+    pe = (tip - ref)[use]
+    np.testing.assert_allclose(arr["rms_platform_x"], np.sqrt(np.mean(pe[:, 0] ** 2)), rtol=1e-9)
+    np.testing.assert_allclose(arr["rms_platform_y"], np.sqrt(np.mean(pe[:, 1] ** 2)), rtol=1e-9)
     above = (np.abs(s) > setup.reach_tol) & use[:, None]
     reached = ~above[-1]  # below reach_tol at the last step: reached for good at the end of the last step above
     assert reached.any()
     expect = np.array([t[above[:, i]].max() + setup.dt if above[:, i].any() else 0.0 for i in range(6)])
     np.testing.assert_allclose(arr["t_reach"][reached], expect[reached], rtol=1e-12)
     assert np.all(np.isinf(arr["t_reach"][~reached]))
+
+
+def test_a_batch_reduces_each_sample_as_its_own_run_and_columns_name_the_axes():
+    import jax
+
+    from afsmc_jax.core.batch import simulate_batch
+    from afsmc_jax.core.metrics import metric_columns
+
+    setup = SimSetup(dt=1e-3, n_steps=200, save_every=0, transient=0.05)
+    scs = [make_scenario(), make_scenario(estimate=Estimate(0.9, 0.8, 0.7))]
+    batch = simulate_batch(setup, jax.tree.map(lambda *x: jnp.stack(x), *scs))
+    cols = metric_columns(batch.metrics, setup.dt, setup.transient)
+    for i, sc in enumerate(scs):
+        one = metric_arrays(simulate(setup, sc).metrics, setup.dt, setup.transient)
+        np.testing.assert_allclose(cols["rms_e_theta2"][i], one["rms_e"][1], rtol=1e-9)
+        np.testing.assert_allclose(cols["max_q_q21"][i], one["max_q"][2], rtol=1e-9)
+        np.testing.assert_allclose(cols["rms_platform_norm"][i], one["rms_platform_norm"], rtol=1e-9)
+    assert all(c.shape == (2,) for c in cols.values())
 
 
 @pytest.mark.parametrize("n_steps, verdict", [(2000, True), (1999, False)])

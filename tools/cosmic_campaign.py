@@ -128,6 +128,9 @@ EQUIVALENT = {
     ("afsmc_jax/core/model.py", 115, 20, "core/ReplaceBinaryOperator_Add_Sub"): (
         "m2/2 - zero for m2/2 + zero: `zero` is an array of zeros that only sets the batch shape"
     ),
+    ("afsmc_jax/core/metrics.py", 90, 36, "core/NumberReplacer"): (
+        "m.hp[4] for m.hp[3]: hp has 4 rows and JAX clamps an index out of bounds, so hp[4] is hp[3]"
+    ),
     ("afsmc_jax/core/metrics.py", 232, 35, "core/NumberReplacer"): (
         "a.reshape(-2) for a.reshape(-1): NumPy takes any negative size as the one to infer"
     ),
