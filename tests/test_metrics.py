@@ -134,6 +134,7 @@ def test_metric_arrays_from_the_saved_trajectory(run):
     pe = (tip - ref)[use]
     np.testing.assert_allclose(arr["rms_platform_x"], np.sqrt(np.mean(pe[:, 0] ** 2)), rtol=1e-9)
     np.testing.assert_allclose(arr["rms_platform_y"], np.sqrt(np.mean(pe[:, 1] ** 2)), rtol=1e-9)
+    np.testing.assert_allclose(arr["max_platform_norm"], np.max(np.hypot(pe[:, 0], pe[:, 1])), rtol=1e-9)
     above = (np.abs(s) > setup.reach_tol) & use[:, None]
     reached = ~above[-1]  # below reach_tol at the last step: reached for good at the end of the last step above
     assert reached.any()
@@ -196,6 +197,33 @@ def test_hf_fraction_of_a_smooth_signal_is_about_zero(freq):
     (b0, b1, b2), (a1, a2) = highpass_coefficients(setup.chatter_cutoff, setup.dt)
     _, h = scipy.signal.freqz([b0, b1, b2], [1.0, a1, a2], worN=[max(freq, 0.25)], fs=1.0 / setup.dt)
     assert np.all(frac < max(10 * abs(h[0]) ** 2, 1e-6)) and np.all(frac < 1e-3), frac
+
+
+def _growth_of(sigma, dtype, t_final=3.0):
+    import jax
+
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams, as_dtype
+
+    setup = SimSetup(dt=1e-3, n_steps=int(round(t_final / 1e-3)), residual_window=1.0)
+    ts = jnp.arange(setup.n_steps, dtype=dtype) * jnp.asarray(setup.dt, dtype)
+    p = as_dtype(BoomParams(), dtype)
+
+    def body(m, t):
+        q = 1e-3 * jnp.exp(sigma * (t - 1.0)) * jnp.array([jnp.cos(40 * t), jnp.sin(40 * t), 0.0, 0.0], dtype)
+        z = jnp.concatenate([jnp.array([2.0, 0.5], dtype), q])
+        return metrics.update(setup, m, True, m.n == 0, p, t, z, jnp.zeros(6, dtype), jnp.zeros(6, dtype)), None
+
+    met, _ = jax.lax.scan(body, metrics.init(dtype), ts)
+    return float(metric_arrays(met, setup.dt)["growth_rate_q"])
+
+
+def test_growth_rate_in_float32_late_in_a_long_run():
+    # the fit is centred on the end of the run, so its sums stay small in float32 even 20 s in: measured error
+    # 1.6e-5 at sigma = 0.05 and 3.5e-7 at 0.5 (a fit against t + t_end instead misses 0.5 by 2.6e-3)
+    for sigma in (0.05, 0.5):
+        g32, g64 = _growth_of(sigma, jnp.float32, 20.0), _growth_of(sigma, jnp.float64, 20.0)
+        assert abs(g64 - sigma) < 1e-6 and abs(g32 - sigma) < 2e-4, (g32, g64)
 
 
 @pytest.mark.parametrize("sigma", [-0.8, 0.0, 0.3, 1.2])
