@@ -135,6 +135,8 @@ def test_metric_arrays_from_the_saved_trajectory(run):
     np.testing.assert_allclose(arr["rms_platform_x"], np.sqrt(np.mean(pe[:, 0] ** 2)), rtol=1e-9)
     np.testing.assert_allclose(arr["rms_platform_y"], np.sqrt(np.mean(pe[:, 1] ** 2)), rtol=1e-9)
     np.testing.assert_allclose(arr["max_platform_norm"], np.max(np.hypot(pe[:, 0], pe[:, 1])), rtol=1e-9)
+    np.testing.assert_allclose(arr["max_platform_x"], np.max(np.abs(pe[:, 0])), rtol=1e-9)
+    np.testing.assert_allclose(arr["max_platform_y"], np.max(np.abs(pe[:, 1])), rtol=1e-9)
     above = (np.abs(s) > setup.reach_tol) & use[:, None]
     reached = ~above[-1]  # below reach_tol at the last step: reached for good at the end of the last step above
     assert reached.any()
@@ -159,6 +161,26 @@ def test_a_batch_reduces_each_sample_as_its_own_run_and_columns_name_the_axes():
         np.testing.assert_allclose(cols["max_q_q21"][i], one["max_q"][2], rtol=1e-9)
         np.testing.assert_allclose(cols["rms_platform_norm"][i], one["rms_platform_norm"], rtol=1e-9)
     assert all(c.shape == (2,) for c in cols.values())
+
+
+def test_t_reach_of_a_surface_reached_at_the_last_step_is_finite():
+    # axis 0 leaves the layer's outside at the last step, axis 1 never does, axis 2 is inside from the start
+    import jax
+
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
+
+    setup = SimSetup(dt=1e-3, n_steps=100, reach_tol=1e-3)
+    z = jnp.array([2 * jnp.pi / 3, 0.0, 0, 0, 0, 0])
+
+    def body(m, i):
+        s = jnp.array([jnp.where(i < setup.n_steps - 1, 1.0, 0.0), 1.0, 0.0, 0.0, 0.0, 0.0])
+        return metrics.update(setup, m, True, m.n == 0, BoomParams(), i * setup.dt, z, jnp.zeros(6), s), None
+
+    met, _ = jax.lax.scan(body, metrics.init(jnp.float64), jnp.arange(setup.n_steps))
+    t_reach = metric_arrays(met, setup.dt)["t_reach"]
+    np.testing.assert_allclose(t_reach[[0, 2]], [(setup.n_steps - 1) * setup.dt, 0.0], rtol=1e-12)
+    assert np.isinf(t_reach[1])
 
 
 @pytest.mark.parametrize("n_steps, verdict", [(2000, True), (1999, False)])

@@ -109,7 +109,29 @@ MODULES = [
         ),
     ),
     Module("metrics", "afsmc_jax/core/metrics.py", ("tests/test_metrics.py", "tests/test_steady_window.py")),
-    Module("sampling", "afsmc_jax/studies/sampling/design.py", ("tests/test_sampling.py",)),
+    Module(
+        "sampling",
+        "afsmc_jax/studies/sampling/design.py",
+        (
+            "tests/test_sampling.py",
+            *(
+                f"tests/test_sensitivity.py::test_{name}"
+                for name in (
+                    "saltelli_rows_have_the_structure_salib_reads",
+                    "morris_trajectories_move_one_factor_at_a_time",
+                    "sizes_and_fixed_axes",
+                    "design_values_depend_only_on_seed_and_index",
+                    "indices_do_not_depend_on_the_chunk_size",
+                    "morris_needs_bounded_distributions",
+                    "ishigami_first_total_and_second_order",
+                    "linear_function_of_non_uniform_inputs",
+                    "morris_of_a_linear_function_is_exact",
+                    "morris_ranks_ishigami_and_sees_the_interaction",
+                    "convergence_uses_prefixes_of_the_same_design",
+                )
+            ),
+        ),
+    ),
     Module("objective", "afsmc_jax/studies/objective.py", ("tests/test_tune.py", "tests/test_tune_minmax.py")),
     Module(
         "simulate",
@@ -124,9 +146,6 @@ BY_NAME = {m.name: m for m in MODULES}
 EQUIVALENT = {
     ("afsmc_jax/core/fuzzy.py", 20, 15, "core/NumberReplacer"): (
         "clip at 10001 widths for 1e4: beyond a few widths xi is one-hot to the last bit, either way"
-    ),
-    ("afsmc_jax/core/model.py", 115, 20, "core/ReplaceBinaryOperator_Add_Sub"): (
-        "m2/2 - zero for m2/2 + zero: `zero` is an array of zeros that only sets the batch shape"
     ),
     ("afsmc_jax/core/metrics.py", 90, 36, "core/NumberReplacer"): (
         "m.hp[4] for m.hp[3]: hp has 4 rows and JAX clamps an index out of bounds, so hp[4] is hp[3]"
@@ -355,7 +374,12 @@ def recheck(work: str, module: Module, timeout: float) -> None:
 
 
 def _equivalent(sv: dict) -> str | None:
-    return EQUIVALENT.get((sv["module"], sv["line"], sv["col"], sv["operator"]))
+    why = EQUIVALENT.get((sv["module"], sv["line"], sv["col"], sv["operator"]))
+    if why is None and sv["module"] == "afsmc_jax/core/model.py" and sv["operator"].endswith("Add_Sub"):
+        removed = [ln[1:] for ln in (sv["diff"] or "").splitlines() if ln.startswith("-") and not ln.startswith("---")]
+        if removed and removed[0].rstrip().rstrip(",").endswith("+ zero"):
+            why = "x - zero for x + zero in mass_entries: `zero` is an array of zeros that only sets the batch shape"
+    return why
 
 
 def report(work: str, modules: list[Module], show: bool) -> None:
