@@ -277,3 +277,46 @@ def test_sweep_config_accepts_a_tuned_controller_fragment_after_it(tmp_path):
     _, sc = nominal(spec)
     assert np.allclose(np.asarray(sc.gains.lam), 42.0) and np.allclose(np.asarray(sc.gains.A), 7.0e4)
     assert spec.n == load_sweep(base).n  # the [sweep] table of the first file is kept
+
+
+BOUNDED = {
+    "estimate.a_B": {"dist": "uniform", "low": 0.5, "high": 1.1},
+    "gains.A": {"dist": "log-uniform", "low": 1e4, "high": 1e6},
+}
+
+
+@pytest.mark.parametrize("design", ["random", "lhs"])
+def test_design_units_are_the_uniforms_the_draw_uses(design):
+    from afsmc_jax.studies.sampling import design as dz
+
+    n = 200
+    spec = spec_of(BOUNDED, n, design=design)
+    units = dz.design_units(spec, np.arange(n))
+    assert units.shape == (n, 2) and np.all((units > 0) & (units < 1))
+    v = sampling.draw(spec, np.arange(n))
+    np.testing.assert_allclose(units[:, 0], (v["estimate.a_B"] - 0.5) / 0.6, rtol=1e-12)
+    np.testing.assert_allclose(units[:, 1], np.log(v["gains.A"] / 1e4) / np.log(100), rtol=1e-9)
+    if design == "lhs":
+        assert all(sorted(np.floor(units[:, j] * n).astype(int)) == list(range(n)) for j in range(2))
+    with pytest.raises(IndexError, match=rf"must be in 0\.\.{n - 1}$"):
+        dz.design_units(spec, [0, n])
+
+
+def test_sobol_scramble_is_a_random_unit_lower_triangular_binary_matrix_and_a_shift():
+    from afsmc_jax.studies.sampling import design as dz
+
+    mats = [dz._scramble(seed, "factor", which) for seed in (0, 1) for which in (2, 3)]
+    for L, shift in mats:
+        assert set(np.unique(L)) <= {0, 1} and np.all(np.diag(L) == 1) and not np.triu(L, 1).any()
+        below = L[np.tril_indices(dz.SOBOL_BITS, -1)]
+        assert 0.3 < below.mean() < 0.7  # random bits: about half of the 435 are ones
+        assert 0 <= shift < 2**dz.SOBOL_BITS
+    assert len({L.tobytes() for L, _ in mats}) == len(mats) and len({s for _, s in mats}) == len(mats)
+
+
+def test_no_morris_trajectories_are_empty_arrays():
+    from afsmc_jax.studies.sampling import design as dz
+
+    spec = spec_of(BOUNDED, 6, design="morris")
+    order, up, start = dz.morris_trajectories(spec, np.array([], np.int64))
+    assert order.shape == up.shape == start.shape == (0, 2) and up.dtype == bool

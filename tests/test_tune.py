@@ -338,3 +338,42 @@ def test_bad_config_exits_2_and_writes_nothing(tiny_path, tmp_path, capsys, sets
     err = capsys.readouterr().err
     assert err.startswith(f"afsmc: error: {key}"), err
     assert not out.exists() and os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_sample_terms_are_the_documented_means(split):
+    """Each term from metrics of distinct values, by hand: per-step means over the reduced window (the reaching
+    part and the steady part apart when split), the beams' potential energy from the textbook stiffness
+    EI (j pi)^4 / (2 l^3) of mode j, and zeros for a failed sample."""
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
+
+    B, dt = 3, 1e-3
+    rng = np.random.default_rng(0)
+    met = metrics.init(jnp.float64, (B,))
+    fields = {k: rng.uniform(0.5, 2.0, np.shape(v)) for k, v in met._asdict().items()}
+    fields["n"] = np.array([400.0, 250.0, 100.0])
+    fields["n_steady"] = np.array([150.0, 0.0, 30.0])
+    met = met._replace(**{k: jnp.asarray(v) for k, v in fields.items()})
+    ok = jnp.array([True, True, False])
+    p = BoomParams()
+    plant = jax.tree.map(lambda x: jnp.full((B,), x, jnp.float64), p)  # the batch on the last axis, as in a run
+    terms = om.sample_terms(met, plant, dt, ok, split=split)
+    f, n = fields, fields["n"]
+    j4 = np.array([1.0, 16.0, 1.0, 16.0])
+    k = np.pi**4 * j4 * np.repeat([p.EI1 / (2 * p.l1**3), p.EI2 / (2 * p.l2**3)], 2)
+    pe2, e2 = f["sum_pe2"].sum(0), f["sum_e2"][0] + f["sum_e2"][1]
+    pe2_s, e2_s, n_s = f["sum_pe2_steady"].sum(0), f["sum_e2_steady"][0] + f["sum_e2_steady"][1], f["n_steady"]
+    expect = {
+        "effort": f["sum_u2"] / n,
+        "chattering": f["tv_u"] / (n * dt),
+        "vibration": (0.5 * k[:, None] * f["sum_q2"]).sum(0) / n,
+        "platform": (pe2 - pe2_s) / np.maximum(n - n_s, 1) if split else pe2 / n,
+        "angles": (e2 - e2_s) / np.maximum(n - n_s, 1) if split else e2 / n,
+        "platform_steady": pe2_s / np.maximum(n_s, 1) if split else 0 * n,
+        "angles_steady": e2_s / np.maximum(n_s, 1) if split else 0 * n,
+    }
+    for name, want in expect.items():
+        got = np.asarray(getattr(terms, name))
+        np.testing.assert_allclose(got[..., :2], want[..., :2], rtol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(got[..., 2], 0.0, err_msg=name)  # the failed sample

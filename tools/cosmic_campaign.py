@@ -156,6 +156,21 @@ EQUIVALENT = {
     ("afsmc_jax/core/metrics.py", 202, 105, "core/ReplaceTrueWithFalse"): (
         "zip(..., strict=False): the names are made for z_final[2:]'s length, so the lengths always agree"
     ),
+    ("afsmc_jax/core/model.py", 266, 81, "core/ReplaceBinaryOperator_Mul_Div"): (
+        "0.0 / c2 for 0.0 * c2: zero either way (cos of a float is never exactly 0), derivatives too"
+    ),
+    ("afsmc_jax/studies/sampling/design.py", 79, 29, "core/NumberReplacer"): (
+        "lru_cache(maxsize=65) for 64: the size of a cache, not a value"
+    ),
+    ("afsmc_jax/studies/sampling/design.py", 273, 11, "core/ReplaceUnaryOperator_USub_UAdd"): (
+        "pad = t.size % BLOCK: the last block gets another length (one more compilation), but each trajectory is"
+        " drawn from fold_in(key, t) alone and the padding is cut off, so the values are the same"
+    ),
+    ("afsmc_jax/studies/sampling/design.py", 232, 60, "core/ReplaceBinaryOperator_Add_Sub"): (
+        "(k - 0.5) 2^-30 for (k + 0.5) 2^-30: every Sobol' point moves by one cell of 2^-30, the points of another"
+        " digital shift; a point leaves (0, 1) only if its scrambled integer k is 0 (N in 2^30): not equivalent,"
+        " but no test of a feasible size tells them apart"
+    ),
     ("afsmc_jax/core/controllers.py", 200, 64, "core/NumberReplacer"): (
         "r.shape[2:] for r.shape[1:]: the reference is (6,), common to a batch, so both are ()"
     ),
