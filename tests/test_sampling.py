@@ -298,8 +298,39 @@ def test_design_units_are_the_uniforms_the_draw_uses(design):
     np.testing.assert_allclose(units[:, 1], np.log(v["gains.A"] / 1e4) / np.log(100), rtol=1e-9)
     if design == "lhs":
         assert all(sorted(np.floor(units[:, j] * n).astype(int)) == list(range(n)) for j in range(2))
-    with pytest.raises(IndexError, match=rf"must be in 0\.\.{n - 1}$"):
-        dz.design_units(spec, [0, n])
+    for f in (dz.design_units, sampling.draw):
+        with pytest.raises(IndexError, match=rf"must be in 0\.\.{n - 1}$"):
+            f(spec, [0, n])
+
+
+@pytest.mark.parametrize("side", ["low", "high"])
+def test_one_sided_truncated_normal_stays_on_its_side_and_matches_its_mean(side):
+    bound = {"low": 80.0} if side == "low" else {"high": 120.0}
+    x = one({"dist": "normal", "mean": 100.0, "sigma": 30.0, **bound}, target="initial.z0[1]")  # any sign allowed
+    nd = statistics.NormalDist()
+    if side == "low":
+        assert x.min() >= 80
+        a = (80 - 100) / 30
+        mean = 100 + 30 * nd.pdf(a) / (1 - nd.cdf(a))
+    else:
+        assert x.max() <= 120
+        b = (120 - 100) / 30
+        mean = 100 - 30 * nd.pdf(b) / nd.cdf(b)
+    assert x.mean() == pytest.approx(mean, rel=0.01)
+
+
+def test_sobol_units_keep_one_point_per_stratum_in_every_column():
+    # the first 2^m rows of a scrambled (LMS + digital shift) Sobol' sequence: each 1-D projection has one point in
+    # each interval [j / 2^m, (j + 1) / 2^m), in A and in B alike
+    from afsmc_jax.studies.sampling import design as dz
+
+    spec = spec_of({**BOUNDED, "gains.lam": {"dist": "uniform", "low": 1.0, "high": 2.0}}, 256, design="sobol")
+    for m in (4, 8):
+        A, B = dz.sobol_rows(spec, np.arange(2**m))
+        for M in (A, B):
+            assert np.all((M > 0) & (M < 1))
+            for j in range(M.shape[1]):
+                assert sorted(np.floor(M[:, j] * 2**m).astype(int)) == list(range(2**m)), (m, j)
 
 
 def test_sobol_scramble_is_a_random_unit_lower_triangular_binary_matrix_and_a_shift():
@@ -312,6 +343,9 @@ def test_sobol_scramble_is_a_random_unit_lower_triangular_binary_matrix_and_a_sh
         assert 0.3 < below.mean() < 0.7  # random bits: about half of the 435 are ones
         assert 0 <= shift < 2**dz.SOBOL_BITS
     assert len({L.tobytes() for L, _ in mats}) == len(mats) and len({s for _, s in mats}) == len(mats)
+    # the shift's 30 bits are all random: its top bit is set in about half of many draws
+    tops = [dz._scramble(seed, "factor", 2)[1] >> (dz.SOBOL_BITS - 1) for seed in range(32)]
+    assert 8 <= sum(tops) <= 24
 
 
 def test_no_morris_trajectories_are_empty_arrays():
