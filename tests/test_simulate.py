@@ -279,3 +279,46 @@ def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "BAD []" in out.stdout, out.stdout
+
+
+def test_recorded_outputs_are_the_controllers_at_the_recorded_states():
+    # u, s, k saved every 5 steps, recomputed here by the control law itself at the saved (t, z, zdot, theta_k)
+    from afsmc_jax.core.controllers import control
+    from afsmc_jax.core.reference import paper_reference
+
+    setup = SimSetup(dt=1e-3, n_steps=60, save_every=5)
+    sc = make_scenario(estimate=Estimate(0.9, 0.8, 0.7))
+    sol = simulate(setup, sc)
+    for j in (0, 3, 7, len(sol.t) - 1):
+        out = control(
+            setup.controller,
+            sc.gains,
+            sc.estimate,
+            sc.model,
+            paper_reference,
+            sol.t[j],
+            sol.z[j],
+            sol.zdot[j],
+            sol.theta_k[j],
+        )
+        for name in ("u", "s", "k"):
+            np.testing.assert_allclose(getattr(sol, name)[j], getattr(out, name), rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def test_chatter_cutoff_is_checked_against_zero_and_nyquist():
+    SimSetup(dt=1e-3, chatter_cutoff=0.5)  # any positive frequency below Nyquist (500 Hz) is a cut-off
+    for bad in (0.0, -1.0, 500.0):
+        with pytest.raises(ValueError, match="sim.chatter_cutoff"):
+            SimSetup(dt=1e-3, chatter_cutoff=bad)
+
+
+def test_reverse_mode_memory_plan_and_its_words():
+    from afsmc_jax.core.simulate import STEP_STORE_BUDGET, checkpoint_for, remat_text, step_state_bytes
+
+    setup = SimSetup(dt=1e-3, n_steps=2000, save_every=0)
+    sc = make_scenario()
+    # one sample's 2000 steps of state (z, zdot, theta_k: 6 + 6 + 30 float64) fit the default budget of 1 GiB
+    assert step_state_bytes(setup, sc) == (6 + 6 + 30) * 8 and STEP_STORE_BUDGET == 2**30
+    assert checkpoint_for(setup, sc) == 2000 and checkpoint_for(setup, sc, samples=10**5) == 45
+    texts = [remat_text(SimSetup(n_steps=100, checkpoint=c)) for c in (100, 10, 0)]
+    assert texts[0].startswith("every step") and "blocks of 10" in texts[1] and texts[2].startswith("no check")

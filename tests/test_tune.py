@@ -107,6 +107,29 @@ def test_aggregates():
     assert 4.0 <= sm[1] <= 10.0 and sm[0] == pytest.approx(4.0, rel=0.05) and sm[2] == pytest.approx(10.0, abs=0.02)
     g = jax.grad(lambda x: om.cvar(x, 0.5))(L)
     np.testing.assert_allclose(np.asarray(g), [0, 0, 0.5, 0.5])
+    # aggregate() dispatches on the objective's choice; CVaR's default level is 0.9 (the worst 10 %)
+    L20 = jnp.arange(20.0)
+    assert float(om.aggregate(om.Objective(), L20)) == pytest.approx(9.5)
+    assert float(om.aggregate(om.Objective(aggregate="cvar"), L20)) == pytest.approx(18.5)
+    assert float(om.aggregate(om.Objective(aggregate="smoothmax"), L)) == pytest.approx(sm[1])
+
+
+def test_combine_weights_every_term_by_its_scale():
+    # J = sum_j w_j term_j / scale_j, per-axis terms averaged over the axes, with every weight and scale distinct
+    B = 2
+    rng = np.random.default_rng(1)
+    shape = lambda name: (6, B) if name in ("effort", "chattering") else (B,)  # noqa: E731
+    terms = om.SampleTerms(*(jnp.asarray(rng.uniform(1, 2, shape(name))) for name in om.SampleTerms._fields))
+    scales = om.Scales(*(jnp.asarray(rng.uniform(1, 3, np.shape(v))) for v in om.unit_scales()))
+    w = dict(w_platform=0.7, w_angles=0.3, w_effort=0.11, w_chattering=0.13, w_vibration=0.17)
+    w_steady = dict(w_platform_steady=0.19, w_angles_steady=0.23)
+    J = np.asarray(om.combine(om.Objective(**w, **w_steady, split=True), terms, scales))
+    t, sc = terms._asdict(), scales._asdict()
+    expect = sum(
+        ww * (np.mean(t[n] / sc[n][:, None], axis=0) if n in ("effort", "chattering") else t[n] / sc[n])
+        for n, ww in ((k[2:], v) for k, v in {**w, **w_steady}.items())
+    )
+    np.testing.assert_allclose(J, expect, rtol=1e-12)
 
 
 def test_failed_samples_never_give_nan_gradients():

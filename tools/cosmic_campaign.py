@@ -205,6 +205,11 @@ EQUIVALENT = {
         "(k + 1.5) 2^-30 for (k + 0.5) 2^-30: as the (k - 0.5) mutant, every point moves by one cell of 2^-30;"
         " not equivalent, but no test of a feasible size tells them apart"
     ),
+    ("afsmc_jax/studies/sampling/design.py", 195, 21, "core/NumberReplacer"): (
+        "place = 2 << ... for 1 << ...: the digits read are bits 30..1, so the point's top digit is 0 and its last"
+        " bit is dropped: a still valid unit lower-triangular scramble of 29 bits (stratified down to 2^-29);"
+        " not equivalent, but no test of a feasible size tells them apart"
+    ),
     ("afsmc_jax/studies/sampling/design.py", 273, 11, "core/ReplaceUnaryOperator_USub_UAdd"): (
         "pad = t.size % BLOCK: the last block gets another length (one more compilation), but each trajectory is"
         " drawn from fold_in(key, t) alone and the padding is cut off, so the values are the same"
