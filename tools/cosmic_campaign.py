@@ -400,7 +400,7 @@ def _recheck_file(work: str, module: Module) -> str:
     return os.path.join(work, f"{module.name}.recheck.json")
 
 
-def recheck(work: str, module: Module, timeout: float) -> None:
+def recheck(work: str, module: Module, timeout: float, again: bool = False) -> None:
     """Rerun the module's survivors against the tests as they are now (a fresh copy of the working tree).
 
     Tests are only ever added after a campaign, so a mutant the campaign killed stays killed; the survivors are all
@@ -417,7 +417,7 @@ def recheck(work: str, module: Module, timeout: float) -> None:
     if os.path.exists(_recheck_file(work, module)):
         done = json.load(open(_recheck_file(work, module)))
     for sv in survivors(db):
-        if done.get(sv["job_id"]) == "killed" or _equivalent(sv):
+        if (done.get(sv["job_id"]) == "killed" and not again) or _equivalent(sv):
             continue
         rel = sv["module"]
         exe = os.path.join(os.path.dirname(sys.executable), "cosmic-ray")
@@ -429,9 +429,15 @@ def recheck(work: str, module: Module, timeout: float) -> None:
             text=True,
             timeout=timeout,
         )
-        outcome = json.loads(out.stdout.strip().splitlines()[-1]).get("test_outcome", "error")
+        result = json.loads(out.stdout.strip().splitlines()[-1])
+        outcome = result.get("test_outcome", "error")
+        failed = [
+            ln.split()[1] for ln in (result.get("output") or "").splitlines() if ln.startswith(("FAILED ", "ERROR "))
+        ]
         done[sv["job_id"]] = outcome
-        print(f"  {sv['module']}:{sv['line']} {sv['operator']} -> {outcome}", flush=True)
+        if failed:
+            done[sv["job_id"] + ":by"] = failed[0]
+        print(f"  {sv['module']}:{sv['line']} {sv['operator']} -> {outcome} {failed[:1]}", flush=True)
         with open(_recheck_file(work, module), "w") as f:
             json.dump(done, f, indent=1)
 
@@ -479,7 +485,9 @@ def report(work: str, modules: list[Module], show: bool) -> None:
         if show:
             for sv in svs:
                 tag = _equivalent(sv) and "equivalent: " + _equivalent(sv)
-                tag = tag or ("killed on recheck" if sv in rk else "OPEN")
+                tag = tag or (
+                    "killed on recheck by " + rechecked.get(sv["job_id"] + ":by", "?") if sv in rk else "OPEN"
+                )
                 print(f"    {sv['module']}:{sv['line']}:{sv['col']} {sv['operator']}  [{tag}]")
                 for line in (sv["diff"] or "").splitlines():
                     if line.startswith(("+", "-")) and not line.startswith(("+++", "---")):
@@ -505,12 +513,13 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true", help="score of what has run; --survivors lists them")
     ap.add_argument("--survivors", action="store_true")
     ap.add_argument("--recheck", action="store_true", help="rerun the survivors against the tests as they are now")
+    ap.add_argument("--again", action="store_true", help="with --recheck: those already killed on recheck too")
     args = ap.parse_args(argv)
     modules = [BY_NAME[n] for n in args.modules] if args.modules else MODULES
     os.makedirs(args.work, exist_ok=True)
     if args.recheck:
         for m in modules:
-            recheck(args.work, m, args.timeout)
+            recheck(args.work, m, args.timeout, args.again)
         report(args.work, modules, True)
         return 0
     if args.report or args.survivors:
