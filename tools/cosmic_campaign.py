@@ -500,6 +500,43 @@ def report(work: str, modules: list[Module], show: bool) -> None:
         print(f"{row} {tot['rk']:>5} {tot['eq']:>5} {tot['open']:>4} {final:>6.1%}")
 
 
+def markdown(work: str, modules: list[Module]) -> None:
+    """The per-module table and every survivor (with its fate) as Markdown, for docs/testing.md."""
+    print("| module | mutants | sample | done | killed | survived | score | recheck kills | equiv. | open | final |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for m in modules:
+        _, _, db = _session(work, m)
+        if not os.path.exists(db):
+            continue
+        c = counts(db)
+        rk_file = _recheck_file(work, m)
+        rechecked = json.load(open(rk_file)) if os.path.exists(rk_file) else {}
+        svs = survivors(db)
+        n_eq = sum(1 for sv in svs if _equivalent(sv))
+        n_rk = sum(1 for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) == "killed")
+        n_open = len(svs) - n_eq - n_rk
+        final = (c["killed"] + n_rk) / (c["done"] - n_eq)
+        print(
+            f"| {m.path.removeprefix('afsmc_jax/')} | {c['kept']} | {c['sample']} | {c['done']} | {c['killed']} |"
+            f" {c['survived']} | {c['killed'] / c['done']:.1%} | {n_rk} | {n_eq} | {n_open} | {final:.1%} |"
+        )
+        for sv in svs:
+            diff = [ln for ln in (sv["diff"] or "").splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
+            new = diff[-1][1:].strip() if diff else ""
+            fate = _equivalent(sv)
+            fate = f"equivalent: {fate}" if fate else None
+            if fate is None and rechecked.get(sv["job_id"]) == "killed":
+                fate = f"killed by `{rechecked.get(sv['job_id'] + ':by', '?')}`"
+            rows.append((f"{m.path.removeprefix('afsmc_jax/')}:{sv['line']}", new, fate or "**open**"))
+    print()
+    print("| where | mutant (the line as mutated) | fate |")
+    print("|---|---|---|")
+    bar = "\\|"
+    for where, new, fate in rows:
+        print(f"| {where} | `{new.replace('|', bar)}` | {fate} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("modules", nargs="*", choices=[[], *BY_NAME], help="default: all")
@@ -513,6 +550,7 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true", help="score of what has run; --survivors lists them")
     ap.add_argument("--survivors", action="store_true")
     ap.add_argument("--recheck", action="store_true", help="rerun the survivors against the tests as they are now")
+    ap.add_argument("--markdown", action="store_true", help="the score table and the survivors, as Markdown")
     ap.add_argument("--again", action="store_true", help="with --recheck: those already killed on recheck too")
     args = ap.parse_args(argv)
     modules = [BY_NAME[n] for n in args.modules] if args.modules else MODULES
@@ -521,6 +559,9 @@ def main(argv=None) -> int:
         for m in modules:
             recheck(args.work, m, args.timeout, args.again)
         report(args.work, modules, True)
+        return 0
+    if args.markdown:
+        markdown(args.work, modules)
         return 0
     if args.report or args.survivors:
         report(args.work, modules, args.survivors)
