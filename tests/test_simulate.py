@@ -322,3 +322,14 @@ def test_reverse_mode_memory_plan_and_its_words():
     assert checkpoint_for(setup, sc) == 2000 and checkpoint_for(setup, sc, samples=10**5) == 45
     texts = [remat_text(SimSetup(n_steps=100, checkpoint=c)) for c in (100, 10, 0)]
     assert texts[0].startswith("every step") and "blocks of 10" in texts[1] and texts[2].startswith("no check")
+
+
+@pytest.mark.parametrize("kernel", ["xla", "fused"])
+def test_every_deflection_counts_towards_the_bound(kernel):
+    # beam 1's first mode alone beyond max_deflection fails the run at its first step, in either loop
+    for j in range(2, 6):
+        z0 = np.array([2 * np.pi / 3, 0.52, 0.0, 0.0, 0.0, 0.0])
+        z0[j] = 1e-3
+        setup = SimSetup(dt=1e-3, n_steps=20, save_every=0, max_deflection=5e-4, kernel=kernel)
+        sol = simulate(setup, make_scenario(z0=z0))
+        assert int(sol.status) != STATUS_OK and float(sol.t_fail) <= 1e-3 + 1e-12, (j, float(sol.t_fail))

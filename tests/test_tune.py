@@ -400,3 +400,15 @@ def test_sample_terms_are_the_documented_means(split):
         got = np.asarray(getattr(terms, name))
         np.testing.assert_allclose(got[..., :2], want[..., :2], rtol=1e-12, err_msg=name)
         np.testing.assert_array_equal(got[..., 2], 0.0, err_msg=name)  # the failed sample
+
+
+def test_the_objectives_defaults_are_the_configs():
+    # an Objective built in Python and one built from a [tune] table that sets nothing weigh the same terms alike
+    from afsmc_jax.studies.tune.spec import _options
+
+    opts, obj = _options({}), om.Objective()
+    for k, v in opts["weights"].items():
+        assert getattr(obj, f"w_{k}") == v, k
+    assert (obj.aggregate, obj.alpha, obj.temperature, obj.penalty) == tuple(
+        opts[k] for k in ("aggregate", "alpha", "temperature", "penalty")
+    )

@@ -154,7 +154,15 @@ MODULES = [
     Module(
         "simulate",
         "afsmc_jax/core/simulate.py",
-        ("tests/test_lyapunov.py", "tests/test_simulate.py", "tests/test_fused.py", "tests/test_option_behaviour.py"),
+        (
+            "tests/test_lyapunov.py",
+            "tests/test_simulate.py",
+            "tests/test_fused.py",
+            "tests/test_option_behaviour.py",
+            # modal_split (the rk4_split step of experiments/modes.py, API only)
+            "tests/test_nmode_loop.py::test_rk4_split_is_second_order_and_holds_beyond_rk4s_step_at_three_modes",
+            "tests/test_nmode_loop.py::test_rk4_split_needs_unmodelled_modes_and_is_not_a_config_option",
+        ),
     ),
 ]
 BY_NAME = {m.name: m for m in MODULES}
