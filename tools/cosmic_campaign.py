@@ -292,7 +292,7 @@ def _session(work: str, module: Module) -> tuple[str, str, str]:
     return scratch, os.path.join(scratch, "cr.toml"), os.path.join(work, f"{module.name}.sqlite")
 
 
-def prepare(work: str, module: Module, timeout: float, sample: int | None = None) -> str:
+def prepare(work: str, module: Module, timeout: float, sample: int | None = None, held_out: str | None = None) -> str:
     """Scratch copy, config, mutants (init) and the operator filter; a session that exists is kept (resume)."""
     scratch, cfg, db = _session(work, module)
     if not os.path.isdir(scratch):
@@ -309,6 +309,8 @@ def prepare(work: str, module: Module, timeout: float, sample: int | None = None
             _cr(["cosmic-ray", "init", cfg, db + ".part"], scratch, _env(work), log)
             _cr(["cr-filter-operators", db + ".part", cfg], scratch, _env(work), log)
             _skip_second_number_offsets(db + ".part")
+            if held_out:
+                skip_those_run_in(db + ".part", _session(held_out, module)[2])
         os.replace(db + ".part", db)
     apply_sample(db, sample)
     return db
@@ -348,6 +350,27 @@ def apply_sample(db: str, n: int | None, seed: int = 0) -> None:
         wdb.set_multiple_results([j for j in order if j not in keep], skip)
 
 
+HELD_OUT = "Run in the first campaign"
+
+
+def _key(m) -> tuple:
+    return (str(m.module_path), tuple(m.start_pos), m.operator_name, m.occurrence)
+
+
+def skip_those_run_in(db: str, first_db: str) -> None:
+    """Skip every mutant that the session ``first_db`` ran (matched by file, position, operator and occurrence):
+    what is left are mutants no test was written against, for a held-out estimate of the final tests' score."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    with use_db(first_db, WorkDB.Mode.open) as first:
+        ran = {job for job, r in first.results if r.worker_outcome != WorkerOutcome.SKIPPED}
+        seen = {_key(m) for item in first.work_items if item.job_id in ran for m in item.mutations}
+    with use_db(db, WorkDB.Mode.open) as wdb:
+        jobs = [item.job_id for item in wdb.pending_work_items if any(_key(m) in seen for m in item.mutations)]
+        wdb.set_multiple_results(jobs, WorkResult(output=HELD_OUT, worker_outcome=WorkerOutcome.SKIPPED))
+
+
 def _skip_second_number_offsets(db: str) -> None:
     # NumberReplacer makes n+1 (occurrence 0) and n-1 (occurrence 1) at every literal: one per site is kept
     from cosmic_ray.work_db import WorkDB, use_db
@@ -360,9 +383,9 @@ def _skip_second_number_offsets(db: str) -> None:
                 wdb.set_result(item.job_id, skip)
 
 
-def run_module(work: str, module: Module, timeout: float, sample: int | None) -> str:
+def run_module(work: str, module: Module, timeout: float, sample: int | None, held_out: str | None = None) -> str:
     scratch, cfg, db = _session(work, module)
-    prepare(work, module, timeout, sample)
+    prepare(work, module, timeout, sample, held_out)
     t0 = time.time()
     with open(os.path.join(work, f"{module.name}.log"), "a") as log:
         _cr(["cosmic-ray", "baseline", cfg], scratch, _env(work), log)
@@ -554,6 +577,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--sample", type=int, help="a uniform random sample of this many mutants per module (all if absent)"
     )
+    ap.add_argument(
+        "--held-out-from",
+        metavar="WORK",
+        help="a new campaign (its own --work) of the mutants that the campaign in WORK did not run: a held-out score",
+    )
     ap.add_argument("--count", action="store_true", help="make the sessions and count the mutants; run nothing")
     ap.add_argument("--report", action="store_true", help="score of what has run; --survivors lists them")
     ap.add_argument("--survivors", action="store_true")
@@ -576,13 +604,15 @@ def main(argv=None) -> int:
         return 0
     if args.count:
         for m in modules:
-            prepare(args.work, m, args.timeout, args.sample)
+            prepare(args.work, m, args.timeout, args.sample, args.held_out_from)
         report(args.work, modules, False)
         return 0
     for m in modules:  # every scratch copy now, so that all the modules see the same tests
-        prepare(args.work, m, args.timeout, args.sample)
+        prepare(args.work, m, args.timeout, args.sample, args.held_out_from)
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        futures = {pool.submit(run_module, args.work, m, args.timeout, args.sample): m for m in modules}
+        futures = {
+            pool.submit(run_module, args.work, m, args.timeout, args.sample, args.held_out_from): m for m in modules
+        }
         for fut in concurrent.futures.as_completed(futures):
             print(f"done: {fut.result()}", flush=True)
     report(args.work, modules, False)
