@@ -181,3 +181,13 @@ def test_auto_falls_back_and_fused_names_the_setting(change, setting):
 def test_a_bad_kernel_names_the_key():
     with pytest.raises(ValueError, match="sim.kernel"):
         SimSetup(kernel="gpu")
+
+
+def test_without_the_native_build_fused_is_refused_and_auto_runs_the_xla_loop(monkeypatch):
+    monkeypatch.setattr(fused, "_library", lambda: (None, "no C++ compiler here"))
+    with pytest.raises(ValueError, match='sim.kernel = "fused" cannot run this configuration: not available: no C'):
+        SimSetup(kernel="fused")
+    from conftest import make_scenario
+
+    setup = SimSetup(kernel="auto", n_steps=5, save_every=0)
+    assert not fused.use(setup, make_scenario())

@@ -281,12 +281,14 @@ def test_chunks_spread_over_host_devices_are_bit_identical_to_one_device():
     assert "BAD []" in out.stdout, out.stdout
 
 
-def test_recorded_outputs_are_the_controllers_at_the_recorded_states():
-    # u, s, k saved every 5 steps, recomputed here by the control law itself at the saved (t, z, zdot, theta_k)
+@pytest.mark.parametrize("control_every", [0, 5])
+def test_recorded_outputs_are_the_controllers_at_the_recorded_states(control_every):
+    # u, s, k saved every 5 steps, recomputed here by the control law itself at the saved (t, z, zdot, theta_k);
+    # a controller sampled every 5 steps computes its output exactly there
     from afsmc_jax.core.controllers import control
     from afsmc_jax.core.reference import paper_reference
 
-    setup = SimSetup(dt=1e-3, n_steps=60, save_every=5)
+    setup = SimSetup(dt=1e-3, n_steps=60, save_every=5, control_every=control_every)
     sc = make_scenario(estimate=Estimate(0.9, 0.8, 0.7))
     sol = simulate(setup, sc)
     for j in (0, 3, 7, len(sol.t) - 1):
@@ -333,3 +335,17 @@ def test_every_deflection_counts_towards_the_bound(kernel):
         setup = SimSetup(dt=1e-3, n_steps=20, save_every=0, max_deflection=5e-4, kernel=kernel)
         sol = simulate(setup, make_scenario(z0=z0))
         assert int(sol.status) != STATUS_OK and float(sol.t_fail) <= 1e-3 + 1e-12, (j, float(sol.t_fail))
+
+
+def test_the_loops_defaults_are_the_configs():
+    # SimSetup built in Python and a config that sets nothing run the same loop: every [sim] key that is a SimSetup
+    # field has one default
+    import dataclasses
+
+    from afsmc_jax.config.schema import DEFAULTS
+
+    fields = {f.name: f.default for f in dataclasses.fields(SimSetup) if f.default is not dataclasses.MISSING}
+    shared = sorted(set(fields) & set(DEFAULTS["sim"]))
+    assert {"dt", "max_deflection", "max_rate", "method", "kernel", "residual_window"} <= set(shared), shared
+    for k in shared:
+        assert fields[k] == DEFAULTS["sim"][k], k
