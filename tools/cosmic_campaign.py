@@ -141,6 +141,8 @@ MODULES = [
                 for name in (
                     "sample_terms_are_the_documented_means",
                     "aggregates",
+                    "combine_weights_every_term_by_its_scale",
+                    "the_objectives_defaults_are_the_configs",
                     "failed_samples_never_give_nan_gradients",
                     "reverse_gradient_matches_finite_differences",
                     "auto_mode_and_checkpoint_are_chosen_by_cost",
