@@ -127,6 +127,7 @@ def test_metric_arrays_from_the_saved_trajectory(run):
     np.testing.assert_allclose(arr["tv_u_per_s"], np.abs(np.diff(u[use], axis=0)).sum(0) / duration, rtol=1e-9)
     z = np.asarray(sol.z)[:-1]
     np.testing.assert_allclose(arr["rms_u"], np.sqrt(np.mean(u[use] ** 2, axis=0)), rtol=1e-9)
+    np.testing.assert_allclose(arr["rms_q"], np.sqrt(np.mean(z[use, 2:] ** 2, axis=0)), rtol=1e-9)
     # the platform's error from the reference's angles (2 pi / 3, pi t / 180) by hand, l1 = 7.5 m, l2 = 8.5 m
     th1, th2 = 2 * np.pi / 3, np.pi * t / 180
     ref = np.stack([7.5 * np.cos(th1) + 8.5 * np.cos(th2), 7.5 * np.sin(th1) + 8.5 * np.sin(th2)], axis=1)
@@ -161,6 +162,17 @@ def test_a_batch_reduces_each_sample_as_its_own_run_and_columns_name_the_axes():
         np.testing.assert_allclose(cols["max_q_q21"][i], one["max_q"][2], rtol=1e-9)
         np.testing.assert_allclose(cols["rms_platform_norm"][i], one["rms_platform_norm"], rtol=1e-9)
     assert all(c.shape == (2,) for c in cols.values())
+
+
+def test_a_window_of_one_step_is_that_step():
+    # the run's last step alone after the transient: each rms is the |value| of that step
+    setup = SimSetup(dt=1e-3, n_steps=10, save_every=1, transient=9e-3)
+    sol = simulate(setup, make_scenario())
+    arr = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    assert float(sol.metrics.n) == 1
+    z, u = np.asarray(sol.z)[-2], np.asarray(sol.u)[-2]  # the state and output at the start of step 9
+    np.testing.assert_allclose(arr["rms_u"], np.abs(u), rtol=1e-9)
+    np.testing.assert_allclose(arr["rms_q"], np.abs(z[2:]), rtol=1e-9)
 
 
 def test_t_reach_of_a_surface_reached_at_the_last_step_is_finite():
