@@ -229,6 +229,11 @@ EQUIVALENT = {
         " digital shift; a point leaves (0, 1) only if its scrambled integer k is 0 (N in 2^30): not equivalent,"
         " but no test of a feasible size tells them apart"
     ),
+    ("afsmc_jax/core/simulate.py", 427, 11, "core/AddNot"): (
+        "the sampled branch for a continuous controller when recording: i % 0 is 0 in JAX, so that branch"
+        " recomputes the law at every recorded state, the output the right-hand side gives (no test tells them"
+        " apart; the branch is a shortcut)"
+    ),
     ("afsmc_jax/core/controllers.py", 200, 64, "core/NumberReplacer"): (
         "r.shape[2:] for r.shape[1:]: the reference is (6,), common to a batch, so both are ()"
     ),
