@@ -110,6 +110,8 @@ def test_t_reach_inf_when_not_reached_and_platform_norm():
     summ = summarize(sol, setup.dt)
     assert summ["t_reach"]["theta1"] == math.inf and set(summ["max_q_end"]) == {"q11", "q12", "q21", "q22"}
     assert summ["status"] == "ok" and summ["t_fail"] is None  # JSON null for a run that did not fail
+    q_final = np.abs(np.asarray(sol.final[0])[2:])  # residual_q: |q| of the final state's deflections
+    np.testing.assert_allclose([summ["residual_q"][c] for c in ("q11", "q12", "q21", "q22")], q_final, rtol=1e-12)
     # transient's default is SimSetup's (0): the same arrays as with it given
     for key, val in metric_arrays(sol.metrics, setup.dt).items():
         np.testing.assert_array_equal(val, arr[key], err_msg=key)
