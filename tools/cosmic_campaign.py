@@ -220,6 +220,10 @@ EQUIVALENT = {
         " bit is dropped: a still valid unit lower-triangular scramble of 29 bits (stratified down to 2^-29);"
         " not equivalent, but no test of a feasible size tells them apart"
     ),
+    ("afsmc_jax/studies/sampling/design.py", 60, 51, "core/NumberReplacer"): (
+        "(k + 1.5) 2^-53 for (k + 0.5) 2^-53: every uniform moves by one cell of 2^-53; it reaches 1 only for the"
+        " largest of 2^53 values: not equivalent, but no test of a feasible size tells them apart"
+    ),
     ("afsmc_jax/studies/sampling/design.py", 273, 11, "core/ReplaceUnaryOperator_USub_UAdd"): (
         "pad = t.size % BLOCK: the last block gets another length (one more compilation), but each trajectory is"
         " drawn from fold_in(key, t) alone and the padding is cut off, so the values are the same"
