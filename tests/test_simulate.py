@@ -1,5 +1,7 @@
 """The closed-loop simulator: convergence order, jit/vmap equivalence, Lyapunov decrease, divergence handling."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -352,3 +354,14 @@ def test_the_loops_defaults_are_the_configs():
     assert {"dt", "max_deflection", "max_rate", "method", "kernel", "residual_window"} <= set(shared), shared
     for k in shared:
         assert fields[k] == DEFAULTS["sim"][k], k
+
+
+@pytest.mark.parametrize("checkpoint", [7, 10])
+def test_nested_checkpointing_runs_every_step_with_or_without_a_tail(checkpoint):
+    # 70 steps in blocks of 7 or 10 leave no tail, 23 steps a tail of 2 or 3: the same run as without checkpoints
+    for n_steps in (70, 23):
+        setup = SimSetup(dt=1e-3, n_steps=n_steps, save_every=0, kernel="xla")
+        plain = simulate(setup, make_scenario())
+        nested = simulate(dataclasses.replace(setup, checkpoint=checkpoint), make_scenario())
+        assert float(nested.metrics.n) == n_steps
+        np.testing.assert_allclose(nested.final[0], plain.final[0], rtol=1e-12, atol=1e-15)

@@ -371,14 +371,14 @@ def test_sample_terms_are_the_documented_means(split):
     from afsmc_jax.core import metrics
     from afsmc_jax.core.params import BoomParams
 
-    B, dt = 3, 1e-3
+    B, dt = 4, 1e-3
     rng = np.random.default_rng(0)
     met = metrics.init(jnp.float64, (B,))
     fields = {k: rng.uniform(0.5, 2.0, np.shape(v)) for k, v in met._asdict().items()}
-    fields["n"] = np.array([400.0, 250.0, 100.0])
-    fields["n_steady"] = np.array([150.0, 0.0, 30.0])
+    fields["n"] = np.array([400.0, 250.0, 31.0, 100.0])  # the third: a reaching phase of one step
+    fields["n_steady"] = np.array([150.0, 0.0, 30.0, 30.0])
     met = met._replace(**{k: jnp.asarray(v) for k, v in fields.items()})
-    ok = jnp.array([True, True, False])
+    ok = jnp.array([True, True, True, False])
     p = BoomParams()
     plant = jax.tree.map(lambda x: jnp.full((B,), x, jnp.float64), p)  # the batch on the last axis, as in a run
     terms = om.sample_terms(met, plant, dt, ok, split=split)
@@ -398,8 +398,11 @@ def test_sample_terms_are_the_documented_means(split):
     }
     for name, want in expect.items():
         got = np.asarray(getattr(terms, name))
-        np.testing.assert_allclose(got[..., :2], want[..., :2], rtol=1e-12, err_msg=name)
-        np.testing.assert_array_equal(got[..., 2], 0.0, err_msg=name)  # the failed sample
+        np.testing.assert_allclose(got[..., :3], want[..., :3], rtol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(got[..., 3], 0.0, err_msg=name)  # the failed sample
+    if not split:  # split's default is off (the whole window)
+        default = om.sample_terms(met, plant, dt, ok)
+        assert all(np.array_equal(a, b) for a, b in zip(default, terms, strict=True))
 
 
 def test_the_objectives_defaults_are_the_configs():
