@@ -415,3 +415,6 @@ def test_the_objectives_defaults_are_the_configs():
     assert (obj.aggregate, obj.alpha, obj.temperature, obj.penalty) == tuple(
         opts[k] for k in ("aggregate", "alpha", "temperature", "penalty")
     )
+    from afsmc_jax.config.schema import DEFAULTS
+
+    assert obj.split == (DEFAULTS["sim"]["steady_start"] > 0)  # no steady window by default: the whole window
