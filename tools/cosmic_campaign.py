@@ -493,6 +493,22 @@ def _equivalent(sv: dict) -> str | None:
     return why
 
 
+def _fates(work: str, module: Module, db: str) -> list[tuple[dict, str, str | None]]:
+    """Each survivor of the session with its fate: ("equivalent", why), ("killed", the test) or ("open", None)."""
+    rk_file = _recheck_file(work, module)
+    rechecked = json.load(open(rk_file)) if os.path.exists(rk_file) else {}
+    out = []
+    for sv in survivors(db):
+        why = _equivalent(sv)
+        if why:
+            out.append((sv, "equivalent", why))
+        elif rechecked.get(sv["job_id"]) == "killed":
+            out.append((sv, "killed", rechecked.get(sv["job_id"] + ":by", "?")))
+        else:
+            out.append((sv, "open", None))
+    return out
+
+
 def report(work: str, modules: list[Module], show: bool) -> None:
     """Per module: the campaign's kills, then its survivors split into killed on recheck, equivalent and open.
 
@@ -510,12 +526,8 @@ def report(work: str, modules: list[Module], show: bool) -> None:
         c = counts(db)
         tfile = os.path.join(work, f"{m.name}.time")
         secs = sum(float(x) for x in open(tfile).read().split()) if os.path.exists(tfile) else float("nan")
-        rk_file = _recheck_file(work, m)
-        rechecked = json.load(open(rk_file)) if os.path.exists(rk_file) else {}
-        svs = survivors(db)
-        eq = [sv for sv in svs if _equivalent(sv)]
-        rk = [sv for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) == "killed"]
-        still = [sv for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) != "killed"]
+        fates = _fates(work, m, db)
+        eq, rk, still = ([sv for sv, f, _ in fates if f == kind] for kind in ("equivalent", "killed", "open"))
         score = c["killed"] / c["done"] if c["done"] else float("nan")
         final = (c["killed"] + len(rk)) / (c["done"] - len(eq)) if c["done"] > len(eq) else float("nan")
         row = f"{m.name:<12} {c['kept']:>7} {c['sample']:>6} {c['done']:>5} {c['killed']:>6} {c['survived']:>5}"
@@ -525,11 +537,8 @@ def report(work: str, modules: list[Module], show: bool) -> None:
             tot[k] += v
         tot["open"] += len(still)
         if show:
-            for sv in svs:
-                tag = _equivalent(sv) and "equivalent: " + _equivalent(sv)
-                tag = tag or (
-                    "killed on recheck by " + rechecked.get(sv["job_id"] + ":by", "?") if sv in rk else "OPEN"
-                )
+            for sv, fate, what in fates:
+                tag = {"equivalent": f"equivalent: {what}", "killed": f"killed on recheck by {what}"}.get(fate, "OPEN")
                 print(f"    {sv['module']}:{sv['line']}:{sv['col']} {sv['operator']}  [{tag}]")
                 for line in (sv["diff"] or "").splitlines():
                     if line.startswith(("+", "-")) and not line.startswith(("+++", "---")):
@@ -552,25 +561,18 @@ def markdown(work: str, modules: list[Module]) -> None:
         if not os.path.exists(db):
             continue
         c = counts(db)
-        rk_file = _recheck_file(work, m)
-        rechecked = json.load(open(rk_file)) if os.path.exists(rk_file) else {}
-        svs = survivors(db)
-        n_eq = sum(1 for sv in svs if _equivalent(sv))
-        n_rk = sum(1 for sv in svs if not _equivalent(sv) and rechecked.get(sv["job_id"]) == "killed")
-        n_open = len(svs) - n_eq - n_rk
+        fates = _fates(work, m, db)
+        n_eq, n_rk, n_open = (sum(f == kind for _, f, _ in fates) for kind in ("equivalent", "killed", "open"))
         final = (c["killed"] + n_rk) / (c["done"] - n_eq)
         print(
             f"| {m.path.removeprefix('afsmc_jax/')} | {c['kept']} | {c['sample']} | {c['done']} | {c['killed']} |"
             f" {c['survived']} | {c['killed'] / c['done']:.1%} | {n_rk} | {n_eq} | {n_open} | {final:.1%} |"
         )
-        for sv in svs:
+        for sv, fate, what in fates:
             diff = [ln for ln in (sv["diff"] or "").splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
             new = diff[-1][1:].strip() if diff else ""
-            fate = _equivalent(sv)
-            fate = f"equivalent: {fate}" if fate else None
-            if fate is None and rechecked.get(sv["job_id"]) == "killed":
-                fate = f"killed by `{rechecked.get(sv['job_id'] + ':by', '?')}`"
-            rows.append((f"{m.path.removeprefix('afsmc_jax/')}:{sv['line']}", new, fate or "**open**"))
+            fate = {"equivalent": f"equivalent: {what}", "killed": f"killed by `{what}`"}.get(fate, "**open**")
+            rows.append((f"{m.path.removeprefix('afsmc_jax/')}:{sv['line']}", new, fate))
     print()
     print("| where | mutant (the line as mutated) | fate |")
     print("|---|---|---|")
