@@ -218,7 +218,9 @@ def test_reverse_gradient_matches_finite_differences(tiny_path):
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves((sol.metrics, sol.final)))
     scales = tune.calibrate(aux)
     v, aux, g = tune.value_and_grad_reverse(ts.setup, ts.space, ts.objective, raw, sc, scales)
-    assert np.all(np.isfinite(_flat(g))) and np.all(np.abs(_flat(g)) > 0)
+    # every parameter gets a gradient; a coordinate whose derivative is zero to rounding (one axis's width, ~1e-17 of
+    # the largest entry) comes out 0 through the fused step's adjoint and as rounding residue through the XLA step
+    assert np.all(np.isfinite(_flat(g))) and all(np.any(np.asarray(a) != 0) for a in g.values())
     assert np.isfinite(float(v)) and float(aux.per_sample[0]) >= ts.objective.penalty
 
     def f(r):
@@ -228,18 +230,26 @@ def test_reverse_gradient_matches_finite_differences(tiny_path):
 
 
 def test_auto_mode_and_checkpoint_are_chosen_by_cost(tiny_path):
-    """mode "auto": forward mode up to FORWARD_MAX_TANGENTS raw scalars, reverse beyond; checkpoint "auto": every step
-    rematerialised when the batch's stored steps fit the budget (3 samples x 50 steps do), nested sqrt(n) blocks
-    when they do not. Nothing is compiled."""
+    """mode "auto" through the XLA loop: forward mode up to FORWARD_MAX_TANGENTS raw scalars, reverse beyond; where
+    the fused step runs (its reverse mode is its own adjoint): reverse mode for any number; checkpoint "auto": every
+    step rematerialised when the batch's stored steps fit the budget (3 samples x 50 steps do), nested sqrt(n)
+    blocks when they do not. Nothing is compiled."""
     from afsmc_jax.core import simulate as loop
+    from afsmc_jax.native import fused
 
+    xla = 'sim.kernel="xla"'
     few = 'tune.params={lam={share="group"}, A={share="shared"}}'  # 2 + 1 raw scalars
-    assert tune.load_tune(tiny_path, [few, 'tune.mode="auto"']).options["mode"] == "forward"
+    assert tune.load_tune(tiny_path, [few, 'tune.mode="auto"', xla]).options["mode"] == "forward"
     four = 'tune.params={lam={share="group"}, A={share="group"}}'  # 2 + 2 = FORWARD_MAX_TANGENTS raw scalars
     assert loop.FORWARD_MAX_TANGENTS == 4
-    assert tune.load_tune(tiny_path, [four, 'tune.mode="auto"']).options["mode"] == "forward"
-    ts = tune.load_tune(tiny_path, ['tune.mode="auto"', 'tune.checkpoint="auto"'])  # 2 + 1 + 6 raw scalars
+    assert tune.load_tune(tiny_path, [four, 'tune.mode="auto"', xla]).options["mode"] == "forward"
+    ts = tune.load_tune(tiny_path, ['tune.mode="auto"', 'tune.checkpoint="auto"', xla])  # 2 + 1 + 6 raw scalars
     assert ts.options["mode"] == "reverse" and ts.setup.checkpoint == 50
+    fused_runs = fused.available()
+    assert tune.load_tune(tiny_path, [few, 'tune.mode="auto"']).options["mode"] == (
+        "reverse" if fused_runs else "forward"
+    )
+    ts = tune.load_tune(tiny_path, ['tune.mode="auto"', 'tune.checkpoint="auto"'])
     sc0 = nominal(ts.train)[1]
     per_step = 8 * (6 + 6 + 6 * 5)  # z, zdot, theta_k of one float64 sample, no option states
     assert loop.checkpoint_for(ts.setup, sc0, samples=3, budget=50 * 3 * per_step) == 50

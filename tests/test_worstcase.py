@@ -317,7 +317,10 @@ def test_cli_writes_the_search_and_failures_rank_first(tmp_path, capsys, tiny):
     files = set(os.listdir(out))
     assert {"worst.csv", "history.csv", "history.npz", "ascent.png", "worst.toml", "worstcase.json"} <= files
     s = json.loads((out / "worstcase.json").read_text())
-    assert s["simulations"] == 3 * 3 and s["mode"] == "forward"
+    # mode "auto" with 2 dimensions: reverse mode where the fused step runs (its own adjoint), else forward mode
+    from afsmc_jax.native import fused
+
+    assert s["simulations"] == 3 * 3 and s["mode"] == ("reverse" if fused.available() else "forward")
     assert s["nominal"]["J"] == pytest.approx(1.5, rel=1e-9)  # J = sum of weights at the nominal config
     w = s["worst"]
     # the Latin hypercube puts one start in a_B > 1.27: that run fails, costs a finite penalty and ranks first

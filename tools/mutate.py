@@ -294,8 +294,8 @@ MUTANTS = [
     Mutant(
         "forward_max_strict",
         "studies/tune/spec.py",
-        '        opts["mode"] = "forward" if n_raw <= FORWARD_MAX_TANGENTS else "reverse"\n',
-        '        opts["mode"] = "forward" if n_raw < FORWARD_MAX_TANGENTS else "reverse"\n',
+        '        opts["mode"] = "forward" if n_raw <= forward_max_tangents(setup, sc0) else "reverse"\n',
+        '        opts["mode"] = "forward" if n_raw < forward_max_tangents(setup, sc0) else "reverse"\n',
         "mode auto takes reverse mode at the crossover itself",
         ("tests/test_tune.py::test_auto_mode_and_checkpoint_are_chosen_by_cost",),
     ),
@@ -339,6 +339,40 @@ MUTANTS = [
         "for (int l = 0; l < nb; ++l) dst[l] = v[0];",
         "a partial tile stores each lane's own result",
         ("tests/test_fused.py",),
+    ),
+    # the fused step's adjoint (native/adjoint.h, fused_step.cpp's adjoint): a term of the right-hand side's VJP, the
+    # RK4 weights backwards, the clip's derivative, the freeze
+    Mutant(
+        "adjoint_coriolis_term",
+        "native/adjoint.h",
+        "bw[0] += bA1 * B1 + bB1 * p[PKC];",
+        "bw[0] += bA1 * B1;",
+        "d/dw0 of (kc w0 + h w4) w0 sin(phi) has both factors' terms",
+        ("tests/test_fused_adjoint.py",),
+    ),
+    Mutant(
+        "adjoint_rk4_weight",
+        "native/fused_step.cpp",
+        "ck[j] = (c[j] + c[j]) + bs[j] * dt;",
+        "ck[j] = c[j] + bs[j] * dt;",
+        "k3 enters x_{n+1} with weight dt/3, so its cotangent is 2 c (c = dt/6 of the new state's)",
+        ("tests/test_fused_adjoint.py",),
+    ),
+    Mutant(
+        "adjoint_clip_bound",
+        "native/adjoint.h",
+        "bp[HI + i] += vsel(hi, bsc, zero);",
+        "bp[LO + i] += vsel(hi, bsc, zero);",
+        "a sliding variable clipped at the upper bound sends its cotangent to that bound",
+        ("tests/test_fused_adjoint.py",),
+    ),
+    Mutant(
+        "adjoint_frozen_lane",
+        "native/fused_step.cpp",
+        "for (int j = 0; j < N_P; ++j) bp[j] += keep ? bq[j] : zero;",
+        "for (int j = 0; j < N_P; ++j) bp[j] += bq[j];",
+        "a lane that fails in the step keeps none of stages 2-4 (a NaN times zero would spread through a shared gain)",
+        ("tests/test_fused_adjoint.py",),
     ),
 ]
 

@@ -53,11 +53,11 @@ def _peak_rss_mb() -> float:
 
 def measure(B: int, n: int, ck: int, mode: str, tangents: int = 2) -> dict:
     sc = to_batch_last(workload(B, jnp.float64))
-    # the XLA loop for the forward run too: derivatives always go through it (native/fused.py), so the ratio is
-    # the cost of differentiating that loop; the fused forward run is in the throughput table
-    setup = SimSetup(
-        dt=DT, n_steps=n, save_every=0, checkpoint=ck if mode in ("reverse", "memory") else 0, kernel="xla"
-    )
+    # the default loop (the fused step here, where it builds): the forward run is the one a user gets, reverse
+    # mode goes through the fused step's own adjoint (SimSetup.reverse), forward mode through the XLA step's
+    # derivatives (native/fused.py)
+    rev = mode in ("reverse", "memory")
+    setup = SimSetup(dt=DT, n_steps=n, save_every=0, checkpoint=ck if rev else 0, reverse=rev)
     # the stored steps as checkpoint_for counts them (it picks every step when this fits its budget)
     plain = dataclasses.replace(setup, checkpoint=0)
     est_mb = n * step_state_bytes(plain, sc) / 2**20
@@ -161,9 +161,11 @@ def text(res) -> str:
     return (
         "Float64, the loss is the batch mean of the summed squared tracking error of the samples that held; reverse "
         "mode differentiates every sample's own lam and A (12 B parameters), forward mode p common factors on rows of "
-        "lam and A. Derivatives go through the XLA loop whatever `sim.kernel` (native/fused.py), so the forward run "
-        "here is the XLA loop's too (`sim.kernel = 'xla'`; the default fused forward run is in the throughput "
-        "table). Each row ran in a process of its own (`python -m afsmc_jax.bench.grad_memory`), on one device, "
+        "lam and A. The forward run is the default loop's (the fused step where it builds); reverse mode goes "
+        "through the fused step's own adjoint (`SimSetup.reverse`: the step recomputed and its stages run "
+        "backwards, each the hand-written vector-Jacobian product of the right-hand side, native/adjoint.h), "
+        "forward mode through the XLA step's derivatives (native/fused.py). Each row ran in a process of its own "
+        "(`python -m afsmc_jax.bench.grad_memory`), on one device, "
         "times the best of two (gradient) and three (forward) runs after the first:\n\n"
         "| samples x steps | mode | rematerialisation | gradient / forward | gradient [s] | forward [s] "
         "| compile + first [s] | XLA buffers | stored steps, estimated | peak RSS | finite |\n"
@@ -171,8 +173,10 @@ def text(res) -> str:
         "'every step': `SimSetup.checkpoint >= n_steps`, each step rematerialised, the state of every step stored "
         "(the estimate is `simulate.checkpoint_for`'s: n_steps x one step's state; it picks this variant when that "
         "fits 1 GiB); 'nested': blocks of sqrt(n) steps, both levels rematerialised, one more forward pass for "
-        f"O(sqrt(n)) memory.\n\n{cross_txt}. The shipped rule (`simulate.FORWARD_MAX_TANGENTS`): forward mode up to "
-        f'{FORWARD_MAX_TANGENTS} tangents in every mode "auto" (tune, worstcase, min-max).'
+        f'O(sqrt(n)) memory.\n\n{cross_txt}. The shipped rule of every mode "auto" (tune, worstcase, min-max; '
+        "`simulate.forward_max_tangents`): reverse mode for any number of parameters where the fused step runs (its "
+        f"own adjoint), forward mode up to {FORWARD_MAX_TANGENTS} tangents through the XLA loop (measured there, "
+        "docs/performance.md)."
     )
 
 

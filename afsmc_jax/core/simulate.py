@@ -59,6 +59,10 @@ class SimSetup:
     step -- memory O((n/k + k) * state) for two extra forward passes of compute; k ~ sqrt(n_steps). k >= n_steps:
     every step is rematerialised and the inputs of all n_steps steps are stored (memory O(n * state), one extra
     forward pass): the fastest gradient where it fits (:func:`checkpoint_for` chooses).
+    kernel: ``sim.kernel`` (native/fused.py); reverse: the run is differentiated in reverse mode only (``grad``,
+    ``vjp``; the reverse-mode gradients of tune, minmax and worstcase set it): the fused step then carries its
+    own adjoint kernel (:func:`afsmc_jax.native.fused.rk4_step_reverse`), which forward mode (``jvp``, ``jacfwd``)
+    cannot differentiate; False (the default): the fused step's derivatives are the XLA step's, in either mode.
     """
 
     plant_model: str = "consistent"
@@ -79,6 +83,7 @@ class SimSetup:
     reach_tol: float = 0.5
     realism: RealismSpec = RealismSpec()
     kernel: str = "auto"
+    reverse: bool = False
 
     def __post_init__(self):
         if self.kernel not in fused.KERNELS:
@@ -184,10 +189,22 @@ def _scan_metrics_only(setup: SimSetup, step, carry):
 
 
 STEP_STORE_BUDGET = 2**30  # bytes: what checkpoint_for lets the stored steps of a reverse-mode gradient take
-# Forward mode costs one tangent per parameter, reverse mode about a constant: with p tangents jacfwd took
-# (2.6 + 0.85 p) forward runs and the reverse-mode gradient 6.3 (64 samples x 2000 steps, float64, 2 cores; afsmc
-# bench measures both), so "auto" modes use forward mode up to this many parameters.
+# Forward mode costs one tangent per parameter, reverse mode about a constant. Through the XLA loop, with p
+# tangents jacfwd took (2.6 + 0.85 p) forward runs and the reverse-mode gradient 6.3 (64 samples x 2000 steps,
+# float64, 2 cores; afsmc bench measures both), so "auto" modes use forward mode up to this many parameters there.
 FORWARD_MAX_TANGENTS = 4
+
+
+def forward_max_tangents(setup: SimSetup, sc: Scenario | None = None) -> int:
+    """The most parameters for which a mode "auto" (tune, worstcase, min-max) takes forward mode: 0 where the fused
+    step runs (its reverse mode is its own adjoint kernel, 5.7 forward runs at 64 x 2000, while forward mode goes
+    through the XLA step's derivatives, 17 forward runs for one tangent: afsmc bench); else
+    :data:`FORWARD_MAX_TANGENTS`. Without ``sc`` the scenario's checks (modes, dtype) are not made."""
+    if setup.kernel != "xla":
+        why = fused.unsupported(setup, sc) if sc is not None else fused.unsupported_setup(setup)
+        if why is None and fused.available():
+            return 0
+    return FORWARD_MAX_TANGENTS
 
 
 def remat_text(setup: SimSetup) -> str:
@@ -385,7 +402,10 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
 
         def fused_step(x, ode, state, t, i, status, t_fail):
             """(x, ode, state after the step, checked and frozen; status; t_fail; the output at the step start)"""
-            x1, status, t_fail, (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x, status, t_fail)
+            if setup.reverse:  # derivatives by the kernel's own adjoint (reverse mode only)
+                x1, status, t_fail, (u, s) = fused.rk4_step_reverse(P, G, t, x, status, t_fail)
+            else:  # derivatives by the XLA step (forward and reverse mode)
+                x1, status, t_fail, (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x, status, t_fail)
             return x1, ode, state, status, t_fail, ControlOutput(u=u, s=s, k=None, theta_dot=None)
 
     else:

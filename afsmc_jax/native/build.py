@@ -89,7 +89,7 @@ def library(name: str, source: str, openmp: bool = False, ffi: bool = False) -> 
         jaxlib_version = jaxlib.__version__
     const = constants_header()
     texts = [const]
-    for p in (source, os.path.join(HERE, "closed_loop.h")):
+    for p in (source, os.path.join(HERE, "closed_loop.h"), os.path.join(HERE, "adjoint.h")):
         with open(p) as fh:
             texts.append(fh.read())
     key = "\0".join([*texts, " ".join(flags), _compiler_version(cxx), jaxlib_version, _cpu()])

@@ -91,6 +91,16 @@ static inline V vabs(V x) {
   return x < 0 ? -x : x;
 }
 
+// m ? a : b lane by lane
+template <class M, class V>
+static inline V vsel(M m, V a, V b) {
+  return m ? a : b;
+}
+template <class M, class V, class T>
+static inline V vsel(M m, V a, T b) {
+  return m ? a : bc<V>(b);
+}
+
 // dx = d/dt x of W samples; e, u, s, cos z[:2] into aux (numba_peer.rhs, same operations, same order)
 template <class T, class V>
 static inline void rhs(T zd1, const V *x, const V *p, const T *g, V *dx, V *aux, bool uniform) {
@@ -141,20 +151,19 @@ static inline void rhs(T zd1, const V *x, const V *p, const T *g, V *dx, V *aux,
   for (int i = 0; i < N_DOF; ++i) {
     const V s = aux[A_S + i];
     V sc = s;
-    sc = sc < p[LO + i] ? p[LO + i] : sc;
-    sc = sc > p[HI + i] ? p[HI + i] : sc;
-    const V scw = sc * p[IW6 + i];
+    sc = vsel(sc < p[LO + i], p[LO + i], sc);
+    sc = vsel(sc > p[HI + i], p[HI + i], sc);
     V mn = sc;
     for (int m = 0; m < N_RULES; ++m) {
       const int j = N_RULES * i + m;
-      V tm = uniform ? scw - p[CIW + j] : (sc - p[CEN + j]) * p[IWID + j];
+      V tm = uniform ? sc * p[IW6 + i] - p[CIW + j] : (sc - p[CEN + j]) * p[IWID + j];
       tm = tm * tm;
       ex[m] = tm;
-      mn = (m == 0) ? tm : (tm < mn ? tm : mn);
+      mn = (m == 0) ? tm : vsel(tm < mn, tm, mn);
     }
     for (int m = 0; m < N_RULES; ++m) {
       V a = mn - ex[m];
-      a = a >= floor ? a : bc<V>(floor);  // (a NaN is floored too)
+      a = vsel(a >= floor, a, floor);  // (a NaN is floored too)
       ex[m] = vexp(a);
     }
     V sm = ex[0];

@@ -41,6 +41,7 @@ from afsmc_jax.native import layout as L
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fused_step.cpp")
 KERNELS = ("auto", "xla", "fused")
 _TARGETS = {np.dtype(np.float64): "afsmc_fused_step_f64", np.dtype(np.float32): "afsmc_fused_step_f32"}
+_ADJOINTS = {np.dtype(np.float64): "afsmc_fused_adjoint_f64", np.dtype(np.float32): "afsmc_fused_adjoint_f32"}
 # the exponent floor of the fuzzy basis, by itemsize (numpy_reference._EXP_FLOOR: exp(-300) = 5e-131 is noise)
 _EXP_FLOOR = {8: -300.0, 4: -30.0}
 
@@ -50,7 +51,7 @@ def _library() -> tuple[ctypes.CDLL | None, str]:
     lib, why = build.library("fused_step", SOURCE, ffi=True)
     if lib is None:
         return None, why
-    for name in _TARGETS.values():
+    for name in (*_TARGETS.values(), *_ADJOINTS.values()):
         jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
     lib.afsmc_fused_math.restype = ctypes.c_char_p
     return lib, ""
@@ -274,3 +275,50 @@ def _rk4_step_jvp(xla_step, primals, tangents):
     _, _, args, x, status, t_fail = primals
     _, _, dargs, dx, _, dt_fail = tangents
     return jax.jvp(lambda a, y, tf: xla_step(*a, y, status, tf), (args, x, t_fail), (dargs, dx, dt_fail))
+
+
+def _adjoint_call(P, G, t, z, zdot, theta, status, t_fail, cz, czd, cth, ctf, cu, cs):
+    """The adjoint FFI call (fused_step.cpp): the cotangents of the step's outputs -> (P's, (z's, zdot's,
+    theta's), t_fail's), batch-last as :func:`_call`."""
+    batch = z.shape[1:]
+    n = int(np.prod(batch, dtype=int))
+    six = lambda a: a.reshape(6, n)  # noqa: E731
+    thirty = lambda a: a.reshape(6 * L.N_RULES, n)  # noqa: E731
+    flat = lambda a: a.reshape(n)  # noqa: E731
+    sd = lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype)  # noqa: E731
+    zf, thf, tff = six(z), thirty(theta), flat(t_fail)
+    call = jax.ffi.ffi_call(
+        _ADJOINTS[np.dtype(z.dtype)],
+        (sd(P.reshape(L.N_P, n)), sd(zf), sd(zf), sd(thf), sd(tff)),
+        vmap_method="broadcast_all",
+    )
+    bP, bz, bzd, bth, btf = call(
+        P.reshape(L.N_P, n), G, jnp.asarray(t, z.dtype), zf, six(zdot), thf, flat(status), tff,
+        six(cz), six(czd), thirty(cth), flat(ctf), six(cu), six(cs),
+    )  # fmt: skip
+    back = lambda a: a.reshape((6,) + batch)  # noqa: E731
+    return bP.reshape(P.shape), (back(bz), back(bzd), bth.reshape(theta.shape)), btf.reshape(batch)
+
+
+@jax.custom_vjp
+def rk4_step_reverse(P, G, t, x, status, t_fail):
+    """:func:`rk4_step` for a run differentiated in reverse mode (``SimSetup.reverse``): its derivatives are the
+    kernel's own adjoint (fused_step.cpp's ``adjoint``: the step recomputed, then the stages backwards, each the
+    hand-written vector-Jacobian product of the right-hand side, adjoint.h), with respect to the state and to P
+    (whose cotangent then flows back to the scenario through :func:`coefficients`, in JAX). Forward mode (jvp,
+    jacfwd) cannot differentiate it: a run for those keeps ``SimSetup.reverse`` False and gets :func:`rk4_step`."""
+    return _call(P, G, t, *x, status, t_fail)
+
+
+def _reverse_fwd(P, G, t, x, status, t_fail):
+    return _call(P, G, t, *x, status, t_fail), (P, G, t, x, status, t_fail)
+
+
+def _reverse_bwd(res, ct):
+    P, G, t, x, status, t_fail = res
+    (cz, czd, cth), _, ctf, (cu, cs) = ct
+    bP, bx, btf = _adjoint_call(P, G, t, *x, status, t_fail, cz, czd, cth, ctf, cu, cs)
+    return bP, jnp.zeros_like(G), jnp.zeros_like(t), bx, None, btf
+
+
+rk4_step_reverse.defvjp(_reverse_fwd, _reverse_bwd)

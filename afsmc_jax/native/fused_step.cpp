@@ -17,6 +17,7 @@
 #include <cstring>
 
 #include "closed_loop.h"
+#include "adjoint.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
@@ -109,6 +110,108 @@ static void step(const T *P, const T *G, const T *tp, const T *z, const T *zd, c
   }
 }
 
+// The adjoint of step: the cotangents of (z, zdot, theta_k, t_fail) after the step and of (u, s) at its start give
+// those of (z, zdot, theta_k, t_fail) before it and of P (bP, per sample). The step is recomputed (its stage inputs),
+// then the stages are run backwards, each a rhs_vjp (adjoint.h); a lane that does not take the new state (frozen
+// before, or failing now) gets the cotangent of the state after the step on its state before it, and nothing from
+// the stages but the first one's (u, s).
+template <class T, class V>
+static void adjoint(const T *P, const T *G, const T *tp, const T *z, const T *zd, const T *th, const int32_t *st,
+                    const T *tf, const T *cz, const T *czd, const T *cth, const T *ctf, const T *cu, const T *cs,
+                    T *bP, T *bz, T *bzd, T *bth, T *btf, int64_t L, int64_t N) {
+  constexpr int W = sizeof(V) / sizeof(T);
+  typedef decltype(V{} < V{}) Mk;
+  for (int64_t o = 0; o < L; ++o) {
+    const T *g = G + o * N_G;
+    const T t = tp[o], hdt = g[G_HDT], dt = g[G_DT], sixth = g[G_SIXTH], rate = g[G_RATE];
+    const T qmax = g[G_QMAX], rmax = g[G_RMAX];
+    const T t_half = t + hdt, t_end = t + dt;
+    const T *Po = P + o * N_P * N;
+    T *bPo = bP + o * N_P * N;
+    const int64_t o6 = o * 6 * N, o30 = o * 30 * N, o1 = o * N;
+    V p[N_P], bp[N_P], x[N_STATE], x2[N_STATE], x3[N_STATE], x4[N_STATE], acc[N_STATE], k[N_STATE];
+    V xn[N_STATE], aux[N_AUX], c[N_STATE], ck[N_STATE], bx[N_STATE], bs[N_STATE], bq[N_P], cu1[6], cs1[6];
+    const V zero = bc<V>(T(0));
+    for (int64_t b0 = 0; b0 < N; b0 += W) {
+      const int nb = (int)(N - b0 < W ? N - b0 : W);
+      for (int j = 0; j < N_P; ++j) p[j] = load<T, V>(Po + j * N + b0, nb), bp[j] = zero;
+      for (int j = 0; j < 6; ++j) {
+        x[j] = load<T, V>(z + o6 + j * N + b0, nb);
+        x[6 + j] = load<T, V>(zd + o6 + j * N + b0, nb);
+        c[j] = load<T, V>(cz + o6 + j * N + b0, nb);
+        c[6 + j] = load<T, V>(czd + o6 + j * N + b0, nb);
+        cu1[j] = load<T, V>(cu + o6 + j * N + b0, nb);
+        cs1[j] = load<T, V>(cs + o6 + j * N + b0, nb);
+      }
+      for (int j = 0; j < 30; ++j) {
+        x[12 + j] = load<T, V>(th + o30 + j * N + b0, nb);
+        c[12 + j] = load<T, V>(cth + o30 + j * N + b0, nb);
+      }
+      // the step again, as step() does it, keeping the stage inputs
+      rhs<T, V>(rate * t, x, p, g, acc, aux, false);
+      for (int j = 0; j < N_STATE; ++j) x2[j] = acc[j] * hdt + x[j];
+      rhs<T, V>(rate * t_half, x2, p, g, k, aux, false);
+      for (int j = 0; j < N_STATE; ++j) {
+        x3[j] = k[j] * hdt + x[j];
+        acc[j] += k[j] + k[j];
+      }
+      rhs<T, V>(rate * t_half, x3, p, g, k, aux, false);
+      for (int j = 0; j < N_STATE; ++j) {
+        x4[j] = k[j] * dt + x[j];
+        acc[j] += k[j] + k[j];
+      }
+      rhs<T, V>(rate * t_end, x4, p, g, k, aux, false);
+      Mk finite = bc<V>(T(0)) == 0, bound = finite;
+      for (int j = 0; j < N_STATE; ++j) {
+        xn[j] = (acc[j] + k[j]) * sixth + x[j];
+        finite = finite & ((xn[j] - xn[j]) == 0);
+      }
+      for (int j = 2; j < 6; ++j) bound = bound & (vabs(xn[j]) <= qmax);
+      for (int j = 6; j < 12; ++j) bound = bound & (vabs(xn[j]) <= rmax);
+      Mk keep = finite & ~finite;
+      for (int l = 0; l < nb; ++l) {
+        const int32_t s0 = st[o1 + b0 + l];
+        const bool fails = s0 == 0 && !(finite[l] && bound[l]);
+        const bool kept = s0 == 0 && !fails;
+        keep[l] = kept ? -1 : 0;
+        btf[o1 + b0 + l] = fails ? T(0) : ctf[o1 + b0 + l];
+      }
+      // x1 = keep ? xn : x, xn = x + dt/6 (k1 + 2 k2 + 2 k3 + k4)
+      for (int j = 0; j < N_STATE; ++j) {
+        const V cn = keep ? c[j] : zero;
+        bx[j] = c[j];       // x itself: through xn (kept) or as the frozen state
+        c[j] = cn * sixth;  // the cotangent of k4 (and of k1); 2 c of k2, k3
+      }
+      for (int j = 0; j < N_P; ++j) bq[j] = zero;
+      // stage 4: k4 = f(x4), x4 = x + dt k3
+      for (int j = 0; j < N_STATE; ++j) bs[j] = zero;
+      rhs_vjp<T, V>(rate * t_end, x4, p, g, c, nullptr, nullptr, bs, bq);
+      for (int j = 0; j < N_STATE; ++j) bx[j] += keep ? bs[j] : zero, ck[j] = (c[j] + c[j]) + bs[j] * dt;
+      // stage 3: k3 = f(x3), x3 = x + dt/2 k2
+      for (int j = 0; j < N_STATE; ++j) bs[j] = zero;
+      rhs_vjp<T, V>(rate * t_half, x3, p, g, ck, nullptr, nullptr, bs, bq);
+      for (int j = 0; j < N_STATE; ++j) bx[j] += keep ? bs[j] : zero, ck[j] = (c[j] + c[j]) + bs[j] * hdt;
+      // stage 2: k2 = f(x2), x2 = x + dt/2 k1
+      for (int j = 0; j < N_STATE; ++j) bs[j] = zero;
+      rhs_vjp<T, V>(rate * t_half, x2, p, g, ck, nullptr, nullptr, bs, bq);
+      for (int j = 0; j < N_STATE; ++j) bx[j] += keep ? bs[j] : zero, ck[j] = c[j] + bs[j] * hdt;
+      // (a lane that does not take the new state keeps none of stages 2-4: a select, so that what they did with a
+      // state that failed -- inf or NaN partials times a zero cotangent -- stays out)
+      for (int j = 0; j < N_P; ++j) bp[j] += keep ? bq[j] : zero;
+      // stage 1: k1 = f(x), with (u, s) read by the metrics
+      for (int j = 0; j < N_STATE; ++j) bs[j] = zero, ck[j] = keep ? ck[j] : zero;
+      rhs_vjp<T, V>(rate * t, x, p, g, ck, cu1, cs1, bs, bp);
+      for (int j = 0; j < N_STATE; ++j) bx[j] += bs[j];
+      for (int j = 0; j < 6; ++j) {
+        store<T, V>(bz + o6 + j * N + b0, bx[j], nb);
+        store<T, V>(bzd + o6 + j * N + b0, bx[6 + j], nb);
+      }
+      for (int j = 0; j < 30; ++j) store<T, V>(bth + o30 + j * N + b0, bx[12 + j], nb);
+      for (int j = 0; j < N_P; ++j) store<T, V>(bPo + j * N + b0, bp[j], nb);
+    }
+  }
+}
+
 template <ffi::DataType DT, class T, class V>
 static ffi::Error step_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT> t, ffi::Buffer<DT> z,
                           ffi::Buffer<DT> zd, ffi::Buffer<DT> th, ffi::Buffer<ffi::S32> st, ffi::Buffer<DT> tf,
@@ -150,6 +253,57 @@ static ffi::Error step_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT>
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_step_f64, (step_ffi<ffi::F64, double, vd>), BIND(ffi::F64));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_step_f32, (step_ffi<ffi::F32, float, vf>), BIND(ffi::F32));
+
+template <ffi::DataType DT, class T, class V>
+static ffi::Error adjoint_ffi(ffi::Buffer<DT> P, ffi::Buffer<DT> G, ffi::Buffer<DT> t, ffi::Buffer<DT> z,
+                             ffi::Buffer<DT> zd, ffi::Buffer<DT> th, ffi::Buffer<ffi::S32> st, ffi::Buffer<DT> tf,
+                             ffi::Buffer<DT> cz, ffi::Buffer<DT> czd, ffi::Buffer<DT> cth, ffi::Buffer<DT> ctf,
+                             ffi::Buffer<DT> cu, ffi::Buffer<DT> cs, ffi::ResultBuffer<DT> bP,
+                             ffi::ResultBuffer<DT> bz, ffi::ResultBuffer<DT> bzd, ffi::ResultBuffer<DT> bth,
+                             ffi::ResultBuffer<DT> btf) {
+  auto dims = z.dimensions();
+  if (dims.size() < 2 || dims[dims.size() - 2] != 6) return ffi::Error::InvalidArgument("z must be (..., 6, N)");
+  const int64_t N = dims[dims.size() - 1];
+  const int64_t L = N ? (int64_t)z.element_count() / (6 * N) : 0;
+  const int64_t n6 = L * 6 * N, n30 = L * 30 * N;
+  if ((int64_t)P.element_count() != L * N_P * N || (int64_t)G.element_count() != L * N_G ||
+      (int64_t)t.element_count() != L || (int64_t)zd.element_count() != n6 || (int64_t)th.element_count() != n30 ||
+      (int64_t)st.element_count() != L * N || (int64_t)tf.element_count() != L * N ||
+      (int64_t)cz.element_count() != n6 || (int64_t)czd.element_count() != n6 ||
+      (int64_t)cth.element_count() != n30 || (int64_t)ctf.element_count() != L * N ||
+      (int64_t)cu.element_count() != n6 || (int64_t)cs.element_count() != n6)
+    return ffi::Error::InvalidArgument("fused_adjoint: inconsistent input shapes");
+  adjoint<T, V>(P.typed_data(), G.typed_data(), t.typed_data(), z.typed_data(), zd.typed_data(), th.typed_data(),
+                st.typed_data(), tf.typed_data(), cz.typed_data(), czd.typed_data(), cth.typed_data(),
+                ctf.typed_data(), cu.typed_data(), cs.typed_data(), bP->typed_data(), bz->typed_data(),
+                bzd->typed_data(), bth->typed_data(), btf->typed_data(), L, N);
+  return ffi::Error::Success();
+}
+
+#define BIND_ADJOINT(DT)                                                                                    \
+  ffi::Ffi::Bind()                                                                                          \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<ffi::S32>>()                                                                         \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Arg<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()                                                                               \
+      .Ret<ffi::Buffer<DT>>()
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_adjoint_f64, (adjoint_ffi<ffi::F64, double, vd>), BIND_ADJOINT(ffi::F64));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(afsmc_fused_adjoint_f32, (adjoint_ffi<ffi::F32, float, vf>), BIND_ADJOINT(ffi::F32));
 
 extern "C" int afsmc_fused_lanes_f64() { return sizeof(vd) / sizeof(double); }
 extern "C" int afsmc_fused_lanes_f32() { return sizeof(vf) / sizeof(float); }

@@ -22,6 +22,7 @@ each point also evaluated at the other gains.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, NamedTuple
 
@@ -36,7 +37,6 @@ from afsmc_jax.studies.tune.space import ParamSpace, apply_params, columns
 from afsmc_jax.studies.worstcase.ascent import ascend, distinct_best, lhs_starts
 from afsmc_jax.studies.worstcase.box import Box, box_of
 from afsmc_jax.studies.worstcase.embed import ScenarioMap, scenario_at, scenario_map
-from afsmc_jax.studies.worstcase.spec import FORWARD_MAX_DIMS  # as afsmc worstcase's mode "auto"
 
 
 class MinMax(NamedTuple):
@@ -81,6 +81,8 @@ def _value_and_grad_forward(setup, space, obj, box, raw, u, smap, scales):
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def _value_and_grad_reverse(setup, space, obj, box, raw, u, smap, scales):
+    setup = dataclasses.replace(setup, reverse=True)  # the fused step's own adjoint where it runs
+
     def total(v):
         L, ok = _per_sample(setup, space, obj, box, raw, v, smap, scales)
         return jnp.sum(L), (L, ok)
@@ -105,8 +107,9 @@ def search(ts, mm: MinMax, raw: dict, scales, points: int | None = None, progres
     """The ``points`` distinct worst points of the per-sample training loss at the gains of ``raw``."""
     o = mm.options
     k = o["points"] if points is None else points
-    vg = _value_and_grad_forward if mm.box.size <= FORWARD_MAX_DIMS else _value_and_grad_reverse
     setup, space, obj = ts.setup, ts.space, ts.objective
+    # as afsmc worstcase's mode "auto": forward mode costs a tangent per dimension, reverse mode about a constant
+    vg = _value_and_grad_forward if mm.box.size <= loop.forward_max_tangents(setup) else _value_and_grad_reverse
 
     def f(u):
         L, ok, g = vg(setup, space, obj, mm.box, raw, jnp.asarray(u, jnp.float64), mm.smap, scales)

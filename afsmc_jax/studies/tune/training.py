@@ -17,6 +17,7 @@ iterations without improvement.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import sys
@@ -64,7 +65,9 @@ def evaluate(setup, space, obj, raw, sc, scales):
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_reverse(setup, space, obj, raw, sc, scales):
-    """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan."""
+    """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan (the fused step's own adjoint
+    where the fused step runs: ``SimSetup.reverse``)."""
+    setup = dataclasses.replace(setup, reverse=True)
     (v, aux), g = jax.value_and_grad(loss_fn, argnums=3, has_aux=True)(setup, space, obj, raw, sc, scales)
     return v, aux, g
 

@@ -141,7 +141,9 @@ def value_and_grad_forward(setup, box, obj, u, smap, gains=None):
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_reverse(setup, box, obj, u, smap, gains=None):
-    """(J (S,), evaluation, dJ/du (S, d)) by reverse mode through the (checkpointed) scan."""
+    """(J (S,), evaluation, dJ/du (S, d)) by reverse mode through the (checkpointed) scan (the fused step's own
+    adjoint where the fused step runs: ``SimSetup.reverse``)."""
+    setup = dataclasses.replace(setup, reverse=True)
 
     def total(v):
         J, ev = _loss(setup, box, obj, v, smap, gains)

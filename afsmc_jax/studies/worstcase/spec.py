@@ -43,13 +43,12 @@ from typing import Any
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
-from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS
+from afsmc_jax.core.simulate import forward_max_tangents
 from afsmc_jax.studies.worstcase.ascent import OPTIMIZERS, SCHEDULES
 from afsmc_jax.studies.worstcase.box import Box, box_of
 from afsmc_jax.studies.worstcase.objective import SURROGATES, WorstObjective, parse_column
 
 MODES = ("auto", "forward", "reverse")
-FORWARD_MAX_DIMS = FORWARD_MAX_TANGENTS  # mode "auto": forward mode costs a tangent per dimension, reverse ~ constant
 
 _KEYS: dict[str, Any] = {
     "starts": 16,
@@ -180,8 +179,10 @@ def parse_worstcase(data: dict, sets: list[str] | None = None) -> WorstCaseSpec:
     spec = parse_sweep(d)
     box = box_of(spec, opts["coverage"])
     mode = opts["mode"]
-    if mode == "auto":
-        mode = "forward" if box.size <= FORWARD_MAX_DIMS else "reverse"
+    if mode == "auto":  # forward mode costs a tangent per dimension, reverse mode about a constant
+        from afsmc_jax.studies.sampling import nominal
+
+        mode = "forward" if box.size <= forward_max_tangents(*nominal(spec)) else "reverse"
     names = tuple(opts["objective"])
     sc = opts["scales"]
     objective = WorstObjective(
