@@ -61,7 +61,8 @@ if run_it:
     ts_ = []
     for _ in range(3):
         t0 = time.perf_counter(); jax.block_until_ready(c(*args[3:])); ts_.append(time.perf_counter() - t0)
-    def forward(setup):  # the forward run of the loss: the XLA loop (what the gradient differentiates), the default
+    def forward(setup):  # the forward run of the loss: the XLA loop (what forward mode differentiates), the default
+        # (the fused step where it runs, whose own adjoint reverse mode runs)
         a = (setup,) + args[1:]
         ev = tune.evaluate.lower(*a).compile()
         jax.block_until_ready(ev(*a[3:]))
@@ -92,9 +93,10 @@ def measure_gradients(config, out, cases):
         )
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
         print(f"  {rows[-1]}", file=sys.stderr, flush=True)
+    from afsmc_jax.runtime.fileio import write_json
+
     os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "gradients.json"), "w") as fh:
-        json.dump(rows, fh, indent=2)
+    write_json(os.path.join(out, "gradients.json"), rows)  # atomic: a stopped run leaves the previous file whole
     return rows
 
 
