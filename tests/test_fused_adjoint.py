@@ -5,9 +5,13 @@ adjoint.h) against reverse mode through the XLA loop, an independent route (JAX'
   the gradient of a loss that reads every metric, with respect to every leaf of the scenario (plant, the
   controller's model, gains, estimate factors, initial state), equals the XLA loop's to 1e-10, for every
   rematerialisation (none, every step, nested blocks with a tail);
-* float32: the same gradient to the XLA float32 gradient's own distance from float64;
-* a sample that diverges contributes no NaN: the gradient stays finite (each lane of the kernel's adjoint selects
-  rather than multiplies by zero);
+* float32 (the kernel's 16-lane instantiation): the same gradient within 1e-4 of the float64 one, leaf by leaf
+  relative to the leaf's largest entry (measured: at most 2e-5; the XLA loop's own float32 gradient is 4e-2 off on
+  the membership widths, so it is no reference for float32);
+* a sample that overflows to inf / NaN within one step from a finite state (lane 0, lam = 1e200) contributes no
+  NaN: its gradient is exactly zero, as the loss never reads it (each lane of the kernel's adjoint selects rather
+  than multiplies by zero; reverse mode through the XLA loop gives NaN in that lane, so the comparison is of the
+  other lanes);
 * the compiled gradient calls the adjoint kernel, and a run with ``reverse`` set is the same run forward.
 
 Skipped where the kernel cannot be built (no C++ compiler; not a CPU).
@@ -21,12 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_fused import _varied
 
 from afsmc_jax.bench.workload import DT
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import SimSetup, run
+from afsmc_jax.core.solution import STATUS_NONFINITE
 from afsmc_jax.native import fused
-from tests.test_fused import _varied
 
 pytestmark = pytest.mark.skipif(not fused.available(), reason=f"fused kernel: {fused.description()}")
 
@@ -72,31 +77,43 @@ def _assert_close(got, ref, tol):
         assert float(np.max(np.abs(a - b))) <= tol * scale, (name, float(np.max(np.abs(a - b))) / scale)
 
 
+def _poisoned(sc):
+    """Lane 0 with lam = 1e200: its first RK4 step overflows (s ~ lam e) from a finite state, so it fails as
+    non-finite in that step, with inf and NaN in the stages after the first."""
+    lam = np.array(sc.gains.lam)
+    lam[0] = 1e200
+    return sc._replace(gains=dataclasses.replace(sc.gains, lam=jnp.asarray(lam)))
+
+
 @pytest.mark.parametrize(
     "checkpoint", [N, pytest.param(0, marks=pytest.mark.slow), pytest.param(7, marks=pytest.mark.slow)]
 )
 def test_gradient_equals_the_xla_loops(checkpoint):
-    sc = to_batch_last(_varied(B=10))
+    sc = to_batch_last(_poisoned(_varied(B=10)))
     setup = dataclasses.replace(SETUP, checkpoint=checkpoint)
-    status = np.asarray(run(dataclasses.replace(setup, kernel="xla"), sc).status)
-    assert (status != 0).any() and (status == 0).sum() >= 3
+    sol = run(dataclasses.replace(setup, kernel="xla"), sc)
+    status = np.asarray(sol.status)
+    assert status[0] == STATUS_NONFINITE and float(sol.t_fail[0]) == pytest.approx(DT)
+    assert (status[1:] != 0).any() and (status == 0).sum() >= 3
     g = _grads(setup, sc)
-    nonzero = [name for name, a in _leaves(g["xla"]) if np.any(a != 0)]
+    # lane 0 failed in its first step and the loss reads only the samples that held: its gradient is exactly 0,
+    # and no inf or NaN of its failed stages reaches it (reverse mode through the XLA loop gives NaN there: the
+    # cotangent zero of a select times the inf partials of the branch it did not take)
+    for name, a in _leaves(g["adjoint"]):
+        assert np.all(a[..., 0] == 0), name
+    lanes = jax.tree_util.tree_map(lambda a: a[..., 1:], g)
+    nonzero = [name for name, a in _leaves(lanes["xla"]) if np.any(a != 0)]
     assert any("gains" in n for n in nonzero) and any("plant" in n for n in nonzero), nonzero
-    _assert_close(g["adjoint"], g["xla"], 1e-10)
+    _assert_close(lanes["adjoint"], lanes["xla"], 1e-10)
 
 
-def test_float32_as_close_as_the_xla_loops_own_float32():
+def test_float32_within_1e_4_of_the_float64_gradient():
     sc64 = to_batch_last(_varied(B=6))
     sc32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, sc64)
     setup = dataclasses.replace(SETUP, n_steps=30, checkpoint=30, max_rate=50.0)
-    ref = _grads(setup, sc64)["xla"]
-    g = _grads(setup, sc32)
-    for (name, a), (_, b), (_, r) in zip(_leaves(g["adjoint"]), _leaves(g["xla"]), _leaves(ref), strict=True):
-        scale = max(float(np.max(np.abs(r))), 1e-30)
-        err_adj = float(np.max(np.abs(a - r))) / scale
-        err_xla = float(np.max(np.abs(b - r))) / scale
-        assert np.all(np.isfinite(a)) and err_adj <= max(3 * err_xla, 1e-4), (name, err_adj, err_xla)
+    ref = jax.jit(jax.grad(lambda s: _loss(dataclasses.replace(setup, kernel="xla"), s)))(sc64)
+    got = jax.jit(jax.grad(lambda s: _loss(dataclasses.replace(setup, kernel="fused", reverse=True), s)))(sc32)
+    _assert_close(got, ref, 1e-4)
 
 
 def test_the_gradient_calls_the_adjoint_and_the_forward_run_is_unchanged():

@@ -363,7 +363,8 @@ MUTANTS = [
         "native/adjoint.h",
         "bp[HI + i] += vsel(hi, bsc, zero);",
         "bp[LO + i] += vsel(hi, bsc, zero);",
-        "a sliding variable clipped at the upper bound sends its cotangent to that bound",
+        "a sliding variable clipped at the upper bound sends its cotangent to that bound (equivalent to rounding: a"
+        " clipped s is 1e4 widths out, where the basis is one-hot and its derivative in s is zero)",
         ("tests/test_fused_adjoint.py",),
     ),
     Mutant(
@@ -389,7 +390,9 @@ def apply(mutant: Mutant, pkg: str) -> None:
 
 
 def run_one(mutant: Mutant, tests: list[str], timeout: float) -> tuple[str, float, str]:
-    """('killed' | 'survived' | 'timeout', seconds, last line of pytest's output)."""
+    """('killed' | 'survived' | 'timeout' | 'error', seconds, last line of pytest's output). 'error': a test file
+    could not be collected (an import that fails for the copy as for the original), so no test ran and the mutant
+    counts as neither killed nor survived."""
     with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.name}-") as tmp:
         pkg = os.path.join(tmp, "afsmc_jax")
         shutil.copytree(os.path.join(ROOT, "afsmc_jax"), pkg, ignore=shutil.ignore_patterns("__pycache__"))
@@ -417,6 +420,8 @@ def run_one(mutant: Mutant, tests: list[str], timeout: float) -> tuple[str, floa
         failed = [ln.split(" - ")[0] for ln in lines if ln.startswith("FAILED") or ln.startswith("ERROR")]
         if out.returncode == 0:
             return "survived", wall, last
+        if "error during collection" in out.stdout or "errors during collection" in out.stdout:
+            return "error", wall, (failed[0] if failed else last)
         return "killed", wall, (failed[0] if failed else last)
 
 
@@ -441,13 +446,17 @@ def main(argv=None) -> int:
         verdict, wall, detail = run_one(m, list(m.tests) or args.tests, args.timeout)
         results.append((m, verdict, wall, detail))
         print(f"{verdict:9s} {wall:6.1f} s  {m.name:32s} {detail}", flush=True)
-    killed = sum(v != "survived" for _, v, _, _ in results)
+    killed = sum(v in ("killed", "timeout") for _, v, _, _ in results)
+    scored = sum(v != "error" for _, v, _, _ in results)
     total = time.perf_counter() - t_all
-    print(f"\nscore: {killed}/{len(results)} killed ({100 * killed / max(len(results), 1):.0f} %) in {total:.0f} s")
+    print(f"\nscore: {killed}/{scored} killed ({100 * killed / max(scored, 1):.0f} %) in {total:.0f} s")
+    for m, v, _, detail in results:
+        if v == "error":
+            print(f"  not scored (collection error, no test ran): {m.name}: {detail}")
     for m, v, _, _ in results:
         if v == "survived":
             print(f"  survived: {m.name} (afsmc_jax/{m.path}): {m.why}")
-    return 0
+    return 1 if scored < len(results) else 0
 
 
 if __name__ == "__main__":
