@@ -37,7 +37,7 @@ def test_modes_table_solves_agree_and_the_loop_runs_at_each_n():
 
 
 def test_bench_rejects_bad_modes_before_compiling(capsys):
-    from afsmc_jax.bench.main import main
+    from afsmc_jax.bench.cli import main
 
     for bad in ("0", "9", "two", ""):
         with pytest.raises(SystemExit) as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import types
 
@@ -161,7 +162,7 @@ def test_passthrough_dispatch(monkeypatch, name):
     ],
 )
 def test_bench_rejects_bad_options_before_any_work(tmp_path, capsys, args, field):
-    from afsmc_jax.bench import main as bench
+    from afsmc_jax.bench import cli as bench
 
     out = tmp_path / "bench"
     with pytest.raises(SystemExit) as exc:
@@ -169,3 +170,39 @@ def test_bench_rejects_bad_options_before_any_work(tmp_path, capsys, args, field
     assert exc.value.code == 2
     assert field in capsys.readouterr().err
     assert not out.exists()
+
+
+_NO_JAX = """
+import sys
+from afsmc_jax.app.cli import main
+try:
+    rc = main(sys.argv[1:])
+except SystemExit as exc:
+    rc = exc.code
+print("RESULT", rc, "jax" in sys.modules)
+"""
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        *([c, "--help"] for c in ("simulate", "sweep", "tune", "worstcase", "sensitivity", "reproduce", "report")),
+        *([c, "--help"] for c in ("bench", "cache")),
+        ["sweep", "--no-such-option"],
+        ["simulate"],  # --out is required
+        ["no-such-command"],
+    ],
+    ids=lambda a: "_".join(a),
+)
+def test_help_and_usage_errors_answer_without_importing_jax(argv):
+    """``afsmc --help``, ``afsmc COMMAND --help`` and usage errors never import JAX (its import is most of a cold
+    start: afsmc bench measures the time)."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    p = subprocess.run([sys.executable, "-c", _NO_JAX, *argv], capture_output=True, text=True, env=env, timeout=60)
+    rc, jax_loaded = p.stdout.split("RESULT")[-1].split()
+    assert rc == ("0" if argv[-1] == "--help" else "2"), p.stdout + p.stderr
+    assert jax_loaded == "False", argv

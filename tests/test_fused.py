@@ -121,11 +121,16 @@ def test_float32_tracks_float64_as_the_xla_loop_does():
 
 def _same(a, b):
     """The kernel's outputs (status, t_fail, final state) bit for bit; the metrics, which the XLA loop reduces around
-    the kernel, to rounding (XLA's high-pass sum differs in the last bit between batch sizes in the XLA loop too)."""
+    the kernel, to rounding: within 4 ulp of each leaf's largest magnitude. XLA vectorises the reductions differently
+    for each batch size, and the high-pass filter's output y = b0 x + b1 x1 + b2 x2 - a1 y1 - a2 y2 cancels: its
+    state differs by 7.7e-16 of the filter's scale between chunks of 5 and 21 (1.3e-12 of its own value)."""
     for p, q in ((a.status, b.status), (a.t_fail, b.t_fail), *zip(a.final, b.final, strict=True)):
         np.testing.assert_array_equal(p, q)
+    eps = np.finfo(np.float64).eps
     for p, q in zip(jax.tree_util.tree_leaves(a.metrics), jax.tree_util.tree_leaves(b.metrics), strict=True):
-        np.testing.assert_allclose(p, q, rtol=1e-15, atol=0)
+        q = np.asarray(q)
+        scale = np.max(np.abs(q[np.isfinite(q)]), initial=0.0)
+        np.testing.assert_allclose(p, q, rtol=1e-15, atol=4 * eps * scale)
 
 
 def test_lanes_are_independent_of_chunks_batches_and_vmap():
@@ -190,4 +195,8 @@ def test_without_the_native_build_fused_is_refused_and_auto_runs_the_xla_loop(mo
     from conftest import make_scenario
 
     setup = SimSetup(kernel="auto", n_steps=5, save_every=0)
-    assert not fused.use(setup, make_scenario())
+    from afsmc_jax.core import backends
+
+    monkeypatch.setattr(backends, "_FALLBACKS", {})
+    with pytest.warns(backends.KernelFallbackWarning, match="no C"):
+        assert backends.choose(setup, make_scenario()) is None

@@ -19,7 +19,7 @@ pytest.importorskip("numba")
 from afsmc_jax.bench import numba_peer  # noqa: E402
 from afsmc_jax.bench.peers import _numpy_leaves  # noqa: E402
 from afsmc_jax.bench.workload import DT, workload  # noqa: E402
-from afsmc_jax.numpy_reference import simulate_numpy  # noqa: E402
+from afsmc_jax.twins.numpy_reference import simulate_numpy  # noqa: E402
 
 B = 24
 N_STEPS = 400  # sample 1 of workload(24) leaves the deflection bound at t = 63 ms

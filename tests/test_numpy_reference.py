@@ -23,7 +23,7 @@ from afsmc_jax.core.params import PAPER_CENTERS, BoomParams, Estimate, Gains
 from afsmc_jax.core.reference import paper_initial_state
 from afsmc_jax.core.simulate import Scenario, SimSetup, simulate
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_OK
-from afsmc_jax.numpy_reference import METRIC_KEYS, simulate_numpy, simulate_scipy
+from afsmc_jax.twins.numpy_reference import METRIC_KEYS, simulate_numpy, simulate_scipy
 
 DT = 1.0e-3
 N_STEPS = 500  # 0.5 s

@@ -85,7 +85,7 @@ def test_reproduce_writes_no_report_beside_a_non_default_out(place, capsys):
 
 
 def test_tune_and_bench_refuse_a_foreign_directory_before_any_compute(place, capsys):
-    from afsmc_jax.bench import main as bench
+    from afsmc_jax.bench import cli as bench
 
     cfg = place / "tune.toml"
     cfg.write_text(SWEEP.replace("n = 2\nchunk_size = 2\n", "") + "[tune]\ntrain = 2\nvalidation = 2\nheldout = 2\n")

@@ -18,7 +18,7 @@ import pytest
 from afsmc_jax.bench import numba_peer, simd_peer
 from afsmc_jax.bench.peers import _numpy_leaves
 from afsmc_jax.bench.workload import DT, workload
-from afsmc_jax.numpy_reference import simulate_numpy
+from afsmc_jax.twins.numpy_reference import simulate_numpy
 
 pytestmark = pytest.mark.skipif(not simd_peer.available(), reason=f"SIMD kernel: {simd_peer.why_not()}")
 

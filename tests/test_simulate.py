@@ -365,3 +365,70 @@ def test_nested_checkpointing_runs_every_step_with_or_without_a_tail(checkpoint)
         nested = simulate(dataclasses.replace(setup, checkpoint=checkpoint), make_scenario())
         assert float(nested.metrics.n) == n_steps
         np.testing.assert_allclose(nested.final[0], plain.final[0], rtol=1e-12, atol=1e-15)
+
+
+_LOOP_SETUPS = [
+    SimSetup(n_steps=40, save_every=0, kernel="xla"),
+    SimSetup(n_steps=40, save_every=0, control_every=3, controller=ControllerSpec(kind="smc_sat")),
+    SimSetup(n_steps=40, save_every=0),  # the fused kernel, where it is built
+]
+
+
+def _assert_same_solution(ref, mine, rtol=0.0):
+    got = dict(jax.tree_util.tree_leaves_with_path(mine))
+    for path, a in jax.tree_util.tree_leaves_with_path(ref):
+        a, b = np.asarray(a), np.asarray(got[path])
+        if rtol == 0.0:
+            assert np.array_equal(a, b, equal_nan=True), jax.tree_util.keystr(path)
+        else:
+            np.testing.assert_allclose(b, a, rtol=rtol, atol=0, err_msg=jax.tree_util.keystr(path))
+
+
+@pytest.mark.parametrize("setup", _LOOP_SETUPS, ids=["xla", "sampled_smc_sat", "auto"])
+def test_a_loop_of_the_public_step_is_run(setup):
+    """A loop written by hand over the public ``init`` / ``step`` is ``run``: the state is named, the step is the
+    loop's own (not a copy of it), and ``solution`` of the last state is run's Solution.
+
+    A user's own ``lax.scan`` of ``step`` gives run's numbers bit for bit. A Python loop of the jitted step does too
+    for the continuous controller; with the sampled controller XLA fuses the scan's body and the lone step
+    differently, and the metrics' sums differ in the last bit (measured: <= 1e-14 relative), so there it is held
+    to 1e-13."""
+    from afsmc_jax.core.simulate import LoopState, init, solution, step
+
+    sc = make_scenario(estimate=Estimate(0.2, 0.8, 6.0)) if "smc" in setup.controller.kind else make_scenario()
+    ref = jax.jit(run, static_argnums=0)(setup, sc)
+
+    def my_scan(sc):
+        st = jax.lax.scan(lambda s, _: (step(setup, sc, s), None), init(setup, sc), None, length=setup.n_steps)[0]
+        return solution(setup, st)
+
+    _assert_same_solution(ref, jax.jit(my_scan)(sc))
+
+    st = init(setup, sc)
+    assert isinstance(st, LoopState) and int(st.i) == 0 and int(st.status) == STATUS_OK
+    one = jax.jit(step, static_argnums=0)
+    for _ in range(setup.n_steps):
+        st = one(setup, sc, st)
+    assert int(st.i) == setup.n_steps
+    _assert_same_solution(ref, solution(setup, st), rtol=1e-13 if setup.control_every else 0.0)
+
+
+def test_auto_falling_back_warns_once_naming_why_and_provenance_records_it(monkeypatch):
+    """sim.kernel = "auto" on a configuration the fused step cannot run: one KernelFallbackWarning naming the setting
+    (not one per trace), the reason in versions()["kernel_fallbacks"]; "xla" chosen by hand warns nothing."""
+    import warnings
+
+    from afsmc_jax.core import backends
+    from afsmc_jax.runtime import provenance
+
+    monkeypatch.setattr(backends, "_FALLBACKS", {})
+    sc = make_scenario()
+    setup = SimSetup(n_steps=3, save_every=0, controller=ControllerSpec(kind="smc_sat"))
+    with pytest.warns(backends.KernelFallbackWarning, match='controller.kind = "smc_sat"'):
+        jax.eval_shape(lambda: run(setup, sc))  # the choice is made when the loop is traced
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jax.eval_shape(lambda: run(dataclasses.replace(setup, n_steps=4), sc))  # the same reason: no second warning
+        jax.eval_shape(lambda: run(dataclasses.replace(setup, kernel="xla", controller=ControllerSpec(kind="smc")), sc))
+    assert backends.fallbacks() == [backends.unsupported(setup, sc)]
+    assert provenance.records()["kernel_fallbacks"] == backends.fallbacks()  # versions() holds records()

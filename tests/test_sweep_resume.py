@@ -55,3 +55,41 @@ def test_unreadable_manifest_is_refused_and_fresh_starts_over(tmp_path, capsys):
     shutil.copy(os.path.join(out, "samples.parquet"), tmp_path / "old.parquet")
     assert sweep_cli.main(["--config", cfg, "--out", out, "--fresh", "--quiet"]) == 0
     pd.testing.assert_frame_equal(_samples(out), ref)
+
+
+def test_a_resume_at_another_code_version_is_refused_unless_mixed_is_allowed(tmp_path, capsys, monkeypatch):
+    """Each chunk records the code that made it. A resume at another code version names both versions and offers
+    --fresh and --allow-mixed, writing nothing; --allow-mixed continues and summary.json counts each version's
+    chunks. The code version is faked (two source hashes); the real one is provenance.code_version()."""
+    import json
+
+    import numpy as np
+
+    from afsmc_jax.runtime import provenance
+
+    old = {"commit": "a" * 40, "dirty": False, "source": "1" * 64}
+    new = {"commit": "b" * 40, "dirty": True, "source": "2" * 64}
+    cfg = write_cfg(tmp_path / "tiny.toml")
+    out = str(tmp_path / "s")
+    spec = sampling.load_sweep(cfg)
+    # the old code makes one chunk in three (worker 0 of 3), then stops
+    sweep.run_sweep(spec, out, progress=None, worker=(0, 3), code=old)
+    with np.load(os.path.join(out, "chunks", sorted(os.listdir(os.path.join(out, "chunks")))[0])) as d:
+        assert str(d["code_source"]) == old["source"] and str(d["code_commit"]) == old["commit"]
+    monkeypatch.setattr(provenance, "code_version", lambda: new)
+    listing = sorted(os.listdir(out)), sorted(os.listdir(os.path.join(out, "chunks")))
+    assert sweep_cli.main(["--config", cfg, "--out", out, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("afsmc: error: --out") and "--fresh" in err and "--allow-mixed" in err
+    assert "commit aaaaaaaaaaaa, source 111111111111" in err
+    assert "commit bbbbbbbbbbbb (+ uncommitted changes), source 222222222222" in err
+    assert (sorted(os.listdir(out)), sorted(os.listdir(os.path.join(out, "chunks")))) == listing  # nothing written
+    assert sweep_cli.main(["--config", cfg, "--out", out, "--quiet", "--allow-mixed"]) == 0
+    with open(os.path.join(out, "summary.json")) as fh:
+        code = json.load(fh)["code"]
+    assert code["mixed"] and code["chunks_by_source"] == {old["source"]: 1, new["source"]: 2}
+    assert [v["source"] for v in code["versions"]] == [old["source"], new["source"]]
+    # once the mix is recorded, resuming at either recorded version needs no flag; a third version is refused again
+    assert sweep_cli.main(["--config", cfg, "--out", out, "--quiet"]) == 0
+    monkeypatch.setattr(provenance, "code_version", lambda: {**new, "source": "3" * 64})
+    assert sweep_cli.main(["--config", cfg, "--out", out, "--quiet"]) == 2

@@ -35,7 +35,7 @@ TRAJECTORY_KEYS = ("t", "z", "zdot", "u", "s", "k", "theta_k", "platform")
 PASSTHROUGH = {
     "reproduce": ("afsmc_jax.app.reproduce", "reproduce the paper's figures and tables (see afsmc reproduce --help)"),
     "report": ("afsmc_jax.app.report", "write the report from stored results (see afsmc report --help)"),
-    "bench": ("afsmc_jax.bench.main", "benchmark the simulator (see afsmc bench --help)"),
+    "bench": ("afsmc_jax.bench.cli", "benchmark the simulator (see afsmc bench --help)"),
     "sweep": ("afsmc_jax.app.sweep", "Monte-Carlo robustness sweep, resumable (see afsmc sweep --help)"),
     "tune": ("afsmc_jax.app.tune", "gradient-based gain tuning with optax (see afsmc tune --help)"),
     "sensitivity": (

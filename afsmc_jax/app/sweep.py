@@ -8,7 +8,6 @@ import os
 import sys
 
 from afsmc_jax.app.common import add_config_arguments, error
-from afsmc_jax.config import ConfigError
 
 EXIT_ENGINE = 1  # the engine broke off (scheduler gone); finished chunks kept, rerun to resume
 
@@ -24,6 +23,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--out", metavar="DIR", help="output directory (default: results/<sweep name>)")
     ap.add_argument("--fresh", action="store_true", help="discard a previous sweep in DIR instead of resuming it")
+    ap.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="resume a sweep in DIR that another code version began (the summary records every version and its chunks)",
+    )
     ap.add_argument(
         "--chunk-size", type=int, metavar="N", help="samples per compiled chunk (speed only; default sweep.chunk_size)"
     )
@@ -63,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
 
     use_all_cores()  # before JAX starts: one host device per core
     args = _parser().parse_args(argv)
+    from afsmc_jax.config import ConfigError  # deferred: JAX loads once the arguments parse
+
     try:  # hand freed Arrow buffers back to the OS at once (jemalloc keeps them ~1 s): RSS then tracks what is in use
         import pyarrow
 
@@ -102,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             progress=None if args.quiet else sys.stderr,
             engine=engine,
             csv=args.csv,
+            allow_mixed=args.allow_mixed,
         )
     except ConfigError as exc:
         return error(str(exc))

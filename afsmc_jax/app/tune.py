@@ -8,7 +8,6 @@ import os
 import sys
 
 from afsmc_jax.app.common import add_config_arguments, error
-from afsmc_jax.config import ConfigError
 from afsmc_jax.runtime.fileio import OutputError, check_out
 
 
@@ -32,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
 
     use_all_cores()  # before JAX starts: one host device per core (the held-out sweeps use them)
     args = _parser().parse_args(argv)
+    from afsmc_jax.config import ConfigError  # deferred: JAX loads once the arguments parse
     from afsmc_jax.studies import sweep
     from afsmc_jax.studies.tune import load_tune, run
 

@@ -9,7 +9,6 @@ import os
 import sys
 
 from afsmc_jax.app.common import add_config_arguments, error
-from afsmc_jax.config import ConfigError
 from afsmc_jax.runtime.fileio import OutputError, check_out
 
 
@@ -33,6 +32,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from afsmc_jax.config import ConfigError  # deferred: JAX loads once the arguments parse
     from afsmc_jax.studies.worstcase import load_worstcase, run
 
     try:

@@ -1,6 +1,6 @@
 """The peer a performance-minded CPU user would write: the closed loop hand-fused into one Numba kernel.
 
-The same computation as :func:`afsmc_jax.numpy_reference.simulate_numpy` (the paper's consistent model for plant
+The same computation as :func:`afsmc_jax.twins.numpy_reference.simulate_numpy` (the paper's consistent model for plant
 and controller, the adaptive fuzzy SMC inside the right-hand side, fixed-step classical RK4 on the 42-state closed
 loop z, zdot, theta_k, divergence handled as in the project) written the plain way: a ``numba.prange`` loop over the
 samples, each one stepped to the end by scalar code (locals for z, zdot and every intermediate, four 42-vectors for
@@ -131,7 +131,7 @@ from afsmc_jax.native.layout import (
     T_ZD1H,
 )
 from afsmc_jax.native.layout import METRIC_KEYS as METRIC_KEYS  # re-exported: the keys simulate_numba returns
-from afsmc_jax.numpy_reference import (
+from afsmc_jax.twins.numpy_reference import (
     _EXP_FLOOR,
     _RATE,
     _THETA1_D,

@@ -102,7 +102,7 @@ def _numpy_leaves(sc):
 
 
 def bench_numpy(B, n_steps, dtype, repeats):
-    from afsmc_jax.numpy_reference import simulate_numpy
+    from afsmc_jax.twins.numpy_reference import simulate_numpy
 
     leaves = _numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
@@ -112,7 +112,7 @@ def bench_numpy(B, n_steps, dtype, repeats):
 
 def _numpy_chunk(args):
     """One worker's share of :func:`bench_numpy_pool`: its leaves, run once untimed, then timed."""
-    from afsmc_jax.numpy_reference import simulate_numpy
+    from afsmc_jax.twins.numpy_reference import simulate_numpy
 
     leaves, n_steps, dtype, start = args
     run = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
@@ -155,7 +155,7 @@ def bench_numpy_pool(B, n_steps, dtype, workers, repeats=2):
 
 
 def bench_scipy(n_samples, t_final):
-    from afsmc_jax.numpy_reference import simulate_scipy
+    from afsmc_jax.twins.numpy_reference import simulate_scipy
 
     sc = workload(n_samples, jnp.float64)
     per = []

@@ -12,14 +12,13 @@ from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.config.files import defaults, overlay
 from afsmc_jax.config.schema import DEFAULTS
 from afsmc_jax.config.validate import Validated, as_config_error, validate
-from afsmc_jax.core import params
+from afsmc_jax.core import backends, params
 from afsmc_jax.core.actuators import ActuatorParams
 from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
 from afsmc_jax.core.disturbance import DisturbanceParams
 from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
 from afsmc_jax.core.sensors import SensorParams
 from afsmc_jax.core.simulate import Scenario, SimSetup
-from afsmc_jax.native import fused
 
 
 def build_run(cfg: dict):
@@ -102,7 +101,7 @@ def build_run(cfg: dict):
     # None when every option is off, so the Scenario of the paper's config is exactly what it always was
     scenario = scenario._replace(realism=None if _all_off(cfg) else as_arrays(realism, dtype))
     if s["kernel"] == "fused":  # checked here, with the scenario, so that it fails before anything is computed
-        why = fused.unsupported(setup, scenario)
+        why = backends.unsupported(setup, scenario)
         if why is not None:
             raise ConfigError("sim.kernel", f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto"')
     return dataclasses.replace(setup, kernel=s["kernel"]), scenario

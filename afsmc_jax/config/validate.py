@@ -23,12 +23,11 @@ from afsmc_jax.config.checks import (
     scalar_or_vector,
 )
 from afsmc_jax.config.schema import DEFAULTS, check_known
-from afsmc_jax.core import integrators, model, nmode
+from afsmc_jax.core import backends, integrators, model, nmode
 from afsmc_jax.core.actuators import ACTUATORS
 from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS
 from afsmc_jax.core.disturbance import DISTURBANCES
 from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
-from afsmc_jax.native import fused
 
 # Relative tolerance of "control_period is a multiple of dt".
 _MULTIPLE_RTOL = 1.0e-9
@@ -216,7 +215,7 @@ def validate(cfg: dict) -> Validated:
         raise ConfigError("sim.save_every", f"sim.save_every must be an integer >= 1, got {se!r}")
     so["save_every"] = int(se)
     so["method"] = enum("sim.method", s["method"], tuple(integrators.METHODS))
-    so["kernel"] = enum("sim.kernel", s["kernel"], fused.KERNELS)
+    so["kernel"] = enum("sim.kernel", s["kernel"], backends.KERNELS)
     if not isinstance(s["x64"], bool):
         raise ConfigError("sim.x64", f"sim.x64 must be true or false, got {describe(s['x64'])}")
     so["x64"] = s["x64"]

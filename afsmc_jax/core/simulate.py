@@ -29,14 +29,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.core import dynamics, integrators, metrics, model
+from afsmc_jax.core import backends, dynamics, integrators, metrics, model
 from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
 from afsmc_jax.core.options import Context, Option, options_of
 from afsmc_jax.core.params import N_RULES, BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
-from afsmc_jax.native import fused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,12 +85,10 @@ class SimSetup:
     reverse: bool = False
 
     def __post_init__(self):
-        if self.kernel not in fused.KERNELS:
-            raise ValueError(f"sim.kernel must be one of {fused.KERNELS}, got {self.kernel!r}")
+        if self.kernel not in backends.KERNELS:
+            raise ValueError(f"sim.kernel must be one of {backends.KERNELS}, got {self.kernel!r}")
         if self.kernel == "fused":
-            why = fused.unsupported_setup(self)
-            if why is None and not fused.available():
-                why = fused.description()
+            why = backends.unsupported_setup(self)
             if why is not None:
                 raise ValueError(f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto" or "xla"')
         if self.realism.delay > 0 and self.control_every == 0:
@@ -167,25 +164,25 @@ def _check_and_freeze(setup: SimSetup, status, t_fail, t, x_next, x, aux_next=No
 
 
 def _scan_metrics_only(setup: SimSetup, step, carry):
-    """Run ``step(carry, i) -> carry`` over every step, keeping no trajectory; checkpointed if asked (SimSetup)."""
-    if setup.checkpoint >= setup.n_steps:
-        step_ckpt = jax.checkpoint(lambda c, i: (step(c, i), None), prevent_cse=False)
-        return jax.lax.scan(step_ckpt, carry, jnp.arange(setup.n_steps), unroll=setup.unroll)[0]
+    """Run ``step(state) -> state`` over every step, keeping no trajectory; checkpointed if asked (SimSetup)."""
+    n = setup.n_steps
+    if setup.checkpoint >= n:
+        step_ckpt = jax.checkpoint(lambda c, _: (step(c), None), prevent_cse=False)
+        return jax.lax.scan(step_ckpt, carry, None, length=n, unroll=setup.unroll)[0]
     if setup.checkpoint > 0:
         k = setup.checkpoint
-        n_blocks, n_tail = divmod(setup.n_steps, k)
-        step_ckpt = jax.checkpoint(lambda c, i: (step(c, i), None))
+        n_blocks, n_tail = divmod(n, k)
+        step_ckpt = jax.checkpoint(lambda c, _: (step(c), None))
 
         @jax.checkpoint
-        def ck_block(c, j):
-            return jax.lax.scan(step_ckpt, c, j * k + jnp.arange(k), unroll=setup.unroll)[0], None
+        def ck_block(c, _):
+            return jax.lax.scan(step_ckpt, c, None, length=k, unroll=setup.unroll)[0], None
 
-        carry, _ = jax.lax.scan(ck_block, carry, jnp.arange(n_blocks))
+        carry, _ = jax.lax.scan(ck_block, carry, None, length=n_blocks)
         if n_tail:
-            carry, _ = jax.lax.scan(step_ckpt, carry, n_blocks * k + jnp.arange(n_tail))
+            carry, _ = jax.lax.scan(step_ckpt, carry, None, length=n_tail)
         return carry
-    carry, _ = jax.lax.scan(lambda c, i: (step(c, i), None), carry, jnp.arange(setup.n_steps), unroll=setup.unroll)
-    return carry
+    return jax.lax.scan(lambda c, _: (step(c), None), carry, None, length=n, unroll=setup.unroll)[0]
 
 
 STEP_STORE_BUDGET = 2**30  # bytes: what checkpoint_for lets the stored steps of a reverse-mode gradient take
@@ -201,8 +198,8 @@ def forward_max_tangents(setup: SimSetup, sc: Scenario | None = None) -> int:
     through the XLA step's derivatives, 17 forward runs for one tangent: afsmc bench); else
     :data:`FORWARD_MAX_TANGENTS`. Without ``sc`` the scenario's checks (modes, dtype) are not made."""
     if setup.kernel != "xla":
-        why = fused.unsupported(setup, sc) if sc is not None else fused.unsupported_setup(setup)
-        if why is None and fused.available():
+        why = backends.unsupported(setup, sc) if sc is not None else backends.unsupported_setup(setup)
+        if why is None:
             return 0
     return FORWARD_MAX_TANGENTS
 
@@ -374,14 +371,45 @@ def _record(sc, t, x, out):
     )
 
 
-def run(setup: SimSetup, sc: Scenario) -> Solution:
-    """The simulation of one sample, or of a batch on the trailing axes of every leaf.
+class LoopState(NamedTuple):
+    """The loop's state between two steps, by name: what :func:`step` maps to the next one.
 
-    One loop for every configuration: a step is measure -> control -> actuate -> integrate the plant (with the
-    options' forces and plant changes) -> update the options' states -> metrics -> status and freeze. The options
-    beyond the paper are the chain :func:`afsmc_jax.core.options.options_of` (static choices in ``setup.realism`` and
-    ``setup.controller``); with all of them off it is the empty chain and the step is the paper's closed loop.
+    Shapes for one sample; a batch adds its axes at the end of every leaf (batch-last, as inside :func:`run`).
+
+    z: (n,) generalised coordinates [rad, rad, m, ...] (n = 2 + 2 plant.modes); zdot: (n,) their rates;
+    theta_k: (2 + 2 controller.modes, N_RULES) the adaptive fuzzy consequents (eq. 9) [unit of k];
+    ode: the options' continuous states, integrated with the plant (the actuator lag's output; () without);
+    options: the options' discrete states (the noise key, the delay ring buffer, the wind filter; () without);
+    status: int32 ``STATUS_*``; t_fail [s]: the time of the first failure (inf while ok);
+    metrics: the running reductions (:class:`~afsmc_jax.core.solution.Metrics`);
+    held: a sampled controller's output held between its samples (ControlOutput; zeros before the first);
+    i: int32, the index of the next step: the state is at t = i dt.
     """
+
+    z: jax.Array
+    zdot: jax.Array
+    theta_k: jax.Array
+    ode: object
+    options: object
+    status: jax.Array
+    t_fail: jax.Array
+    metrics: object
+    held: ControlOutput
+    i: jax.Array
+
+
+class _Stepper(NamedTuple):
+    """The loop of one (setup, scenario), built once: ``init() -> LoopState``, ``step(LoopState) -> LoopState`` and
+    ``output(LoopState) -> ControlOutput`` (the output of the step that starts at a state, recomputed from it)."""
+
+    init: object
+    step: object
+    output: object
+
+
+def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
+    """The step of (setup, sc), with everything that does not change between steps (the loop's pieces, the fused
+    kernel's constants) computed once, outside the step."""
     dtype = sc.z0.dtype
     batch = sc.z0.shape[1:]
     lp = _loop_pieces(setup, sc)
@@ -391,8 +419,8 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     else:
         step_method = integrators.METHODS[setup.method]
     dt = jnp.asarray(setup.dt, dtype)
-    if fused.use(setup, sc):  # the paper's loop on a CPU: each step one call of the fused kernel (native/fused.py)
-        P, G = fused.coefficients(setup, sc)
+    native = backends.choose(setup, sc)  # the fused step where it runs this configuration (core/backends.py)
+    if native is not None:
 
         def xla_step(sc_, t, i, state, ode, x, status, t_fail):  # closes over nothing traced (the jvp rule)
             f, _ = _loop_pieces(setup, sc_).rhs(i, state)
@@ -400,12 +428,11 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
             x1, _, status, t_fail = _check_and_freeze(setup, status, t_fail, t, (z1, zd1, th1), x)
             return x1, status, t_fail, (out.u, out.s)
 
+        native_step = native.make_step(setup, sc, xla_step)
+
         def fused_step(x, ode, state, t, i, status, t_fail):
             """(x, ode, state after the step, checked and frozen; status; t_fail; the output at the step start)"""
-            if setup.reverse:  # derivatives by the kernel's own adjoint (reverse mode only)
-                x1, status, t_fail, (u, s) = fused.rk4_step_reverse(P, G, t, x, status, t_fail)
-            else:  # derivatives by the XLA step (forward and reverse mode)
-                x1, status, t_fail, (u, s) = fused.rk4_step(xla_step, P, G, (sc, t, i, state, ode), x, status, t_fail)
+            x1, status, t_fail, (u, s) = native_step(x, ode, state, t, i, status, t_fail)
             return x1, ode, state, status, t_fail, ControlOutput(u=u, s=s, k=None, theta_dot=None)
 
     else:
@@ -442,65 +469,107 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
         (z1, zd1, ode1), u = step_method(g, t, (z, zdot, ode), dt)
         return (z1, zd1, theta), ode1, opt.update(state, i), held._replace(u=u), held
 
-    def output_at(t, i, x, ode, state, held):
-        """The output of step i at its start (what the loop applies), recomputed from a recorded carry."""
+    def output(st: LoopState) -> ControlOutput:
+        t, x = st.i.astype(dtype) * dt, (st.z, st.zdot, st.theta_k)
         if setup.control_every == 0:
-            f, _ = lp.rhs(i, state)
-            return f(t, (*x, ode))[1]
-        held, _, _ = sample(x, state, t, i, held)
-        return held._replace(u=opt.actuate(ode, held.u)[0])
+            f, _ = lp.rhs(st.i, st.options)
+            return f(t, (*x, st.ode))[1]
+        held, _, _ = sample(x, st.options, t, st.i, st.held)
+        return held._replace(u=opt.actuate(st.ode, held.u)[0])
 
-    def one_step(carry, i):
-        x, ode, state, status, t_fail, met, held = carry
+    def step(st: LoopState) -> LoopState:
+        x, ode, state, status, t_fail, met, held, i = (st.z, st.zdot, st.theta_k), *st[3:]
         t = i.astype(dtype) * dt
         if fused_step is not None:  # the kernel steps, checks and freezes; the metrics read the status before
             use = (status == STATUS_OK) & (t >= setup.transient)
             x1, ode, state, status1, t_fail, out = fused_step(x, ode, state, t, i, status, t_fail)
             met = metrics.update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
-            return x1, ode, state, status1, t_fail, met, held
+            return LoopState(*x1, ode, state, status1, t_fail, met, held, i + 1)
         x_next, ode_next, state_next, out, held = plant_step(x, ode, state, t, i, held)
         use = (status == STATUS_OK) & (t >= setup.transient)
         met = metrics.update(setup, met, use, met.n == 0, sc.plant, t, x[0], out.u, out.s)
         x, (ode, state), status, t_fail = _check_and_freeze(
             setup, status, t_fail, t, x_next, x, (ode_next, state_next), (ode, state)
         )
-        return x, ode, state, status, t_fail, met, held
+        return LoopState(*x, ode, state, status, t_fail, met, held, i + 1)
 
-    theta0, ctx = _start(lp, sc)
-    carry = (
-        (sc.z0, sc.zdot0, theta0),
-        opt.ode_init(ctx),
-        opt.init(ctx),
-        jnp.full(batch, STATUS_OK, jnp.int32),
-        jnp.full(batch, jnp.inf, dtype),
-        metrics.init(dtype, batch, dynamics.modes_of(sc.z0), setup.controller.modes),
-        _zero_output(theta0, sc.z0),
+    def init_state() -> LoopState:
+        theta0, ctx = _start(lp, sc)
+        return LoopState(
+            z=sc.z0,
+            zdot=sc.zdot0,
+            theta_k=theta0,
+            ode=opt.ode_init(ctx),
+            options=opt.init(ctx),
+            status=jnp.full(batch, STATUS_OK, jnp.int32),
+            t_fail=jnp.full(batch, jnp.inf, dtype),
+            metrics=metrics.init(dtype, batch, dynamics.modes_of(sc.z0), setup.controller.modes),
+            held=_zero_output(theta0, sc.z0),
+            i=jnp.zeros((), jnp.int32),
+        )
+
+    return _Stepper(init_state, step, output)
+
+
+def init(setup: SimSetup, sc: Scenario) -> LoopState:
+    """The loop's state at t = 0: the scenario's initial (z, zdot), theta_k = 0, the options' initial states, status
+    ok and empty metrics. ``run`` is ``lax.scan`` of :func:`step` from it."""
+    return _stepper(setup, sc).init()
+
+
+def step(setup: SimSetup, sc: Scenario, state: LoopState) -> LoopState:
+    """One step of the closed loop from ``state`` (at t = state.i dt) to the next: measure -> control -> actuate ->
+    integrate the plant -> update the options' states -> metrics -> status and freeze (a failed sample keeps its last
+    good state). Pure: jit it with ``setup`` static, loop it yourself, or scan it; :func:`run` is the scan of it and
+    gives the same numbers bit for bit. Through the fused kernel where ``setup.kernel`` takes it (native/fused.py)."""
+    return _stepper(setup, sc).step(state)
+
+
+def solution(setup: SimSetup, state: LoopState, traj: dict | None = None) -> Solution:
+    """The :class:`Solution` of a loop that ended in ``state``; ``traj`` the recorded trajectory (None: none)."""
+    traj = traj if traj is not None else dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
+    return Solution(
+        **traj,
+        status=state.status,
+        t_fail=state.t_fail,
+        final=(state.z, state.zdot, state.theta_k),
+        metrics=state.metrics,
     )
 
+
+def run(setup: SimSetup, sc: Scenario) -> Solution:
+    """The simulation of one sample, or of a batch on the trailing axes of every leaf: ``lax.scan`` of :func:`step`
+    from :func:`init` over ``setup.n_steps`` steps (checkpointed or nested if ``setup.checkpoint`` asks), recording the
+    trajectory every ``setup.save_every`` steps.
+
+    One loop for every configuration. The options beyond the paper are the chain
+    :func:`afsmc_jax.core.options.options_of` (static choices in ``setup.realism`` and ``setup.controller``); with all
+    of them off it is the empty chain and the step is the paper's closed loop.
+    """
+    dtype = sc.z0.dtype
+    loop = _stepper(setup, sc)
+    carry = loop.init()
+
     if setup.save_every == 0:
-        carry = _scan_metrics_only(setup, one_step, carry)
-        traj = dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
-    else:
-        n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)
-        steps = lambda c, idx: jax.lax.scan(lambda cc, i: (one_step(cc, i), None), c, idx, unroll=setup.unroll)[0]  # noqa: E731
-        recorded = lambda c: (c[0], c[1], c[2], c[6])  # noqa: E731  (x, ode, state, held)
+        return solution(setup, _scan_metrics_only(setup, loop.step, carry))
+    n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)
 
-        def block(c, j):
-            # record the carry at the block start; the outputs there are recomputed from it below (cheap)
-            return steps(c, j * setup.save_every + jnp.arange(setup.save_every)), recorded(c)
+    def steps(c, n):
+        return jax.lax.scan(lambda cc, _: (loop.step(cc), None), c, None, length=n, unroll=setup.unroll)[0]
 
-        carry, starts = jax.lax.scan(block, carry, jnp.arange(n_blocks))
-        if n_tail:
-            carry = steps(carry, n_blocks * setup.save_every + jnp.arange(n_tail))
-        # append the final state, with the output of the (not applied) step n_steps
-        rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), starts, recorded(carry))
-        idx = jnp.concatenate([jnp.arange(n_blocks) * setup.save_every, jnp.array([setup.n_steps])])
-        ts = idx.astype(dtype) * dt
-        outs = jax.vmap(output_at)(ts, idx, *rec)
-        traj = jax.vmap(lambda t, x, o: _record(sc, t, x, (o.u, o.s, o.k)))(ts, rec[0], outs)
+    def block(c, _):
+        # record the state at the block start (without its metrics); its outputs are recomputed from it below (cheap)
+        return steps(c, setup.save_every), c._replace(metrics=None)
 
-    x, _, _, status, t_fail, met, _ = carry
-    return Solution(**traj, status=status, t_fail=t_fail, final=x, metrics=met)
+    carry, starts = jax.lax.scan(block, carry, None, length=n_blocks)
+    if n_tail:
+        carry = steps(carry, n_tail)
+    # append the final state, with the output of the (not applied) step n_steps
+    rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), starts, carry._replace(metrics=None))
+    ts = rec.i.astype(dtype) * jnp.asarray(setup.dt, dtype)
+    outs = jax.vmap(loop.output)(rec)
+    traj = jax.vmap(lambda t, st, o: _record(sc, t, (st.z, st.zdot, st.theta_k), (o.u, o.s, o.k)))(ts, rec, outs)
+    return solution(setup, carry, traj)
 
 
 simulate = jax.jit(run, static_argnums=0)

@@ -10,8 +10,9 @@ loop around it (metrics, chunks, devices) is the project's, unchanged (simulate.
   controller model ``"consistent"``, AFSMC with none of the adaptation changes, every axis actuated, two modes per
   beam in plant and controller, ``sim.method = "rk4"``, the controller inside the right-hand side
   (``sim.control_period = 0``), none of the realism options, float32 or float64, on a CPU with a C++ compiler.
-  Everything else runs the XLA loop, with ``sim.kernel = "auto"`` silently, with ``"fused"`` as an error before
-  anything is computed.
+  Everything else runs the XLA loop, with ``sim.kernel = "auto"`` after a warning that names why, with ``"fused"``
+  as an error before anything is computed (:mod:`afsmc_jax.core.backends` chooses; this module is the backend
+  :data:`BACKEND` it finds through the entry point ``afsmc_jax.backends: fused``).
 * **Same numbers**: the step is numba_peer's right-hand side (the NumPy twin's operations in their order), with
   glibc's vector exp / sin / cos; it agrees with the XLA step to rounding (tests/test_fused.py: a run of the bench
   workload to 1e-9 in float64, statuses and failure times equal). Each lane computes alone, so results do not
@@ -34,12 +35,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.core import model
+from afsmc_jax.core.backends import Backend
 from afsmc_jax.core.fuzzy import _CLIP_WIDTHS
 from afsmc_jax.native import build
 from afsmc_jax.native import layout as L
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fused_step.cpp")
-KERNELS = ("auto", "xla", "fused")
 _TARGETS = {np.dtype(np.float64): "afsmc_fused_step_f64", np.dtype(np.float32): "afsmc_fused_step_f32"}
 _ADJOINTS = {np.dtype(np.float64): "afsmc_fused_adjoint_f64", np.dtype(np.float32): "afsmc_fused_adjoint_f32"}
 # the exponent floor of the fuzzy basis, by itemsize (numpy_reference._EXP_FLOOR: exp(-300) = 5e-131 is noise)
@@ -112,16 +113,6 @@ def unsupported(setup, sc) -> str | None:
     if lib is None:
         return why
     return None
-
-
-def use(setup, sc) -> bool:
-    """Whether a run of (setup, sc) takes the fused step: ``setup.kernel`` and :func:`unsupported`."""
-    if setup.kernel == "xla":
-        return False
-    why = unsupported(setup, sc)
-    if why is not None and setup.kernel == "fused":
-        raise ValueError(f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto" or "xla"')
-    return why is None
 
 
 def _full(a, lead: tuple, batch: tuple, dtype) -> jax.Array:
@@ -322,3 +313,28 @@ def _reverse_bwd(res, ct):
 
 
 rk4_step_reverse.defvjp(_reverse_fwd, _reverse_bwd)
+
+
+def make_step(setup, sc, xla_step):
+    """The fused step of one run of (setup, sc): the kernel's constants computed once; ``xla_step`` is the XLA step
+    of the same run, whose jvp is the fused call's derivative (:func:`rk4_step`). Returns
+    f(x, ode, state, t, i, status, t_fail) -> (x after the step, checked and frozen; status; t_fail; (u, s) at the
+    step start)."""
+    P, G = coefficients(setup, sc)
+
+    def step(x, ode, state, t, i, status, t_fail):
+        if setup.reverse:  # derivatives by the kernel's own adjoint (reverse mode only)
+            return rk4_step_reverse(P, G, t, x, status, t_fail)
+        return rk4_step(xla_step, P, G, (sc, t, i, state, ode), x, status, t_fail)  # derivatives: the XLA step's
+
+    return step
+
+
+BACKEND = Backend(
+    name="fused",
+    supports_setup=unsupported_setup,
+    supports=unsupported,
+    available=available,
+    description=description,
+    make_step=make_step,
+)

@@ -7,7 +7,10 @@
 The C++ reads them from the header :func:`afsmc_jax.native.build.constants_header` makes of this module.
 """
 
-from afsmc_jax.numpy_reference import N_DOF, N_RULES, N_STATE, STATUS_BOUND, STATUS_NONFINITE
+from afsmc_jax.core.params import N_DOF, N_RULES
+from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE
+
+N_STATE = 2 * N_DOF + N_DOF * N_RULES  # z, zdot, theta_k
 
 __all__ = ["N_DOF", "N_RULES", "N_STATE", "STATUS_BOUND", "STATUS_NONFINITE"]
 

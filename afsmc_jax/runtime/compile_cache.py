@@ -14,6 +14,7 @@ Library users opt in themselves (``afsmc_jax.runtime.compile_cache.enable()``, o
 from __future__ import annotations
 
 import os
+import sys
 
 MIN_COMPILE_S = 0.5
 OFF = ("off", "0", "none", "")
@@ -28,6 +29,17 @@ def cache_dir() -> str | None:
     return os.path.join(base, "afsmc_jax", "xla")
 
 
+def _set_jax(name: str, value) -> None:
+    """A JAX setting, without importing JAX: before JAX is imported, its environment variable (JAX reads
+    ``NAME.upper()`` when it defines the flag; the command line answers --help and usage errors without JAX);
+    after, the config itself."""
+    jax = sys.modules.get("jax")
+    if jax is not None and hasattr(jax, "config"):
+        jax.config.update(name, value)
+    else:
+        os.environ[name.upper()] = str(value)
+
+
 def enable(path: str | None = None) -> str | None:
     """Point JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`); returns the directory used,
     or None if switched off or the directory cannot be created (the run then just compiles, as without a cache)."""
@@ -38,9 +50,7 @@ def enable(path: str | None = None) -> str | None:
         os.makedirs(path, exist_ok=True)
     except OSError:
         return None
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    _set_jax("jax_compilation_cache_dir", path)
+    _set_jax("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
+    _set_jax("jax_persistent_cache_min_entry_size_bytes", 0)
     return path

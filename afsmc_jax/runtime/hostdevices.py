@@ -10,6 +10,7 @@ already given (the user's choice wins), if the backend has already started, or i
 from __future__ import annotations
 
 import os
+import sys
 
 FLAG = "--xla_force_host_platform_device_count"
 
@@ -18,13 +19,14 @@ def use_all_cores() -> int | None:
     """Request one host device per core; returns the count requested, or None if nothing was changed."""
     if FLAG in os.environ.get("XLA_FLAGS", ""):
         return None
-    try:
-        from jax._src import xla_bridge
+    if "jax" in sys.modules:  # without JAX imported no backend has started (and this does not import it)
+        try:
+            from jax._src import xla_bridge
 
-        if xla_bridge.backends_are_initialized():
-            return None
-    except (ImportError, AttributeError):  # private API moved: only set the flag (harmless once started)
-        pass
+            if xla_bridge.backends_are_initialized():
+                return None
+        except (ImportError, AttributeError):  # private API moved: only set the flag (harmless once started)
+            pass
     n = int(os.environ.get("AFSMC_DEVICES", 0)) or (os.cpu_count() or 1)
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {FLAG}={n}").strip()
     return n

@@ -8,11 +8,10 @@ import os
 import platform
 import subprocess
 import sys
+from importlib.metadata import version as _dist_version
 
 import jax
 import numpy as np
-
-from afsmc_jax import __version__
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # what "the code" is: a change under these paths makes the tree dirty (results/ and docs/ do not)
@@ -41,9 +40,61 @@ def git_state(repo: str = REPO) -> dict:
     return {"commit": commit, "dirty": dirty, "code": code}
 
 
+PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the afsmc_jax package directory
+SOURCE_SUFFIXES = (".py", ".cpp", ".h")
+
+
+def source_hash(package: str = PACKAGE) -> str:
+    """sha256 of the package's source as it is on disk (every .py, .cpp and .h under afsmc_jax/, by relative path
+    and contents): the code that computes, committed or not, in a checkout or an installed wheel alike."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(package):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(SOURCE_SUFFIXES):
+                path = os.path.join(root, name)
+                h.update(os.path.relpath(path, package).replace(os.sep, "/").encode() + b"\0")
+                with open(path, "rb") as fh:
+                    h.update(fh.read() + b"\0")
+    return h.hexdigest()
+
+
+def code_version() -> dict:
+    """{"commit", "dirty", "source"}: the code that makes a result, recorded with every resumable unit (a sweep's
+    chunk, a tuning run, a worst-case search) so that a resume can tell whether it runs the same code.
+
+    "source" (:func:`source_hash`) decides; commit and dirty (:func:`git_state`) name it for a reader."""
+    g = git_state()
+    return {"commit": g["commit"], "dirty": g["dirty"], "source": source_hash()}
+
+
+def describe_code(v: dict | None) -> str:
+    """A code version in words: 'commit 1a2b3c4d5e6f (+ uncommitted changes), source 0f9e8d7c6b5a'."""
+    if not v:
+        return "an unrecorded code version"
+    commit = (v.get("commit") or "no commit")[:12]
+    dirty = " (+ uncommitted changes)" if v.get("dirty") else ""
+    return f"commit {commit}{dirty}, source {str(v.get('source'))[:12]}"
+
+
 def command_line() -> str:
     """The command that is running, as typed (program name without its directory)."""
     return " ".join([os.path.basename(sys.argv[0]) if sys.argv else "python", *sys.argv[1:]])
+
+
+_RECORDS: dict = {}  # name -> fn() of what the layers above add to versions() (core: the backend, its fallbacks)
+
+
+def register(name: str, fn) -> None:
+    """Add ``name: fn()`` to every :func:`versions` record (a layer above runtime records what it knows)."""
+    _RECORDS[name] = fn
+
+
+def records() -> dict:
+    """What the layers above have registered (:func:`register`), evaluated now: part of :func:`versions`."""
+    return {name: fn() for name, fn in _RECORDS.items()}
 
 
 def versions() -> dict:
@@ -52,8 +103,9 @@ def versions() -> dict:
 
     return {
         "git": git_state(),
+        "source": source_hash(),
         "command": command_line(),
-        "afsmc_jax": __version__,
+        "afsmc_jax": _dist_version("afsmc_jax"),
         "jax": jax.__version__,
         "jaxlib": getattr(jax.lib, "__version__", None) or _jaxlib_version(),
         "numpy": np.__version__,
@@ -65,15 +117,8 @@ def versions() -> dict:
         "cpu_count": os.cpu_count(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
-        "fused_kernel": _fused(),
+        **records(),
     }
-
-
-def _fused() -> str:
-    """What sim.kernel = "auto" / "fused" runs here (afsmc_jax/native/fused.py): lanes and math, or why not."""
-    from afsmc_jax.native import fused
-
-    return fused.description()
 
 
 def _jaxlib_version():

@@ -148,6 +148,22 @@ def chunk_done(path: str, lo: int, hi: int, metric_names: list[str]) -> bool:
     return idx.shape == (hi - lo,) and np.array_equal(idx, np.arange(lo, hi)) and names == metric_names
 
 
+def chunk_sources(out: str, man: dict) -> dict[str, int]:
+    """How many of the sweep's chunk files each code version made: {source hash: chunks} ("" for a chunk that
+    records none). Reads one small entry per file."""
+    from afsmc_jax.studies.sweep.table import chunk_bounds
+
+    counts: dict[str, int] = {}
+    for c, _, _ in chunk_bounds(man):
+        try:
+            with np.load(chunk_path(out, c), allow_pickle=False) as d:
+                src = str(d["code_source"]) if "code_source" in d.files else ""
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+            continue
+        counts[src] = counts.get(src, 0) + 1
+    return counts
+
+
 def load_chunks(out: str, man: dict) -> dict[str, np.ndarray]:
     """All chunk files -> columns (n,) at once (small sweeps; the outputs stream over the chunks instead:
     :func:`afsmc_jax.studies.sweep.table.iter_chunks`)."""

@@ -327,6 +327,20 @@ def write_table(spec, out: str, man: dict, *, csv: bool | None = None, versions:
     return tally
 
 
+def code_record(out: str, man: dict) -> dict:
+    """What code made the chunks: the versions the manifest lists, the chunks each made, and whether they mix.
+    ``versions.git`` of summary.json is the process that assembled the outputs; this is the code of the results."""
+    from afsmc_jax.studies.sweep.chunks import chunk_sources
+
+    by = chunk_sources(out, man)
+    return {
+        "versions": man.get("codes", []),
+        "chunks_by_source": by,
+        "mixed": len(by) > 1,
+        "unrecorded_chunks": by.get("", 0),
+    }
+
+
 def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr, csv: bool | None = None) -> SweepResult:
     """samples.parquet (+ .csv), plots/, trajectories.npz and (last: it marks a complete sweep) summary.json."""
     import time
@@ -345,6 +359,7 @@ def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr, csv: bool |
     if idx:
         write_trajectories(spec, out, idx)
     summary["trajectories"] = idx
+    summary["code"] = code_record(out, man)
     fileio.write_json(os.path.join(out, SUMMARY), summary)
     if progress:
         lo, hi = summary["failure_rate_wilson95"]

@@ -4,7 +4,10 @@ Resumable: ``DIR/manifest.json`` (config hash, n, chunk size) is written first, 
 per chunk, each atomically (temporary file + ``os.replace``) by this process as the results arrive from the
 engine (:mod:`afsmc_jax.studies.sweep.engine`: in-process or Dask workers); rerunning the same command skips the
 finished chunks, so a sweep killed at any moment and resumed gives the same results as one that ran through. A
-different config in DIR is an error unless ``--fresh``. ``worker=(I, N)`` keeps only the chunks c with
+different config in DIR is an error unless ``--fresh``. Each chunk records the code version that made it (commit,
+dirty flag, source hash: :func:`afsmc_jax.runtime.provenance.code_version`); a resume at another code version is an
+error naming both, unless ``--fresh`` (start over) or ``--allow-mixed`` (continue; the manifest and summary.json list
+every code version and how many chunks each made). ``worker=(I, N)`` keeps only the chunks c with
 c mod N == I (several processes sharing DIR by hand, no dependency). When every chunk is there the outputs are
 assembled (:mod:`afsmc_jax.studies.sweep.outputs`).
 """
@@ -22,7 +25,7 @@ import numpy as np
 
 from afsmc_jax.config import ConfigError
 from afsmc_jax.core.metrics import metric_columns
-from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime import fileio, provenance
 from afsmc_jax.studies.sampling.spec import SA_DESIGNS
 from afsmc_jax.studies.sweep.chunks import CHUNKS, chunk_done, chunk_path, local_devices
 from afsmc_jax.studies.sweep.engine import InProcess
@@ -47,6 +50,15 @@ def metric_names(spec) -> list[str]:
     shapes = jax.eval_shape(lambda s: simulate(setup, s).metrics, sc)
     met = jax.tree_util.tree_map(lambda x: np.ones((1, *x.shape), np.float64), shapes)
     return list(metric_columns(met, setup.dt))
+
+
+def chunk_code(code: dict) -> dict[str, np.ndarray]:
+    """The code version stamped on a chunk file (strings: npz holds no None)."""
+    return {
+        "code_commit": np.asarray(code.get("commit") or ""),
+        "code_dirty": np.asarray(bool(code.get("dirty"))),
+        "code_source": np.asarray(code.get("source") or ""),
+    }
 
 
 def _refine_size(chunk: int, devices) -> int:
@@ -74,7 +86,7 @@ def _remove_outputs(out: str) -> None:
         shutil.rmtree(os.path.join(out, name), ignore_errors=True)
 
 
-def _manifest(spec, chash: str, chunk: int, refine_chunk: int, mnames: list[str], ndev: int) -> dict:
+def _manifest(spec, chash: str, chunk: int, refine_chunk: int, mnames: list[str], ndev: int, code: dict) -> dict:
     n_chunks = -(-spec.n // chunk)
     return {
         "format": FORMAT,
@@ -88,13 +100,25 @@ def _manifest(spec, chash: str, chunk: int, refine_chunk: int, mnames: list[str]
         "metric_names": mnames,
         "devices": ndev,
         "spec": spec.raw,
+        "codes": [code],  # every code version that wrote chunks here (more than one only with --allow-mixed)
     }
 
 
-def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = None) -> dict:
-    """Check ``out`` against the spec and return the manifest to use; raises ConfigError (nothing written)."""
+def prepare(
+    spec,
+    out: str,
+    *,
+    fresh: bool = False,
+    chunk_size: int | None = None,
+    allow_mixed: bool = False,
+    code: dict | None = None,
+) -> dict:
+    """Check ``out`` against the spec and return the manifest to use; raises ConfigError (nothing written).
+
+    ``code``: the code version of this process (default :func:`afsmc_jax.runtime.provenance.code_version`)."""
     from afsmc_jax.studies.sampling import config_hash
 
+    code = code if code is not None else provenance.code_version()
     mnames = metric_names(spec)
     for key, name in (
         ("sweep.worst_by", spec.options["worst_by"]),
@@ -134,6 +158,17 @@ def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = Non
             )
         if old.get("metric_names") != mnames or old.get("format") != FORMAT:
             raise ConfigError("--out", f"--out: {out} was written by a version with other metrics; use --fresh")
+        codes = old.get("codes") or [None]  # a sweep from before chunks recorded their code: unknown
+        if code["source"] not in {(c or {}).get("source") for c in codes}:
+            if not allow_mixed:
+                made = "; ".join(provenance.describe_code(c) for c in codes)
+                raise ConfigError(
+                    "--out",
+                    f"--out: the chunks in {out} were made by {made}, and this is {provenance.describe_code(code)}; "
+                    "resuming would mix results of two code versions. Use --fresh to start over, or --allow-mixed to "
+                    "continue and record the mix in the summary",
+                )
+            old = {**old, "codes": [*codes, code]}
         if chunk_size is not None and chunk_size != old["chunk_size"]:
             raise ConfigError(
                 "--chunk-size",
@@ -144,7 +179,7 @@ def prepare(spec, out: str, *, fresh: bool = False, chunk_size: int | None = Non
     chunk = int(chunk_size or spec.chunk_size)
     chunk = min(chunk, spec.n)
     devs = local_devices()
-    return _manifest(spec, chash, chunk, _refine_size(chunk, devs), mnames, len(devs) if devs else 1)
+    return _manifest(spec, chash, chunk, _refine_size(chunk, devs), mnames, len(devs) if devs else 1, code)
 
 
 def run_sweep(
@@ -158,14 +193,19 @@ def run_sweep(
     assemble: bool = True,
     engine=None,
     csv: bool | None = None,
+    allow_mixed: bool = False,
+    code: dict | None = None,
 ) -> SweepResult:
     """Run (or resume) the sweep into ``out``; returns the assembled results once every chunk is done.
 
     ``engine``: where the chunks run (default :class:`~afsmc_jax.studies.sweep.engine.InProcess`; or a
     :class:`~afsmc_jax.studies.sweep.engine.DaskEngine`); it is entered before anything is written, so an
-    unreachable scheduler leaves ``out`` as it was. ``csv``: also write samples.csv (None: for small sweeps)."""
+    unreachable scheduler leaves ``out`` as it was. ``csv``: also write samples.csv (None: for small sweeps).
+    ``allow_mixed``: resume a sweep that other code versions began (recorded); ``code``: this process's code version
+    (default :func:`afsmc_jax.runtime.provenance.code_version`, stamped on every chunk it writes)."""
     out = os.path.abspath(out)
-    man = prepare(spec, out, fresh=fresh, chunk_size=chunk_size)
+    code = code if code is not None else provenance.code_version()
+    man = prepare(spec, out, fresh=fresh, chunk_size=chunk_size, allow_mixed=allow_mixed, code=code)
     engine = engine if engine is not None else InProcess()
     chunk, n_chunks = man["chunk_size"], man["n_chunks"]
     bounds = chunk_bounds(man)
@@ -175,7 +215,7 @@ def run_sweep(
         os.makedirs(os.path.join(out, CHUNKS), exist_ok=True)
         _clean_tmp(out)
         mpath = os.path.join(out, MANIFEST)
-        if not os.path.isfile(mpath):
+        if not os.path.isfile(mpath) or allow_mixed:
             fileio.write_json(mpath, man)
         if isinstance(engine, InProcess):
             devs = local_devices()
@@ -197,7 +237,7 @@ def run_sweep(
                 if list(data["metric_names"]) != man["metric_names"]:
                     raise RuntimeError(f"chunk {c}: metric columns differ from the manifest's (other code version?)")
                 buf = io.BytesIO()
-                np.savez(buf, **data)
+                np.savez(buf, **data, **chunk_code(code))
                 fileio.atomic_write(chunk_path(out, c), lambda fh, b=buf: fh.write(b.getvalue()))
                 done.add(c)
                 prog.update(size[c], int(np.sum(data["status"] != 0)))

@@ -8,7 +8,7 @@ Two independent re-implementations of what :func:`afsmc_jax.core.simulate.simula
 i.e. the paper's D and B with C from the Christoffel symbols of D (``model.coriolis_times``, consistent
 branch) for both the plant and the controller's model, the adaptive fuzzy SMC (eqs. 4, 5, 7, 9) evaluated
 inside the right-hand side, the paper's reference z_d(t) and theta_k(0) = 0. Nothing here imports jax (the
-package ``__init__`` does, when this module is imported as ``afsmc_jax.numpy_reference``).
+package ``__init__`` does, when this module is imported as ``afsmc_jax.twins.numpy_reference``).
 
 * :func:`simulate_numpy` -- the whole batch at once, **batch on the last axis** (every array op is over
   contiguous memory of length B), fixed-step RK4, the 2x2 Schur-complement solve of D written out
