@@ -15,8 +15,8 @@ every step of the steady window t >= --window-start, after the reaching phase):
    -A s, -k) with respect to the measured (z, zdot) at the steady state, times the noise's standard deviation,
    against the measured rise of std(u2).
 3. **The reaching torque under a torque limit**: the paper's u2 peaks at ~2.5e6 N m (A s2(0) with s2(0) = 52),
-   ~70x the gravity torque. Ideal actuators saturated at |u2| <= L, |u1| <= 2 L for L from 1e6 down to 6e4 N m
-   (the modal forces unlimited).
+   many times the gravity torque (the report gives the ratio). Ideal actuators saturated at |u2| <= L,
+   |u1| <= 2 L for L from 1e6 down to 6e4 N m (the modal forces unlimited).
 4. **Several seeds.** A Monte-Carlo of the paper's model error (a_D, a_C, a_B uniform as in
    configs/sweeps/paper_uncertainty.toml, at a_B <= 1, the stable side) with --mc samples for each of 4 seeds,
    AFSMC and SMC-sat: median and 90 % quantile of each metric per seed with 95 % bootstrap intervals, and whether
@@ -508,7 +508,8 @@ def write_report(res: dict) -> str:
         f"{pa['D_hat zddot_r']['via zdot']:.3g} N m (a_D D22 lam sigma_zdot) against "
         f"{pa['-A s']['via zdot']:.3g} N m through -A s (A sigma_zdot; the angle noise adds "
         f"{pa['-A s']['via z']:.3g} N m there, A lam sigma_z) and "
-        f"{pa['-k']['via zdot'] + pa['-k']['via z']:.3g} N m through the fuzzy term, so the noise-driven chattering is "
+        f"{nz['paths']['afsmc']['std_u2_per_term']['-k']:.3g} N m through the fuzzy term (the table's -k column), "
+        "so the noise-driven chattering is "
         "the equivalent control's, not the switching term's. Every smooth controller shares that path; the SMC-sat "
         "adds K / phi times the noise in s while inside its layer, and the SMC-sign switches on the noise. "
         "The measured rise of std(u2) with the noise is the closed loop's, not just the direct feed-through, so it "
@@ -541,9 +542,10 @@ def write_report(res: dict) -> str:
         f"{a_low['peak_q_whole']:.3g} m instead of {a_inf['peak_q_whole']:.3g} m (u2 sits on its limit for "
         f"{a_low['sat_time_s']:.2f} s). Over the steady window the RMS e_theta2 is {a_low['rms_e_theta2']:.3g} rad "
         f"against {a_inf['rms_e_theta2']:.3g} rad without a limit, and the chattering index "
-        f"{a_low['hf_frac_u2']:.2g} against {a_inf['hf_frac_u2']:.2g}. The paper's 70x-gravity reaching torque is "
-        "not needed for its tracking: a limit of twice the gravity torque costs little once the loop has reached "
-        "the surface. "
+        f"{a_low['hf_frac_u2']:.2g} against {a_inf['hf_frac_u2']:.2g}. The paper's "
+        f"{a_inf['peak_u2'] / lm['gravity_torque_u2_at_start']:.0f}x-gravity reaching torque is not needed for its "
+        f"tracking: a limit of {LIMITS[-1] / lm['gravity_torque_u2_at_start']:.2g}x the gravity torque costs little "
+        "once the loop has reached the surface. "
         + (
             "Every run in the table stays ok."
             if all(r["status"] == 0 for r in lm["rows"])

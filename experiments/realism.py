@@ -657,7 +657,8 @@ def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift
         "## The cases",
         "",
         f"t_final = {t_final} s. Units: errors rad, deflections m, u N m; 'late' = t >= {t_after} s (after the "
-        "reaching phase, which lasts ~3 s: s decays at ~A / D_22 ~ 2.5 1/s); residual = peak |q| over the last 1 s; "
+        "reaching phase of the paper's case; the settle test of the sweeps says per sample whether s stayed in its "
+        "layer over the last second); residual = peak |q| over the last 1 s; "
         "tv_u2 = total variation of u2 per second (chattering), hf_frac_u2 = fraction of the power of u2 above 20 Hz; "
         "peak_q is over the whole run, the scan's reductions (max_platform_err, tv_u2, hf_frac_u2, max_u1) over t >= "
         f"{t_after} s (`sim.transient`).",

@@ -46,19 +46,52 @@ REACH_METRIC = "t_reach_theta2"
 # reaching seen (a_D = 1.2, a_B = 1.0, AFSMC: 2.98 s); chunk 256 = the maps' chunk (one compiled shape per kind)
 REACH = dict(n=512, t_final=4.0, chunk=256)
 QUICK = dict(n=200, t_final=0.6, transient=0.3, chunk=64, grid=(8, 4), reach_n=64)
-# Checks made once outside the experiment (commands in REPORT.md) and quoted in the report:
-# float32 vs float64 at the nominal point, 5 s, metrics over 3.5-5 s (afsmc simulate --set sim.x64=...):
-PRECISION_CHECK = {
-    "afsmc": dict(max_e=(1.945e-3, 1.944e-3), tv=(68.64, 68.8)),
-    "smc": dict(max_e=(5.235e-5, 5.229e-5), tv=(7.342e5, 7.341e5)),
-    "smc_sat": dict(max_e=(4.396e-4, 4.345e-4), tv=(46.32, 109.1)),
+# The checks the report quotes, measured by this script at every run (measure_checks; in report_data.json):
+# float32 vs float64 at the nominal point of each controller, metrics over 3.5-5 s of a 5 s run;
+PRECISION_KINDS = ("afsmc", "smc", "smc_sat")
+# e_theta2 of the nominal AFSMC at these times of one 8 s run (metrics from t = 0), for these cases:
+SETTLING_TIMES = (3.5, 5.0, 8.0)
+SETTLING_CASES = {
+    "nominal": [],
+    "m = 300 kg (plant and model)": ["plant.m=300.0"],
+    "a_D = 1.2": ["controller.estimate=[1.2, 0.8, 0.7]"],
 }
-# e_theta2 (rad) of the nominal AFSMC at t = 3.5, 5, 8 s (afsmc simulate --set sim.t_final=8 --set sim.transient=0)
-SETTLING_CHECK = {
-    "nominal": (-1.315e-3, -1.944e-3, -2.10e-3),
-    "m = 300 kg (plant and model)": (2.01e-4, -2.09e-3, -2.79e-3),
-    "a_D = 1.2": (4.54e-4, -1.39e-3, -2.03e-3),
-}
+
+
+def measure_checks(quick: bool) -> dict:
+    """{"precision": {kind: {"max_e": (f64, f32), "tv": (f64, f32)}}, "settling": {case: (e at each time)}}."""
+    import jax
+
+    import afsmc_jax as af
+    from afsmc_jax.core.metrics import metric_columns
+    from afsmc_jax.core.reference import paper_reference
+
+    tf, tr = (0.6, 0.3) if quick else (5.0, 3.5)
+    precision = {}
+    for kind in PRECISION_KINDS:
+        got = {}
+        for x64 in (True, False):
+            sets = [
+                f"controller.kind={kind}",
+                f"sim.t_final={tf}",
+                f"sim.transient={tr}",
+                f"sim.x64={str(x64).lower()}",
+            ]
+            setup, sc = af.build_run(af.load_config(None, sets))
+            sol = af.simulate(setup, sc)
+            met = jax.tree_util.tree_map(lambda v: np.asarray(v, np.float64)[None], sol.metrics)
+            cols = metric_columns(met, setup.dt, setup.transient)
+            got[x64] = (float(cols["max_e_theta2"][0]), float(cols["tv_u_per_s_theta2"][0]))
+        precision[kind] = {"max_e": (got[True][0], got[False][0]), "tv": (got[True][1], got[False][1])}
+    times = (0.3, 0.45, 0.6) if quick else SETTLING_TIMES
+    settling = {}
+    for case, sets in SETTLING_CASES.items():
+        setup, sc = af.build_run(af.load_config(None, [*sets, f"sim.t_final={times[-1]}", "sim.save_every=10"]))
+        sol = af.simulate(setup, sc)
+        t, z = np.asarray(sol.t), np.asarray(sol.z)
+        e2 = z[:, 1] - np.asarray(jax.vmap(lambda tt: paper_reference(tt)[0][1])(sol.t))
+        settling[case] = tuple(float(np.interp(tt, t, e2)) for tt in times)
+    return {"precision": precision, "settling": settling, "settling_times": list(times)}
 
 
 def _quick_sets(t_final: float, transient: float) -> list[str]:
@@ -427,7 +460,14 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     comparison_plots(results, out)
     aB_star = _boundary_aB()
     phys = _nominal_physics()
-    data: dict = {"wall_time_s": wall, "quick": quick, "aB_prediction": aB_star, "nominal_physics": phys}
+    checks = measure_checks(quick)
+    data: dict = {
+        "wall_time_s": wall,
+        "quick": quick,
+        "aB_prediction": aB_star,
+        "nominal_physics": phys,
+        "checks": checks,
+    }
     s0 = results[("paper_uncertainty", "afsmc")]["spec"]
     sim = s0.base["sim"]
     rsim = results[("reach:paper_uncertainty", "afsmc")]["spec"].base["sim"]
@@ -459,35 +499,41 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         "`reaching/<scenario>/<controller>/`). It is a separate run because every in-scan reduction, t_reach "
         "included, starts at sim.transient.\n"
     )
-    chk = SETTLING_CHECK
+    chk = checks["settling"]
+    ts_ = checks["settling_times"]
+    pc = checks["precision"]
     L.append(
-        f"**Is {tr:g}-{tf:g} s steady?** SMC-sign and SMC-sat have settled by then (nominal, float64: e_theta2 "
-        "constant to 1 % from 3.5 s on, -5.2e-5 and -4.4e-4 rad). The AFSMC has a slower second phase: after |s2| "
-        "enters the layer its error drifts to the offset (1 - a_B) B_2 / (A lam) at ~1 1/s (a checked single run, "
-        "`afsmc simulate --set sim.t_final=8 --set sim.transient=0`: e_theta2 = "
-        + "; ".join(f"{k}: {v[0]:.3g}, {v[1]:.3g}, {v[2]:.3g} rad at 3.5, 5, 8 s" for k, v in chk.items())
-        + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At the end of the window its |e_theta2| is "
+        f"**Is {tr:g}-{tf:g} s steady?** The SMCs' steady errors are small (nominal, float64, max|e_theta2| over "
+        f"the window: SMC-sign {pc['smc']['max_e'][0]:.3g}, SMC-sat {pc['smc_sat']['max_e'][0]:.3g} rad). The "
+        "AFSMC has a slower second phase: after |s2| enters the layer its error drifts to the offset "
+        "(1 - a_B) B_2 / (A lam) (one run per case, measured by this script, metrics from t = 0: e_theta2 = "
+        + "; ".join(
+            f"{k}: {v[0]:.3g}, {v[1]:.3g}, {v[2]:.3g} rad at {ts_[0]:g}, {ts_[1]:g}, {ts_[2]:g} s"
+            for k, v in chk.items()
+        )
+        + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At {ts_[1]:g} s its |e_theta2| is "
         + ", ".join(f"{100 * abs(v[1] / v[2]):.0f} % ({k})" for k, v in chk.items())
-        + " of the 8 s value: the AFSMC's steady error is somewhat underestimated, most for heavy payloads and "
-        "large a_D, always in the same direction, so it does not change the comparisons below (the SMCs' errors "
-        "are smaller still and settled). A longer window would cost more than the time budget allows.\n"
+        + f" of the {ts_[2]:g} s value, furthest off for {min(chk, key=lambda k: abs(chk[k][1] / chk[k][2]))}: the "
+        "AFSMC's errors in this report's steady window are those of a loop still settling, not its settled offset "
+        "(experiments/sensitivity.py reads a later window). The sweeps' settle test counts, per sample, the runs "
+        "whose s has not stayed in its layer over the last residual window (summary.json: n_unsettled).\n"
     )
-    pc = PRECISION_CHECK
+    rel = max(abs(v["max_e"][1] / v["max_e"][0] - 1) for v in pc.values())
     L.append(
-        f"**Budget and precision.** The experiment runs in ~20-30 minutes on 2 CPU cores; a {tf:g} s sample "
+        f"**Budget and precision.** This run took {wall:.0f} s on this machine; a {tf:g} s sample "
         f"costs {tf / 2.5:.2g}x one of 2.5 s; the "
         "sample counts are "
         f"{n_a} for (a) (Wilson 95 % half-width ~{100 * 1.96 * (0.15 * 0.85 / n_a) ** 0.5:.2g} % at its ~15 % failure "
         f"rate) and {n_b} for (b), (c) (upper bound {100 * 3.84 / (n_b + 3.84):.2g} % if none fails), the maps 256 "
         "cells, failures are rerun at dt/2 where A = 5e4 (RK4's limit is 2.84 ms there) and at dt/4 in the maps over "
-        "A. float32 doubles the throughput; at the nominal point (float64 / float32, metrics over 3.5-5 s) "
+        f"A. At the nominal point (float64 / float32, metrics over {tr:g}-{tf:g} s) "
         "max|e_theta2| agrees to "
         + ", ".join(f"{LABELS[k]} {v['max_e'][0]:.4g} / {v['max_e'][1]:.4g}" for k, v in pc.items())
-        + " rad, i.e. <= 1.2 %, far below the spread across samples. The chattering metrics of the *smooth* "
+        + f" rad, i.e. <= {100 * rel:.2g} %. The chattering metrics of the *smooth* "
         "controllers are not resolved in float32 at steady state: TV(u2) "
         + ", ".join(f"{LABELS[k]} {v['tv'][0]:.4g} / {v['tv'][1]:.4g}" for k, v in pc.items())
-        + " N m/s -- u2 carries a ~3.5e4 N m gravity torque whose float32 rounding alone gives TV ~1e2 N m/s -- "
-        "so only SMC-sign's (4 orders of magnitude larger) is meaningful below.\n"
+        + " N m/s -- u2 carries the gravity torque, whose float32 rounding alone gives a TV of this size -- "
+        "so only SMC-sign's (the largest by orders of magnitude) is meaningful below.\n"
     )
     L.append(
         "**Failures.** A sample *fails* when a state becomes non-finite or leaves |q| <= 1 m, |zdot| <= 1e3; each "

@@ -11,9 +11,10 @@ controller model both: the stiffness error of the controller is a_B alone); the 
 
 Each controller runs one Saltelli design (``sweep.design = "sobol"``, N rows, N (d + 2) samples, the same samples
 for both: common random numbers) twice through the sweep machinery (``afsmc_jax.studies.sweep.run_sweep``, chunked
-and resumable, in --work): 5 s with the metrics over 3.5-5 s (steady tracking max|e_theta2|, residual deflection
-max|q11| over the last second, total variation of u2, failure), and 1 s with the metrics from t = 0 (the peak
-deflection max|q11| of the reaching phase, reached at ~0.03 s). Failures (status != ok) come from the 5 s runs.
+and resumable, in --work): PHASES["steady"] (8 s runs, the metrics over their last second, where the AFSMC's slow
+drift to its offset has settled: steady tracking max|e_theta2|, residual deflection max|q11|, total variation of u2,
+failure), and 1 s with the metrics from t = 0 (the peak deflection max|q11| of the reaching phase). Failures
+(status != ok) come from the steady runs.
 The analysis (``afsmc_jax.studies.sensitivity``) runs on the combined arrays; indices at N' = 16 .. N come from the
 first N' rows of the same runs. Physics checks: the linearised boundary (k - a_B k_hat + A lam < 0, the sweep's
 ``predicted_unstable``) is analysed like the simulated failure indicator; gamma does not enter SMC-sat at all, so
@@ -51,12 +52,15 @@ FACTORS = {
 }
 # the outputs: name -> (phase, metric column, what it is)
 OUTPUTS = {
-    "max_e_theta2": ("steady", "max_e_theta2", "steady max|e_theta2| over 3.5-5 s [rad]"),
+    "max_e_theta2": ("steady", "max_e_theta2", "steady max|e_theta2| over 7-8 s [rad]"),
     "peak_q11": ("peak", "max_q_q11", "peak |q11| over 0-1 s (reaching phase) [m]"),
-    "residual_q11": ("steady", "max_q_end_q11", "residual max|q11| over 4-5 s [m]"),
-    "tv_u2": ("steady", "tv_u_per_s_theta2", "total variation of u2 over 3.5-5 s, per s [N m/s]"),
+    "residual_q11": ("steady", "max_q_end_q11", "residual max|q11| over 7-8 s [m]"),
+    "tv_u2": ("steady", "tv_u_per_s_theta2", "total variation of u2 over 7-8 s, per s [N m/s]"),
 }
-PHASES = {"steady": dict(t_final=5.0, transient=3.5), "peak": dict(t_final=1.0, transient=0.0)}
+# steady: 8 s runs, metrics over the last second. The AFSMC's error drifts to its offset (1 - a_B) B_2 / (A lam)
+# after the reaching phase, and the robustness report measured it still at 68-93 % of its 8 s value at 5 s: a window
+# of 3.5-5 s ranks the factors by the drift's rate (A / (a_D D_22)), not by the offset (symmetric in A and lam).
+PHASES = {"steady": dict(t_final=8.0, transient=7.0), "peak": dict(t_final=1.0, transient=0.0)}
 # drivers of the steady error that the offset predicts (results/paper/REPORT.md, results/robustness/REPORT.md):
 # AFSMC (1 - a_B) B_2 / (A lam); SMC-sat (1 - a_B) B_2 / ((A + K / phi) lam), where K / phi = 1.9e5 outweighs
 # A = 3.5e4-6.5e4 (the denominator moves by +-6 % over A's range against +-30 % over lam's): A is not expected there
@@ -114,7 +118,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join(ROOT, "results", "sensitivity"))
     ap.add_argument("--work", default=os.path.join(ROOT, "build", "sensitivity"), help="the sweeps (resumable)")
-    ap.add_argument("--n", type=int, default=256, help="Saltelli base size N (a power of 2)")
+    ap.add_argument("--n", type=int, default=512, help="Saltelli base size N (a power of 2)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--resamples", type=int, default=1000)
     ap.add_argument("--fresh", action="store_true", help="discard the sweeps in --work")
@@ -204,9 +208,43 @@ def _ix(res: dict, output: str, stat: str) -> dict[str, tuple]:
     return {f: (ind[stat][j], ind[f"{stat}_conf"][j]) for j, f in enumerate(res["factors"])}
 
 
+def _resolved(v, c) -> bool:
+    """An index is resolved when its 95 % interval excludes zero (value - half-width > 0)."""
+    return v is not None and c is not None and v - c > 0
+
+
 def _drivers(res: dict, output: str) -> list[str]:
+    """Factors with ST >= DRIVER whose interval excludes zero, largest first: the only ones called drivers."""
     st = _ix(res, output, "ST")
-    return [f for f, (v, _) in sorted(st.items(), key=lambda kv: -(kv[1][0] or 0)) if v is not None and v >= DRIVER]
+    return [
+        f
+        for f, (v, c) in sorted(st.items(), key=lambda kv: -(kv[1][0] or 0))
+        if v is not None and v >= DRIVER and _resolved(v, c)
+    ]
+
+
+def _n_to_resolve(n: int, v: float, c: float) -> str:
+    """'N ~ 2048': the smallest power of 2 at which the half-width c (at N = n), shrinking as 1 / sqrt(N), falls below
+    the value v; 'no estimate' where v <= 0."""
+    if v is None or c is None or v <= 0:
+        return "no estimate: the value is not positive"
+    need = n * (c / v) ** 2
+    return f"N ~ {2 ** int(np.ceil(np.log2(max(need, n))))}"
+
+
+def _unresolved_text(n: int, f: str, st: tuple) -> str:
+    return f"{_short(f)} ({_fmt(*st)}; {_n_to_resolve(n, *st)})"
+
+
+def _unresolved(res: dict, output: str) -> list[str]:
+    """Factors whose ST interval includes zero while the value or its upper end reaches DRIVER: at this N the data
+    cannot tell a driver from no effect ("not resolved", never a driver)."""
+    st = _ix(res, output, "ST")
+    return [
+        f
+        for f, (v, c) in sorted(st.items(), key=lambda kv: -(kv[1][0] or 0))
+        if v is not None and not _resolved(v, c) and v + (c or 0) >= DRIVER
+    ]
 
 
 def _convergence(res: dict, output: str) -> dict:
@@ -238,6 +276,7 @@ def _summary(results, walls, cost, total, args) -> dict:
                 "S1": _ix(res, name, "S1"),
                 "ST": _ix(res, name, "ST"),
                 "drivers_ST_ge_0.05": _drivers(res, name),
+                "not_resolved": _unresolved(res, name),
                 "convergence": _convergence(res, name),
             }
         out["controllers"][kind] = r
@@ -269,11 +308,13 @@ def _report(s: dict, results: dict, args) -> str:
     w.append(
         f"Design: Saltelli on a scrambled Sobol' sequence, N = {n} rows, d = {d} factors, N (d + 2) = {n * (d + 2)} "
         "samples per controller and run, the same samples for both controllers. Float64, RK4 at 1 ms. Steady metrics "
-        "over 3.5-5 s of a 5 s run; the peak deflection from a 1 s run with metrics from t = 0 (same samples). "
+        f"over {PHASES['steady']['transient']:g}-{PHASES['steady']['t_final']:g} s of a "
+        f"{PHASES['steady']['t_final']:g} s run; the peak deflection from a 1 s run with metrics from t = 0 (same "
+        "samples). "
         "Intervals: 95 % bootstrap over the rows (SALib, "
         f"{args.resamples} resamples; value ± half-width). Failure policy: the failure indicator (status != ok in "
-        "the 5 s run) on all samples; each metric on the Saltelli rows none of whose samples failed (the metric's "
-        "sensitivity among the runs that survive).\n"
+        f"the {PHASES['steady']['t_final']:g} s run) on all samples; each metric on the Saltelli rows none of "
+        "whose samples failed (the metric's sensitivity among the runs that survive).\n"
     )
     w.append("| factor | distribution |\n|---|---|")
     for f, t in FACTORS.items():
@@ -281,7 +322,10 @@ def _report(s: dict, results: dict, args) -> str:
         feed = f" (feed {t['feed']})" if "feed" in t else ""
         w.append(f"| {f} | {dist}{feed} |")
     w.append("")
-    outputs = {"failed": "failure indicator (5 s run)", "predicted_unstable": "linearised prediction, same samples"}
+    outputs = {
+        "failed": f"failure indicator ({PHASES['steady']['t_final']:g} s run)",
+        "predicted_unstable": "linearised prediction, same samples",
+    }
     outputs.update({k: v[2] for k, v in OUTPUTS.items()})
     for kind in KINDS:
         r = s["controllers"][kind]
@@ -306,9 +350,23 @@ def _report(s: dict, results: dict, args) -> str:
             w.append("| S1 | | " + " | ".join(_fmt(*s1[f]) for f in factors) + " |")
         w.append("")
         w.append(
-            "Drivers (ST >= 0.05, largest first): "
+            f"Drivers (ST >= {DRIVER} with the 95 % interval excluding zero, largest first, at N = {s['n_base']}): "
             + "; ".join(
                 f"{name}: {', '.join(_short(f) for f in r['outputs'][name]['drivers_ST_ge_0.05']) or 'none'}"
+                for name in outputs
+            )
+            + ". Not resolved at this N (the interval includes zero, its upper end reaches "
+            f"{DRIVER}; neither a driver nor shown to be none; in brackets the N at which the half-width, shrinking as "
+            "1 / sqrt(N), would fall below the value, if the value holds): "
+            + "; ".join(
+                f"{name}: "
+                + (
+                    ", ".join(
+                        _unresolved_text(s["n_base"], f, r["outputs"][name]["ST"][f])
+                        for f in r["outputs"][name]["not_resolved"]
+                    )
+                    or "none"
+                )
                 for name in outputs
             )
             + ".\n"
@@ -404,6 +462,7 @@ def _checks(s: dict) -> list[str]:
     )
     for kind in KINDS:
         drv = s["controllers"][kind]["outputs"]["max_e_theta2"]["drivers_ST_ge_0.05"]
+        unres = s["controllers"][kind]["outputs"]["max_e_theta2"]["not_resolved"]
         exp = EXPECTED_E[kind]
         formula = (
             "(1 - a_B) B_2 / (A lam)" if kind == "afsmc" else "(1 - a_B) B_2 / ((A + K / phi) lam), K / phi = 1.9e5"
@@ -411,14 +470,14 @@ def _checks(s: dict) -> list[str]:
         out.append(
             f"* **{LABELS[kind]}, steady max|e_theta2|.** The steady offset {formula} predicts "
             f"{', '.join(_short(f) for f in exp)} as drivers (B_2 is gravity: m; results/robustness/REPORT.md); "
-            f"measured (ST >= {DRIVER}): {', '.join(_short(f) for f in drv) or 'none'}"
+            f"measured (ST >= {DRIVER}, interval excluding zero): {', '.join(_short(f) for f in drv) or 'none'}"
             f" -- predicted and found: {', '.join(_short(f) for f in exp if f in drv) or 'none'}; predicted, not "
-            f"found: {', '.join(_short(f) for f in exp if f not in drv) or 'none'}; found, not predicted: "
-            f"{', '.join(_short(f) for f in drv if f not in exp) or 'none'}."
+            f"resolved at N = {s['n_base']}: {', '.join(_short(f) for f in exp if f in unres) or 'none'}; predicted, "
+            f"resolved below {DRIVER}: {', '.join(_short(f) for f in exp if f not in {*drv, *unres}) or 'none'}; "
+            f"found, not predicted: {', '.join(_short(f) for f in drv if f not in exp) or 'none'}."
             + (
-                " a_D is not in the offset, but over 3.5-5 s the error still drifts towards it (at ~1 1/s, "
-                "docs/sweep.md) after a reaching phase whose rate A / (a_D D_22) a_D sets, so the window sees the "
-                "transient too."
+                " a_D is not in the offset, but a_D sets the rate A / (a_D D_22) of the reaching phase and of the "
+                "drift after it, so where the window has not settled it sees that too."
                 if "estimate.a_D" in drv
                 else ""
             )

@@ -241,6 +241,38 @@ def _fmt(x, d=4):
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}g}"
 
 
+def _reaching_rate(ts, init: dict) -> float:
+    """A / D_22 [1/s] at the initial state: the rate at which s of theta2 decays in the reaching phase."""
+    import jax.numpy as jnp
+
+    from afsmc_jax.core import model
+    from afsmc_jax.core.params import BoomParams
+
+    z0 = jnp.asarray(ts.train.base["initial"]["z0"], jnp.float64)
+    D22 = float(model.mass_matrix(BoomParams(), z0)[1, 1])
+    A = init.get("A_angles", init.get("A"))
+    return float(A) / D22
+
+
+def _pinned_text(rows) -> str:
+    """'lam_modes (position 0.99999 of its log-range, dL/dlog x = -3.2e-3), ...' of the pinned gains."""
+    return ", ".join(
+        f"{r['name']} (at its {r['at']} bound {r['high' if r['at'] == 'upper' else 'low']:g}: position "
+        f"{r['position']:.6f} of its log-range, dL/dlog x = {r['dloss_dlog']:.3g})"
+        for r in rows
+        if r["pinned"]
+    )
+
+
+def bounds_rows(rows) -> str:
+    return "\n".join(
+        f"| {r['name']} | {r['low']:g} | {r['high']:g} | {r['value']:.6g} | {r['position']:.6f} | "
+        f"{r['dloss_dlog']:.3g} | {'yes' if r['pinned'] else 'no'} |"
+        for r in rows
+        if r["bounded"]
+    )
+
+
 def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, shift):
     from afsmc_jax.core import simulate
     from afsmc_jax.studies import tune
@@ -320,10 +352,16 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
             else "The loss was still falling at the end of the budget. "
         )
         + (
-            f"From outside the optimiser, the landscape around {where} (below) has its minimum at the "
-            "centre: a local minimum in lam and A (points beyond the parameters' bounds are not evaluated). "
-            "Verdict: converged."
-            if fine["centre_is_grid_min"]
+            f"Against the bounds (the gradient at the last iterate in each gain's log coordinate, `run/tune.json` "
+            f'"bounds"): {_pinned_text(conv["bounds_last"])} pinned, so the grid minimum at the centre of the '
+            "landscape below means nothing there (its points beyond the bounds are not evaluated). Verdict: "
+            f"{conv['verdict']}: the optimum of this objective lies beyond the box in those gains; their tuned values "
+            "are the bounds, not an optimum found."
+            if conv["verdict"].startswith("bound-limited")
+            else f"From outside the optimiser, the landscape around {where} (below) has its minimum at the "
+            "centre: a local minimum in lam and A (points beyond the parameters' bounds are not evaluated), and no "
+            f"gain is pinned at a bound. Verdict: {conv['verdict']}."
+            if fine["centre_is_grid_min"] and conv["verdict"] == "converged (interior)"
             else f"From outside the optimiser, the landscape around {where} (below) finds a "
             f"{100 * (1 - fine['grid_min'] / fine['centre_loss']):.2g} % lower training loss at factors "
             f"(f_lam, f_A) = ({fine['argmin_factors'][0]:.3g}, {fine['argmin_factors'][1]:.3g}). Verdict: "
@@ -387,9 +425,15 @@ The horizon, t_final = {ts.setup.n_steps * ts.setup.dt:g} s, holds the reaching 
 separately: with sim.steady_start = {ts.setup.steady_start:g} s the platform and angle terms are split into a reaching
 part (t < {ts.setup.steady_start:g} s; weights platform {o["weights"]["platform"]:g}, angles {o["weights"]["angles"]:g})
 and a steady part (t >= {ts.setup.steady_start:g} s; weights platform_steady {o["weights"]["platform_steady"]:g},
-angles_steady {o["weights"]["angles_steady"]:g}), each normalised at the paper's gains (at the paper's gains reaching
-ends at ~1.9-2.1 s: s decays at ~A / D_22 = 2.5 1/s). The a_B range crosses the stability boundary a_B* = 1 + A lam /
-k_max (1.0045 at the paper's gains), so failure rates can change. A sample that fails costs the penalty, which is
+angles_steady {o["weights"]["angles_steady"]:g}), each normalised at the paper's gains (at the paper's gains s
+decays from the start at ~A / D_22 = {
+        _reaching_rate(
+            ts, init
+        ):.3g} 1/s, D_22 the plant's at z0). The a_B range crosses the stability boundary a_B* = 1 + A lam /
+k_max ({
+        shift.get("paper", {}).get(
+            "predicted", float("nan")
+        ):.4f} at the paper's gains), so failure rates can change. A sample that fails costs the penalty, which is
 constant in the gains: the gradient does not see a failure, only the growing deflection of samples near the boundary
 (through the vibration term), and the validation loss does, through early stopping.
 
@@ -403,6 +447,14 @@ Iterations run: {len(res.rows)} (best validation at iteration {res.best_iteratio
 | gain | paper | tuned | ratio |
 |---|---|---|---|
 {gains_rows}
+
+Against the bounds (verdict **{conv["verdict"]}**; a gain is pinned when it is within 1e-3 of a bound in its log-range
+and the training loss still falls towards the bound, dL/dlog x < 0 at the upper and > 0 at the lower; the gradient
+norm in the optimiser's sigmoid coordinate vanishes there whatever the loss does). The tuned gains:
+
+| gain | low | high | tuned | position in log-range | dL/dlog x | pinned |
+|---|---|---|---|---|---|---|
+{bounds_rows(conv["bounds_tuned"])}
 
 ### Held-out samples ({comp["heldout"]["n"]}, never seen by the optimiser)
 
@@ -511,6 +563,11 @@ def main(argv=None) -> int:
         t_final=2.0 if args.quick else 8.0,
     )
     t_bound = time.perf_counter() - t0
+    with open(os.path.join(args.out, "run", "tune.json")) as fh:
+        bounds = json.load(fh)["bounds"]
+    conv["bounds_last"], conv["bounds_tuned"] = bounds["last"], bounds["tuned"]
+    # the verdict: against the bounds first (a pinned gain is never "converged"), then the optimiser's own stop
+    conv["verdict"] = tune.verdict(conv["converged"], bounds["last"] + bounds["tuned"])
     with open(os.path.join(args.out, "convergence.json"), "w") as fh:
         json.dump({"convergence": conv, "boundary": shift}, fh, indent=2)
     plot_landscape(os.path.join(args.out, "landscape.png"), maps)

@@ -367,6 +367,14 @@ def late_row(results) -> list[str]:
     ]
 
 
+def _corner_text(label: str, c: dict) -> str:
+    where = "is a corner" if c["search_point_is_corner"] else "is not a corner"
+    return (
+        f"{label}: {c['n']} corners, worst corner {c['worst_J'] * 1e3:.4f} mrad, search {c['search_J'] * 1e3:.4f} "
+        f"mrad, search - corner {c['search_minus_worst_corner'] * 1e3:+.4f} mrad, the search's worst point {where}"
+    )
+
+
 def findings(results, crossed) -> list[str]:
     """The headline sentences, from the numbers (so a rerun rewrites them)."""
     rs = list(results.values())
@@ -390,6 +398,12 @@ def findings(results, crossed) -> list[str]:
             else "It fell short of the largest Monte-Carlo run for " + ", ".join(short) + "."
         ),
     ]
+    out.append(
+        "* **Search against the corners.** Every corner of the box evaluated by a plain forward run at dt ("
+        + "; ".join(_corner_text(r["label"], r["search"]["corners"]) for r in rs)
+        + "). Where the worst point is a corner, the corners find it with 2^d forward runs: the search's value "
+        "there is in locating it without enumerating them, which matters only as d grows."
+    )
     loc = []
     for r in rs:
         w = r["search"]["worst"][0]
@@ -459,8 +473,10 @@ def report_md(results, crossed, args, tuned, total_s) -> str:
         "",
         "Box (uniform): estimate.a_D in [0.7, 1.1], estimate.a_C in [0.5, 1.1], estimate.a_B in [0.4, 1.0] (the "
         "tuning experiment's model-error box) and the real payload plant.m in [75, 300] kg (the controller keeps its "
-        "150 kg model). Metric: max|e_theta2| over 2.5-3 s (t_final = 3 s, RK4, dt = 1 ms, float64), the steady "
-        "window after the reaching phase. Gains: "
+        "150 kg model). Metric: max|e_theta2| over 2.5-3 s (t_final = 3 s, RK4, dt = 1 ms, float64): the end of "
+        "the reaching phase and the start of steady tracking (s enters its layer shortly before the window and "
+        "the error still settles in it, so the window holds both; the late case below looks later). "
+        "Gains: "
         + ", ".join(f"{r['label']} ({', '.join(r['files'] + r['sets'])})" for r in results.values())
         + (
             f". Tuned gains: `{_shown(tuned)}`, copied to `tuned_gains.toml` ({_gains(results['afsmc_tuned'])}; "
@@ -470,8 +486,9 @@ def report_md(results, crossed, args, tuned, total_s) -> str:
         ),
         "",
         f"Search: {args.starts} Latin-hypercube starts x {args.iterations + 1} evaluations = "
-        f"{args.starts * (args.iterations + 1)} simulations per controller, each with its forward-mode gradient "
-        "(4 tangents, one batched pass); projected Adam (learning rate 0.1 of the box, cosine decay to 0.01), "
+        f"{args.starts * (args.iterations + 1)} simulations per controller, each with its gradient ("
+        + ", ".join(f"{r['label']}: {r['search']['mode']} mode" for r in results.values())
+        + ", as worstcase.json records); projected Adam (learning rate 0.1 of the box, cosine decay to 0.01), "
         "optax.apply_if_finite per start; a failed run would cost 10-20 rad. Monte Carlo: the same box sampled "
         f"at random (the sweep's seeded draws), {max(args.mc)} samples per controller through "
         "`afsmc_jax.simulate_batch` (both cores); the worst of its first n samples is the Monte-Carlo worst at "

@@ -358,3 +358,34 @@ def test_config_reaches_every_option():
     assert int(r.sensor.seed) == 5 and np.asarray(sc.plant.zeta).shape == (4,)
     assert float(sc.plant.rayleigh_beta) == 1e-5 and float(r.payload_step) == 100
     assert overrides("joints") == {"controller": {"actuated": "joints"}}
+
+
+def test_bounded_is_not_converged_the_realistic_loop_is_unsettled_and_the_papers_settles():
+    """The settle test (core.solution.is_unsettled) against a run that stays bounded without converging: the
+    "realistic" setting (joints + deflection-rate feedback, 10 ms lag and torque limits, sampled 1 ms with noise and
+    delay) keeps both joints' s out of |s| <= sim.reach_tol to the end (t_reach = inf: a limit cycle), while the
+    paper's loop enters the band at ~2 s and stays. Both 8 s runs are ok by status and by the growth test."""
+    from afsmc_jax.config import build_run, load_config
+    from afsmc_jax.core import realism as rz
+    from afsmc_jax.core.metrics import metric_columns
+    from afsmc_jax.core.solution import STATUS_OK, is_growing, is_unsettled
+
+    verdict = {}
+    for name in ("paper", "realistic"):
+        setup, sc = build_run(load_config(None, [*rz.as_sets(name), "sim.t_final=8.0", "sim.save_every=100"]))
+        sol = simulate(setup, sc)
+        met = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], sol.metrics)
+        cols = metric_columns(met, setup.dt, setup.transient)
+        t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
+        status = np.asarray(sol.status)[None]
+        q_end = np.max([cols[k] for k in cols if k.startswith("max_q_end_")], axis=0)
+        assert status[0] == STATUS_OK and not is_growing(status, cols["growth_rate_q"], q_end)[0], name
+        # independent of t_reach: |s| of the joints over the last second of the recorded trajectory
+        late = np.asarray(sol.t) > 7.0
+        peak_s = np.max(np.abs(np.asarray(sol.s)[late, :2]))
+        verdict[name] = (
+            bool(is_unsettled(status, t_reach, setup.n_steps * setup.dt, setup.residual_window)[0]),
+            peak_s,
+        )
+    assert verdict["paper"][0] is False and verdict["paper"][1] < 0.5
+    assert verdict["realistic"][0] is True and verdict["realistic"][1] > 0.5

@@ -27,6 +27,7 @@ t_final = 0.05
 x64 = false
 transient = 0.01
 save_every = 5
+reach_tol = 1.0e3  # 50 ms runs are still reaching: the settle test is not what this sweep tests
 [sweep]
 name = "tiny"
 n = {n}
@@ -332,3 +333,17 @@ def test_progress_bar_on_a_terminal_plain_lines_otherwise(monkeypatch):
     lines = "".join(log.parts).splitlines()
     assert len(lines) == 2 and lines[-1].startswith("afsmc sweep t: chunk 2/2,") and "failures 1/8" in lines[-1]
     assert "\r" not in "".join(log.parts)
+
+
+def test_unsettled_samples_are_counted_apart_with_their_interval(ref, tmp_path):
+    """The same tiny sweep with the default band |s| <= 0.5: its 50 ms runs are still reaching (s ~ 50), so every
+    sample is bounded but unsettled, counted apart with a Wilson interval and kept out of the ok statistics."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(open(ref["cfg"]).read().replace("reach_tol = 1.0e3", "reach_tol = 0.5"))
+    res = sweep.run_sweep(sampling.load_sweep(str(cfg)), str(tmp_path / "s"), progress=None)
+    s = res.summary
+    assert s["n_failed"] == 0 and s["n_unsettled"] == N and s["n_ok"] == 0
+    lo, hi = s["unsettled_rate_wilson95"]
+    assert lo > 0.7 and hi == pytest.approx(1.0)  # Wilson interval of 10 / 10
+    assert s["settle_test"]["reach_tol"] == 0.5 and s["settle_test"]["window_s"] == 1.0
+    assert ref["res"].summary["n_unsettled"] == 0 and ref["res"].summary["n_ok"] == N

@@ -18,6 +18,7 @@ TINY = """
 [sim]
 t_final = 0.05
 dt = 1.0e-3
+reach_tol = 1.0e3  # 50 ms runs are still reaching: the held-out statistics are not the settle test's subject
 
 [sweep]
 classify = "none"

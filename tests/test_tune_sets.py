@@ -104,7 +104,7 @@ class _Script:
 def _optimise(monkeypatch, ts):
     s = _Script(ts)
     monkeypatch.setattr(training, "batch", s.batch)
-    monkeypatch.setattr(training, "_grad_fn", lambda mode: s.grad)
+    monkeypatch.setattr(training, "grad_fn", lambda mode: s.grad)
     monkeypatch.setattr(training, "evaluate", s.evaluate)
     monkeypatch.setattr(training, "calibrate", lambda aux: om.unit_scales())
     return training.optimise(ts, progress=None), s

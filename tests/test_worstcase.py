@@ -124,6 +124,17 @@ def test_nonfinite_gradient_skips_only_that_start():
     assert picked == [0, 1]  # J = 5 (the penalty) ranks first
 
 
+def test_corners_are_every_vertex_up_to_ten_dimensions_then_a_seeded_sample():
+    from afsmc_jax.studies.worstcase.search import corners, is_corner
+
+    u, exhaustive = corners(3)
+    assert exhaustive and u.shape == (8, 3) and len(np.unique(u, axis=0)) == 8 and np.all(is_corner(u))
+    u, exhaustive = corners(12, seed=1)
+    assert not exhaustive and u.shape == (1024, 12) and len(np.unique(u, axis=0)) == 1024
+    assert np.array_equal(u, corners(12, seed=1)[0]) and np.all(is_corner(u))
+    assert not is_corner(np.array([[0.0, 0.5]]))[0] and is_corner(np.array([[1e-4, 1.0 - 1e-4]]))[0]
+
+
 def test_distinct_best_drops_duplicates():
     asc = wc.Ascent(
         u=None,
@@ -329,6 +340,12 @@ def test_cli_writes_the_search_and_failures_rank_first(tmp_path, capsys, tiny):
     ok = [r for r in w if r["status"] == "ok"]
     assert ok and all(r["J_rel_diff_fine"] < 0.02 for r in ok)  # confirmed at dt / 4 (q21 moves 0.5 % at a_B ~ 1)
     assert all(r["J_ascent"] == pytest.approx(r["J"], rel=1e-9) for r in w)
+    # the 2^2 corners beside the search: the worst is a failing one at a_B = 1.6, which the search cannot exceed by
+    # more than the penalty's dependence on the failure time
+    c = s["corners"]
+    assert c["n"] == 4 and c["exhaustive"] and c["simulations"] == 4
+    assert c["worst"]["estimate.a_B"] == pytest.approx(1.6) and c["worst_J"] >= 10.0
+    assert c["search_minus_worst_corner"] == pytest.approx(c["search_J"] - c["worst_J"])
     h = np.load(out / "history.npz")
     assert h["u"].shape == (3, 3, 2) and h["values"].shape == (3, 2, 3)
     assert np.all(np.isfinite(h["J"])) and np.all(np.isfinite(h["u"]))

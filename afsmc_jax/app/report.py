@@ -47,6 +47,8 @@ EXPERIMENTS = (
     "realism",
     "modes",
 )
+# further runs of an experiment whose files its section holds (tuning's gradients.json: --measure-gradients)
+EXTRA_RUNS = {"tuning": (["--measure-gradients"],)}
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
@@ -200,11 +202,12 @@ def main(argv=None) -> int:
             return 2
     for name, run in mains.items():
         t0 = time.perf_counter()
-        print(f"afsmc report: running experiment {name}", flush=True)
-        rc = run([])
-        if rc:
-            print(f"afsmc report: error: experiment {name} failed (exit {rc})", file=sys.stderr)
-            return int(rc)
+        for extra in ([], *EXTRA_RUNS.get(name, ())):
+            print(f"afsmc report: running experiment {' '.join([name, *extra])}", flush=True)
+            rc = run(list(extra))
+            if rc:
+                print(f"afsmc report: error: experiment {name} failed (exit {rc})", file=sys.stderr)
+                return int(rc)
         print(f"afsmc report: {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
     try:
         print(f"wrote {write(args.results, args.allow_mixed)}")

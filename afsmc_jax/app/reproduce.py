@@ -73,7 +73,38 @@ def run_all(kinds=KINDS):
             f"TV(u2)={m['tv_u_per_s']['theta2']:.3e} N m/s  ({r['wall']:.1f} s)",
             flush=True,
         )
+    for kind, r in runs.items():
+        r["caveat"] = sampled_noisy(kind, t_from)
     return runs
+
+
+def sampled_noisy(kind: str, t_from: float) -> dict:
+    """The same steady window of the paper's scenario with the controller sampled at 1 kHz (zero-order hold) and the
+    sensor noise of the realism setting "sensors" (core/realism.py): whether "chattering removed" survives what a
+    real loop adds. {"hf_frac_u2", "rms_e_theta2", "status", "sets"}."""
+    import json as _json
+
+    from afsmc_jax.config import build_run, load_config
+    from afsmc_jax.core.metrics import summarize
+    from afsmc_jax.core.realism import SETTINGS
+    from afsmc_jax.core.simulate import simulate
+
+    sen = SETTINGS["sensors"]["sensor"]
+    sets = [
+        f"controller.kind={kind}",
+        "sim.control_period=0.001",
+        f"sensor.noise_z={_json.dumps(sen['noise_z'])}",
+        f"sensor.noise_zdot={_json.dumps(sen['noise_zdot'])}",
+        f"sim.transient={t_from}",
+    ]
+    setup, sc = build_run(load_config(None, sets))
+    m = summarize(simulate(setup, sc), setup.dt, setup.transient)
+    return {
+        "hf_frac_u2": m["hf_frac_u"]["theta2"],
+        "rms_e_theta2": m["rms_e"]["theta2"],
+        "status": m["status"],
+        "sets": sets,
+    }
 
 
 def steady_window(t_reach: dict, margin: float = MARGIN, step: float = 0.5) -> float:
@@ -237,7 +268,8 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   {a["rms_platform_y"]:.2g} m in y, {a["rms_platform_norm"]:.2g} m as a norm over the steady window),
   not asymptotically within the simulated 10 s.
 * **Vibration (Fig. 5).** q11 is excited by the 2.6e6 N m reaching torque (A s_2(0) with s_2(0) = 52) to
-  {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {abs(q11[-1]):.2g} m, a small steady value, as the paper
+  {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {
+            abs(q11[-1]):.2g} m, a small steady value, as the paper
   describes ("converges to a small steady state value with a transient").
 * **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({whole["max_u"]["theta2"]:.3g} N m
   peak). k2 moves from 0 to {k2[np.argmax(np.abs(k2))]:.3g} N m during the reaching phase and then drifts slowly
@@ -247,7 +279,11 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   total variation of {s["tv_u_per_s"]["theta2"]:.3g} N m/s against {a["tv_u_per_s"]["theta2"]:.3g} N m/s for the AFSMC
   ({s["tv_u_per_s"]["theta2"] / max(a["tv_u_per_s"]["theta2"], 1e-300):.3g}x), and puts
   {100 * s["hf_frac_u"]["theta2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
-  {100 * a["hf_frac_u"]["theta2"]:.4g} % (over the steady window). That is the chattering the paper set out to remove; the AFSMC's u is
+  {
+            100
+            * a["hf_frac_u"][
+                "theta2"
+            ]:.4g} % (over the steady window). That is the chattering the paper set out to remove; the AFSMC's u is
   smooth. The boundary-layer SMC and the fixed fuzzy SMC are smooth too.
 
 ## What the paper's claims become
@@ -266,7 +302,11 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
   ({a["rms_e"]["theta2"] / b["rms_e"]["theta2"]:.2g}x smaller), platform error norm {_fmt(b["rms_platform_norm"])} m
   against {_fmt(a["rms_platform_norm"])} m. At the paper's gains the fuzzy term is a small part of u (ablations:
   `results/ablations/REPORT.md`, gamma = 0 gives the same tracking), so the smoothness comes from replacing
-  K sgn(s) by a continuous law, not from the fuzzy adaptation.
+  K sgn(s) by a continuous law, not from the fuzzy adaptation. And only in the ideal loop of the paper's Simulink
+  model: with the controller sampled at 1 kHz and the sensor noise of the realism setting "sensors" (same window,
+  `caveat.json`), the u2 power above {CHATTER_CUTOFF_HZ:g} Hz is {
+            ", ".join(f"{LABELS[k]} {_fmt(r['caveat']['hf_frac_u2'])}" for k, r in runs.items())
+        } (results/ablations/REPORT.md, section 2, traces the noise's path through each term of the law).
 
 ## Differences from the paper's set-up
 
@@ -305,6 +345,8 @@ def main(argv=None) -> int:
             json.dump({k: r["metrics"] for k, r in runs.items()}, fh, indent=2)
         with open(os.path.join(tmp, "config.json"), "w") as fh:
             json.dump({k: r["cfg"] for k, r in runs.items()}, fh, indent=2)
+        with open(os.path.join(tmp, "caveat.json"), "w") as fh:
+            json.dump({k: r["caveat"] for k, r in runs.items()}, fh, indent=2)
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=2)
         publish_dir(tmp, out, command="afsmc reproduce")  # its own stale outputs go, nothing else

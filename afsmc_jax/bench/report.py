@@ -200,7 +200,6 @@ def write_outputs(res, out):
     fig.savefig(os.path.join(out, "throughput.png"), dpi=110)
     plt.close(fig)
 
-    b32, b64 = _best(res, "float32"), _best(res, "float64")
     pj32 = res["plain_jax"][0]["sample_steps_per_s"]
     pj64 = res["plain_jax"][1]["sample_steps_per_s"]
     sp = res["scipy"]["equivalent_sample_steps_per_s"]
@@ -260,14 +259,11 @@ Throughput over batch sizes 1024-65536, worst as a fraction of best: \
 
 {gradients_text(res)}
 
-Roofline: XLA's cost analysis of the XLA loop's step (the fused step's native call is opaque to it) counts \
-{rf["flops_per_sample_step"]:.0f} flops and \
-{rf["transcendentals_per_sample_step"]:.0f}
-transcendentals per sample-step; at the best float32 rate that is \
-{rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / 1e9:.2g}
-GFLOP/s against {rf["fma_peak_flops_f32"] / 1e9:.3g} GFLOP/s that XLA reaches on an FMA-bound loop on all devices
-({100 * rf["flops_per_sample_step"] * b32["sample_steps_per_s"] / rf["fma_peak_flops_f32"]:.2g} %); float64
-{rf["flops_per_sample_step"] * b64["sample_steps_per_s"] / 1e9:.2g} of {rf["fma_peak_flops_f64"] / 1e9:.3g} GFLOP/s.
+Operation count: XLA's cost analysis of the XLA loop's step counts {rf["flops_per_sample_step"]:.0f} flops and \
+{rf["transcendentals_per_sample_step"]:.0f} transcendentals per sample-step. That is the XLA loop's count, not the \
+fused step's (its native call is opaque to XLA, and it computes the step with other operations), so no fraction \
+of peak is derived from it for the default rows; the FMA-bound ceiling XLA reaches on all devices is \
+{rf["fma_peak_flops_f32"] / 1e9:.3g} GFLOP/s (float32) and {rf["fma_peak_flops_f64"] / 1e9:.3g} GFLOP/s (float64).
 
 {_grad_memory_text(res)}
 

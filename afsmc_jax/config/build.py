@@ -83,6 +83,7 @@ def build_run(cfg: dict):
             max_rate=s["max_rate"],
             transient=s["transient"],
             residual_window=s["residual_window"],
+            reach_tol=s["reach_tol"],
             steady_start=s["steady_start"],
         )
     except ValueError as exc:  # already checked above; kept so that any slip still names its key

@@ -335,6 +335,15 @@ KEYS: tuple[Key, ...] = (
         0.005,
     ),
     Key(
+        "sim.reach_tol",
+        0.5,
+        "unit of s",
+        "the band |s_i| <= reach_tol that a converged run stays in (t_reach: when s entered it for good); a run "
+        "that is ok but leaves it within the last sim.residual_window is 'unsettled' (a limit cycle, a persistent "
+        "oscillation, or a reaching phase not over), counted apart by the sweeps",
+        0.25,
+    ),
+    Key(
         "sim.steady_start",
         0.0,
         "s",

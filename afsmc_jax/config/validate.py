@@ -233,6 +233,7 @@ def validate(cfg: dict) -> Validated:
     so["max_rate"] = positive("sim.max_rate", s["max_rate"])
     so["transient"] = positive("sim.transient", s["transient"], allow_zero=True)
     so["residual_window"] = positive("sim.residual_window", s["residual_window"])
+    so["reach_tol"] = positive("sim.reach_tol", s["reach_tol"])
     so["steady_start"] = positive("sim.steady_start", s["steady_start"], allow_zero=True)
     if so["steady_start"] > 0 and not (so["transient"] <= so["steady_start"] < so["t_final"]):
         raise ConfigError(

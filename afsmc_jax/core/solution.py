@@ -48,6 +48,21 @@ def is_growing(status, growth_rate, q_end=None) -> np.ndarray:
     return out
 
 
+def is_unsettled(status, t_reach, t_end: float, window: float) -> np.ndarray:
+    """True where a run did not fail but has not settled: the sliding variable of some axis was outside the band
+    |s_i| <= sim.reach_tol within the last ``window`` seconds of the run (``t_reach``, (..., n_axes): the end of the
+    last step outside the band, inf if outside at the end; :func:`afsmc_jax.core.metrics.metric_arrays`).
+
+    Bounded is not converged: a limit cycle, a persistent oscillation, or a reaching phase not over by the end all
+    keep s out of the band the converged loop stays in (the tracking error of the sliding surface e' + lam e = s
+    decays only where s does). Such samples are counted apart, like the growing ones, and kept out of the statistics
+    of the samples that converged. The window is sim.residual_window, the growth test's."""
+    tr = np.asarray(t_reach, np.float64)
+    # inf (outside the band at the end) counts as late; 0 (never outside) never does, however long the window
+    late = np.any(tr > max(t_end - window, 0.0), axis=-1)
+    return (np.asarray(status) == STATUS_OK) & late
+
+
 def is_successful(status) -> np.ndarray:
     """True where a run (or each sample of a batch) ended without failing."""
     return np.asarray(status) == STATUS_OK

@@ -44,7 +44,6 @@ LOWER_BOUNDS = {
 # from the documented keys (config/schema.py). plant.payload_step is checked against the tip mass: m + step > 0.
 REALISM_TARGETS = {k.name: (k.leaf, k.size, k.lower) for k in schema.KEYS if k.leaf is not None}
 LOWER_BOUNDS.update({k: v[2] for k, v in REALISM_TARGETS.items() if v[2] is not None})
-N_MODES = 4  # plant.zeta[j], j = 0..3 (q11, q12, q21, q22) with the paper's 2 modes per beam
 _TARGET_RE = re.compile(
     r"^(plant|estimate|gains|initial|actuator|sensor|disturbance|controller)\.([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$"
 )

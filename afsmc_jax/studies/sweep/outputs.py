@@ -161,7 +161,11 @@ class Tally:
         from afsmc_jax.core.solution import STATUS_NAMES
 
         self.by, self.params = spec.options["worst_by"], man["param_names"]
-        self.n = self.failed = self.growing = self.pred = self.agree = self.agree_g = 0
+        self.n = self.failed = self.growing = self.unsettled = self.pred = self.agree = self.agree_g = 0
+        sim = spec.base["sim"]
+        # the settle test's window: the last residual_window of the run (as the growth test's fit)
+        self.t_end = round(sim["t_final"] / sim["dt"]) * sim["dt"]
+        self.window = float(sim["residual_window"])
         self.false_stable = self.false_unstable = 0
         self.status = dict.fromkeys(STATUS_NAMES, 0)
         self.kinds = dict.fromkeys((1, 2, 3), 0)
@@ -182,17 +186,21 @@ class Tally:
         }
 
     def add(self, cols: dict) -> None:
-        from afsmc_jax.core.solution import is_growing
+        from afsmc_jax.core.solution import is_growing, is_unsettled
 
         status, kinds = cols["status"], cols["failure_kind"]
         failed = status != 0
         q_end = [cols[k] for k in ("max_q_end_q11", "max_q_end_q12", "max_q_end_q21", "max_q_end_q22") if k in cols]
         growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
-        ok = ~failed & ~growing  # stable: neither failed nor still growing; the only samples in the statistics
+        t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
+        unsettled = is_unsettled(status, t_reach, self.t_end, self.window) & ~growing
+        # ok: neither failed, nor still growing, nor unsettled (limit cycle); the only samples in the statistics
+        ok = ~failed & ~growing & ~unsettled
         sim_unstable, pred = kinds == 2, cols["predicted_unstable"] == 1
         self.n += len(status)
         self.failed += int(failed.sum())
         self.growing += int(growing.sum())
+        self.unsettled += int(unsettled.sum())
         self.pred += int(pred.sum())
         self.agree += int(np.sum(pred == sim_unstable))
         self.agree_g += int(np.sum(pred == (sim_unstable | growing)))
@@ -241,6 +249,15 @@ def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None
         "n_failed": k_fail,
         "n_unstable_growing": t.growing,
         "unstable_growing_rate_wilson95": list(wilson_interval(t.growing, n)),
+        "n_unsettled": t.unsettled,
+        "unsettled_rate_wilson95": list(wilson_interval(t.unsettled, n)),
+        "settle_test": {
+            "rule": "unsettled = not failed, not growing, and some |s_i| > sim.reach_tol within the last "
+            "sim.residual_window (a limit cycle, a persistent oscillation or a reaching phase not over): counted "
+            "apart and kept out of the metrics over ok samples",
+            "reach_tol": spec.base["sim"]["reach_tol"],
+            "window_s": t.window,
+        },
         "growth_test": {
             "rule": "ok = not failed and growth_rate_q <= threshold (|q| fitted over the last residual_window)",
             "threshold_per_s": GROWTH_THRESHOLD,

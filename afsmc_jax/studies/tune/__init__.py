@@ -5,9 +5,11 @@ order data flows:
 * :mod:`~afsmc_jax.studies.tune.spec` -- the tune config: [tune] options, checks, sample streams -> :class:`TuneSpec`;
 * :mod:`~afsmc_jax.studies.tune.space` -- the tuned gains (:class:`ParamSpace`) and their bounded transforms;
 * :mod:`~afsmc_jax.studies.tune.training` -- loss, gradient, optax optimiser and the loop (:func:`optimise`);
+* :mod:`~afsmc_jax.studies.tune.bounds` -- the gains against their bounds, and the verdict (:func:`verdict`);
 * :mod:`~afsmc_jax.studies.tune.report` -- tuned.toml, log, plots, held-out comparison; :func:`run` writes them.
 """
 
+from afsmc_jax.studies.tune.bounds import POSITION_TOL, bound_table, verdict
 from afsmc_jax.studies.tune.report import (
     COMPARE_METRICS,
     HELDOUT_RUNS,
@@ -62,6 +64,9 @@ from afsmc_jax.studies.tune.training import (
 )
 
 __all__ = [
+    "POSITION_TOL",
+    "bound_table",
+    "verdict",
     "COMPARE_METRICS",
     "COORDS",
     "DEFAULT_BOUNDS",

@@ -36,9 +36,10 @@ from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.runtime import fileio
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.tune import minmax
+from afsmc_jax.studies.tune.bounds import bound_table, verdict
 from afsmc_jax.studies.tune.space import columns, expand_param, physical
 from afsmc_jax.studies.tune.spec import TuneSpec, sample_spec
-from afsmc_jax.studies.tune.training import TuneResult, batch, evaluate, optimise
+from afsmc_jax.studies.tune.training import TuneResult, batch, evaluate, grad_fn, optimise
 
 HELDOUT_RUNS = ("before", "after", "before_dt4", "after_dt4")
 COMPARE_METRICS = (
@@ -289,6 +290,26 @@ def plot_comparison(path: str, tables: dict, comp: dict) -> None:
     plt.close(fig)
 
 
+def bounds_record(ts: TuneSpec, res: TuneResult) -> dict:
+    """Where the tuned gains (validation's pick) and the last iterate stand against their bounds
+    (:mod:`~afsmc_jax.studies.tune.bounds`, the gradient of the training loss at each), and the verdict: "bound-limited:
+    <names>" where a gain is pinned at a bound with the loss still falling outwards, else "converged (interior)" when
+    the optimiser stopped on its own (patience or a stalled line search) and "not converged" when the budget ran
+    out."""
+    grad = grad_fn(ts.options["mode"])
+    tables = {}
+    for name, raw in (("tuned", res.raw_best), ("last", res.raw_last)):
+        g = grad(ts.setup, ts.space, ts.objective, raw, res.train_batch, res.scales)[2]
+        tables[name] = bound_table(ts.space, raw, g)
+    stopped = res.timings.get("stopped")
+    return {
+        "rule": "pinned: within 1e-3 of a bound (log scale) with dL/dlog x pointing out of the box",
+        "stopped": stopped,
+        "verdict": verdict(stopped in ("patience", "stalled"), tables["last"] + tables["tuned"]),
+        **tables,
+    }
+
+
 def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     """Optimise, compare on held-out samples and write every output into ``out`` atomically."""
     from afsmc_jax.runtime import provenance
@@ -299,6 +320,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
     except fileio.OutputError as exc:
         raise ConfigError("--out", str(exc)) from None
     res = optimise(ts, progress)
+    bounds = bounds_record(ts, res)
     with fileio.staging_dir(out) as tmp:
         ctrl = controller_table(ts, res.raw_best)
         cfgmod.validate({**ts.train.base, "controller": ctrl})  # the fragment must be a valid [controller]
@@ -338,6 +360,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             },
             "timings": {**res.timings, "heldout_comparison_s": comp_s},
             "minmax_searches": res.searches,
+            "bounds": bounds,
             "config": ts.data,
             "base": ts.train.base,
             "versions": provenance.versions(),

@@ -49,13 +49,6 @@ class Tunable:
     high: float
     n_dof: int = N_DOF  # the controller's axes, 2 + 2 controller.modes
 
-    @property
-    def raw_shape(self) -> tuple[int, ...]:
-        rows = {"shared": 1, "group": 2, "axis": self.n_dof, "full": self.n_dof}[self.share]
-        if self.name == "centers":
-            return (N_RULES,) if self.share == "shared" else (rows, N_RULES)
-        return (rows, N_RULES) if self.share == "full" else (rows,)
-
 
 @dataclasses.dataclass(frozen=True)
 class ParamSpace:

@@ -160,7 +160,8 @@ def _lbfgs_update(setup, space, obj, opt, g, state, raw, v, sc, scales):
     return opt.update(g, state, raw, value=v, grad=g, value_fn=value_fn)
 
 
-def _grad_fn(mode: str):
+def grad_fn(mode: str):
+    """The compiled (loss, Aux, gradient) of ``tune.mode`` ("reverse" or "forward")."""
     return value_and_grad_reverse if mode == "reverse" else value_and_grad_forward
 
 
@@ -195,7 +196,7 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
     polish = make_optimizer({**op, "name": "lbfgs"}, 1)[0] if total > o["iterations"] else None
     stalled, stopped, phase_start, switched_at = False, None, 0, None
     state = opt.init(raw)
-    grad = _grad_fn(o["mode"])
+    grad = grad_fn(o["mode"])
     rows, best, best_it, best_raw = [], math.inf, 0, raw
     grad_times, val_times = [], []
     tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()

@@ -255,10 +255,36 @@ def summary(ws, pb, res, cost: dict, rows: list) -> dict:
     }
 
 
+def corner_record(pb, res, cor: dict, is_corner) -> dict:
+    """The search against the box's corners: the worst corner, whether the search's worst point is a corner, and
+    whether the search found more than every corner (its confirmed J at dt against the corners' at dt)."""
+    names = pb.box.names
+    w = cor["worst"]
+    j_search = float(res.confirm["J_true"][0]) if len(res.picked) else math.nan
+    return {
+        "n": cor["n"],
+        "exhaustive": cor["exhaustive"],
+        "rule": "every corner of the box for d <= 10, else a seeded sample of 1024; plain forward runs at dt",
+        "simulations": cor["n"],
+        "worst_J": float(cor["J"][w]),
+        "worst": {n: float(v) for n, v in zip(names, cor["x"][w], strict=True)},
+        "search_J": j_search,
+        "search_point_is_corner": bool(is_corner(res.u[:1])[0]) if len(res.picked) else None,
+        "search_minus_worst_corner": j_search - float(cor["J"][w]),
+    }
+
+
 def run(ws, out: str, progress=sys.stderr):
     """Search, confirm and write every output into ``out`` atomically; returns (Problem, WorstCase, summary)."""
     from afsmc_jax.runtime import provenance
-    from afsmc_jax.studies.worstcase.search import find_worst, forward_cost, nominal_scenario, problem
+    from afsmc_jax.studies.worstcase.search import (
+        evaluate_corners,
+        find_worst,
+        forward_cost,
+        is_corner,
+        nominal_scenario,
+        problem,
+    )
 
     out = os.path.abspath(out)
     try:
@@ -276,6 +302,7 @@ def run(ws, out: str, progress=sys.stderr):
     rows = point_rows(pb, res)
     h = history_arrays(pb, res.ascent)
     summ = summary(ws, pb, res, cost, rows)
+    summ["corners"] = corner_record(pb, res, evaluate_corners(pb, seed=ws.options["seed"]), is_corner)
     summ["versions"] = provenance.versions()
     with fileio.staging_dir(out) as tmp:
         write_csv(os.path.join(tmp, "worst.csv"), rows)

@@ -188,6 +188,36 @@ def evaluate_points(pb: Problem, x, gains=None, dt_factor: int = 1) -> dict:
     return evaluate_scenario(pb, scenario(pb, x, gains), dt_factor)
 
 
+MAX_CORNER_DIMS = 10  # up to 2^10 = 1024 corners are all evaluated; beyond, a seeded sample of CORNER_SAMPLE
+CORNER_SAMPLE = 1024
+
+
+def corners(d: int, seed: int = 0, max_dims: int = MAX_CORNER_DIMS, sample: int = CORNER_SAMPLE):
+    """(u (k, d) in {0, 1}^d, exhaustive): every corner of the unit cube for d <= max_dims, else ``sample`` distinct
+    corners drawn uniformly with ``seed``."""
+    if d <= max_dims:
+        k = np.arange(2**d)
+        return ((k[:, None] >> np.arange(d)[None, :]) & 1).astype(np.float64), True
+    rng = np.random.default_rng(seed)
+    u = np.unique(rng.integers(0, 2, size=(4 * sample, d)), axis=0)
+    return u[rng.permutation(len(u))[:sample]].astype(np.float64), False
+
+
+def is_corner(u, tol: float = 1e-3) -> np.ndarray:
+    """(k,) whether each unit-cube point (k, d) lies on a corner (every coordinate within tol of 0 or 1)."""
+    u = np.asarray(u, np.float64)
+    return np.all((u <= tol) | (u >= 1 - tol), axis=-1)
+
+
+def evaluate_corners(pb: Problem, gains=None, seed: int = 0, chunk: int = 256) -> dict:
+    """J at the corners of the box (:func:`corners`) by plain forward runs at dt: the baseline the search must beat
+    where the worst case sits on a corner. {"n", "exhaustive", "J" (k,), "u" (k, d), "worst": index}."""
+    u, exhaustive = corners(pb.box.size, seed)
+    x = np.asarray(pb.box.physical(jnp.asarray(u)))
+    J = np.concatenate([evaluate_points(pb, x[i : i + chunk], gains)["J_true"] for i in range(0, len(x), chunk)])
+    return {"n": len(u), "exhaustive": exhaustive, "J": J, "u": u, "x": x, "worst": int(np.nanargmax(J))}
+
+
 # --------------------------------------------------------------------------------------------------
 # the search
 
