@@ -1,6 +1,6 @@
 """Global sensitivity of the AFSMC and SMC-sat to ten uncertain inputs (Sobol' indices) -> results/sensitivity/.
 
-``python experiments/sensitivity.py [--out results/sensitivity] [--work build/sensitivity] [--n 256] [--fresh]``
+``python experiments/sensitivity.py [--out results/sensitivity] [--work build/sensitivity] [--n 512] [--fresh]``
 
 Ten factors, uniform unless said otherwise: the model-error factors a_D in [0.7, 1.1], a_C in [0.6, 1.0],
 a_B in [0.8, 1.02] (above a_B* ~ 1 + A lam / k_max ~ 1.0045 the loop is predicted unstable); the payload m in

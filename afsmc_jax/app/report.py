@@ -47,7 +47,10 @@ EXPERIMENTS = (
     "realism",
     "modes",
 )
-# further runs of an experiment whose files its section holds (tuning's gradients.json: --measure-gradients)
+# the arguments of each experiment's run here: the robustness sweeps start over (their chunks are not committed, and a
+# resume at another code version or config is refused: studies/sweep/run.py), then any further runs whose files the
+# section holds (tuning's gradients.json: --measure-gradients)
+RUN_ARGS = {"robustness": ["--fresh"]}
 EXTRA_RUNS = {"tuning": (["--measure-gradients"],)}
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
@@ -202,7 +205,7 @@ def main(argv=None) -> int:
             return 2
     for name, run in mains.items():
         t0 = time.perf_counter()
-        for extra in ([], *EXTRA_RUNS.get(name, ())):
+        for extra in (RUN_ARGS.get(name, []), *EXTRA_RUNS.get(name, ())):
             print(f"afsmc report: running experiment {' '.join([name, *extra])}", flush=True)
             rc = run(list(extra))
             if rc:
