@@ -1,12 +1,12 @@
 """``afsmc report``: run the experiments, then assemble ``results/REPORT.md`` from their reports.
 
 Each experiment (``experiments/<name>.py``, a ``main(argv)``) writes ``results/<name>/REPORT.md`` with its
-figures, config and versions beside it. ``afsmc report`` runs them in order -- paper (the same as
-``afsmc reproduce``), ablations, robustness, boundary, sensitivity, tuning, minmax, worstcase, realism, modes;
-each is resumable or cheap to rerun -- and then collects every ``results/*/REPORT.md`` in a fixed order (then any
-others, alphabetically), each under its own heading with a link, so the top-level report grows as experiments are
-added. ``afsmc bench`` and ``experiments/sweep_scale.py`` are not rerun here (they want the machine to
-themselves); their stored sections are included. ``--assemble-only`` just collects; ``--only a,b`` runs a
+figures, config and versions beside it. ``afsmc report`` runs them in order, each in a process of its own --
+paper (the same as ``afsmc reproduce``), ablations, robustness, boundary, sensitivity, tuning, minmax, worstcase,
+realism, modes; each is resumable or cheap to rerun -- and then collects every ``results/*/REPORT.md`` in a fixed
+order (then any others, alphabetically), each under its own heading with a link, so the top-level report grows as
+experiments are added. ``afsmc bench`` and ``experiments/sweep_scale.py`` are not rerun here (they want the machine
+to themselves); their stored sections are included. ``--assemble-only`` just collects; ``--only a,b`` runs a
 subset. Every section records the commit it was made at (``versions.json``); sections made at different
 commits are not assembled unless ``--allow-mixed`` is given, and then the report says which is which.
 """
@@ -14,9 +14,9 @@ commits are not assembled unless ``--allow-mixed`` is given, and then the report
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -155,15 +155,18 @@ def write(results_dir: str, allow_mixed: bool = False) -> str:
     return path
 
 
-def _experiment(name: str):
-    """The ``main`` of ``experiments/<name>.py`` (scripts live beside the package in the source tree)."""
+def _experiment(name: str) -> str:
+    """The path of ``experiments/<name>.py`` (scripts live beside the package in the source tree)."""
     path = os.path.join(ROOT, "experiments", f"{name}.py")
     if not os.path.isfile(path):
         raise SystemExit(f"afsmc report: error: {path} not found (run from a source checkout: pip install -e .)")
-    spec = importlib.util.spec_from_file_location(f"afsmc_experiment_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+    return path
+
+
+def _run(path: str, args: list[str]) -> int:
+    """One experiment in a process of its own: ten experiments' compiled programs in one process ran out of memory
+    mappings (LLVM "Unable to allocate section memory" at vm.max_map_count 65530, with 23 GB free)."""
+    return subprocess.run([sys.executable, path, *args], cwd=ROOT).returncode
 
 
 def main(argv=None) -> int:
@@ -203,11 +206,11 @@ def main(argv=None) -> int:
                 file=sys.stderr,
             )
             return 2
-    for name, run in mains.items():
+    for name, path in mains.items():
         t0 = time.perf_counter()
         for extra in (RUN_ARGS.get(name, []), *EXTRA_RUNS.get(name, ())):
             print(f"afsmc report: running experiment {' '.join([name, *extra])}", flush=True)
-            rc = run(list(extra))
+            rc = _run(path, list(extra))
             if rc:
                 print(f"afsmc report: error: experiment {name} failed (exit {rc})", file=sys.stderr)
                 return int(rc)
