@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import make_scenario
-from test_lyapunov import loop_setup
+from helpers import loop_setup
 
 from afsmc_jax.core import model
 from afsmc_jax.core.controllers import ControllerSpec

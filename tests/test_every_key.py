@@ -12,9 +12,9 @@ import os
 
 import numpy as np
 import pytest
+from helpers import SWEEP, example_sets, toml_value
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_schema import _toml, example_sets
 
 from afsmc_jax.app import cli
 from afsmc_jax.app import sweep as sweep_cli
@@ -23,14 +23,6 @@ from afsmc_jax.config.schema import KEYS
 from afsmc_jax.core.stability import stable_dt_estimate
 
 SHORT = "sim.t_final=0.01"  # 10 steps: the compile is the cost
-SWEEP = """[sweep]
-n = 2
-chunk_size = 2
-[sample."estimate.a_B"]
-dist = "uniform"
-low = 0.7
-high = 0.71
-"""
 
 
 def _argv(sets):
@@ -97,7 +89,7 @@ def overrides(draw):
         name = draw(_NAMES)
         key = next((k for k in KEYS if k.name == name), None)
         if key is not None and draw(st.booleans()):
-            items += [*key.example_with, f"{name}={_toml(key.example)}"]
+            items += [*key.example_with, f"{name}={toml_value(key.example)}"]
         else:
             items.append(f"{name}={draw(_GARBAGE)}")
     return items

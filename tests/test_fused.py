@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import varied
 
 from afsmc_jax.bench.workload import DT, workload
 from afsmc_jax.core.batch import simulate_batch, to_batch_last
@@ -69,37 +70,8 @@ def test_kernel_is_used_and_matches_the_xla_loop_in_float64():
     assert "afsmc_fused_step" not in hlo("xla")
 
 
-def _varied(B=12, seed=3):
-    """The workload with every input the kernel's constants read made to differ: a plant that is not the
-    controller's model and differs per sample (masses, lengths, stiffness, gravity, modal and Rayleigh damping),
-    per-rule centres and widths, a deflected and moving initial state."""
-    rng = np.random.default_rng(seed)
-    sc = workload(B, jnp.float64)
-    u = lambda lo, hi, *shape: jnp.asarray(rng.uniform(lo, hi, (B, *shape)))  # noqa: E731
-    p = sc.plant
-    plant = dataclasses.replace(
-        p,
-        m1=p.m1 * u(0.8, 1.2),
-        m2=p.m2 * u(0.8, 1.2),
-        m=p.m * u(0.5, 1.5),
-        l1=p.l1 * u(0.9, 1.1),
-        l2=p.l2 * u(0.9, 1.1),
-        g=p.g * u(0.95, 1.05),
-        EI1=p.EI1 * u(0.7, 1.3),
-        EI2=p.EI2 * u(0.7, 1.3),
-        zeta=u(0.0, 0.05, 4),
-        rayleigh_alpha=u(0.0, 0.5),
-        rayleigh_beta=u(0.0, 1e-4),
-    )
-    g = sc.gains
-    gains = dataclasses.replace(g, centers=g.centers + u(-0.3, 0.3, 6, 1), widths=g.widths * u(0.5, 2.0, 6, 5))
-    z0 = sc.z0 + u(-0.01, 0.01, 6)
-    zdot0 = sc.zdot0 + u(-0.05, 0.05, 6)
-    return sc._replace(plant=plant, gains=gains, z0=z0, zdot0=zdot0)
-
-
-def test_matches_with_every_constant_varied():
-    sc = _varied()
+def test_matches_with_every_constantvaried():
+    sc = varied()
     assert not np.allclose(sc.plant.m, sc.model.m)
     setup = dataclasses.replace(SETUP, n_steps=200)
     ref, got = (simulate_batch(dataclasses.replace(setup, kernel=k), sc) for k in ("xla", "fused"))

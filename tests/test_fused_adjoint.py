@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_fused import _varied
+from helpers import varied
 
 from afsmc_jax.bench.workload import DT
 from afsmc_jax.core.batch import to_batch_last
@@ -89,7 +89,7 @@ def _poisoned(sc):
     "checkpoint", [N, pytest.param(0, marks=pytest.mark.slow), pytest.param(7, marks=pytest.mark.slow)]
 )
 def test_gradient_equals_the_xla_loops(checkpoint):
-    sc = to_batch_last(_poisoned(_varied(B=10)))
+    sc = to_batch_last(_poisoned(varied(B=10)))
     setup = dataclasses.replace(SETUP, checkpoint=checkpoint)
     sol = run(dataclasses.replace(setup, kernel="xla"), sc)
     status = np.asarray(sol.status)
@@ -108,7 +108,7 @@ def test_gradient_equals_the_xla_loops(checkpoint):
 
 
 def test_float32_within_1e_4_of_the_float64_gradient():
-    sc64 = to_batch_last(_varied(B=6))
+    sc64 = to_batch_last(varied(B=6))
     sc32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, sc64)
     setup = dataclasses.replace(SETUP, n_steps=30, checkpoint=30, max_rate=50.0)
     ref = jax.jit(jax.grad(lambda s: _loss(dataclasses.replace(setup, kernel="xla"), s)))(sc64)
@@ -117,7 +117,7 @@ def test_float32_within_1e_4_of_the_float64_gradient():
 
 
 def test_the_gradient_calls_the_adjoint_and_the_forward_run_is_unchanged():
-    sc = to_batch_last(_varied(B=4))
+    sc = to_batch_last(varied(B=4))
     setup = dataclasses.replace(SETUP, kernel="fused", n_steps=20, checkpoint=20)
     rev = dataclasses.replace(setup, reverse=True)
     hlo = jax.jit(jax.grad(lambda s: _loss(rev, s))).lower(sc).as_text()

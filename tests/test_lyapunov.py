@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import make_scenario, random_states
+from helpers import LYAPUNOV_DT, LYAPUNOV_N_STEPS, loop_setup
 from scipy.integrate import cumulative_simpson
 
 from afsmc_jax.core import model
@@ -30,16 +31,9 @@ from afsmc_jax.core.simulate import SimSetup, closed_loop_rhs, simulate
 from afsmc_jax.core.solution import STATUS_OK
 
 EXACT = Estimate(1.0, 1.0, 1.0)
-DT, N_STEPS = 2.5e-4, 400  # 0.1 s: the reaching phase, where s^T A s is large and V falls by a third
+DT, N_STEPS = LYAPUNOV_DT, LYAPUNOV_N_STEPS  # 0.1 s: the reaching phase (tests/helpers.py)
 # theta1' != 0 at the start, so that the printed C's defect (proportional to theta1' s1) shows from t = 0
 ZDOT0 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
-
-
-def loop_setup(variant, **kw):
-    """The run of the Lyapunov tests (shared with tests/test_controller_properties.py: one compile each)."""
-    return SimSetup(
-        plant_model=variant, controller=ControllerSpec("afsmc", variant), dt=DT, n_steps=N_STEPS, save_every=1, **kw
-    )
 
 
 def exact_scenario():

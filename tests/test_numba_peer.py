@@ -13,6 +13,7 @@ import re
 
 import numpy as np
 import pytest
+from helpers import rel
 
 pytest.importorskip("numba")
 
@@ -33,11 +34,6 @@ def _run(dtype, **kw):
     return numba_peer.simulate_numba(*leaves, **opts), simulate_numpy(*leaves, **opts)
 
 
-def _rel(a, b, rows=slice(None)):
-    a, b = np.asarray(a, np.float64)[rows], np.asarray(b, np.float64)[rows]
-    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
-
-
 @pytest.fixture(scope="module")
 def f64():
     return _run(np.float64)
@@ -55,7 +51,7 @@ def test_float64_matches_the_numpy_twin(f64):
     np.testing.assert_array_equal(nb["t_fail"], ref["t_fail"])
     for k in KEYS:
         assert nb[k].shape == ref[k].shape, k
-        assert _rel(nb[k], ref[k]) <= 1e-9, k
+        assert rel(nb[k], ref[k]) <= 1e-9, k
 
 
 def test_transient_delays_the_metrics():
@@ -66,7 +62,7 @@ def test_transient_delays_the_metrics():
     held = nb["status"] == 0
     np.testing.assert_array_equal(nb["n"][held], np.sum(np.arange(N_STEPS) * DT >= transient))
     for k in KEYS:
-        assert _rel(nb[k], ref[k]) <= 1e-9, k
+        assert rel(nb[k], ref[k]) <= 1e-9, k
 
 
 def test_float32_computes_in_float32_and_tracks_the_twin(f32, f64):
@@ -87,7 +83,7 @@ def test_float32_computes_in_float32_and_tracks_the_twin(f32, f64):
     assert np.all(np.abs(nb["t_fail"][bad] - ref64["t_fail"][bad]) <= 5 * DT)
     held = (nb["status"] == 0) & (ref["status"] == 0)
     for k in KEYS:
-        assert _rel(nb[k], ref[k], held) <= 1e-3, k
+        assert rel(nb[k], ref[k], held) <= 1e-3, k
 
 
 def test_bench_entry_and_text():

@@ -5,7 +5,7 @@ compute; the top-level results/REPORT.md is written only beside a command's defa
 import os
 
 import pytest
-from test_every_key import SWEEP  # the one-chunk sweep of 2 samples
+from helpers import SWEEP  # the one-chunk sweep of 2 samples
 
 from afsmc_jax.app import cli
 from afsmc_jax.app import sweep as sweep_cli

@@ -3,22 +3,12 @@
 import os
 
 import pytest
+from helpers import example_sets, toml_value
 
 from afsmc_jax.config import DEFAULTS, ConfigError, load_config
 from afsmc_jax.config.schema import KEYS, paper_toml
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _toml(v):
-    import json
-
-    return json.dumps(v) if not isinstance(v, bool) else ("true" if v else "false")
-
-
-def example_sets(k) -> list[str]:
-    """The --set strings that put key k at its example value (with the keys it needs)."""
-    return [*k.example_with, f"{k.name}={_toml(k.example)}"]
 
 
 def test_paper_toml_is_generated_from_the_schema():
@@ -47,5 +37,5 @@ def test_example_is_valid_and_not_the_default(key):
 @pytest.mark.parametrize("key", [k for k in KEYS if k.needs], ids=[k.name for k in KEYS if k.needs])
 def test_a_value_its_switch_ignores_is_an_error_naming_the_key(key):
     with pytest.raises(ConfigError) as exc:
-        load_config(None, [f"{key.name}={_toml(key.example)}"])
+        load_config(None, [f"{key.name}={toml_value(key.example)}"])
     assert exc.value.key == key.name and key.needs[0] in str(exc.value)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import rel
 
 from afsmc_jax.bench import numba_peer, simd_peer
 from afsmc_jax.bench.peers import _numpy_leaves
@@ -33,17 +34,12 @@ def _run(dtype, B=B, **kw):
     return simd_peer.simulate_simd(*leaves, **opts), simulate_numpy(*leaves, **opts)
 
 
-def _rel(a, b, rows=slice(None)):
-    a, b = np.asarray(a, np.float64)[rows], np.asarray(b, np.float64)[rows]
-    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
-
-
 def _assert_matches(got, ref, tol=1e-9):
     np.testing.assert_array_equal(got["status"], ref["status"])
     np.testing.assert_array_equal(got["t_fail"], ref["t_fail"])
     for k in KEYS:
         assert got[k].shape == ref[k].shape, k
-        assert _rel(got[k], ref[k]) <= tol, k
+        assert rel(got[k], ref[k]) <= tol, k
 
 
 def test_float64_matches_the_numpy_twin():
@@ -74,7 +70,7 @@ def test_float32_tracks_the_twin():
     held = (got["status"] == 0) & (ref["status"] == 0)
     assert held.sum() >= B // 2
     for k in KEYS:
-        assert _rel(got[k], ref[k], held) <= 1e-3, k
+        assert rel(got[k], ref[k], held) <= 1e-3, k
 
 
 def test_bench_entry_and_text():

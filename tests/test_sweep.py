@@ -15,44 +15,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers import N, write_cfg
 
 from afsmc_jax.app import sweep as sweep_cli
 from afsmc_jax.config import ConfigError
 from afsmc_jax.core import batch
 from afsmc_jax.studies import sampling, sweep
-
-TOML = """
-[sim]
-t_final = 0.05
-x64 = false
-transient = 0.01
-save_every = 5
-reach_tol = 1.0e3  # 50 ms runs are still reaching: the settle test is not what this sweep tests
-[sweep]
-name = "tiny"
-n = {n}
-seed = 7
-chunk_size = {chunk}
-[sample."estimate.a_B"]
-dist = "uniform"
-low = 0.5
-high = 0.95
-[sample."plant.m"]
-dist = "log-uniform"
-low = 20.0
-high = 300.0
-[sample."gains.lam[1]"]
-dist = "normal"
-mean = 100.0
-sigma = 10.0
-low = 60.0
-"""
-N, CHUNK = 10, 4
-
-
-def write_cfg(path, n=N, chunk=CHUNK):
-    path.write_text(TOML.format(n=n, chunk=chunk))
-    return str(path)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import os
 import shutil
 
 import pandas as pd
-from test_sweep import write_cfg  # the tiny sweep of test_sweep.py (tests/ is on sys.path)
+from helpers import write_cfg  # the tiny sweep of tests/test_sweep.py
 
 from afsmc_jax.app import sweep as sweep_cli
 from afsmc_jax.core import batch

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import sympy as sp
+from helpers import close
 from sympy.simplify.fu import TR8, TR10i
 
 import afsmc_jax  # noqa: F401  (enables float64 in JAX)
@@ -269,17 +270,8 @@ def _call(f, p, z, zd, *extra):
 
 
 def _close(actual, expected, what, rtol=RTOL):
-    """Elementwise rtol plus an absolute floor of rtol * max|expected| (entries span many decades)."""
-    actual, expected = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
-    scale = max(np.max(np.abs(expected)), 1e-300)
-    err = np.abs(actual - expected)
-    bad = err > rtol * (np.abs(expected) + scale)
-    if np.any(bad):
-        idx = np.argwhere(bad)
-        raise AssertionError(
-            f"{what}: {len(idx)} entries differ (worst rel err {np.max(err) / scale:.3e}); "
-            f"indices {idx.tolist()[:12]}\nactual=\n{actual}\nexpected=\n{expected}"
-        )
+    """tests/helpers.close at this module's tolerance."""
+    close(actual, expected, what, rtol)
 
 
 def _j(a):

@@ -1,0 +1,139 @@
+"""Helpers several test modules share (no test module imports another): the tiny sweep, the one-chunk sweep of the
+every-key test, the Lyapunov tests' run, the fused tests' varied workload, the schema's example --set strings."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+
+from afsmc_jax.bench.workload import workload
+from afsmc_jax.core.controllers import ControllerSpec
+from afsmc_jax.core.simulate import SimSetup
+
+# ---- the Lyapunov tests' run (tests/test_lyapunov.py, tests/test_controller_properties.py: one compile each)
+LYAPUNOV_DT, LYAPUNOV_N_STEPS = 2.5e-4, 400  # 0.1 s: the reaching phase, where s^T A s is large and V falls by a third
+
+
+def loop_setup(variant, **kw):
+    """The run of the Lyapunov tests (shared with tests/test_controller_properties.py: one compile each)."""
+    return SimSetup(
+        plant_model=variant,
+        controller=ControllerSpec("afsmc", variant),
+        dt=LYAPUNOV_DT,
+        n_steps=LYAPUNOV_N_STEPS,
+        save_every=1,
+        **kw,
+    )
+
+
+# ---- the fused step's tests (tests/test_fused.py, tests/test_fused_adjoint.py)
+def varied(B=12, seed=3):
+    """The workload with every input the kernel's constants read made to differ: a plant that is not the
+    controller's model and differs per sample (masses, lengths, stiffness, gravity, modal and Rayleigh damping),
+    per-rule centres and widths, a deflected and moving initial state."""
+    rng = np.random.default_rng(seed)
+    sc = workload(B, jnp.float64)
+    u = lambda lo, hi, *shape: jnp.asarray(rng.uniform(lo, hi, (B, *shape)))  # noqa: E731
+    p = sc.plant
+    plant = dataclasses.replace(
+        p,
+        m1=p.m1 * u(0.8, 1.2),
+        m2=p.m2 * u(0.8, 1.2),
+        m=p.m * u(0.5, 1.5),
+        l1=p.l1 * u(0.9, 1.1),
+        l2=p.l2 * u(0.9, 1.1),
+        g=p.g * u(0.95, 1.05),
+        EI1=p.EI1 * u(0.7, 1.3),
+        EI2=p.EI2 * u(0.7, 1.3),
+        zeta=u(0.0, 0.05, 4),
+        rayleigh_alpha=u(0.0, 0.5),
+        rayleigh_beta=u(0.0, 1e-4),
+    )
+    g = sc.gains
+    gains = dataclasses.replace(g, centers=g.centers + u(-0.3, 0.3, 6, 1), widths=g.widths * u(0.5, 2.0, 6, 5))
+    z0 = sc.z0 + u(-0.01, 0.01, 6)
+    zdot0 = sc.zdot0 + u(-0.05, 0.05, 6)
+    return sc._replace(plant=plant, gains=gains, z0=z0, zdot0=zdot0)
+
+
+# ---- config examples (tests/test_schema.py, tests/test_every_key.py)
+def toml_value(v):
+    return json.dumps(v) if not isinstance(v, bool) else ("true" if v else "false")
+
+
+def example_sets(k) -> list[str]:
+    """The --set strings that put key k at its example value (with the keys it needs)."""
+    return [*k.example_with, f"{k.name}={toml_value(k.example)}"]
+
+
+# ---- the tiny sweep (tests/test_sweep.py, tests/test_sweep_resume.py)
+TOML = """
+[sim]
+t_final = 0.05
+x64 = false
+transient = 0.01
+save_every = 5
+reach_tol = 1.0e3  # 50 ms runs are still reaching: the settle test is not what this sweep tests
+[sweep]
+name = "tiny"
+n = {n}
+seed = 7
+chunk_size = {chunk}
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.5
+high = 0.95
+[sample."plant.m"]
+dist = "log-uniform"
+low = 20.0
+high = 300.0
+[sample."gains.lam[1]"]
+dist = "normal"
+mean = 100.0
+sigma = 10.0
+low = 60.0
+"""
+N, CHUNK = 10, 4
+
+
+def write_cfg(path, n=N, chunk=CHUNK):
+    path.write_text(TOML.format(n=n, chunk=chunk))
+    return str(path)
+
+
+# ---- the one-chunk sweep of 2 samples (tests/test_every_key.py, tests/test_outputs.py)
+SWEEP = """[sweep]
+n = 2
+chunk_size = 2
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.7
+high = 0.71
+"""
+
+
+# ---- comparisons (tests/test_nmode.py, tests/test_symbolic.py; tests/test_numba_peer.py, tests/test_simd_peer.py)
+def close(actual, expected, what, rtol):
+    """Elementwise rtol plus an absolute floor of rtol * max|expected| (entries span many decades)."""
+    actual, expected = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
+    assert actual.shape == expected.shape, f"{what}: shape {actual.shape} != expected {expected.shape}"
+    scale = max(np.max(np.abs(expected)), 1e-300)
+    err = np.abs(actual - expected)
+    bad = err > rtol * (np.abs(expected) + scale)
+    if np.any(bad):
+        idx = np.argwhere(bad)
+        first = tuple(idx[0])
+        raise AssertionError(
+            f"{what}: {len(idx)} entries differ (worst rel err {np.max(err) / scale:.3e}); "
+            f"indices {idx.tolist()[:12]}; first {first}: actual {actual[first]!r}, expected {expected[first]!r}"
+            f"\nactual=\n{actual}\nexpected=\n{expected}"
+        )
+
+
+def rel(a, b, rows=slice(None)):
+    """max |a - b| / max |b| over ``rows``."""
+    a, b = np.asarray(a, np.float64)[rows], np.asarray(b, np.float64)[rows]
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
