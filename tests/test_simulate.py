@@ -400,7 +400,7 @@ def test_a_loop_of_the_public_step_is_run(setup):
 
     def my_scan(sc):
         st = jax.lax.scan(lambda s, _: (step(setup, sc, s), None), init(setup, sc), None, length=setup.n_steps)[0]
-        return solution(setup, st)
+        return solution(st)
 
     _assert_same_solution(ref, jax.jit(my_scan)(sc))
 
@@ -410,7 +410,7 @@ def test_a_loop_of_the_public_step_is_run(setup):
     for _ in range(setup.n_steps):
         st = one(setup, sc, st)
     assert int(st.i) == setup.n_steps
-    _assert_same_solution(ref, solution(setup, st), rtol=1e-13 if setup.control_every else 0.0)
+    _assert_same_solution(ref, solution(st), rtol=1e-13 if setup.control_every else 0.0)
 
 
 def test_auto_falling_back_warns_once_naming_why_and_provenance_records_it(monkeypatch):

@@ -54,6 +54,10 @@ def plugins() -> dict[str, Backend]:
     return {ep.name: ep.load() for ep in entry_points(group=GROUP)}
 
 
+def _not_installed() -> str:
+    return f"no backend {FUSED!r} is installed (entry point group {GROUP})"
+
+
 def native() -> Backend | None:
     """The fused backend, or None if none is installed."""
     return plugins().get(FUSED)
@@ -63,7 +67,7 @@ def unsupported_setup(setup) -> str | None:
     """Why the fused step cannot run ``setup`` (static checks, then whether it is built here); None if it can."""
     b = native()
     if b is None:
-        return f"no backend {FUSED!r} is installed (entry point group {GROUP})"
+        return _not_installed()
     why = b.supports_setup(setup)
     if why is None and not b.available():
         why = b.description()
@@ -74,7 +78,7 @@ def unsupported(setup, sc) -> str | None:
     """Why the fused step cannot run (setup, scenario) here, naming the setting; None if it can."""
     b = native()
     if b is None:
-        return f"no backend {FUSED!r} is installed (entry point group {GROUP})"
+        return _not_installed()
     return b.supports(setup, sc)
 
 
@@ -109,7 +113,7 @@ def choose(setup, sc) -> Backend | None:
 
 def _description() -> str:
     b = native()
-    return b.description() if b is not None else f"not installed (entry point group {GROUP})"
+    return b.description() if b is not None else _not_installed()
 
 
 provenance.register("fused_kernel", _description)

@@ -525,7 +525,7 @@ def step(setup: SimSetup, sc: Scenario, state: LoopState) -> LoopState:
     return _stepper(setup, sc).step(state)
 
 
-def solution(setup: SimSetup, state: LoopState, traj: dict | None = None) -> Solution:
+def solution(state: LoopState, traj: dict | None = None) -> Solution:
     """The :class:`Solution` of a loop that ended in ``state``; ``traj`` the recorded trajectory (None: none)."""
     traj = traj if traj is not None else dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])
     return Solution(
@@ -551,7 +551,7 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     carry = loop.init()
 
     if setup.save_every == 0:
-        return solution(setup, _scan_metrics_only(setup, loop.step, carry))
+        return solution(_scan_metrics_only(setup, loop.step, carry))
     n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)
 
     def steps(c, n):
@@ -569,7 +569,7 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     ts = rec.i.astype(dtype) * jnp.asarray(setup.dt, dtype)
     outs = jax.vmap(loop.output)(rec)
     traj = jax.vmap(lambda t, st, o: _record(sc, t, (st.z, st.zdot, st.theta_k), (o.u, o.s, o.k)))(ts, rec, outs)
-    return solution(setup, carry, traj)
+    return solution(carry, traj)
 
 
 simulate = jax.jit(run, static_argnums=0)
