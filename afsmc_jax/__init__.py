@@ -8,6 +8,8 @@ The public API, in the order data flows (see docs/architecture.md)::
     sols = af.simulate_batch(setup, batched_scenario)  # a batch: chunked, batch-last, over devices
 
 * parameters: :class:`BoomParams` (plant), :class:`Gains` (designer / tuner), :class:`Estimate` (model error);
+* a controller: :class:`Controller` (init and control, pure functions; docs/controllers.md), its
+  :class:`ControlOutput`, the :class:`Model` of its estimates, and :class:`ControllerSpec` (kind, model, options);
 * a run: :class:`SimSetup` (static) and :class:`Scenario` (arrays); :func:`run` is the loop itself, un-jitted,
   for composing under your own ``jit`` / ``grad`` / ``vmap``; :func:`simulate` is it jitted;
   :func:`simulate_batch_last` runs a batch laid out batch-last (:func:`to_batch_last`), the compiled unit of
@@ -47,6 +49,7 @@ _EXPORTS = {
         ["simulate_batch", "simulate_batch_last", "to_batch_first", "to_batch_last"], "afsmc_jax.core.batch"
     ),
     **dict.fromkeys(["BoomParams", "Estimate", "Gains"], "afsmc_jax.core.params"),
+    **dict.fromkeys(["ControlOutput", "Controller", "ControllerSpec", "Model"], "afsmc_jax.core.controllers"),
     **dict.fromkeys(
         ["LoopState", "Scenario", "SimSetup", "init", "run", "simulate", "solution", "step"], "afsmc_jax.core.simulate"
     ),

@@ -96,6 +96,8 @@ def test_config_file_and_replace_existing(first_run, tmp_path, monkeypatch, caps
         (["plant.m1=-1"], "plant.m1"),
         (["sim.control_period=0.0015"], "sim.control_period"),
         (["plant.model=exact"], "plant.model"),
+        (["controller.k1=3"], "controller.k1"),  # a gain of another kind (sta), refused with afsmc
+        (["controller.kind=no_such_module:factory"], "controller.kind"),
     ],
 )
 def test_bad_set_exits_2_and_writes_nothing(tmp_path, capsys, sets, key):
@@ -206,3 +208,10 @@ def test_help_and_usage_errors_answer_without_importing_jax(argv):
     rc, jax_loaded = p.stdout.split("RESULT")[-1].split()
     assert rc == ("0" if argv[-1] == "--help" else "2"), p.stdout + p.stderr
     assert jax_loaded == "False", argv
+
+
+def test_unknown_controller_kind_names_a_close_match(tmp_path, capsys):
+    assert _run(["simulate", "--set", "controller.kind=afsm", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "controller.kind" in err and "did you mean 'afsmc'" in err
+    assert list(tmp_path.iterdir()) == []

@@ -174,6 +174,7 @@ def test_good_shapes_accepted():
     cfg = load_config(
         None,
         [
+            "controller.kind=fsmc",
             "controller.lam=[100,100,100,50,50,50]",
             f"controller.centers={[row] * 6}",
             "controller.widths=[0.1,0.1,0.1,0.2,0.2,0.2]",

@@ -160,8 +160,19 @@ def test_options_beyond_the_paper_without_their_arrays_are_refused():
 
 
 def test_only_the_afsmc_adapts():
-    assert ControllerSpec(kind="afsmc").adaptive
-    assert not any(ControllerSpec(kind=k).adaptive for k in ("smc", "smc_sat", "fsmc"))
+    from afsmc_jax.core.controllers import control
+    from afsmc_jax.core.reference import paper_reference
+
+    # theta_k moves under afsmc only: the other kinds of the paper's family return theta_dot = 0
+    z = jnp.array([2.0, 0.6, 0.01, 0.0, -0.01, 0.0])
+    zdot = jnp.zeros(6)
+    theta = jnp.zeros((6, 5))
+    args = (Gains.create(), Estimate(), model.BoomParams(), paper_reference, jnp.asarray(0.0), z, zdot, theta)
+    assert np.abs(np.asarray(control(ControllerSpec(kind="afsmc"), *args).state_dot)).max() > 0
+    for k in ("smc", "smc_sat", "fsmc"):
+        assert not np.any(np.asarray(control(ControllerSpec(kind=k), *args).state_dot))
+    with pytest.raises(ValueError, match="adaptation"):  # the adaptive-law modifications need an adaptive law
+        ControllerSpec(kind="smc_sat", adaptation=("sigma",))
 
 
 def test_a_spec_names_the_field_it_refuses():

@@ -7,6 +7,7 @@ from helpers import example_sets, toml_value
 
 from afsmc_jax.config import DEFAULTS, ConfigError, load_config
 from afsmc_jax.config.schema import KEYS, paper_toml
+from afsmc_jax.core.controllers import KINDS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -37,5 +38,16 @@ def test_example_is_valid_and_not_the_default(key):
 @pytest.mark.parametrize("key", [k for k in KEYS if k.needs], ids=[k.name for k in KEYS if k.needs])
 def test_a_value_its_switch_ignores_is_an_error_naming_the_key(key):
     with pytest.raises(ConfigError) as exc:
-        load_config(None, [f"{key.name}={toml_value(key.example)}"])
+        load_config(None, [*_switch_off(key), f"{key.name}={toml_value(key.example)}"])
     assert exc.value.key == key.name and key.needs[0] in str(exc.value)
+
+
+def _switch_off(key) -> list[str]:
+    """--set strings that turn the switch of ``key`` off: none where the defaults have it off; a controller kind that
+    does not read it for a gain the default kind reads."""
+    if not key.needs[1](DEFAULTS):
+        return []
+    for kind in KINDS:
+        if not key.needs[1]({**DEFAULTS, "controller": {**DEFAULTS["controller"], "kind": kind}}):
+            return [f'controller.kind="{kind}"']
+    raise AssertionError(f"no kind turns the switch of {key.name} off")

@@ -308,7 +308,7 @@ def test_recorded_outputs_are_the_controllers_at_the_recorded_states(control_eve
         for name in ("u", "s", "k"):
             np.testing.assert_allclose(getattr(sol, name)[j], getattr(out, name), rtol=1e-9, atol=1e-9, err_msg=name)
         if control_every and j + 1 < len(sol.t):  # the sampled adaptive law: Euler over the sample period
-            step = control_every * setup.dt * np.asarray(out.theta_dot)
+            step = control_every * setup.dt * np.asarray(out.state_dot)
             np.testing.assert_allclose(sol.theta_k[j + 1], np.asarray(sol.theta_k[j]) + step, rtol=1e-9, atol=1e-12)
 
 

@@ -68,7 +68,7 @@ def _plain_step_fn(setup):
             - model.coriolis_times(sc.plant, z, zdot, zdot, "consistent")
             - model.potential_forces(sc.plant, z, "consistent")
         )
-        return (zdot, jnp.linalg.solve(D, rhs), out.theta_dot), out
+        return (zdot, jnp.linalg.solve(D, rhs), out.state_dot), out
 
     def run(sc):
         x0 = (sc.z0, sc.zdot0, jnp.zeros((6, 5), sc.z0.dtype))

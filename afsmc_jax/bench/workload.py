@@ -7,6 +7,7 @@ throughput rows: one untimed call (compile plus first run), then the median of `
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -29,14 +30,15 @@ def workload(B: int, dtype, seed: int = 0) -> Scenario:
     lam = rng.uniform(60, 140, (B, 1)) * np.ones((1, 6))
     A = rng.uniform(2e4, 8e4, (B, 1)) * np.ones((1, 6))
     g = Gains.create()
+    # every gain at its default, broadcast over the batch, but lam and A drawn per sample
+    drawn = {"lam": jnp.asarray(lam, dtype), "A": jnp.asarray(A, dtype)}
     gains = Gains(
-        lam=jnp.asarray(lam, dtype),
-        A=jnp.asarray(A, dtype),
-        K=jnp.broadcast_to(jnp.asarray(g.K, dtype), (B, 6)),
-        phi=jnp.broadcast_to(jnp.asarray(g.phi, dtype), (B, 6)),
-        gamma=jnp.broadcast_to(jnp.asarray(g.gamma, dtype), (B, 6)),
-        centers=jnp.broadcast_to(jnp.asarray(g.centers, dtype), (B, 6, 5)),
-        widths=jnp.broadcast_to(jnp.asarray(g.widths, dtype), (B, 6, 5)),
+        **{
+            f.name: drawn.get(
+                f.name, jnp.broadcast_to(jnp.asarray(getattr(g, f.name), dtype), (B, *np.shape(getattr(g, f.name))))
+            )
+            for f in dataclasses.fields(Gains)
+        }
     )
     est = Estimate(
         a_D=jnp.asarray(rng.uniform(0.6, 1.2, B), dtype),

@@ -91,7 +91,8 @@ def scalar_or_vector(key: str, v: Any, n: int = N_DOF) -> float | list[float]:
 
 def enum(key: str, v: Any, choices) -> str:
     if not isinstance(v, str) or v not in choices:
-        raise ConfigError(key, f"{key} must be one of {', '.join(map(repr, choices))}, got {describe(v)}")
+        tip = did_you_mean(v, choices) if isinstance(v, str) else ""
+        raise ConfigError(key, f"{key} must be one of {', '.join(map(repr, choices))}, got {describe(v)}{tip}")
     return v
 
 

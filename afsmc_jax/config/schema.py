@@ -23,6 +23,7 @@ import textwrap
 from typing import Any, Callable
 
 from afsmc_jax.config.checks import ConfigError, did_you_mean
+from afsmc_jax.core.controllers import BUILTIN, resolve
 from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
 
 
@@ -77,6 +78,21 @@ def _lag(c):
 
 def _mod(name):
     return (f'"{name}" in controller.adaptation', lambda c: name in c["controller"]["adaptation"])
+
+
+def _reads(law, gain) -> bool:
+    """A config key reaches the law: it reads the gain from the built-in Gains (a law with its own gains pytree takes
+    its defaults, Controller.gains)."""
+    return law.gains is None and gain in law.reads
+
+
+def _read_by(gain):
+    """The switch of a gain: a controller.kind that reads it (core/controllers.py, Controller.reads)."""
+    kinds = [k for k, law in BUILTIN.items() if gain in law.reads]
+    return (
+        f"controller.kind in {kinds}",
+        lambda c: _reads(resolve(c["controller"]["kind"]), gain),
+    )
 
 
 _LAG = ('actuator.kind = "lag"', _lag)
@@ -173,7 +189,9 @@ KEYS: tuple[Key, ...] = (
         "afsmc",
         "-",
         'controller: "afsmc" (adaptive fuzzy SMC, eqs. 5-9); baselines "smc" '
-        '(K sgn s, eq. 4), "smc_sat" (K sat(s/phi)), "fsmc" (fixed fuzzy consequents)',
+        '(K sgn s, eq. 4), "smc_sat" (K sat(s/phi)), "fsmc" (fixed fuzzy consequents), "sta" (super-twisting), '
+        '"ntsm" (non-singular terminal SMC), "ctc" (computed torque), "pd" (PD + gravity compensation); or '
+        '"package.module:factory", a Controller of your own (this runs your code; docs/controllers.md)',
         "smc_sat",
     ),
     Key("controller.model", "consistent", "-", "model variant of D_hat, C_hat, B_hat (as plant.model)", "paper"),
@@ -200,8 +218,17 @@ KEYS: tuple[Key, ...] = (
         "sliding-surface slope lambda, a number or 6 (Section IV)",
         80.0,
         lower=_POS,
+        needs=_read_by("lam"),
     ),
-    Key("controller.A", _GAINS["A"], "N m s | N s", "gain on s, a number or 6 (Section IV)", 4.0e4, lower=_POS),
+    Key(
+        "controller.A",
+        _GAINS["A"],
+        "N m s | N s",
+        "gain on s, a number or 6 (Section IV)",
+        4.0e4,
+        lower=_POS,
+        needs=_read_by("A"),
+    ),
     Key(
         "controller.K",
         _GAINS["K"],
@@ -210,6 +237,8 @@ KEYS: tuple[Key, ...] = (
         "smallest round number above (1 - a_B) max|B_1| = 22,601 N m)",
         3.0e4,
         lower=_NONNEG,
+        example_with=('controller.kind="smc_sat"',),
+        needs=_read_by("K"),
     ),
     Key(
         "controller.phi",
@@ -218,6 +247,8 @@ KEYS: tuple[Key, ...] = (
         "boundary layer of smc_sat, pi/24 (the width of the ZE set)",
         0.2,
         lower=_POS,
+        example_with=('controller.kind="smc_sat"',),
+        needs=_read_by("phi"),
     ),
     Key(
         "controller.gamma",
@@ -226,6 +257,7 @@ KEYS: tuple[Key, ...] = (
         "adaptation gain, d theta_k/dt = gamma s xi(s) (eq. 9)",
         2.0,
         lower=_NONNEG,
+        needs=_read_by("gamma"),
     ),
     Key(
         "controller.centers",
@@ -234,6 +266,7 @@ KEYS: tuple[Key, ...] = (
         "centres of NB, NS, ZE, PS, PB: -pi/6, -pi/12, 0, "
         "pi/12, pi/6 (Section IV); 5 increasing numbers, or 6 lists of 5",
         [-0.6, -0.3, 0.0, 0.3, 0.6],
+        needs=_read_by("centers"),
     ),
     Key(
         "controller.widths",
@@ -242,6 +275,84 @@ KEYS: tuple[Key, ...] = (
         "width sigma of every set, pi/24 (Section IV); a number, 6, 5 or 6 lists of 5",
         0.2,
         lower=_POS,
+        needs=_read_by("widths"),
+    ),
+    Key(
+        "controller.k1",
+        _GAINS["k1"],
+        "unit of s^(1/2) / s",
+        "super-twisting gain on |s|^(1/2) sgn s of sta, a number or 6 (1.5 sqrt(L), L = 100)",
+        20.0,
+        example_with=('controller.kind="sta"',),
+        lower=_POS,
+        needs=_read_by("k1"),
+        paper=False,
+    ),
+    Key(
+        "controller.k2",
+        _GAINS["k2"],
+        "unit of s / s^2",
+        "super-twisting integral gain of sta, dv/dt = -k2 sgn s, a number or 6 (1.1 L, L = 100)",
+        150.0,
+        example_with=('controller.kind="sta"',),
+        lower=_POS,
+        needs=_read_by("k2"),
+        paper=False,
+    ),
+    Key(
+        "controller.beta",
+        _GAINS["beta"],
+        "(unit of zdot)^power / unit of z",
+        "terminal surface s = e + |edot|^power sgn(edot) / beta of ntsm, a number or 6",
+        5.0,
+        example_with=('controller.kind="ntsm"',),
+        lower=_POS,
+        needs=_read_by("beta"),
+        paper=False,
+    ),
+    Key(
+        "controller.power",
+        _GAINS["power"],
+        "-",
+        "power p/q of the terminal surface of ntsm, in (1, 2) (5/3: p = 5, q = 3)",
+        1.4,
+        example_with=('controller.kind="ntsm"',),
+        lower=_POS,
+        needs=_read_by("power"),
+        paper=False,
+    ),
+    Key(
+        "controller.eta",
+        _GAINS["eta"],
+        "unit of zddot",
+        "reaching gain of ntsm, a = ... - eta sgn s, a number or 6",
+        2.0,
+        example_with=('controller.kind="ntsm"',),
+        lower=_NONNEG,
+        needs=_read_by("eta"),
+        paper=False,
+    ),
+    Key(
+        "controller.wn",
+        _GAINS["wn"],
+        "rad/s",
+        "designed natural frequency of each axis of pd, a number or 6",
+        5.0,
+        example_with=('controller.kind="pd"',),
+        lower=_POS,
+        needs=_read_by("wn"),
+        paper=False,
+    ),
+    Key(
+        "controller.zeta_d",
+        _GAINS["zeta_d"],
+        "-",
+        "designed damping ratio of each axis of pd, a number or 6",
+        1.2,
+        example_with=('controller.kind="pd"',),
+        lower=_POS,
+        needs=_read_by("zeta_d"),
+        paper=False,
     ),
     Key("controller.actuated", "all", "-", '"joints": only u1, u2 act (u3..u6 = 0)', "joints", paper=False),
     Key(

@@ -25,14 +25,13 @@ from afsmc_jax.config.checks import (
 from afsmc_jax.config.schema import DEFAULTS, check_known
 from afsmc_jax.core import backends, integrators, model, nmode
 from afsmc_jax.core.actuators import ACTUATORS
-from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS
+from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS, resolve
 from afsmc_jax.core.disturbance import DISTURBANCES
-from afsmc_jax.core.params import N_DOF, N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, N_RULES, BoomParams, Estimate, Gains
 
 # Relative tolerance of "control_period is a multiple of dt".
 _MULTIPLE_RTOL = 1.0e-9
 PLANT_FIELDS = tuple(f.name for f in dataclasses.fields(BoomParams))
-GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
 
 
 def _matrix(key: str, v: list) -> list[list[float]]:
@@ -149,7 +148,7 @@ def validate(cfg: dict) -> Validated:
 
     # [controller]
     c, co = cfg["controller"], out["controller"]
-    co["kind"] = enum("controller.kind", c["kind"], KINDS)
+    co["kind"] = _kind(c["kind"])
     co["model"] = enum("controller.model", c["model"], model.VARIANTS)
     co["modes"] = integer("controller.modes", c["modes"], 1)
     n_c = co["modes"]
@@ -178,6 +177,9 @@ def validate(cfg: dict) -> Validated:
         gains = Gains.create(**{k: co[k] for k in (*GAIN_VECTORS, "centers", "widths")}, n_dof=N_c)
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
+    law = resolve(co["kind"])
+    if law.gains is not None:  # a user's controller with its own gains pytree: its defaults for N_c axes
+        gains = law.gains(N_c)
 
     co["actuated"] = enum("controller.actuated", c["actuated"], ACTUATED)
     co["qdot_feedback"] = positive("controller.qdot_feedback", c["qdot_feedback"], allow_zero=True)
@@ -293,6 +295,18 @@ def validate(cfg: dict) -> Validated:
     for key, need in schema.unused_values(out):
         raise ConfigError(key.name, f"{key.name} = {out[key.section][key.key]!r} needs {need} (else it has no effect)")
     return Validated(out, {"plant": plant, "gains": gains, "estimate": estimate})
+
+
+def _kind(kind) -> str:
+    """controller.kind: a built-in's name, or "package.module:factory" (imported here, so that a wrong path or a
+    factory that gives no Controller is refused before any compute)."""
+    if isinstance(kind, str) and ":" in kind:
+        try:
+            resolve(kind)
+        except ValueError as exc:
+            raise ConfigError("controller.kind", str(exc)) from None
+        return kind
+    return enum("controller.kind", kind, KINDS)
 
 
 def _as_list(v) -> list:

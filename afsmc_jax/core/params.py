@@ -111,6 +111,20 @@ DEFAULT_K = 2.5e4
 # Default boundary-layer width of SMC-sat [rad/s, like s]: the width of the fuzzy ZE set, so SMC-sat and the
 # fixed fuzzy SMC switch over the same band of s.
 DEFAULT_PHI = math.pi / 24
+# Defaults of the baselines beyond the paper (docs/controllers.md says how each was chosen).
+# Super-twisting: k1 = 1.5 sqrt(L), k2 = 1.1 L (Levant's rule of thumb) for a bound L = 100 [unit of s / s^2] on the
+# derivative of the perturbation of s' = w + d.
+DEFAULT_K1 = 15.0
+DEFAULT_K2 = 110.0
+# Non-singular terminal SMC (Feng, Yu and Man 2002): power p/q = 5/3, beta such that the sliding phase brings the
+# paper's initial error of beam 2 (0.52 rad) to zero in r / (r - 1) beta^(-1/r) |e|^(1 - 1/r) = 0.49 s, and a reaching
+# gain of 5 rad/s^2.
+DEFAULT_POWER = 5.0 / 3.0
+DEFAULT_BETA = 9.5
+DEFAULT_ETA = 5.0
+# PD with gravity compensation: each axis of the linearised loop at s^2 + 2 zeta wn s + wn^2.
+DEFAULT_WN = 10.0
+DEFAULT_ZETA_D = 0.8
 
 
 @pytree_dataclass
@@ -122,7 +136,14 @@ class Gains:
     phi: (6,) boundary-layer width of SMC-sat [same unit as s];
     gamma: (6,) adaptation gain of theta_k [-, paper: 1];
     centers: (6, 5) centres alpha of the NB, NS, ZE, PS, PB sets [unit of s];
-    widths: (6, 5) widths sigma of those sets [unit of s].
+    widths: (6, 5) widths sigma of those sets [unit of s];
+    k1, k2: (6,) super-twisting gains of ``sta`` [unit of s^(1/2) / s, unit of s / s^2];
+    beta, power, eta: (6,) the terminal surface s = e + |edot|^power sgn(edot) / beta of ``ntsm`` (1 < power < 2)
+    and its reaching gain [unit of zddot];
+    wn, zeta_d: (6,) the designed natural frequency [rad/s] and damping ratio [-] of each axis of ``pd``.
+
+    One pytree for every built-in kind (:mod:`afsmc_jax.core.controllers`), so that a sweep or a tuner sees the same
+    scenario whichever controller it runs; each kind reads its own fields (``Controller.reads``).
     """
 
     lam: Any
@@ -132,6 +153,13 @@ class Gains:
     gamma: Any
     centers: Any
     widths: Any
+    k1: Any
+    k2: Any
+    beta: Any
+    power: Any
+    eta: Any
+    wn: Any
+    zeta_d: Any
 
     @classmethod
     def create(
@@ -143,16 +171,26 @@ class Gains:
         gamma: Any = 1.0,
         centers: Any = PAPER_CENTERS,
         widths: Any = PAPER_WIDTH,
+        k1: Any = DEFAULT_K1,
+        k2: Any = DEFAULT_K2,
+        beta: Any = DEFAULT_BETA,
+        power: Any = DEFAULT_POWER,
+        eta: Any = DEFAULT_ETA,
+        wn: Any = DEFAULT_WN,
+        zeta_d: Any = DEFAULT_ZETA_D,
         n_dof: int = N_DOF,
     ) -> "Gains":
         """Validate and broadcast: scalars or one value per axis; centres (5,) or (n_dof, 5). ``n_dof``: the
         controller's axes, 2 + 2 modes (6: the paper's 2 modes per beam)."""
         out = {}
-        for name, value in dict(lam=lam, A=A, K=K, phi=phi, gamma=gamma).items():
+        values = dict(lam=lam, A=A, K=K, phi=phi, gamma=gamma, k1=k1, k2=k2, beta=beta, power=power, eta=eta, wn=wn)
+        for name, value in {**values, "zeta_d": zeta_d}.items():
             arr = np.asarray(value, dtype=float)
             if arr.shape not in ((), (n_dof,)):
                 raise ValueError(f"controller.{name} must be a scalar or a list of {n_dof}, got shape {arr.shape}")
-            _check_finite_positive(f"controller.{name}", arr, allow_zero=name in ("K", "gamma"))
+            _check_finite_positive(f"controller.{name}", arr, allow_zero=name in ("K", "gamma", "eta"))
+            if name == "power" and not np.all((arr > 1) & (arr < 2)):
+                raise ValueError(f"controller.power must be in (1, 2) (a terminal surface), got {arr.tolist()!r}")
             out[name] = np.broadcast_to(arr, (n_dof,)).copy()
         c = np.asarray(centers, dtype=float)
         if c.shape not in ((N_RULES,), (n_dof, N_RULES)):
@@ -169,7 +207,11 @@ class Gains:
             w = w[:, None]
         out["centers"] = np.broadcast_to(c, (n_dof, N_RULES)).copy()
         out["widths"] = np.broadcast_to(w, (n_dof, N_RULES)).copy()
-        return cls(**out)
+        return cls(**{f.name: out[f.name] for f in dataclasses.fields(cls)})
+
+
+# The vector gains (one value per axis) in the order of Gains; centres and widths are the (axes, N_RULES) ones.
+GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma", "k1", "k2", "beta", "power", "eta", "wn", "zeta_d")
 
 
 def as_dtype(tree: Any, dtype: Any) -> Any:

@@ -32,7 +32,7 @@ import numpy as np
 from afsmc_jax.core import backends, dynamics, integrators, metrics, model
 from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
 from afsmc_jax.core.options import Context, Option, options_of
-from afsmc_jax.core.params import N_RULES, BoomParams, Estimate, Gains
+from afsmc_jax.core.params import BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
@@ -132,11 +132,11 @@ class Scenario(NamedTuple):
 @jax.named_scope("status")
 def _healthy(x) -> jax.Array:
     z, zdot, theta = x
-    return (
-        jnp.all(jnp.isfinite(z), axis=0)
-        & jnp.all(jnp.isfinite(zdot), axis=0)
-        & jnp.all(jnp.isfinite(theta), axis=(0, 1))
-    )
+    ok = jnp.all(jnp.isfinite(z), axis=0) & jnp.all(jnp.isfinite(zdot), axis=0)
+    nb = z.ndim - 1  # the batch axes, trailing on every leaf
+    for leaf in jax.tree_util.tree_leaves(theta):  # the controller's state (theta_k of the paper's family)
+        ok = ok & jnp.all(jnp.isfinite(leaf), axis=tuple(range(leaf.ndim - nb)))
+    return ok
 
 
 @jax.named_scope("status")
@@ -235,11 +235,11 @@ def checkpoint_for(setup: SimSetup, sc: Scenario, samples: int = 1, budget: int 
     return max(1, round(float(np.sqrt(setup.n_steps))))
 
 
-def _zero_output(theta0, z0) -> ControlOutput:
-    """The held controller output before the first sample: zeros shaped like (u, s, k, theta_dot); u is the plant's
-    (like z0), s and k the controller's (like theta_k's rows)."""
-    zc = jnp.zeros_like(theta0[:, 0])
-    return ControlOutput(u=jnp.zeros_like(z0), s=zc, k=zc, theta_dot=theta0)
+def _zero_output(theta0, z0, n_ctrl: int) -> ControlOutput:
+    """The held controller output before the first sample: zeros shaped like (u, s, k, state_dot); u is the plant's
+    (like z0), s and k the controller's (n_ctrl axes)."""
+    zc = jnp.zeros((n_ctrl, *z0.shape[1:]), z0.dtype)
+    return ControlOutput(u=jnp.zeros_like(z0), s=zc, k=zc, state_dot=jax.tree_util.tree_map(jnp.zeros_like, theta0))
 
 
 def _realism_leaves(sc: Scenario, batch: tuple) -> Realism:
@@ -268,7 +268,8 @@ class _Loop(NamedTuple):
     rhs: object
     project: object
     realism: Realism
-    modes: int  # the controller's modes per beam (theta_k has 2 + 2 modes rows)
+    modes: int  # the controller's modes per beam (its s, k and gains have 2 + 2 modes rows)
+    law: object  # the Controller (core/controllers.py)
 
 
 def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
@@ -294,19 +295,47 @@ def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
             zm, zdm, _ = opt.measure(state, i, True, z, zdot)
             out = ctl(t, zm, zdm, theta)
             u, dode = opt.actuate(ode, out.u)
-            return (zdot, accel(t, z, zdot, u, state), out.theta_dot, dode), out._replace(u=u)
+            return (zdot, accel(t, z, zdot, u, state), out.state_dot, dode), out._replace(u=u)
 
         return f, accel
 
-    return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r, ctrl.modes)
+    return _Loop(ctl, opt, rhs, lambda theta: project_theta(ctrl, copts, theta), r, ctrl.modes, ctrl.law)
 
 
 def _start(lp: _Loop, sc: Scenario):
-    """theta_k(0) = 0 and the Context the options' init functions read (the first command only if asked for)."""
+    """The controller's state at t = 0 (theta_k = 0 for the paper's family) and the Context the options' init
+    functions read (the first command only if asked for). The controller's outputs are checked against the shapes
+    the loop needs here, before anything is computed (``jax.eval_shape``)."""
     dtype, batch = sc.z0.dtype, sc.z0.shape[1:]
-    theta0 = jnp.zeros((2 + 2 * lp.modes, N_RULES, *batch), dtype)
+    idx = dynamics.controller_index(dynamics.modes_of(sc.z0), lp.modes)
+    theta0 = lp.law.init(sc.gains, sc.z0[idx], sc.zdot0[idx])
+    _check_outputs(lp, sc, theta0, len(idx))
     first_u = lambda: lp.ctl(jnp.asarray(0.0, dtype), sc.z0, sc.zdot0, theta0).u  # noqa: E731
     return theta0, Context(sc.z0, sc.zdot0, first_u, batch, dtype)
+
+
+def _check_outputs(lp: _Loop, sc: Scenario, theta0, n_ctrl: int) -> None:
+    """A controller whose outputs have the wrong shape or dtype is refused by name before any compute."""
+    out = jax.eval_shape(lambda: lp.ctl(jnp.asarray(0.0, sc.z0.dtype), sc.z0, sc.zdot0, theta0))
+    name, batch, dtype = lp.law.name, sc.z0.shape[1:], sc.z0.dtype
+    want = {"u": sc.z0.shape, "s": (n_ctrl, *batch), "k": (n_ctrl, *batch)}
+    for field, shape in want.items():
+        got = getattr(out, field)
+        if getattr(got, "shape", None) != shape or got.dtype != dtype:
+            raise ValueError(
+                f"controller {name!r}: control() returned {field} of shape {getattr(got, 'shape', None)} and dtype "
+                f"{getattr(got, 'dtype', None)}; the loop needs {shape} {dtype} (z has {sc.z0.shape})"
+            )
+    s0, d0 = jax.eval_shape(lambda: theta0), out.state_dot
+    if jax.tree_util.tree_structure(s0) != jax.tree_util.tree_structure(d0) or any(
+        a.shape != b.shape or a.dtype != b.dtype
+        for a, b in zip(jax.tree_util.tree_leaves(s0), jax.tree_util.tree_leaves(d0), strict=True)
+    ):
+        shapes = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), (s0, d0))
+        raise ValueError(
+            f"controller {name!r}: control() returned state_dot {shapes[1]}, which must be shaped like the state "
+            f"init() gave, {shapes[0]}"
+        )
 
 
 def modal_split(sc: Scenario, n_ctrl: int):
@@ -377,7 +406,8 @@ class LoopState(NamedTuple):
     Shapes for one sample; a batch adds its axes at the end of every leaf (batch-last, as inside :func:`run`).
 
     z: (n,) generalised coordinates [rad, rad, m, ...] (n = 2 + 2 plant.modes); zdot: (n,) their rates;
-    theta_k: (2 + 2 controller.modes, N_RULES) the adaptive fuzzy consequents (eq. 9) [unit of k];
+    controller: the controller's state (any pytree, ``Controller.init``): theta_k, (2 + 2 controller.modes, N_RULES),
+    the adaptive fuzzy consequents (eq. 9) [unit of k], for the paper's family; () for a stateless law;
     ode: the options' continuous states, integrated with the plant (the actuator lag's output; () without);
     options: the options' discrete states (the noise key, the delay ring buffer, the wind filter; () without);
     status: int32 ``STATUS_*``; t_fail [s]: the time of the first failure (inf while ok);
@@ -388,7 +418,7 @@ class LoopState(NamedTuple):
 
     z: jax.Array
     zdot: jax.Array
-    theta_k: jax.Array
+    controller: object
     ode: object
     options: object
     status: jax.Array
@@ -433,7 +463,7 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         def fused_step(x, ode, state, t, i, status, t_fail):
             """(x, ode, state after the step, checked and frozen; status; t_fail; the output at the step start)"""
             x1, status, t_fail, (u, s) = native_step(x, ode, state, t, i, status, t_fail)
-            return x1, ode, state, status, t_fail, ControlOutput(u=u, s=s, k=None, theta_dot=None)
+            return x1, ode, state, status, t_fail, ControlOutput(u=u, s=s, k=None, state_dot=None)
 
     else:
         fused_step = None
@@ -447,7 +477,10 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         zm, zdm, state = opt.measure(state, i, now, z, zdot)
         new = ctl(t, zm, zdm, theta)
         held = jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), new, held)
-        theta = jnp.where(now, lp.project(theta + dt * setup.control_every * new.theta_dot), theta)
+        # project: the identity but for the projection of afsmc's theta_k (the only state it may act on)
+        theta = jax.tree_util.tree_map(
+            lambda th, d: jnp.where(now, lp.project(th + dt * setup.control_every * d), th), theta, new.state_dot
+        )
         return held, state, theta
 
     def plant_step(x, ode, state, t, i, held):
@@ -470,7 +503,7 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         return (z1, zd1, theta), ode1, opt.update(state, i), held._replace(u=u), held
 
     def output(st: LoopState) -> ControlOutput:
-        t, x = st.i.astype(dtype) * dt, (st.z, st.zdot, st.theta_k)
+        t, x = st.i.astype(dtype) * dt, (st.z, st.zdot, st.controller)
         if setup.control_every == 0:
             f, _ = lp.rhs(st.i, st.options)
             return f(t, (*x, st.ode))[1]
@@ -478,7 +511,7 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         return held._replace(u=opt.actuate(st.ode, held.u)[0])
 
     def step(st: LoopState) -> LoopState:
-        x, ode, state, status, t_fail, met, held, i = (st.z, st.zdot, st.theta_k), *st[3:]
+        x, ode, state, status, t_fail, met, held, i = (st.z, st.zdot, st.controller), *st[3:]
         t = i.astype(dtype) * dt
         if fused_step is not None:  # the kernel steps, checks and freezes; the metrics read the status before
             use = (status == STATUS_OK) & (t >= setup.transient)
@@ -498,13 +531,13 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         return LoopState(
             z=sc.z0,
             zdot=sc.zdot0,
-            theta_k=theta0,
+            controller=theta0,
             ode=opt.ode_init(ctx),
             options=opt.init(ctx),
             status=jnp.full(batch, STATUS_OK, jnp.int32),
             t_fail=jnp.full(batch, jnp.inf, dtype),
             metrics=metrics.init(dtype, batch, dynamics.modes_of(sc.z0), setup.controller.modes),
-            held=_zero_output(theta0, sc.z0),
+            held=_zero_output(theta0, sc.z0, 2 + 2 * lp.modes),
             i=jnp.zeros((), jnp.int32),
         )
 
@@ -532,7 +565,7 @@ def solution(state: LoopState, traj: dict | None = None) -> Solution:
         **traj,
         status=state.status,
         t_fail=state.t_fail,
-        final=(state.z, state.zdot, state.theta_k),
+        final=(state.z, state.zdot, state.controller),
         metrics=state.metrics,
     )
 
@@ -568,7 +601,7 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), starts, carry._replace(metrics=None))
     ts = rec.i.astype(dtype) * jnp.asarray(setup.dt, dtype)
     outs = jax.vmap(loop.output)(rec)
-    traj = jax.vmap(lambda t, st, o: _record(sc, t, (st.z, st.zdot, st.theta_k), (o.u, o.s, o.k)))(ts, rec, outs)
+    traj = jax.vmap(lambda t, st, o: _record(sc, t, (st.z, st.zdot, st.controller), (o.u, o.s, o.k)))(ts, rec, outs)
     return solution(carry, traj)
 
 

@@ -85,7 +85,7 @@ def unsupported_setup(setup) -> str | None:
         (setup.method == "rk4", f'sim.method = "{setup.method}" (it has "rk4" only)'),
         (setup.control_every == 0, "sim.control_period > 0 (it has the controller inside the right-hand side only)"),
         (setup.plant_model == "consistent", f'plant.model = "{setup.plant_model}" (it has "consistent" only)'),
-        (c.kind == "afsmc", f'controller.kind = "{c.kind}" (it has "afsmc" only)'),
+        (c.kind == "afsmc", f'controller.kind = "{getattr(c.kind, "name", c.kind)}" (it has "afsmc" only)'),
         (c.model == "consistent", f'controller.model = "{c.model}" (it has "consistent" only)'),
         (c.actuated == ControllerSpec().actuated, f'controller.actuated = "{c.actuated}"'),
         (not c.adaptation, f"controller.adaptation = {list(c.adaptation)} (it has none of them)"),

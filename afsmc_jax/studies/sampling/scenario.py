@@ -74,6 +74,7 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
     setup, sc = nominal(spec)
     dtype = sc.z0.dtype
     B = len(next(iter(values.values()))) if values else 1
+    own_gains = not isinstance(sc.gains, Gains)  # a user's controller with its gains pytree: its defaults, batched
     leaves = {
         # per-mode zeta (4,) stays (B, 4); a sampled plant.zeta[j] makes a scalar one per mode
         "plant": {k: _batched(getattr(sc.plant, k), B) for k in PLANT_FIELDS},
@@ -83,7 +84,7 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
             k: np.broadcast_to(
                 np.asarray(getattr(sc.gains, k), np.float64), (B, *np.shape(getattr(sc.gains, k)))
             ).copy()
-            for k in (*GAIN_VECTORS, "centers", "widths")
+            for k in (() if own_gains else (*GAIN_VECTORS, "centers", "widths"))
         },
         "z0": _batched(sc.z0, B),
         "zdot0": _batched(sc.zdot0, B),
@@ -126,7 +127,11 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         plant=BoomParams(**{k: cast(v) for k, v in leaves["plant"].items()}),
         model=BoomParams(**{k: cast(v) for k, v in leaves["model"].items()}),
         estimate=Estimate(**{k: cast(v) for k, v in leaves["estimate"].items()}),
-        gains=Gains(**{k: cast(v) for k, v in leaves["gains"].items()}),
+        gains=(
+            jax.tree_util.tree_map(lambda x: cast(_batched(x, B)), sc.gains)
+            if own_gains
+            else Gains(**{k: cast(v) for k, v in leaves["gains"].items()})
+        ),
         z0=cast(leaves["z0"]),
         zdot0=cast(leaves["zdot0"]),
         realism=None if realism is None else as_arrays(realism, dtype),

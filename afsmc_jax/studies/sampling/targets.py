@@ -27,12 +27,11 @@ import re
 
 from afsmc_jax.config import schema
 from afsmc_jax.config.checks import ConfigError, did_you_mean
-from afsmc_jax.core.params import N_DOF, BoomParams
+from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, BoomParams
 
 # Physical range of each target: (lower bound, lower bound allowed?) -- upper bounds are +inf except z0/zdot0.
 PLANT_FIELDS = tuple(f.name for f in dataclasses.fields(BoomParams))
 ESTIMATE_FIELDS = ("a_D", "a_C", "a_B")
-GAIN_VECTORS = ("lam", "A", "K", "phi", "gamma")
 LOWER_BOUNDS = {
     **{f"plant.{k}": schema.BY_NAME[f"plant.{k}"].lower for k in PLANT_FIELDS},
     "estimate.a_D": (0.0, False),

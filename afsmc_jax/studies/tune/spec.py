@@ -24,30 +24,22 @@ import jax.numpy as jnp
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
+from afsmc_jax.core.controllers import BUILTIN, GAIN_BOUNDS
 from afsmc_jax.core.simulate import SimSetup, checkpoint_for, forward_max_tangents
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
 from afsmc_jax.studies.tune.space import ParamSpace, Tunable, init_raw
 
-TUNABLE = ("lam", "A", "widths", "gamma", "centers", "K")
+# The gains a tuner may move: those the built-in kinds declare (core/controllers.py, Controller.bounds) and the
+# fuzzy sets' centres (their spacing is tuned, studies/tune/space.py).
+TUNABLE = (*dict.fromkeys(n for law in BUILTIN.values() for n in law.tunable), "centers")
 SHARES = ("shared", "group", "axis", "full")
 _ALLOWED_SHARES = {
-    "lam": ("shared", "group", "axis"),
-    "A": ("shared", "group", "axis"),
-    "K": ("shared", "group", "axis"),
-    "gamma": ("shared", "group", "axis"),
+    **{n: ("shared", "group", "axis") for n in TUNABLE},
     "widths": ("shared", "group", "axis", "full"),
-    "centers": ("shared", "group", "axis"),
 }
 # Default bounds [low, high]; for centers they bound the spacing between neighbouring centres [unit of s].
-DEFAULT_BOUNDS = {
-    "lam": (1.0, 1.0e4),
-    "A": (1.0e2, 1.0e7),
-    "K": (1.0, 1.0e7),
-    "gamma": (1.0e-3, 1.0e3),
-    "widths": (1.0e-3, 10.0),
-    "centers": (1.0e-3, 10.0),
-}
+DEFAULT_BOUNDS = {**GAIN_BOUNDS, "centers": (1.0e-3, 10.0)}
 
 _TUNE_KEYS: dict[str, Any] = {
     "train": 32,
@@ -106,13 +98,17 @@ _OPT_KEYS: dict[str, Any] = {
 _OPTIMIZERS = ("adam", "sgd", "lbfgs")
 _SCHEDULES = ("constant", "cosine", "warmup_cosine", "exponential")
 _PARAM_KEYS = ("share", "low", "high")
-# Which gains each differentiable controller kind actually uses (a gradient w.r.t. the others is zero).
-USES = {
-    "afsmc": {"lam", "A", "widths", "gamma", "centers"},
-    "fsmc": {"lam", "A", "widths", "centers", "K"},
-    "smc_sat": {"lam", "A", "K"},
-}
+# Which gains each controller kind uses (a gradient w.r.t. the others is zero); smc's sgn s is refused.
+USES = {k: set(law.tunable) | ({"centers"} & set(law.reads)) for k, law in BUILTIN.items() if k != "smc"}
 DEFAULT_PARAMS = {"lam": {"share": "shared"}, "A": {"share": "shared"}, "widths": {"share": "shared"}}
+
+
+def default_params(kind: str) -> dict:
+    """tune.params when the config names none: lam, A and the widths where the kind uses them all (the paper's
+    family), else every gain the kind declares tunable, each one value shared by every axis."""
+    if set(DEFAULT_PARAMS) <= USES.get(kind, set()):
+        return DEFAULT_PARAMS
+    return {n: {"share": "shared"} for n in sorted(USES.get(kind, ()))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -292,7 +288,8 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     if not isinstance(data, dict):
         raise ConfigError("config", "a tune config must be a table of sections")
     data = apply_sets(data, sets)
-    opts = _options(data.pop("tune", {}))
+    tune_table = data.pop("tune", {})
+    opts = _options(tune_table)
     name = data.get("sweep", {}).get("name", "tune") if isinstance(data.get("sweep"), dict) else "tune"
     seed = opts["seed"]
     n_train = opts["train"] * (opts["iterations"] + 1 if opts["resample"] else 1)
@@ -327,17 +324,19 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
         raise ConfigError("tune.aggregate", str(exc)) from None
 
     kind = base["controller"]["kind"]
+    if not (isinstance(tune_table, dict) and "params" in tune_table):  # the defaults of the kind
+        opts["params"] = _options({"params": default_params(kind)})["params"]
     if kind == "smc":
         raise ConfigError(
             "controller.kind",
             "controller.kind = 'smc' (k = K sgn s) is not differentiable in s; tune 'smc_sat' or 'fsmc' instead",
         )
     for name in opts["params"]:
-        if name not in USES[kind]:
+        if name not in USES.get(kind, ()):
             raise ConfigError(
                 f"tune.params.{name}",
                 f"tune.params.{name}: controller.kind = {kind!r} does not use "
-                f"{name} (it uses {', '.join(sorted(USES[kind]))})",
+                f"{name} (it uses {', '.join(sorted(USES.get(kind, ()))) or 'none of the built-in gains'})",
             )
     n_dof = 2 + 2 * base["controller"]["modes"]
     space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"], n_dof) for k, v in opts["params"].items()))

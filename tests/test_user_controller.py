@@ -1,0 +1,116 @@
+"""A user's controller (docs/controllers.md's worked example, run as written) through the Python API and a config,
+without any edit to the package; and the refusals of a controller whose outputs do not fit the loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import afsmc_jax as af
+from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core.controllers import BUILTIN, Controller
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "controllers.md"
+
+
+@pytest.fixture(scope="module")
+def mine(tmp_path_factory):
+    """docs/controllers.md's example module, imported from a directory on sys.path."""
+    code = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)[0]
+    d = tmp_path_factory.mktemp("user")
+    (d / "my_controller.py").write_text(code)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(d))
+        import my_controller
+
+        yield my_controller
+
+
+def _base(*sets):
+    return af.build_run(af.load_config(None, ["sim.t_final=0.3", "sim.kernel=xla", "sim.save_every=1", *sets]))[:2]
+
+
+def _with(setup, sc, law, gains):
+    return dataclasses.replace(setup, controller=af.ControllerSpec(kind=law)), sc._replace(gains=gains)
+
+
+def test_user_controller_runs_and_its_state_is_the_integral_of_s(mine):
+    law = mine.factory()
+    setup, sc = _with(*_base(), law, law.gains(6))
+    sol = af.simulate(setup, sc)
+    assert int(sol.status) == af.STATUS_OK
+    # the loop integrates the controller's state with the plant: here the integral of s (trapezoid, O(dt^2))
+    t, s, integral = np.asarray(sol.t), np.asarray(sol.s), np.asarray(sol.theta_k)
+    trap = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (s[1:] + s[:-1]) * np.diff(t)[:, None], axis=0)])
+    np.testing.assert_allclose(integral, trap, rtol=0, atol=1e-3 * np.abs(trap).max())
+    assert np.abs(trap).max() > 1.0
+
+
+def test_user_controller_with_ki_zero_is_the_built_in_law_without_k(mine):
+    # u = u_hat - A s - 0: the paper's family with K = 0 (smc_sat) computes the same numbers
+    law = mine.factory()
+    g = law.gains(6)
+    setup, sc = _with(*_base(), law, dataclasses.replace(g, Ki=jnp.zeros(6)))
+    ours = af.simulate(setup, sc)
+    setup_b, sc_b = _base("controller.kind=smc_sat", "controller.K=0", f"controller.lam={float(g.lam[0])}")
+    sc_b = sc_b._replace(gains=dataclasses.replace(sc_b.gains, A=jnp.asarray(g.A)))
+    ref = af.simulate(setup_b, sc_b)
+    np.testing.assert_allclose(np.asarray(ours.z), np.asarray(ref.z), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(ours.u), np.asarray(ref.u), rtol=1e-12, atol=1e-6)
+
+
+def test_user_controller_in_a_batch_and_from_a_config(mine):
+    law = mine.factory()
+    setup, sc = _with(*_base(), law, law.gains(6))
+    ki = jnp.array([0.0, 1.0e5, 3.0e5])
+    batch = jax_tree_batch(sc, 3)._replace(
+        gains=dataclasses.replace(jax_tree_batch(sc.gains, 3), Ki=ki[:, None] * jnp.ones(6))
+    )
+    sols = af.simulate_batch(setup, batch)
+    for i in range(3):
+        one = af.simulate(setup, sc._replace(gains=dataclasses.replace(sc.gains, Ki=jnp.full(6, ki[i]))))
+        np.testing.assert_allclose(np.asarray(sols.metrics.sum_e2)[i], np.asarray(one.metrics.sum_e2), rtol=1e-12)
+    # a config names it by import path and takes the factory's gains
+    cfg_setup, cfg_sc = _base("controller.kind=my_controller:factory")
+    assert type(cfg_sc.gains).__name__ == "PIGains" and cfg_setup.controller.law.name == "smc_pi"
+    np.testing.assert_array_equal(np.asarray(af.simulate(cfg_setup, cfg_sc).z), np.asarray(af.simulate(setup, sc).z))
+    # ... and refuses a built-in gain key, which would not reach it
+    with pytest.raises(ConfigError, match="controller.lam"):
+        _base("controller.kind=my_controller:factory", "controller.lam=80")
+
+
+def jax_tree_batch(tree, B):
+    """``tree`` with a leading batch axis of B copies."""
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B, *jnp.shape(x))), tree)
+
+
+def _broken(**wrong):
+    base = BUILTIN["ctc"]
+
+    def control(gains, model, t, z, zdot, reference, state):
+        out = base.control(gains, model, t, z, zdot, reference, state)
+        return out._replace(**{k: f(out) for k, f in wrong.items()})
+
+    return Controller("broken", base.init, control, base.reads, base.bounds)
+
+
+@pytest.mark.parametrize(
+    "wrong, shown",
+    [
+        (dict(u=lambda o: o.u[:5]), "u of shape (5,)"),
+        (dict(s=lambda o: o.s.astype(jnp.float32)), "s of shape (6,) and dtype float32"),
+        (dict(state_dot=lambda o: jnp.zeros(3)), "state_dot"),
+    ],
+)
+def test_outputs_of_the_wrong_shape_are_refused_by_name(wrong, shown):
+    setup, sc = _base()
+    setup = dataclasses.replace(setup, controller=af.ControllerSpec(kind=_broken(**wrong)))
+    with pytest.raises(ValueError, match="controller 'broken'") as exc:
+        af.simulate(setup, sc)
+    assert shown in str(exc.value)
