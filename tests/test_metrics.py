@@ -292,3 +292,56 @@ def test_growth_rate_of_an_exponential_deflection(sigma):
     q_end = metric_arrays(met, setup.dt)["max_q_end"]
     assert bool(is_growing(STATUS_OK, g, q_end)) == (sigma > GROWTH_THRESHOLD and float(np.max(q_end)) > 1e-6)
     assert not bool(is_growing(STATUS_OK, g, np.full(4, 1e-9)))
+
+
+def _reduce(u_of_t, n_steps=4000, dt=1e-3):
+    """The metrics of a synthetic u(t) (the same on every axis), reduced by metrics.update as the loop does."""
+    import jax
+
+    from afsmc_jax.core import metrics
+    from afsmc_jax.core.params import BoomParams
+
+    setup = SimSetup(dt=dt, n_steps=n_steps, chatter_cutoff=20.0)
+    z = jnp.array([2 * jnp.pi / 3, 0.0, 0, 0, 0, 0])
+
+    def body(m, x):
+        t, u = x
+        return metrics.update(setup, m, True, m.n == 0, BoomParams(), t, z, u * jnp.ones(6), jnp.zeros(6)), None
+
+    ts = jnp.arange(n_steps) * dt
+    met, _ = jax.lax.scan(body, metrics.init(jnp.float64), (ts, u_of_t(ts)))
+    arr = metric_arrays(met, dt)
+    return float(arr["rev_rate_u"][0]), float(arr["hf_frac_u"][0])
+
+
+@pytest.mark.parametrize("freq", [5.0, 50.0])
+def test_both_chattering_measures_of_a_sinusoid_below_and_above_the_cutoff(freq):
+    # 2 turning points per period, whatever the cutoff; the high-pass fraction sees the cutoff (20 Hz)
+    rate, frac = _reduce(lambda t: 1.0e4 + 300.0 * jnp.sin(2 * jnp.pi * freq * t + 0.3))
+    assert rate == pytest.approx(2 * freq, abs=1 / 4.0)  # one turning point more or less in the 4 s window
+    assert (frac < 0.02) if freq < 20 else (frac > 0.9)
+
+
+def test_both_chattering_measures_of_a_square_wave():
+    f = 10.0  # a 10 Hz square wave: two jumps per period, each reversing the last; its odd harmonics pass 20 Hz
+    rate, frac = _reduce(lambda t: 500.0 * jnp.sign(jnp.sin(2 * jnp.pi * f * t + 0.1)))
+    assert rate == pytest.approx(2 * f, abs=1 / 4.0)
+    assert 0.05 < frac < 0.5
+
+
+def test_both_chattering_measures_of_white_noise():
+    rng = np.random.default_rng(0)
+    noise = jnp.asarray(rng.normal(size=4000))
+    rate, frac = _reduce(lambda t: 2.0e3 + 10.0 * noise)
+    # the increments of white noise change sign with probability 1/2 + arcsin(1/2) / pi = 2/3
+    n = 3998  # increment pairs
+    assert rate * 1e-3 == pytest.approx(2 / 3, abs=4 * np.sqrt(2 / 9 / n))
+    assert frac > 0.9  # all but 20/500 of a flat spectrum lies above the cutoff
+
+
+def test_a_smooth_control_with_rounding_noise_has_no_reversals():
+    # a ramp carrying noise of 1e-12 of it (far below the band of 1e-6 of the peak) never turns
+    rng = np.random.default_rng(1)
+    jitter = jnp.asarray(rng.normal(size=4000))
+    rate, _ = _reduce(lambda t: 7.0e4 * (1.0 + 0.01 * t) * (1.0 + 1e-12 * jitter))
+    assert rate == 0.0

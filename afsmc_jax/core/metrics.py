@@ -25,6 +25,12 @@ COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")  # the paper's 2 modes
 # |q|^2 below this [m^2] counts as this in the growth fit (log of an exact zero; 1e-30 m^2 is far below any deflection
 # of interest and representable in float32)
 _LOG_FLOOR = 1e-30
+# The second chattering measure, on another principle than the high-pass power fraction: the rate of turning points
+# of u [1/s], counted by a Schmitt trigger whose band is this fraction of the peak |u| so far on that axis. A turning
+# point counts once u has come back from its extreme by more than the band, so rounding noise on a smooth u (1e-16 of
+# it) never counts, and any oscillation above a millionth of the peak does: a sinusoid of frequency f gives 2 f, a
+# square wave 2 f, white noise 2/3 per step (the increments of white noise change sign with probability 2/3).
+REVERSAL_BAND = 1e-6
 
 
 def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metrics:
@@ -53,6 +59,9 @@ def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metr
         mean_u=z6,
         m2_u=z6,
         t_reach=zs,
+        rev_ext=z6,
+        rev_dir=z6,
+        n_rev=z6,
         fit_n=jnp.zeros(batch, dtype),
         fit_t=jnp.zeros(batch, dtype),
         fit_tt=jnp.zeros(batch, dtype),
@@ -107,6 +116,7 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     if fits:
         # t is common to the batch: a real branch, so the log is taken only on the window's steps
         fit_sums = jax.lax.cond(t >= t_end - win, add_step, lambda sums: sums, fit_sums)
+    rev = _reversals(m, u, first)
     steady = (m.n_steady, m.sum_e2_steady, m.sum_pe2_steady)
     if setup.steady_start > 0:  # static: the paper's loop carries the zeros through unchanged
         ws = w * (t >= setup.steady_start).astype(e.dtype)
@@ -132,6 +142,9 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         mean_u=mean_u,
         m2_u=m.m2_u + w * delta * (u - mean_u),
         t_reach=jnp.where(use & (jnp.abs(s) > setup.reach_tol), t + setup.dt, m.t_reach),
+        rev_ext=jnp.where(use, rev[0], m.rev_ext),
+        rev_dir=jnp.where(use, rev[1], m.rev_dir),
+        n_rev=m.n_rev + w * rev[2],
         fit_n=fit_sums[0],
         fit_t=fit_sums[1],
         fit_tt=fit_sums[2],
@@ -141,6 +154,19 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         sum_e2_steady=steady[1],
         sum_pe2_steady=steady[2],
     )
+
+
+def _reversals(m: Metrics, u, first):
+    """(extreme, direction, 1 where a turning point is passed now) of the Schmitt trigger on u (REVERSAL_BAND)."""
+    band = REVERSAL_BAND * jnp.maximum(m.max_u, jnp.abs(u))
+    ext = jnp.where(first, u, m.rev_ext)
+    d = jnp.where(first, 0.0, m.rev_dir)
+    up, down = u - ext > band, ext - u > band
+    turn = ((d > 0) & down) | ((d < 0) & up)
+    new_dir = jnp.where((d >= 0) & down, -1.0, jnp.where((d <= 0) & up, 1.0, d))
+    moved = new_dir != d
+    ext = jnp.where(moved, u, jnp.where(d > 0, jnp.maximum(ext, u), jnp.where(d < 0, jnp.minimum(ext, u), ext)))
+    return ext, new_dir, turn.astype(u.dtype)
 
 
 def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, np.ndarray]:
@@ -170,6 +196,8 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "max_q_end": np.asarray(met.max_q_end),
         # fraction of the power of u - mean(u) above SimSetup.chatter_cutoff (as a periodogram of u - mean(u))
         "hf_frac_u": np.asarray(met.sum_hp2) / np.maximum(np.asarray(met.m2_u), np.finfo(np.float64).tiny),
+        # turning points of u per second beyond a band of REVERSAL_BAND of its peak (the second chattering measure)
+        "rev_rate_u": np.asarray(met.n_rev) / dur[..., None],
         # t_reach == end of the reduced window: |s| was above reach_tol at the last step -> not reached (inf)
         "t_reach": np.where(np.asarray(met.t_reach) >= t_end[..., None] - 0.5 * dt, np.inf, np.asarray(met.t_reach)),
         # growth rate [1/s] of |q| over the last residual_window: half the fitted slope of log |q|^2 (nan if < 3 steps)

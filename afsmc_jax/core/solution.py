@@ -92,6 +92,10 @@ class Metrics(NamedTuple):
     mean_u: jax.Array  # (6,) running mean of u (Welford; the variance below has no cancellation in float32)
     m2_u: jax.Array  # (6,) sum of (u - mean)^2: the power of u about its mean, the chattering index's total
     t_reach: jax.Array  # (6,) end of the last step with |s_i| > reach_tol (0 if none)
+    # turning points of u beyond a hysteresis band (the second chattering measure, metrics.REVERSAL_BAND):
+    rev_ext: jax.Array  # (6,) the extreme of u since the last turning point
+    rev_dir: jax.Array  # (6,) +1 rising, -1 falling, 0 before the first swing beyond the band
+    n_rev: jax.Array  # (6,) turning points counted
     # least-squares fit of y = log(|q|^2) against tau = t - t_end over the last residual_window (growth test):
     fit_n: jax.Array  # () steps in the fit
     fit_t: jax.Array  # () sum of tau [s]

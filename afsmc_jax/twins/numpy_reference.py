@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from afsmc_jax.core.filters import highpass_coefficients
+from afsmc_jax.core.metrics import REVERSAL_BAND
 
 N_DOF = 6
 N_RULES = 5
@@ -88,6 +89,9 @@ METRIC_KEYS = (
     "mean_u",
     "m2_u",
     "t_reach",
+    "rev_ext",
+    "rev_dir",
+    "n_rev",
     "fit_n",
     "fit_t",
     "fit_tt",
@@ -578,6 +582,9 @@ def _simulate_batch(
         "mean_u": np.zeros((6, B), dtype),
         "m2_u": np.zeros((6, B), dtype),
         "t_reach": np.zeros((6, B), dtype),
+        "rev_ext": np.zeros((6, B), dtype),
+        "rev_dir": np.zeros((6, B), dtype),
+        "n_rev": np.zeros((6, B), dtype),
         **{k: np.zeros(B, dtype) for k in ("fit_n", "fit_t", "fit_tt", "fit_y", "fit_ty")},
         # the steady window of the tuning objective is not implemented in the twin (steady_start = 0 only)
         "n_steady": np.zeros(B, dtype),
@@ -714,6 +721,17 @@ def _simulate_batch(
         met["mean_u"] += wgt * delta / np.maximum(met["n"] + wgt, 1.0)
         met["m2_u"] += wgt * delta * (u - met["mean_u"])
         np.copyto(met["t_reach"], np.broadcast_to(t + dt_, u.shape), where=use & (np.abs(loop.s) > reach_tol))
+        # turning points of u beyond the band (the Schmitt trigger of metrics.update)
+        band = dtype.type(REVERSAL_BAND) * np.maximum(met["max_u"], np.abs(u))
+        ext = np.where(first, u, met["rev_ext"])
+        d = np.where(first, 0.0, met["rev_dir"]).astype(dtype)
+        down, up = ext - u > band, u - ext > band
+        turn = ((d > 0) & down) | ((d < 0) & up)
+        new_d = np.where((d >= 0) & down, -1.0, np.where((d <= 0) & up, 1.0, d)).astype(dtype)
+        held = np.where(d > 0, np.maximum(ext, u), np.where(d < 0, np.minimum(ext, u), ext))
+        np.copyto(met["rev_ext"], np.where(new_d != d, u, held), where=use)
+        np.copyto(met["rev_dir"], new_d, where=use)
+        met["n_rev"] += wgt * turn
 
     with np.errstate(all="ignore"):
         for i in range(n_steps):
