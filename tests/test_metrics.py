@@ -130,6 +130,11 @@ def test_metric_arrays_from_the_saved_trajectory(run):
     z = np.asarray(sol.z)[:-1]
     np.testing.assert_allclose(arr["rms_u"], np.sqrt(np.mean(u[use] ** 2, axis=0)), rtol=1e-9)
     np.testing.assert_allclose(arr["rms_q"], np.sqrt(np.mean(z[use, 2:] ** 2, axis=0)), rtol=1e-9)
+    # the integral criteria: the reference is (2 pi / 3, pi t / 180) for the angles and 0 for the modes
+    e = z - np.concatenate([np.stack([np.full_like(t, 2 * np.pi / 3), np.pi * t / 180], 1), np.zeros((len(t), 4))], 1)
+    np.testing.assert_allclose(arr["ise"], np.sum(e[use] ** 2, axis=0) * setup.dt, rtol=1e-9)
+    np.testing.assert_allclose(arr["iae"], np.sum(np.abs(e[use]), axis=0) * setup.dt, rtol=1e-9)
+    np.testing.assert_allclose(arr["itae"], np.sum(t[use, None] * np.abs(e[use]), axis=0) * setup.dt, rtol=1e-9)
     # the platform's error from the reference's angles (2 pi / 3, pi t / 180) by hand, l1 = 7.5 m, l2 = 8.5 m
     th1, th2 = 2 * np.pi / 3, np.pi * t / 180
     ref = np.stack([7.5 * np.cos(th1) + 8.5 * np.cos(th2), 7.5 * np.sin(th1) + 8.5 * np.sin(th2)], axis=1)
@@ -345,3 +350,10 @@ def test_a_smooth_control_with_rounding_noise_has_no_reversals():
     jitter = jnp.asarray(rng.normal(size=4000))
     rate, _ = _reduce(lambda t: 7.0e4 * (1.0 + 0.01 * t) * (1.0 + 1e-12 * jitter))
     assert rate == 0.0
+
+
+def test_hf_fraction_of_a_control_held_at_its_limit_is_zero():
+    # u at a limit of 3e5 but for a step of one ulp: its power about the mean is rounding, not a signal, so its
+    # fraction above the cutoff is 0 (a ratio of roundings, up to 1e291, before)
+    rate, frac = _reduce(lambda t: 3.0e5 + 3.0e5 * 2.0**-52 * (t > 0.002))
+    assert frac == 0.0 and rate == 0.0

@@ -242,6 +242,22 @@ def test_scenario_at_is_the_sweeps_scenario():
     np.testing.assert_array_equal(np.asarray(g)[:, box.names.index("plant.m")], 1.0)
 
 
+def test_scenario_map_with_a_realism_option_on():
+    # an option's leaves include theta_max = inf (no projection): the same everywhere, no mask (inf - inf was nan)
+    spec = parse_sweep(
+        {
+            "sweep": {"n": 4},
+            "sensor": {"noise_z": 1e-5},
+            "sample": {"estimate.a_B": {"dist": "uniform", "low": 0.5, "high": 1.0}},
+        }
+    )
+    box = wc.box_of(spec)
+    _, smap = wc.scenario_map(spec, box)
+    got = wc.scenario_at(smap, np.array([[0.7], [0.9]]))
+    np.testing.assert_array_equal(np.asarray(got.estimate.a_B), [0.7, 0.9])
+    assert np.all(np.isinf(np.asarray(got.realism.control.theta_max)))
+
+
 def test_parse_column_names_and_rejects():
     assert parse_column("k", "max_e_theta2") == ("max_e", 1)
     assert parse_column("k", "max_q_end_q22") == ("max_q_end", 3)

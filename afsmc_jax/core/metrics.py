@@ -43,6 +43,8 @@ def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metr
     return Metrics(
         n=jnp.zeros(batch, dtype),
         sum_e2=z6,
+        sum_ae=z6,
+        sum_tae=z6,
         max_e=z6,
         sum_pe2=jnp.zeros((2, *batch), dtype),
         max_pe=jnp.zeros((2, *batch), dtype),
@@ -124,6 +126,8 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     return Metrics(
         n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
+        sum_ae=m.sum_ae + w * jnp.abs(e),
+        sum_tae=m.sum_tae + w * t * jnp.abs(e),
         max_e=mx(m.max_e, jnp.abs(e)),
         sum_pe2=m.sum_pe2 + w * pe**2,
         max_pe=mx(m.max_pe, jnp.abs(pe)),
@@ -181,6 +185,11 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
     t_end = (first_step + np.asarray(met.n)) * dt  # end of the last reduced step
     return {
         "rms_e": np.sqrt(np.asarray(met.sum_e2) / n[..., None]),
+        # the integral criteria over the reduced window (rectangle rule at the step starts): ISE [rad^2 s | m^2 s],
+        # IAE [rad s | m s], ITAE [rad s^2 | m s^2] (t from the start of the run)
+        "ise": np.asarray(met.sum_e2) * dt,
+        "iae": np.asarray(met.sum_ae) * dt,
+        "itae": np.asarray(met.sum_tae) * dt,
         "max_e": np.asarray(met.max_e),
         "rms_platform_x": np.sqrt(np.asarray(met.sum_pe2)[..., 0] / n),
         "rms_platform_y": np.sqrt(np.asarray(met.sum_pe2)[..., 1] / n),
@@ -194,8 +203,9 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "max_q": np.asarray(met.max_q),
         "rms_q": np.sqrt(np.asarray(met.sum_q2) / n[..., None]),
         "max_q_end": np.asarray(met.max_q_end),
-        # fraction of the power of u - mean(u) above SimSetup.chatter_cutoff (as a periodogram of u - mean(u))
-        "hf_frac_u": np.asarray(met.sum_hp2) / np.maximum(np.asarray(met.m2_u), np.finfo(np.float64).tiny),
+        # fraction of the power of u - mean(u) above SimSetup.chatter_cutoff (as a periodogram of u - mean(u)); 0 where
+        # u is constant to its rounding (e.g. held at a torque limit): no power to divide
+        "hf_frac_u": _hf_fraction(met, n),
         # turning points of u per second beyond a band of REVERSAL_BAND of its peak (the second chattering measure)
         "rev_rate_u": np.asarray(met.n_rev) / dur[..., None],
         # t_reach == end of the reduced window: |s| was above reach_tol at the last step -> not reached (inf)
@@ -203,6 +213,16 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         # growth rate [1/s] of |q| over the last residual_window: half the fitted slope of log |q|^2 (nan if < 3 steps)
         "growth_rate_q": growth_rate(met),
     }
+
+
+def _hf_fraction(met: Metrics, n) -> np.ndarray:
+    """sum_hp2 / m2_u, and 0 where the power of u about its mean is below the rounding of u (n steps of 64 ulp of its
+    peak): a constant u, saturated or converged, would otherwise divide the filter's rounding by zero."""
+    m2, hp2, peak = (np.asarray(x, np.float64) for x in (met.m2_u, met.sum_hp2, met.max_u))
+    eps = np.finfo(np.asarray(met.m2_u).dtype).eps
+    floor = np.asarray(n)[..., None] * (64 * eps * peak) ** 2
+    with np.errstate(all="ignore"):
+        return np.where(m2 > floor, hp2 / np.maximum(m2, np.finfo(np.float64).tiny), 0.0)
 
 
 def growth_rate(met: Metrics) -> np.ndarray:

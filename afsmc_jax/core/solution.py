@@ -76,6 +76,8 @@ class Metrics(NamedTuple):
 
     n: jax.Array  # () number of steps reduced
     sum_e2: jax.Array  # (6,) sum of squared tracking error
+    sum_ae: jax.Array  # (6,) sum of |e| (IAE / dt)
+    sum_tae: jax.Array  # (6,) sum of t |e| (ITAE / dt) [s]
     max_e: jax.Array  # (6,) max |e|
     sum_pe2: jax.Array  # (2,) platform position error (x, y), squared
     max_pe: jax.Array  # (2,) max |platform error|

@@ -73,6 +73,8 @@ _PLANT_FIELDS = ("m1", "m2", "m", "l1", "l2", "g", "EI1", "EI2", "zeta")
 METRIC_KEYS = (
     "n",
     "sum_e2",
+    "sum_ae",
+    "sum_tae",
     "max_e",
     "sum_pe2",
     "max_pe",
@@ -566,6 +568,8 @@ def _simulate_batch(
     met = {
         "n": np.zeros(B, dtype),
         "sum_e2": np.zeros((6, B), dtype),
+        "sum_ae": np.zeros((6, B), dtype),
+        "sum_tae": np.zeros((6, B), dtype),
         "max_e": np.zeros((6, B), dtype),
         "sum_pe2": np.zeros((2, B), dtype),
         "max_pe": np.zeros((2, B), dtype),
@@ -721,6 +725,8 @@ def _simulate_batch(
         met["mean_u"] += wgt * delta / np.maximum(met["n"] + wgt, 1.0)
         met["m2_u"] += wgt * delta * (u - met["mean_u"])
         np.copyto(met["t_reach"], np.broadcast_to(t + dt_, u.shape), where=use & (np.abs(loop.s) > reach_tol))
+        met["sum_ae"] += wgt * np.abs(loop.e)
+        met["sum_tae"] += wgt * t * np.abs(loop.e)
         # turning points of u beyond the band (the Schmitt trigger of metrics.update)
         band = dtype.type(REVERSAL_BAND) * np.maximum(met["max_u"], np.abs(u))
         ext = np.where(first, u, met["rev_ext"])

@@ -82,7 +82,9 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
         x = cols[m]
         x = x[ok & np.isfinite(x)]
         if x.size and np.all(x > 0) and x.max() > 10 * x.min():
-            ax.hist(x, bins=np.geomspace(x.min(), x.max(), 40))
+            # at most 15 decades (a metric at the last bits, e.g. 1e-300, would leave the log axis no ticks)
+            lo = max(float(x.min()), float(x.max()) * 1e-15)
+            ax.hist(np.clip(x, lo, None), bins=np.geomspace(lo, x.max(), 40))
             ax.set_xscale("log")
         elif x.size:
             # values equal to the last bits (e.g. max |u| at a torque limit) cannot be split into 40 bins

@@ -1,0 +1,272 @@
+"""Every controller under one protocol -> results/controllers/REPORT.md.
+
+``python experiments/controllers.py [--out results/controllers] [--heldout 10000] [--quick]``
+
+The protocol (configs/controllers/: protocol.toml, tune.toml, worstcase.toml), the same for every controller:
+
+1. **Tuning.** ``afsmc tune`` with one budget (Adam, the iterations and the learning rate of tune.toml, one start:
+   the controller's defaults), the same 24 training and 16 validation samples of the box a_D ~ U[0.7, 1.1],
+   a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0], on the realistic loop (1 kHz sampled control, sensor noise, a lag actuator
+   with saturation and a rate limit), and one objective: the reaching and settled-window (t >= 2.5 s) tracking of
+   the platform and the angles, effort, chattering, deflection, and a failure penalty. Its scales are fixed at the
+   AFSMC's starting point (the AFSMC is tuned first and its scales given to all), so that every controller minimises
+   the same function. Every gain the kind declares tunable is tuned, one value shared by all axes.
+2. **Held-out sweep.** The tuned gains on the same ``--heldout`` samples of the box (one seed and sweep name for all:
+   common random numbers), never used for tuning.
+3. **Worst case.** ``afsmc worstcase`` over the box: the largest max |e_theta2| over the settled window.
+4. **The paper's gains, ideal loop.** Every controller at its defaults (the paper's gains for the paper's family),
+   continuous control, ideal sensors and actuators, on the same held-out samples.
+
+``smc`` (K sgn s) has no gradient in s, so it is not tuned; it appears in the second table only.
+
+Writes ``results.json`` (every number of the report), ``REPORT.md`` (written from it), ``config.json``,
+``versions.json``; the per-run directories hold the tune, sweep and worst-case outputs (their per-sample files are
+not committed: the command above regenerates them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CONFIGS = os.path.join(HERE, "..", "configs", "controllers")
+PROTOCOL, TUNE, WORST = (os.path.join(CONFIGS, f) for f in ("protocol.toml", "tune.toml", "worstcase.toml"))
+TUNED = ("afsmc", "smc_sat", "fsmc", "sta", "ntsm", "ctc", "pd")
+PAPER = ("afsmc", "smc", "smc_sat", "fsmc", "sta", "ntsm", "ctc", "pd")
+SEED = 7  # of the held-out samples
+IDEAL = [  # the ideal loop: continuous control, ideal actuators and sensors
+    "sim.control_period=0.0",
+    "sensor.noise_z=0.0",
+    "sensor.noise_zdot=0.0",
+    'actuator.kind="ideal"',
+    "actuator.tau=0.0",
+    "actuator.u_max=0.0",
+    "actuator.rate_max=0.0",
+]
+QUICK = ["sim.t_final=0.05", "sim.steady_start=0.03"]
+QUICK_TUNE = ["tune.iterations=2", "tune.train=3", "tune.validation=3", "tune.heldout=3"]
+QUICK_WORST = ["worstcase.starts=2", "worstcase.iterations=1", "sim.transient=0.03"]
+ANGLES = ("theta1", "theta2")
+N_BOOT = 2000
+
+
+def afsmc(*argv):
+    """One ``afsmc`` command in a process of its own (progress on stderr); a failure stops the experiment."""
+    cmd = [sys.executable, "-c", "import sys; from afsmc_jax.app.cli import main; sys.exit(main())", *argv]
+    print("$ afsmc " + " ".join(argv), file=sys.stderr, flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def sets(items):
+    return [a for s in items for a in ("--set", s)]
+
+
+def scale_sets(tune_dir: str) -> list[str]:
+    """tune.scales.* of a finished tune run: the same objective for every controller."""
+    with open(os.path.join(tune_dir, "tune.json")) as fh:
+        scales = json.load(fh)["scales"]
+    return [f"tune.scales.{k}={json.dumps(v)}" for k, v in scales.items()]
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    from afsmc_jax.studies.sweep.outputs import wilson_interval
+
+    return wilson_interval(k, n)
+
+
+def summarise(sweep_dir: str) -> tuple[dict, dict]:
+    """(table row, per-sample columns) of a finished sweep: medians over the samples that did not fail."""
+    from afsmc_jax import load_samples
+
+    df = load_samples(sweep_dir)
+    ok = (df["status"] == "ok").to_numpy()
+    n, k = len(df), int((~ok).sum())
+    col = lambda name: df[name].to_numpy(np.float64)  # noqa: E731
+    per = {
+        "ise": sum(col(f"ise_{a}") for a in ANGLES),
+        "iae": sum(col(f"iae_{a}") for a in ANGLES),
+        "itae": sum(col(f"itae_{a}") for a in ANGLES),
+        "peak_q": np.max([col(c) for c in df.columns if c.startswith("max_q_q")], axis=0),
+        "residual_q": np.max([col(c) for c in df.columns if c.startswith("max_q_end_q")], axis=0),
+        "hf_frac_u2": col("hf_frac_u_theta2"),
+        "rev_rate_u2": col("rev_rate_u_theta2"),
+        "rms_u1": col("rms_u_theta1"),
+        "rms_u2": col("rms_u_theta2"),
+        "peak_u": np.max([col(f"max_u_{a}") for a in ANGLES], axis=0),
+        "ok": ok,
+    }
+    row = {m: float(np.median(v[ok])) if ok.any() else float("nan") for m, v in per.items() if m != "ok"}
+    lo, hi = wilson(k, n)
+    row.update(n=n, failed=k, fail_rate=k / n, fail_lo=lo, fail_hi=hi)
+    return row, per
+
+
+def paired(a: dict, b: dict, metric: str, seed: int = 0) -> dict:
+    """Mean of b - a over the samples ok in both, with a 95 % percentile-bootstrap interval (paired samples)."""
+    both = a["ok"] & b["ok"]
+    d = b[metric][both] - a[metric][both]
+    if d.size == 0:
+        return {"n": 0, "mean": float("nan"), "lo": float("nan"), "hi": float("nan")}
+    rng = np.random.default_rng(seed)
+    boots = np.array([d[rng.integers(0, d.size, d.size)].mean() for _ in range(N_BOOT)])
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return {"n": int(d.size), "mean": float(d.mean()), "lo": float(lo), "hi": float(hi)}
+
+
+def worst_j(worst_dir: str) -> float:
+    with open(os.path.join(worst_dir, "worstcase.json")) as fh:
+        w = json.load(fh)
+    return float(max(r["J"] for r in w["worst"]))
+
+
+def run_all(out: str, n: int, quick: bool) -> dict:
+    quick_sets = QUICK if quick else []
+    res: dict = {"tuned": {}, "paper": {}, "scales_from": "afsmc", "heldout": n}
+    per_t, per_p, scales = {}, {}, []
+    for kind in TUNED:
+        d = os.path.join(out, kind)
+        base = [f'controller.kind="{kind}"', *quick_sets]
+        t0 = time.perf_counter()
+        afsmc("tune", "--config", PROTOCOL, "--config", TUNE, *sets(base + scales + (QUICK_TUNE if quick else [])),
+              "--out", os.path.join(d, "tune"), "--quiet")  # fmt: skip
+        if kind == "afsmc":
+            scales = scale_sets(os.path.join(d, "tune"))
+        tuned = os.path.join(d, "tune", "tuned.toml")
+        held = [*quick_sets, f"sweep.n={n}", f"sweep.seed={SEED}", "sweep.chunk_size=500"]
+        afsmc("sweep", "--config", PROTOCOL, "--config", tuned, *sets(held), "--out", os.path.join(d, "heldout"),
+              "--fresh", "--quiet")  # fmt: skip
+        wset = [f"sim.transient={2.5 if not quick else 0.03}", *quick_sets, *(QUICK_WORST if quick else [])]
+        afsmc("worstcase", "--config", PROTOCOL, "--config", tuned, "--config", WORST, *sets(wset),
+              "--out", os.path.join(d, "worstcase"), "--quiet")  # fmt: skip
+        row, per_t[kind] = summarise(os.path.join(d, "heldout"))
+        with open(os.path.join(d, "tune", "tune.json")) as fh:
+            tj = json.load(fh)
+        row.update(worst_J=worst_j(os.path.join(d, "worstcase")), tuned=tj["tuned"], bounds=tj["bounds"],
+                   best_iteration=tj["best_iteration"], wall_s=time.perf_counter() - t0)  # fmt: skip
+        res["tuned"][kind] = row
+        print(f"{kind}: tuned, held-out and worst case in {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    for kind in PAPER:
+        d = os.path.join(out, kind, "paper_gains")
+        held = [f'controller.kind="{kind}"', *IDEAL, *quick_sets, f"sweep.n={n}", f"sweep.seed={SEED}"]
+        afsmc("sweep", "--config", PROTOCOL, *sets(held), "--out", d, "--fresh", "--quiet")
+        res["paper"][kind], per_p[kind] = summarise(d)
+    for table, per in (("tuned", per_t), ("paper", per_p)):
+        res[f"{table}_paired_vs_afsmc"] = {
+            k: {m: paired(per["afsmc"], per[k], m) for m in ("iae", "ise", "hf_frac_u2", "rev_rate_u2", "rms_u2")}
+            for k in per
+            if k != "afsmc"
+        }
+    return res
+
+
+COLS = (
+    ("ise", "ISE [rad^2 s]"),
+    ("iae", "IAE [rad s]"),
+    ("itae", "ITAE [rad s^2]"),
+    ("peak_q", "peak q [m]"),
+    ("residual_q", "residual q [m]"),
+    ("hf_frac_u2", "u2 power > 20 Hz"),
+    ("rev_rate_u2", "u2 reversals [1/s]"),
+    ("rms_u2", "RMS u2 [N m]"),
+    ("peak_u", "peak u [N m]"),
+)
+
+
+def _table(rows: dict, worst: bool) -> list[str]:
+    head = (
+        "| controller | " + " | ".join(c for _, c in COLS) + " | failed (95 % Wilson) |" + (" worst J [rad] |" * worst)
+    )
+    lines = [head, "|" + "---|" * (len(COLS) + 2 + worst)]
+    for kind, r in rows.items():
+        cells = " | ".join(f"{r[m]:.3g}" for m, _ in COLS)
+        fail = f"{r['failed']}/{r['n']} ({100 * r['fail_lo']:.2g}-{100 * r['fail_hi']:.2g} %)"
+        lines.append(f"| {kind} | {cells} | {fail} |" + (f" {r['worst_J']:.3g} |" if worst else ""))
+    return lines
+
+
+def _wins(rows: dict, paired_rows: dict) -> list[str]:
+    """Which controller is lowest on each metric, and where the AFSMC is beaten beyond the paired interval."""
+    out = []
+    for m, label in COLS:
+        best = min(rows, key=lambda k: rows[k][m])
+        out.append(f"- lowest median {label}: **{best}** ({rows[best][m]:.3g}; the AFSMC {rows['afsmc'][m]:.3g})")
+    for k, d in paired_rows.items():
+        for m in ("iae", "hf_frac_u2", "rev_rate_u2"):
+            p = d[m]
+            if p["n"] and p["hi"] < 0:
+                out.append(
+                    f"- {k} has a lower {m} than the AFSMC beyond the noise: mean paired difference {p['mean']:.3g} "
+                    f"(95 % bootstrap {p['lo']:.3g} to {p['hi']:.3g}, {p['n']} samples ok in both)"
+                )
+    return out
+
+
+def write_report(out: str, res: dict) -> None:
+    n = res["heldout"]
+    lines = [
+        "# Controllers compared under one protocol",
+        "",
+        "Made by `python experiments/controllers.py` (the protocol in its docstring and configs/controllers/). Numbers "
+        f"are medians over the held-out samples that did not fail ({n} samples of a_D ~ U[0.7, 1.1], "
+        "a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0], the same for every controller); ISE, IAE and ITAE are summed over the "
+        "two angles over the whole 4 s run; peak and residual deflection are the largest over the four modes (the "
+        "residual over the last second); the chattering measures are of u2. Every number below is read from "
+        "results.json.",
+        "",
+        "## Tuned, realistic loop (1 kHz sampled control, sensor noise, lag actuator with saturation and rate limit)",
+        "",
+        *_table(res["tuned"], worst=True),
+        "",
+        *_wins(res["tuned"], res["tuned_paired_vs_afsmc"]),
+        "",
+        "## Defaults (the paper's gains for the paper's family), ideal loop",
+        "",
+        *_table(res["paper"], worst=False),
+        "",
+        *_wins(res["paper"], res["paper_paired_vs_afsmc"]),
+        "",
+        "A winner above is the lowest median only; a difference counts as beyond the noise only where the paired "
+        "bootstrap interval of the mean difference excludes zero (listed). The tuning's verdicts (bound-limited or "
+        "interior) are in results.json (tuned.<kind>.bounds).",
+    ]
+    with open(os.path.join(out, "REPORT.md"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=os.path.join(HERE, "..", "results", "controllers"))
+    ap.add_argument("--heldout", type=int, default=10000, help="held-out samples per controller (default 10000)")
+    ap.add_argument("--quick", action="store_true", help="a smoke test of the pipeline (0.05 s runs), not a result")
+    args = ap.parse_args(argv)
+    if args.heldout < 1:
+        ap.error("--heldout must be >= 1")
+    from afsmc_jax.runtime import fileio, provenance
+
+    out = os.path.abspath(args.out)
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    res = run_all(out, 20 if args.quick else args.heldout, args.quick)
+    res["wall_s"] = time.perf_counter() - t0
+    fileio.write_json(os.path.join(out, "results.json"), res)
+    cfg = {"protocol": PROTOCOL, "tune": TUNE, "worstcase": WORST, "ideal": IDEAL, "seed": SEED, "quick": args.quick}
+    for name in ("protocol.toml", "tune.toml", "worstcase.toml"):
+        shutil.copy(os.path.join(CONFIGS, name), os.path.join(out, name))
+    fileio.write_json(os.path.join(out, "config.json"), cfg)
+    fileio.write_json(os.path.join(out, "versions.json"), provenance.versions())
+    with open(os.path.join(out, "results.json")) as fh:
+        write_report(out, json.load(fh))
+    print(f"-> {out} in {res['wall_s']:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
