@@ -29,9 +29,25 @@ def _argv(sets):
     return [a for s in sets for a in ("--set", s)]
 
 
-def _sets(key):
+def _cases():
+    """The keys, one case each, but the gains of one controller kind other than the default together (their
+    examples need only that kind, and are values of one compiled run): every key is still set to its example."""
+    cases: dict = {}
+    for k in KEYS:
+        kind = (
+            k.example_with[0] if len(k.example_with) == 1 and k.example_with[0].startswith("controller.kind=") else None
+        )
+        cases.setdefault(kind if kind and k.needs else k.name, []).append(k)
+    return list(cases.values())
+
+
+CASES = _cases()
+
+
+def _sets(keys):
     # sim.t_final's own example replaces the short default
-    return ([] if key.name == "sim.t_final" else [SHORT]) + example_sets(key)
+    short = [] if any(k.name == "sim.t_final" for k in keys) else [SHORT]
+    return short + list(dict.fromkeys(s for k in keys for s in example_sets(k)))
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +57,9 @@ def sweep_toml(tmp_path_factory):
     return str(path)
 
 
-@pytest.mark.parametrize("key", KEYS, ids=[k.name for k in KEYS])
-def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(key, sweep_toml, tmp_path, capsys):
-    sets = _sets(key)
+@pytest.mark.parametrize("keys", CASES, ids=["+".join(k.name for k in c) for c in CASES])
+def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(keys, sweep_toml, tmp_path, capsys):
+    sets = _sets(keys)
     cfg = load_config(None, sets)
     dt_stable = stable_dt_estimate(*build_run(cfg))
     assert dt_stable > 0 and not math.isnan(dt_stable)
@@ -52,7 +68,8 @@ def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(key, sweep_toml, 
     assert cli.main(["simulate", *_argv(sets), "--out", str(out)]) == 0, capsys.readouterr().err
     with open(out / "summary.json") as fh:
         summary = json.load(fh)
-    assert summary["config"][key.section][key.key] == cfg[key.section][key.key]
+    for key in keys:
+        assert summary["config"][key.section][key.key] == cfg[key.section][key.key]
     assert summary["status"] == "ok"
     traj = np.load(out / "trajectory.npz")
     assert np.all(np.isfinite(traj["z"])) and np.all(np.isfinite(traj["u"]))
@@ -61,7 +78,7 @@ def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(key, sweep_toml, 
     assert sweep_cli.main(["--config", sweep_toml, *_argv(sets), "--out", str(sw), "--quiet"]) == 0
     with open(sw / "summary.json") as fh:
         s = json.load(fh)
-    assert s["n"] == 2 and s["config"]["base"][key.section][key.key] == cfg[key.section][key.key]
+    assert s["n"] == 2 and all(s["config"]["base"][k.section][k.key] == cfg[k.section][k.key] for k in keys)
 
 
 # ------------------------------------------------------------------------------------------------ random --set

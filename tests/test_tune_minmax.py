@@ -94,6 +94,7 @@ def test_worst_points_change_the_training_loss(tiny_path):
     assert res.rows[0]["loss"] >= plain.rows[0]["loss"]
 
 
+@pytest.mark.slow  # ~70 s on 2 cores: the command end to end; the searches' pieces are tested above, fast
 def test_afsmc_tune_reports_the_worst_case_before_and_after(tiny_path, tmp_path, capsys):
     out = tmp_path / "run"
     assert tune_cli.main(["--config", tiny_path, "--out", str(out), "--quiet"]) == 0

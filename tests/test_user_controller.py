@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import afsmc_jax as af
+from afsmc_jax.app import sweep as sweep_cli
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core.controllers import BUILTIN, Controller
 
@@ -114,3 +115,21 @@ def test_outputs_of_the_wrong_shape_are_refused_by_name(wrong, shown):
     with pytest.raises(ValueError, match="controller 'broken'") as exc:
         af.simulate(setup, sc)
     assert shown in str(exc.value)
+
+
+def test_user_controller_in_a_sweep(mine, tmp_path):
+    # a config names it by import path; the sweep batches its own gains pytree and runs the samples
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(
+        '[controller]\nkind = "my_controller:factory"\n[sim]\nt_final = 0.05\n[sweep]\nn = 3\nchunk_size = 3\n'
+        '[sample."estimate.a_B"]\ndist = "uniform"\nlow = 0.7\nhigh = 0.9\n'
+    )
+    out = tmp_path / "sweep"
+    assert sweep_cli.main(["--config", str(toml), "--out", str(out), "--quiet"]) == 0
+    df = af.load_samples(str(out))
+    assert len(df) == 3 and (df["status"] == "ok").all()
+    # each sample is the single run at its a_B
+    setup, sc = _base("controller.kind=my_controller:factory", "sim.t_final=0.05")
+    for a_b, rms in zip(df["estimate.a_B"], df["rms_e_theta2"], strict=True):
+        one = af.simulate(setup, sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=jnp.asarray(a_b))))
+        assert rms == pytest.approx(float(np.sqrt(one.metrics.sum_e2[1] / one.metrics.n)), rel=1e-9)
