@@ -107,6 +107,7 @@ def test_gradient_equals_the_xla_loops(checkpoint):
     _assert_close(lanes["adjoint"], lanes["xla"], 1e-10)
 
 
+@pytest.mark.slow  # ~32 s; the float64 adjoint against the XLA loop's gradient runs by default (above)
 def test_float32_within_1e_4_of_the_float64_gradient():
     sc64 = to_batch_last(varied(B=6))
     sc32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, sc64)

@@ -69,8 +69,14 @@ def test_sweep_keeps_sentinels_and_refuses_a_foreign_directory(place, capsys):
         _untouched(theirs)
 
 
-def test_reproduce_writes_no_report_beside_a_non_default_out(place, capsys):
+def test_reproduce_writes_no_report_beside_a_non_default_out(place, capsys, monkeypatch):
+    from afsmc_jax import config
     from afsmc_jax.app import reproduce
+
+    # the whole command on 5 s runs instead of the paper's 10 s (reaching takes ~2-3 s; the steady window follows):
+    # what is tested here is where it writes
+    load = config.load_config
+    monkeypatch.setattr(config, "load_config", lambda path, sets=None: load(path, [*(sets or []), "sim.t_final=5"]))
 
     out = place / "paper"
     out.mkdir()
