@@ -56,3 +56,18 @@ def test_an_interior_minimum_is_converged_and_a_bound_the_loss_rises_towards_is_
     raw = _at([50.0, 100.0], 0.005 * (1 + 1e-8))
     g = jax.grad(lambda r: _loss(r, lam_opt=(50.0, 100.0), w_opt=1e-4))(raw)
     assert verdict(True, bound_table(SPACE, raw, g)) == "bound-limited: widths"
+
+
+def test_a_stop_by_patience_is_converged_only_where_the_gradient_has_fallen():
+    from afsmc_jax.studies.tune.bounds import stationary
+
+    # the controller protocol's AFSMC run: the loss fell until iteration 8 (|g| 10.6 -> 0.379), jumped to a limit
+    # cycle at iteration 9 and patience stopped it at the iteration-8 gains: not a stationary point
+    rows = [
+        {"iteration": 0, "grad_norm": 10.6},
+        {"iteration": 8, "grad_norm": 0.379},
+        {"iteration": 9, "grad_norm": 8e16},
+    ]
+    assert not stationary(rows, 8)
+    assert stationary([{"iteration": 0, "grad_norm": 10.6}, {"iteration": 30, "grad_norm": 0.05}], 30)
+    assert not stationary([{"iteration": 0, "grad_norm": float("nan")}], 0)

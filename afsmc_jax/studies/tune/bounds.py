@@ -20,6 +20,18 @@ import numpy as np
 from afsmc_jax.studies.tune.space import ParamSpace, columns
 
 POSITION_TOL = 1e-3  # a gain within this fraction of its log-range of a bound is at the bound
+# An optimiser that stopped on its own (patience, a stalled line search) has converged only where the gradient at the
+# iterate it returns has fallen to this fraction of the first one's: patience also stops a run that jumped off a
+# cliff of the loss (a sampled loop turned into a limit cycle at the actuator's limit) and never came back.
+GRAD_RATIO = 1e-2
+
+
+def stationary(rows: list[dict], best_iteration: int, ratio: float = GRAD_RATIO) -> bool:
+    """The gradient norm of the training loss at ``best_iteration`` is at most ``ratio`` times the first one's
+    (``rows``: the tuner's log, one dict per iteration with "iteration" and "grad_norm")."""
+    g = {int(r["iteration"]): float(r["grad_norm"]) for r in rows}
+    first, best = g.get(0, math.nan), g.get(int(best_iteration), math.nan)
+    return bool(np.isfinite(first) and np.isfinite(best) and best <= ratio * first)
 
 
 def _sig(u):

@@ -36,7 +36,7 @@ from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.runtime import fileio
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.tune import minmax
-from afsmc_jax.studies.tune.bounds import bound_table, verdict
+from afsmc_jax.studies.tune.bounds import GRAD_RATIO, bound_table, stationary, verdict
 from afsmc_jax.studies.tune.space import columns, expand_param, physical
 from afsmc_jax.studies.tune.spec import TuneSpec, sample_spec
 from afsmc_jax.studies.tune.training import TuneResult, batch, evaluate, grad_fn, optimise
@@ -294,18 +294,21 @@ def bounds_record(ts: TuneSpec, res: TuneResult) -> dict:
     """Where the tuned gains (validation's pick) and the last iterate stand against their bounds
     (:mod:`~afsmc_jax.studies.tune.bounds`, the gradient of the training loss at each), and the verdict: "bound-limited:
     <names>" where a gain is pinned at a bound with the loss still falling outwards, else "converged (interior)" when
-    the optimiser stopped on its own (patience or a stalled line search) and "not converged" when the budget ran
-    out."""
+    the optimiser stopped on its own (patience or a stalled line search) at a gradient fallen to GRAD_RATIO of the
+    first (:func:`~afsmc_jax.studies.tune.bounds.stationary`), and "not converged" otherwise."""
     grad = grad_fn(ts.options["mode"])
     tables = {}
     for name, raw in (("tuned", res.raw_best), ("last", res.raw_last)):
         g = grad(ts.setup, ts.space, ts.objective, raw, res.train_batch, res.scales)[2]
         tables[name] = bound_table(ts.space, raw, g)
     stopped = res.timings.get("stopped")
+    still = stationary(res.rows, res.best_iteration)
     return {
-        "rule": "pinned: within 1e-3 of a bound (log scale) with dL/dlog x pointing out of the box",
+        "rule": "pinned: within 1e-3 of a bound (log scale) with dL/dlog x pointing out of the box; converged: the "
+        f"optimiser stopped on its own and the gradient at the tuned gains is at most {GRAD_RATIO:g} of the first",
         "stopped": stopped,
-        "verdict": verdict(stopped in ("patience", "stalled"), tables["last"] + tables["tuned"]),
+        "stationary": still,
+        "verdict": verdict(stopped in ("patience", "stalled") and still, tables["last"] + tables["tuned"]),
         **tables,
     }
 
