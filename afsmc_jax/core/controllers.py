@@ -159,8 +159,9 @@ def _sliding(gains, z, zdot, reference):
     return e, edot, edot + gains.lam * e, zddd
 
 
-def _smc_family(kind: str, switch) -> Controller:
-    """A kind of the paper's family: u = u_hat - A s - k with k, theta_dot = switch(gains, s, theta)."""
+def _smc_family(switch) -> Callable:
+    """The control function of a kind of the paper's family: u = u_hat - A s - k with k, theta_dot =
+    switch(gains, s, theta)."""
 
     def control(gains, model, t, z, zdot, reference, theta):
         zd, zdd, zddd = reference
@@ -257,7 +258,7 @@ def _bounds(*names):
 
 def _family(kind, switch, reads):
     tuned = tuple(n for n in reads if n != "centers")  # the centres' spacing has its own box (studies/tune)
-    return Controller(kind, _zeros_state, _smc_family(kind, switch), reads, _bounds(*tuned))
+    return Controller(kind, _zeros_state, _smc_family(switch), reads, _bounds(*tuned))
 
 
 BUILTIN: dict[str, Controller] = {
@@ -271,8 +272,6 @@ BUILTIN: dict[str, Controller] = {
     # pd reads lam for its s only (the reach metric's surface), not for its law
     "pd": Controller("pd", _no_state, _pd, ("lam", "wn", "zeta_d"), _bounds("wn", "zeta_d")),
 }
-# The fuzzy sets' centres are read by afsmc and fsmc (their spacing is tuned apart, studies/tune/space.py).
-FUZZY_KINDS = ("afsmc", "fsmc")
 KINDS = tuple(BUILTIN)
 
 
