@@ -27,6 +27,7 @@ not committed: the command above regenerates them).
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import shutil
@@ -83,19 +84,27 @@ def wilson(k: int, n: int) -> tuple[float, float]:
 
 
 def summarise(sweep_dir: str) -> tuple[dict, dict]:
-    """(table row, per-sample columns) of a finished sweep: medians over the samples that did not fail."""
+    """(table row, per-sample columns) of a finished sweep: medians over the samples that are ok, that is neither
+    failed, nor growing, nor unsettled (the sweep's own verdicts, core/solution.py), each of those counted apart."""
     from afsmc_jax import load_samples
+    from afsmc_jax.core.solution import is_growing, is_unsettled
 
     df = load_samples(sweep_dir)
-    ok = (df["status"] == "ok").to_numpy()
-    n, k = len(df), int((~ok).sum())
+    with open(os.path.join(sweep_dir, "summary.json")) as fh:
+        sim = json.load(fh)["config"]["base"]["sim"]
     col = lambda name: df[name].to_numpy(np.float64)  # noqa: E731
+    status = np.where((df["status"] == "ok").to_numpy(), 0, 1)
+    q_end = np.max([col(c) for c in df.columns if c.startswith("max_q_end_q")], axis=0)
+    growing = is_growing(status, col("growth_rate_q"), q_end)
+    t_reach = np.stack([col(c) for c in df.columns if c.startswith("t_reach_")], axis=-1)
+    unsettled = is_unsettled(status, t_reach, sim["t_final"], sim["residual_window"]) & ~growing
+    ok = (status == 0) & ~growing & ~unsettled
     per = {
         "ise": sum(col(f"ise_{a}") for a in ANGLES),
         "iae": sum(col(f"iae_{a}") for a in ANGLES),
         "itae": sum(col(f"itae_{a}") for a in ANGLES),
         "peak_q": np.max([col(c) for c in df.columns if c.startswith("max_q_q")], axis=0),
-        "residual_q": np.max([col(c) for c in df.columns if c.startswith("max_q_end_q")], axis=0),
+        "residual_q": q_end,
         "hf_frac_u2": col("hf_frac_u_theta2"),
         "rev_rate_u2": col("rev_rate_u_theta2"),
         "rms_u1": col("rms_u_theta1"),
@@ -104,8 +113,12 @@ def summarise(sweep_dir: str) -> tuple[dict, dict]:
         "ok": ok,
     }
     row = {m: float(np.median(v[ok])) if ok.any() else float("nan") for m, v in per.items() if m != "ok"}
-    lo, hi = wilson(k, n)
-    row.update(n=n, failed=k, fail_rate=k / n, fail_lo=lo, fail_hi=hi)
+    n = len(df)
+    row["n"] = n
+    for name, mask in (("failed", status != 0), ("growing", growing), ("unsettled", unsettled)):
+        k = int(mask.sum())
+        lo, hi = wilson(k, n)
+        row.update({name: k, f"{name}_lo": lo, f"{name}_hi": hi})
     return row, per
 
 
@@ -127,7 +140,8 @@ def worst_j(worst_dir: str) -> float:
     return float(max(r["J"] for r in w["worst"]))
 
 
-def run_all(out: str, n: int, quick: bool) -> dict:
+def run_all(out: str, n: int, quick: bool, compute: bool = True) -> dict:
+    """Every run of the protocol into ``out`` (``compute`` False: only collect the finished runs there)."""
     quick_sets = QUICK if quick else []
     res: dict = {"tuned": {}, "paper": {}, "scales_from": "afsmc", "heldout": n}
     per_t, per_p, scales = {}, {}, []
@@ -135,20 +149,24 @@ def run_all(out: str, n: int, quick: bool) -> dict:
         d = os.path.join(out, kind)
         base = [f'controller.kind="{kind}"', *quick_sets]
         t0 = time.perf_counter()
-        afsmc("tune", "--config", PROTOCOL, "--config", TUNE, *sets(base + scales + (QUICK_TUNE if quick else [])),
+        run = afsmc if compute else (lambda *a: None)
+        run("tune", "--config", PROTOCOL, "--config", TUNE, *sets(base + scales + (QUICK_TUNE if quick else [])),
               "--out", os.path.join(d, "tune"), "--quiet")  # fmt: skip
         if kind == "afsmc":
             scales = scale_sets(os.path.join(d, "tune"))
         tuned = os.path.join(d, "tune", "tuned.toml")
         held = [*quick_sets, f"sweep.n={n}", f"sweep.seed={SEED}", "sweep.chunk_size=500"]
-        afsmc("sweep", "--config", PROTOCOL, "--config", tuned, *sets(held), "--out", os.path.join(d, "heldout"),
+        run("sweep", "--config", PROTOCOL, "--config", tuned, *sets(held), "--out", os.path.join(d, "heldout"),
               "--fresh", "--quiet")  # fmt: skip
         wset = [f"sim.transient={2.5 if not quick else 0.03}", *quick_sets, *(QUICK_WORST if quick else [])]
-        afsmc("worstcase", "--config", PROTOCOL, "--config", tuned, "--config", WORST, *sets(wset),
+        run("worstcase", "--config", PROTOCOL, "--config", tuned, "--config", WORST, *sets(wset),
               "--out", os.path.join(d, "worstcase"), "--quiet")  # fmt: skip
         row, per_t[kind] = summarise(os.path.join(d, "heldout"))
         with open(os.path.join(d, "tune", "tune.json")) as fh:
             tj = json.load(fh)
+        with open(os.path.join(d, "tune", "log.csv")) as fh:
+            log = {int(r["iteration"]): float(r["grad_norm"]) for r in csv.DictReader(fh)}
+        row["grad_ratio"] = log[int(tj["best_iteration"])] / log[0]  # the gradient at the tuned gains / the first
         row.update(worst_J=worst_j(os.path.join(d, "worstcase")), tuned=tj["tuned"], bounds=tj["bounds"],
                    best_iteration=tj["best_iteration"], wall_s=time.perf_counter() - t0)  # fmt: skip
         res["tuned"][kind] = row
@@ -156,7 +174,8 @@ def run_all(out: str, n: int, quick: bool) -> dict:
     for kind in PAPER:
         d = os.path.join(out, kind, "paper_gains")
         held = [f'controller.kind="{kind}"', *IDEAL, *quick_sets, f"sweep.n={n}", f"sweep.seed={SEED}"]
-        afsmc("sweep", "--config", PROTOCOL, *sets(held), "--out", d, "--fresh", "--quiet")
+        if compute:
+            afsmc("sweep", "--config", PROTOCOL, *sets(held), "--out", d, "--fresh", "--quiet")
         res["paper"][kind], per_p[kind] = summarise(d)
     for table, per in (("tuned", per_t), ("paper", per_p)):
         res[f"{table}_paired_vs_afsmc"] = {
@@ -180,15 +199,22 @@ COLS = (
 )
 
 
+def _g(x) -> str:
+    """A number of the report (3 significant digits); "n/a" where it has none (no sample ok: null in results.json)."""
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
+
+
 def _table(rows: dict, worst: bool) -> list[str]:
+    verdicts = ("failed", "growing", "unsettled")
     head = (
-        "| controller | " + " | ".join(c for _, c in COLS) + " | failed (95 % Wilson) |" + (" worst J [rad] |" * worst)
+        "| controller | " + " | ".join(c for _, c in COLS) + " | " + " | ".join(f"{v} (95 % Wilson)" for v in verdicts)
     )
-    lines = [head, "|" + "---|" * (len(COLS) + 2 + worst)]
+    head += " |" + (" worst J [rad] |" * worst)
+    lines = [head, "|" + "---|" * (len(COLS) + 4 + worst)]
     for kind, r in rows.items():
-        cells = " | ".join(f"{r[m]:.3g}" for m, _ in COLS)
-        fail = f"{r['failed']}/{r['n']} ({100 * r['fail_lo']:.2g}-{100 * r['fail_hi']:.2g} %)"
-        lines.append(f"| {kind} | {cells} | {fail} |" + (f" {r['worst_J']:.3g} |" if worst else ""))
+        cells = " | ".join(_g(r[m]) for m, _ in COLS)
+        counts = " | ".join(f"{r[v]}/{r['n']} ({100 * r[v + '_lo']:.3g}-{100 * r[v + '_hi']:.3g} %)" for v in verdicts)
+        lines.append(f"| {kind} | {cells} | {counts} |" + (f" {_g(r['worst_J'])} |" if worst else ""))
     return lines
 
 
@@ -196,15 +222,19 @@ def _wins(rows: dict, paired_rows: dict) -> list[str]:
     """Which controller is lowest on each metric, and where the AFSMC is beaten beyond the paired interval."""
     out = []
     for m, label in COLS:
-        best = min(rows, key=lambda k: rows[k][m])
-        out.append(f"- lowest median {label}: **{best}** ({rows[best][m]:.3g}; the AFSMC {rows['afsmc'][m]:.3g})")
+        have = {k: r[m] for k, r in rows.items() if r[m] is not None and np.isfinite(r[m])}
+        if not have:
+            out.append(f"- {label}: no controller has a sample ok")
+            continue
+        best = min(have, key=have.get)
+        out.append(f"- lowest median {label}: **{best}** ({_g(have[best])}; the AFSMC {_g(rows['afsmc'][m])})")
     for k, d in paired_rows.items():
         for m in ("iae", "hf_frac_u2", "rev_rate_u2"):
             p = d[m]
-            if p["n"] and p["hi"] < 0:
+            if p["n"] and p["hi"] is not None and p["hi"] < 0:
                 out.append(
-                    f"- {k} has a lower {m} than the AFSMC beyond the noise: mean paired difference {p['mean']:.3g} "
-                    f"(95 % bootstrap {p['lo']:.3g} to {p['hi']:.3g}, {p['n']} samples ok in both)"
+                    f"- {k} has a lower {m} than the AFSMC beyond the noise: mean paired difference {_g(p['mean'])} "
+                    f"(95 % bootstrap {_g(p['lo'])} to {_g(p['hi'])}, {p['n']} samples ok in both)"
                 )
     return out
 
@@ -233,6 +263,14 @@ def write_report(out: str, res: dict) -> None:
         "",
         *_wins(res["paper"], res["paper_paired_vs_afsmc"]),
         "",
+        "Tuning: "
+        + "; ".join(
+            f"{k} stopped at iteration {r['best_iteration']} ({r['bounds']['verdict']} by its run's rule; gradient "
+            f"at the tuned gains {_g(r['grad_ratio'])} of the first)"
+            for k, r in res["tuned"].items()
+        )
+        + ". A run counts as converged only where that ratio is at most 1e-2 (studies/tune/bounds.py).",
+        "",
         "A winner above is the lowest median only; a difference counts as beyond the noise only where the paired "
         "bootstrap interval of the mean difference excludes zero (listed). The tuning's verdicts (bound-limited or "
         "interior) are in results.json (tuned.<kind>.bounds).",
@@ -246,6 +284,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(HERE, "..", "results", "controllers"))
     ap.add_argument("--heldout", type=int, default=10000, help="held-out samples per controller (default 10000)")
     ap.add_argument("--quick", action="store_true", help="a smoke test of the pipeline (0.05 s runs), not a result")
+    ap.add_argument(
+        "--collect", action="store_true", help="no runs: rewrite the report from the finished runs in --out"
+    )
     args = ap.parse_args(argv)
     if args.heldout < 1:
         ap.error("--heldout must be >= 1")
@@ -254,7 +295,7 @@ def main(argv=None) -> int:
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    res = run_all(out, 20 if args.quick else args.heldout, args.quick)
+    res = run_all(out, 20 if args.quick else args.heldout, args.quick, compute=not args.collect)
     res["wall_s"] = time.perf_counter() - t0
     fileio.write_json(os.path.join(out, "results.json"), res)
     cfg = {"protocol": PROTOCOL, "tune": TUNE, "worstcase": WORST, "ideal": IDEAL, "seed": SEED, "quick": args.quick}
