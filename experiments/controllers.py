@@ -245,7 +245,8 @@ def write_report(out: str, res: dict) -> None:
         "# Controllers compared under one protocol",
         "",
         "Made by `python experiments/controllers.py` (the protocol in its docstring and configs/controllers/). Numbers "
-        f"are medians over the held-out samples that did not fail ({n} samples of a_D ~ U[0.7, 1.1], "
+        "are medians over the held-out samples that are ok, neither failed nor growing nor unsettled (each counted "
+        f"apart; {n} samples of a_D ~ U[0.7, 1.1], "
         "a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0], the same for every controller); ISE, IAE and ITAE are summed over the "
         "two angles over the whole 4 s run; peak and residual deflection are the largest over the four modes (the "
         "residual over the last second); the chattering measures are of u2. Every number below is read from "
