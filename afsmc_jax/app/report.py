@@ -31,6 +31,7 @@ ORDER = (
     "tuning",
     "minmax",
     "worstcase",
+    "controllers",
     "realism",
     "modes",
 )
@@ -44,6 +45,7 @@ EXPERIMENTS = (
     "tuning",
     "minmax",
     "worstcase",
+    "controllers",
     "realism",
     "modes",
 )
