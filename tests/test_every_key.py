@@ -29,16 +29,32 @@ def _argv(sets):
     return [a for s in sets for a in ("--set", s)]
 
 
-def _cases():
-    """The keys, one case each, but the gains of one controller kind other than the default together (their
-    examples need only that kind, and are values of one compiled run): every key is still set to its example."""
+def _same_program(k) -> bool:
+    """The key's example changes only array values of the run (the SimSetup, what is compiled, is the default's)."""
+    try:
+        return build_run(load_config(None, [SHORT, *example_sets(k)]))[0] == build_run(load_config(None, [SHORT]))[0]
+    except Exception:  # noqa: BLE001 - an invalid example fails in its own case below
+        return False
+
+
+def _cases(most: int = 6):
+    """The keys, one case each, but keys whose examples are values of one compiled run set together: the gains of one
+    controller kind other than the default (their examples need only that kind), and, in groups of at most ``most``,
+    the keys whose examples change only the scenario's arrays. Every key is still set to its example."""
     cases: dict = {}
+    values: list = []
     for k in KEYS:
         kind = (
             k.example_with[0] if len(k.example_with) == 1 and k.example_with[0].startswith("controller.kind=") else None
         )
-        cases.setdefault(kind if kind and k.needs else k.name, []).append(k)
-    return list(cases.values())
+        if kind and k.needs:
+            cases.setdefault(kind, []).append(k)
+        elif not k.example_with and k.name != "sim.t_final" and _same_program(k):
+            values.append(k)
+        else:
+            cases[k.name] = [k]
+    groups = [values[i : i + most] for i in range(0, len(values), most)]
+    return list(cases.values()) + groups
 
 
 CASES = _cases()
