@@ -4,8 +4,9 @@
 
 The protocol (configs/controllers/: protocol.toml, tune.toml, worstcase.toml), the same for every controller:
 
-1. **Tuning.** ``afsmc tune`` with one budget (Adam, the iterations and the learning rate of tune.toml, one start:
-   the controller's defaults), the same 24 training and 16 validation samples of the box a_D ~ U[0.7, 1.1],
+1. **Tuning.** ``afsmc tune`` with one budget (L-BFGS with a backtracking line search, the iterations of tune.toml,
+   three starts: the controller's defaults times 0.1, 1 and 10, inside the tuner's bounds; the start with the lowest
+   validation loss is kept), the same 24 training and 16 validation samples of the box a_D ~ U[0.7, 1.1],
    a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0], on the realistic loop (1 kHz sampled control, sensor noise, a lag actuator
    with saturation and a rate limit), and one objective: the reaching and settled-window (t >= 2.5 s) tracking of
    the platform and the angles, effort, chattering, deflection, and a failure penalty. Its scales are fixed at the
@@ -57,6 +58,7 @@ QUICK_TUNE = ["tune.iterations=2", "tune.train=3", "tune.validation=3", "tune.he
 QUICK_WORST = ["worstcase.starts=2", "worstcase.iterations=1", "sim.transient=0.03"]
 ANGLES = ("theta1", "theta2")
 N_BOOT = 2000
+STARTS = (1.0, 0.1, 10.0)  # the tuning's starts: the defaults times each factor (1 first: it fixes the scales)
 
 
 def afsmc(*argv):
@@ -75,6 +77,38 @@ def scale_sets(tune_dir: str) -> list[str]:
     with open(os.path.join(tune_dir, "tune.json")) as fh:
         scales = json.load(fh)["scales"]
     return [f"tune.scales.{k}={json.dumps(v)}" for k, v in scales.items()]
+
+
+def start_sets(kind: str, factor: float) -> list[str]:
+    """controller.<gain> = the default times ``factor`` for every gain the tuner tunes (tune.params' default for the
+    kind), kept inside the tuner's bounds (a hundredth of a decade in): one start of the protocol."""
+    if factor == 1.0:
+        return []
+    from afsmc_jax.config.schema import DEFAULTS
+    from afsmc_jax.studies.tune.spec import DEFAULT_BOUNDS, default_params
+
+    out = []
+    for name in default_params(kind):
+        lo, hi = DEFAULT_BOUNDS[name]
+        v = np.clip(np.asarray(DEFAULTS["controller"][name], float) * factor, lo * 10**0.01, hi / 10**0.01)
+        out.append(f"controller.{name}={json.dumps(v.tolist())}")
+    return out
+
+
+def tune_summary(tune_dir: str) -> dict:
+    """The numbers of one tuning run the report uses: its best validation loss, where it stopped, its bound verdicts,
+    and the gradient norm at the tuned gains over the first (its convergence measure)."""
+    with open(os.path.join(tune_dir, "tune.json")) as fh:
+        tj = json.load(fh)
+    with open(os.path.join(tune_dir, "log.csv")) as fh:
+        log = {int(r["iteration"]): float(r["grad_norm"]) for r in csv.DictReader(fh)}
+    return {
+        "best_val_loss": float(tj["best_val_loss"]),
+        "best_iteration": int(tj["best_iteration"]),
+        "grad_ratio": log[int(tj["best_iteration"])] / log[0],
+        "tuned": tj["tuned"],
+        "bounds": tj["bounds"],
+    }
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -150,11 +184,17 @@ def run_all(out: str, n: int, quick: bool, compute: bool = True) -> dict:
         base = [f'controller.kind="{kind}"', *quick_sets]
         t0 = time.perf_counter()
         run = afsmc if compute else (lambda *a: None)
-        run("tune", "--config", PROTOCOL, "--config", TUNE, *sets(base + scales + (QUICK_TUNE if quick else [])),
-              "--out", os.path.join(d, "tune"), "--quiet")  # fmt: skip
-        if kind == "afsmc":
-            scales = scale_sets(os.path.join(d, "tune"))
-        tuned = os.path.join(d, "tune", "tuned.toml")
+        starts = {}
+        for f in STARTS:
+            sd = os.path.join(d, "tune", f"start_x{f:g}")
+            run("tune", "--config", PROTOCOL, "--config", TUNE, *sets(base + scales + start_sets(kind, f)
+                  + (QUICK_TUNE if quick else [])), "--out", sd, "--quiet")  # fmt: skip
+            if kind == "afsmc" and f == 1.0:
+                scales = scale_sets(sd)
+            starts[f] = tune_summary(sd)
+        best = min(starts, key=lambda f: starts[f]["best_val_loss"])
+        tune_dir = os.path.join(d, "tune", f"start_x{best:g}")
+        tuned = os.path.join(tune_dir, "tuned.toml")
         held = [*quick_sets, f"sweep.n={n}", f"sweep.seed={SEED}", "sweep.chunk_size=500"]
         run("sweep", "--config", PROTOCOL, "--config", tuned, *sets(held), "--out", os.path.join(d, "heldout"),
               "--fresh", "--quiet")  # fmt: skip
@@ -162,13 +202,8 @@ def run_all(out: str, n: int, quick: bool, compute: bool = True) -> dict:
         run("worstcase", "--config", PROTOCOL, "--config", tuned, "--config", WORST, *sets(wset),
               "--out", os.path.join(d, "worstcase"), "--quiet")  # fmt: skip
         row, per_t[kind] = summarise(os.path.join(d, "heldout"))
-        with open(os.path.join(d, "tune", "tune.json")) as fh:
-            tj = json.load(fh)
-        with open(os.path.join(d, "tune", "log.csv")) as fh:
-            log = {int(r["iteration"]): float(r["grad_norm"]) for r in csv.DictReader(fh)}
-        row["grad_ratio"] = log[int(tj["best_iteration"])] / log[0]  # the gradient at the tuned gains / the first
-        row.update(worst_J=worst_j(os.path.join(d, "worstcase")), tuned=tj["tuned"], bounds=tj["bounds"],
-                   best_iteration=tj["best_iteration"], wall_s=time.perf_counter() - t0)  # fmt: skip
+        row.update(starts[best], start=best, starts={f"{f:g}": starts[f] for f in STARTS})
+        row.update(worst_J=worst_j(os.path.join(d, "worstcase")), wall_s=time.perf_counter() - t0)
         res["tuned"][kind] = row
         print(f"{kind}: tuned, held-out and worst case in {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
     for kind in PAPER:
@@ -266,8 +301,11 @@ def write_report(out: str, res: dict) -> None:
         "",
         "Tuning: "
         + "; ".join(
-            f"{k} stopped at iteration {r['best_iteration']} ({r['bounds']['verdict']} by its run's rule; gradient "
-            f"at the tuned gains {_g(r['grad_ratio'])} of the first)"
+            f"{k} kept the start x{r['start']:g} (best validation loss {_g(r['best_val_loss'])}, at iteration "
+            f"{r['best_iteration']}; {r['bounds']['verdict']} by its run's rule; gradient at the tuned gains "
+            f"{_g(r['grad_ratio'])} of the first; the other starts' validation losses "
+            + ", ".join(f"x{f}: {_g(s['best_val_loss'])}" for f, s in r["starts"].items() if float(f) != r["start"])
+            + ")"
             for k, r in res["tuned"].items()
         )
         + ". A run counts as converged only where that ratio is at most 1e-2 (studies/tune/bounds.py).",
