@@ -105,7 +105,8 @@ def tune_summary(tune_dir: str) -> dict:
     return {
         "best_val_loss": float(tj["best_val_loss"]),
         "best_iteration": int(tj["best_iteration"]),
-        "grad_ratio": log[int(tj["best_iteration"])] / log[0],
+        # nan where the first gradient is 0 (a start whose every training sample fails: a flat penalty)
+        "grad_ratio": log[int(tj["best_iteration"])] / log[0] if log[0] > 0 else float("nan"),
         "tuned": tj["tuned"],
         "bounds": tj["bounds"],
     }
