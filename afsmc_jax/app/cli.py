@@ -46,6 +46,10 @@ PASSTHROUGH = {
         "afsmc_jax.app.worstcase",
         "worst case over the [sample.*] box by gradient ascent (see afsmc worstcase --help)",
     ),
+    "margin": (
+        "afsmc_jax.app.margin",
+        "robustness margin: how far the [sample.*] box may grow before a spec breaks (see afsmc margin --help)",
+    ),
     "cache": ("afsmc_jax.app.cache", "the persistent compilation cache: where, how big; 'afsmc cache clear'"),
 }
 NO_CACHE = "--no-cache"  # before the command: run it without the persistent compilation cache

@@ -17,6 +17,7 @@ comes from :mod:`afsmc_jax.studies.worstcase.search`, the tests pass synthetic o
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -66,11 +67,11 @@ class Ascent(NamedTuple):
     timings: dict
 
 
-def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: str = "worstcase") -> Ascent:
-    """Projected gradient ascent of ``value_and_grad`` from the starts u0 (S, d) (see module doc)."""
-    opt = make_optimizer(op, iterations)
-    u = jnp.asarray(u0)
-    state = jax.vmap(opt.init)(u)
+@functools.lru_cache(maxsize=32)
+def _stepper(op_items: tuple, iterations: int):
+    """(optimizer, its compiled projected step) for one optimiser table: cached, so that repeated ascents with the
+    same options (``afsmc margin`` ascends at every k) compile the step once."""
+    opt = make_optimizer(dict(op_items), iterations)
 
     @jax.jit
     def step(g, state, u):
@@ -78,6 +79,15 @@ def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: 
         # takes the dtype of u: a float32 simulation (sim.x64 = false) still moves float64 points.
         upd, state = jax.vmap(opt.update)(-jnp.asarray(g, u.dtype), state, u)
         return jnp.clip(u + upd, 0.0, 1.0), state, ~state.last_finite
+
+    return opt, step
+
+
+def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: str = "worstcase") -> Ascent:
+    """Projected gradient ascent of ``value_and_grad`` from the starts u0 (S, d) (see module doc)."""
+    opt, step = _stepper(tuple(sorted(op.items())), iterations)
+    u = jnp.asarray(u0)
+    state = jax.vmap(opt.init)(u)
 
     hist: dict[str, list] = {"u": [], "J": [], "grad": [], "skipped": []}
     aux_hist: dict[str, list] = {}

@@ -1,0 +1,156 @@
+"""``afsmc margin`` brackets the robustness margin where theory gives it (docs/margin.md).
+
+* stability: the 2-mode loop loses stability at a_B* = 1 + A lam / k_max (k_max the stiffest modal stiffness, from
+  core/model.modal_stiffness here, not from the margin code), so a box over a_B about 0.9 of half-range w has the
+  margin (a_B* - 0.9) / w;
+* performance: the AFSMC's settled error is e_theta2 = -(1 - a_B) B_2 / (A lam) (B_2 the gravity torque of joint
+  2), so a bound c on max |e_theta2| over a settled window has the margin k* = (c / beta - (1 - a_B0)) / w in a_B,
+  beta = max |B_2(z_d)| / (A lam) over the window;
+* two factors, a_B and A: the stability boundary a_B = 1 + A lam / k_max is crossed first at the corner (a_B high,
+  A low), at k* = (0.1 + A0 lam / k_max) / (w_B + w_A lam / k_max);
+
+and refuses bad input before any compute, naming the key."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from afsmc_jax.app import margin as cli
+from afsmc_jax.core import model
+from afsmc_jax.core.params import BoomParams
+
+jax.config.update("jax_enable_x64", True)
+
+P = BoomParams()
+A0, LAM = 5.0e4, 100.0
+AB_STAR = 1.0 + A0 * LAM / float(np.max(np.asarray(model.modal_stiffness(P))))
+
+
+def _write(tmp_path, text: str) -> str:
+    path = os.path.join(tmp_path, "m.toml")
+    with open(path, "w") as fh:
+        fh.write(text)
+    return path
+
+
+def _box(low: float, high: float, extra: str = "") -> str:
+    return f"""
+[sweep]
+n = 4
+[sample."estimate.a_B"]
+dist = "uniform"
+low = {low}
+high = {high}
+{extra}
+"""
+
+
+FAST = """
+[margin]
+samples = 8
+certificate = 50
+tolerance = 0.0005
+gradient = false
+"""
+
+
+def _run(tmp_path, text, *specs, sets=()):
+    out = os.path.join(tmp_path, "out")
+    argv = ["--config", _write(tmp_path, text), "--out", out, "--quiet"]
+    for s in specs:
+        argv += ["--spec", s]
+    for s in sets:
+        argv += ["--set", s]
+    rc = cli.main(argv)
+    with open(os.path.join(out, "margin.json")) as fh:
+        return rc, json.load(fh), out
+
+
+def test_the_stability_margin_in_a_b_is_bracketed_within_1e_3(tmp_path):
+    assert AB_STAR == pytest.approx(1.0045114, rel=1e-6)  # the paper's gains
+    rc, m, out = _run(tmp_path, _box(0.85, 0.95, FAST), "stable")
+    k_star = (AB_STAR - 0.9) / 0.05
+    assert rc == 0 and not m["nominal_violated"]
+    # both bounds within 1e-3 of k*. k_lo may sit just past it: "growing" is growth faster than GROWTH_THRESHOLD =
+    # 0.25 1/s, which the loop reaches ~2e-5 past a_B* (0.7 1/s at +5e-5), i.e. 2e-4 of k* here
+    assert abs(m["k_lo"] - k_star) <= 1e-3 * k_star and abs(m["k_hi"] - k_star) <= 1e-3 * k_star
+    assert m["k_hi"] >= k_star, (m["k_lo"], k_star, m["k_hi"])
+    c = m["critical"]
+    assert c["point"]["estimate.a_B"] > AB_STAR and c["violates_fine"] == ["stable"]  # confirmed at dt / 4
+    assert m["certificate"]["samples"] == 50 and m["certificate"]["k"] == m["k_lo"]
+    assert m["certificate"]["violation_probability_bound"] == pytest.approx(np.log(20) / 50)
+    for f in ("margin.md", "margin.png", "probes.csv"):
+        assert os.path.getsize(os.path.join(out, f)) > 0
+    with open(os.path.join(out, "margin.md")) as fh:
+        assert f"{m['k_lo']:.6g} <= k* <= {m['k_hi']:.6g}" in fh.read()
+
+
+def test_a_spec_violated_at_the_nominal_point_has_margin_0(tmp_path, capsys):
+    rc, m, _ = _run(tmp_path, _box(0.6, 0.8, FAST), "max_e_theta2 <= 1e-6", sets=["sim.t_final=0.2"])
+    assert rc == 0 and m["nominal_violated"] and m["k_lo"] == 0.0 and m["k_hi"] == 0.0
+    assert "violated at the nominal point" in m["verdict"] and "margin is 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_performance_margin_of_the_settled_offset(tmp_path):
+    from afsmc_jax.core.reference import paper_reference
+
+    c, aB0, w = 0.0035, 0.7, 0.1
+    text = _box(0.6, 0.8, "[sim]\ntransient = 9.0\n[margin]\nsamples = 8\ncertificate = 50\ntolerance = 0.0005\n"
+                "starts = 2\niterations = 2\n")  # fmt: skip
+    rc, m, _ = _run(tmp_path, text, f"max_e_theta2 <= {c}")
+    B2 = max(abs(float(model.potential_forces(P, paper_reference(t)[0])[1])) for t in np.linspace(9.0, 10.0, 101))
+    k_star = (c / (B2 / (A0 * LAM)) - (1 - aB0)) / w
+    # the formula is first order (it leaves out the offset's own effect on B_2 and the last of the transient):
+    # the bracket (width <= 5e-4 relative) lies within 0.5 % of it
+    assert rc == 0 and (m["k_hi"] - m["k_lo"]) <= 5e-4 * m["k_hi"]
+    assert abs(m["k_hi"] - k_star) <= 5e-3 * k_star, (m["k_lo"], m["k_hi"], k_star)
+    assert m["critical"]["point"]["estimate.a_B"] < aB0  # the low side: the larger offset
+    assert m["budget"]["gradient_points"] > 0
+    from afsmc_jax.studies.margin import search
+
+    compiled = search._vg_forward._cache_size() + search._vg_reverse._cache_size()
+    assert compiled == 1, compiled  # one compiled gradient for every k
+
+
+@pytest.mark.slow
+def test_two_factors_the_margin_is_set_by_a_corner(tmp_path):
+    extra = '[sample."gains.A"]\ndist = "uniform"\nlow = 40000.0\nhigh = 60000.0\n' + FAST
+    rc, m, _ = _run(tmp_path, _box(0.85, 0.95, extra), "stable")
+    r = LAM / float(np.max(np.asarray(model.modal_stiffness(P))))
+    k_star = (0.1 + A0 * r) / (0.05 + 1.0e4 * r)
+    assert abs(m["k_lo"] - k_star) <= 1e-3 * k_star and k_star <= m["k_hi"] <= k_star * (1 + 1e-3), (m, k_star)
+    u = m["critical"]["unit"]
+    assert u["estimate.a_B"] == pytest.approx(1.0) and u["gains.A"] == pytest.approx(-1.0)  # the corner
+
+
+@pytest.mark.parametrize(
+    ("text", "specs", "sets", "key"),
+    [
+        (_box(0.85, 0.95), ["max_e_theta3 <= 0.01"], [], "max_e_theta2"),  # unknown metric: the close match
+        (_box(0.85, 0.95), ["stable"], ["margin.tolerance=0.0"], "margin.tolerance"),
+        (_box(0.85, 0.95), ["stable"], ["margin.tolerance=-1.0"], "margin.tolerance"),
+        ('[sweep]\nn = 4\n[sample."estimate.a_B"]\ndist = "fixed"\nvalue = 0.9\n', ["stable"], [], "sample"),
+        (_box(0.85, 0.95), [], [], "--spec"),
+        (_box(0.85, 0.95), ["max_e_theta2 >= 0.01"], [], "--spec"),
+        (_box(0.85, 0.95), ["max_e_theta2 <= abc"], [], "--spec"),
+        (_box(0.85, 0.95), ["stable"], ["margin.k_max=0.0"], "margin.k_max"),
+        (_box(0.85, 0.95), ["stable"], ["margin.bogus=1"], "margin.bogus"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_key_before_any_compute(tmp_path, capsys, text, specs, sets, key):
+    out = os.path.join(tmp_path, "out")
+    argv = ["--config", _write(tmp_path, text), "--out", out]
+    for s in specs:
+        argv += ["--spec", s]
+    for s in sets:
+        argv += ["--set", s]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert key in err and "Traceback" not in err, err
+    assert not os.path.exists(out)
