@@ -71,3 +71,6 @@ def test_a_stop_by_patience_is_converged_only_where_the_gradient_has_fallen():
     assert not stationary(rows, 8)
     assert stationary([{"iteration": 0, "grad_norm": 10.6}, {"iteration": 30, "grad_norm": 0.05}], 30)
     assert not stationary([{"iteration": 0, "grad_norm": float("nan")}], 0)
+    # a plateau: every training sample fails at the start, the penalty is flat, the line search stalls at once
+    assert not stationary([{"iteration": 0, "grad_norm": 0.0}], 0)
+    assert not stationary([{"iteration": 0, "grad_norm": 3.0}, {"iteration": 4, "grad_norm": 0.0}], 4)

@@ -28,10 +28,12 @@ GRAD_RATIO = 1e-2
 
 def stationary(rows: list[dict], best_iteration: int, ratio: float = GRAD_RATIO) -> bool:
     """The gradient norm of the training loss at ``best_iteration`` is at most ``ratio`` times the first one's
-    (``rows``: the tuner's log, one dict per iteration with "iteration" and "grad_norm")."""
+    (``rows``: the tuner's log, one dict per iteration with "iteration" and "grad_norm"). A gradient of exactly 0
+    is a plateau, not a stationary point: a start where every training sample fails costs a constant penalty, so its
+    gradient is 0 and a line search stalls at once (experiments/controllers.py's AFSMC at ten times its gains)."""
     g = {int(r["iteration"]): float(r["grad_norm"]) for r in rows}
     first, best = g.get(0, math.nan), g.get(int(best_iteration), math.nan)
-    return bool(np.isfinite(first) and np.isfinite(best) and best <= ratio * first)
+    return bool(np.isfinite(first) and np.isfinite(best) and first > 0 and 0 < best <= ratio * first)
 
 
 def _sig(u):
