@@ -32,6 +32,7 @@ ORDER = (
     "minmax",
     "worstcase",
     "controllers",
+    "margin",
     "realism",
     "modes",
 )
@@ -46,6 +47,7 @@ EXPERIMENTS = (
     "minmax",
     "worstcase",
     "controllers",
+    "margin",
     "realism",
     "modes",
 )
