@@ -316,12 +316,14 @@ class Search:
         return p
 
     def _values(self, res, i) -> dict:
+        """The specifications' metrics of run i; None for a run that failed (its reductions stop at the failure,
+        so they are no value of the metric)."""
         out = {}
+        failed = int(res["status_code"][i]) != 0
         for c in self.ms.conditions:
-            if c.metric == STABLE:
-                out["growth_rate_q"] = float(res["columns"]["growth_rate_q"][i])
-            else:
-                out[c.metric] = float(res["columns"][c.metric][i])
+            name = "growth_rate_q" if c.metric == STABLE else c.metric
+            v = float(res["columns"][name][i])
+            out[name] = None if failed or not math.isfinite(v) else v
         return out
 
     def _unit(self, x):
