@@ -1,0 +1,88 @@
+"""Laws that hold for every input, checked by hypothesis over random inputs (docs/model.md, docs/sweep.md):
+
+* conservation: with no input and no damping the energy of the plant is constant along its motion, dE/dt = 0
+  (E = T + V of core/model.energy; its rate by a jvp along the acceleration), for the Christoffel plant of either
+  variant, at any state and any gravity; and with an input u, dE/dt = zdot' u (the power the input puts in);
+* invariance: a sample's values depend on the seed, the target and its index only -- not on which other samples
+  are drawn with it (the chunk, the worker, the order);
+* monotonicity: a corner of a larger k-box of ``afsmc margin`` is never nearer the centre than a corner of a smaller
+  one, and the radius of a point is the least k whose box holds it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from afsmc_jax.core import model
+from afsmc_jax.core.params import BoomParams, as_dtype
+from afsmc_jax.studies import sampling
+
+jax.config.update("jax_enable_x64", True)
+
+ANGLE = st.floats(-3.0, 3.0)
+DEFL = st.floats(-0.05, 0.05)
+RATE = st.floats(-2.0, 2.0)
+STATE = st.tuples(ANGLE, ANGLE, DEFL, DEFL, DEFL, DEFL)
+RATES = st.tuples(*(RATE,) * 6)
+
+
+def _power(variant: str, g: float, z, zd, u):
+    p = as_dtype(BoomParams(g=g), jnp.float64)
+    z, zd, u = (jnp.asarray(v, jnp.float64) for v in (z, zd, u))
+    zdd = model.acceleration(p, z, zd, u, variant)
+    dE = jax.jvp(lambda a, b: model.energy(p, a, b, variant), (z, zd), (zd, zdd))[1]
+    scale = float(model.kinetic_energy(p, z, zd, variant)) + float(jnp.abs(zd) @ jnp.abs(u)) + 1.0
+    return float(dE), float(zd @ u), scale
+
+
+@settings(max_examples=40, deadline=None)
+@given(z=STATE, zd=RATES, g=st.sampled_from([0.0, 9.81]), variant=st.sampled_from(["consistent", "full"]))
+def test_the_energy_is_conserved_with_no_input_and_no_damping(z, zd, g, variant):
+    dE, _, scale = _power(variant, g, z, zd, np.zeros(6))
+    assert abs(dE) <= 1e-9 * scale, (dE, scale)
+
+
+@settings(max_examples=40, deadline=None)
+@given(z=STATE, zd=RATES, u=st.tuples(*(st.floats(-1e5, 1e5),) * 6), variant=st.sampled_from(["consistent", "full"]))
+def test_the_input_power_is_the_energy_rate(z, zd, u, variant):
+    dE, power, scale = _power(variant, 9.81, z, zd, u)
+    assert abs(dE - power) <= 1e-9 * scale, (dE, power)
+
+
+SPEC = sampling.parse_sweep(
+    {
+        "sim": {"t_final": 0.1},
+        "sweep": {"n": 500, "seed": 11},
+        "sample": {
+            "estimate.a_B": {"dist": "uniform", "low": 0.4, "high": 1.0},
+            "plant.m": {"dist": "log-normal", "median": 150.0, "sigma": 0.2},
+            "gains.A": {"dist": "log-uniform", "low": 1e4, "high": 1e5},
+        },
+    }
+)
+ALL = sampling.draw(SPEC, np.arange(SPEC.n))
+
+
+@settings(max_examples=30, deadline=None)
+@given(idx=st.lists(st.integers(0, SPEC.n - 1), min_size=1, max_size=40))
+def test_a_samples_values_do_not_depend_on_the_other_samples_drawn_with_it(idx):
+    got = sampling.draw(SPEC, np.asarray(idx))
+    for name in SPEC.names:
+        np.testing.assert_array_equal(got[name], ALL[name][np.asarray(idx)])
+
+
+@settings(max_examples=30, deadline=None)
+@given(k1=st.floats(0.01, 5.0), k2=st.floats(0.01, 5.0), u=st.lists(st.floats(0.0, 1.0), min_size=2, max_size=2))
+def test_the_k_boxes_are_nested_and_a_points_radius_is_its_least_box(k1, k2, u):
+    from afsmc_jax.studies.margin.search import KBox, physical, radius
+
+    kb = KBox(np.array([0.8, np.log(5e4)]), np.array([0.3, 0.5]), np.array([False, True]), np.array([0.0, -np.inf]))
+    lo, hi = sorted((k1, k2))
+    x_lo = np.asarray(physical(kb, lo, np.asarray([u])))
+    x_hi = np.asarray(physical(kb, hi, np.asarray([u])))
+    assert radius(kb, x_lo)[0] <= radius(kb, x_hi)[0] + 1e-12
+    assert radius(kb, x_lo)[0] <= lo + 1e-9  # the point lies in the lo-box (clipping only moves it inwards)
