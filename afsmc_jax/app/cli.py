@@ -50,6 +50,10 @@ PASSTHROUGH = {
         "afsmc_jax.app.margin",
         "robustness margin: how far the [sample.*] box may grow before a spec breaks (see afsmc margin --help)",
     ),
+    "explore": (
+        "afsmc_jax.app.explore",
+        "one offline HTML page of a study output DIR, linked views (afsmc explore --help)",
+    ),
     "cache": ("afsmc_jax.app.cache", "the persistent compilation cache: where, how big; 'afsmc cache clear'"),
 }
 NO_CACHE = "--no-cache"  # before the command: run it without the persistent compilation cache

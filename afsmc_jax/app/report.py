@@ -183,6 +183,11 @@ def main(argv=None) -> int:
         action="store_true",
         help="assemble even if the sections were made at different commits (the report then lists them)",
     )
+    ap.add_argument(
+        "--html",
+        action="store_true",
+        help="also write results/index.html and an offline explorer page of every study in each section",
+    )
     args = ap.parse_args(argv)
     todo = [] if args.assemble_only else list(EXPERIMENTS)
     if args.only and not args.assemble_only:
@@ -224,4 +229,8 @@ def main(argv=None) -> int:
     except MixedCommitsError as exc:
         print(f"afsmc report: error: {exc}", file=sys.stderr)
         return 2
+    if args.html:
+        from afsmc_jax.app.explore import write_index
+
+        print(f"wrote {write_index(args.results, _sections(args.results))}")
     return 0
