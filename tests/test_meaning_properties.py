@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,26 +55,32 @@ def test_the_input_power_is_the_energy_rate(z, zd, u, variant):
     assert abs(dE - power) <= 1e-9 * scale, (dE, power)
 
 
-SPEC = sampling.parse_sweep(
-    {
-        "sim": {"t_final": 0.1},
-        "sweep": {"n": 500, "seed": 11},
-        "sample": {
-            "estimate.a_B": {"dist": "uniform", "low": 0.4, "high": 1.0},
-            "plant.m": {"dist": "log-normal", "median": 150.0, "sigma": 0.2},
-            "gains.A": {"dist": "log-uniform", "low": 1e4, "high": 1e5},
-        },
-    }
-)
-ALL = sampling.draw(SPEC, np.arange(SPEC.n))
+FACTORS = {
+    "estimate.a_B": {"dist": "uniform", "low": 0.4, "high": 1.0},
+    "plant.m": {"dist": "log-normal", "median": 150.0, "sigma": 0.2, "low": 100.0, "high": 250.0},
+    "gains.A": {"dist": "log-uniform", "low": 1e4, "high": 1e5},
+}
+
+
+@functools.cache
+def _design(design: str):
+    """(spec, every sample's values) of one design; built on first use (not at import: a broken sampler then fails
+    the test instead of its collection)."""
+    sweep = {"n": 64 if design in ("sobol", "morris") else 500, "seed": 11, "design": design}
+    spec = sampling.parse_sweep({"sim": {"t_final": 0.1}, "sweep": sweep, "sample": FACTORS})
+    return spec, sampling.draw(spec, np.arange(spec.n))
 
 
 @settings(max_examples=30, deadline=None)
-@given(idx=st.lists(st.integers(0, SPEC.n - 1), min_size=1, max_size=40))
-def test_a_samples_values_do_not_depend_on_the_other_samples_drawn_with_it(idx):
-    got = sampling.draw(SPEC, np.asarray(idx))
-    for name in SPEC.names:
-        np.testing.assert_array_equal(got[name], ALL[name][np.asarray(idx)])
+@given(design=st.sampled_from(["random", "lhs", "sobol", "morris"]), data=st.data())
+def test_a_samples_values_do_not_depend_on_the_other_samples_drawn_with_it(design, data):
+    """Any subset, in any order, with repeats: a chunk, a worker's share, a resume (non-contiguous rows included,
+    which a Sobol' design draws by fast-forwarding its generator per contiguous run)."""
+    spec, every = _design(design)
+    idx = np.asarray(data.draw(st.lists(st.integers(0, spec.n - 1), min_size=1, max_size=40)))
+    got = sampling.draw(spec, idx)
+    for name in spec.names:
+        np.testing.assert_array_equal(got[name], every[name][idx])
 
 
 @settings(max_examples=30, deadline=None)

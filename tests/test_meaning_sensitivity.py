@@ -38,6 +38,7 @@ def test_complete_drops_every_row_with_a_failed_or_non_finite_sample():
     spec, y, failed = _case()
     block = spec.n // ROWS
     res = analyze(data_of(spec, {"y": y}, failed), num_resamples=RESAMPLES, convergence=False)
+    assert res["statistics"] == ["S1", "ST"]  # first order and total: the statistics a first-order design gives
     bad = (failed | ~np.isfinite(y)).reshape(ROWS, block).any(axis=1)
     assert res["outputs"]["y"]["n_blocks_used"] == int((~bad).sum())
     assert res["outputs"]["y"]["n_blocks_used"] < ROWS - 20  # the non-finite held samples dropped rows too

@@ -128,3 +128,12 @@ def test_limit_cycle_slow_settling_and_a_settled_loop():
     growing, unsettled = _verdicts(cols)
     assert not growing.any()
     assert unsettled.tolist() == [True, True, False, False]
+
+
+def test_the_floor_takes_the_largest_mode_whether_or_not_the_caller_reduced_q_end():
+    """is_growing accepts q_end per mode (..., 4) or already reduced over the modes: the same verdicts."""
+    rate = np.array([0.5, 0.5, 0.5, 0.1])
+    q_end = np.array([[2e-6, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 5e-7], [0.0, 3e-6, 1e-7, 0.0], [1.0, 1.0, 1.0, 1.0]])
+    status = np.zeros(4, int)
+    per_mode = is_growing(status, rate, q_end)
+    assert per_mode.tolist() == is_growing(status, rate, q_end.max(axis=-1)).tolist() == [True, False, True, False]

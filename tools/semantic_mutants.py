@@ -186,8 +186,11 @@ def main(argv=None) -> int:
     ap.add_argument("--count", action="store_true", help="sites per module and operator; nothing run")
     ap.add_argument("--list", action="store_true", help="the sampled mutants; nothing run")
     ap.add_argument("--json", metavar="FILE", help="write every result here")
+    ap.add_argument("--names", nargs="*", help="only these mutants of the sample (a recheck of survivors)")
     args = ap.parse_args(argv)
     chosen = {rel: sample(sites(rel), args.sample, args.seed) for rel in args.modules}
+    if args.names:
+        chosen = {rel: [m for m in ms if m.name in args.names] for rel, ms in chosen.items()}
     if args.count:
         for rel in args.modules:
             allm = sites(rel)
