@@ -34,6 +34,7 @@ x64 = false
 name = "explore"
 n = 24
 chunk_size = 8
+save_trajectories = { worst = 2 }
 [sample."estimate.a_B"]
 dist = "uniform"
 low = 0.5
@@ -160,7 +161,7 @@ def _open(ctx, path):
 VIEWS_JS = """() => { let n = 0; const walk = v => { n += 1; for (const c of (v.child_views || [])) walk(c); };
     Object.values(Bokeh.index).forEach(walk); return n; }"""
 EXPECT = {  # named models each page must hold
-    "sweep": ["scatter", "histogram", "table", "vs_estimate.a_B", "vs_estimate.a_D", "counts"],
+    "sweep": ["scatter", "histogram", "table", "vs_estimate.a_B", "vs_estimate.a_D", "counts", "trajectory_1"],
     "unfinished": ["scatter", "histogram", "table", "counts"],
     "margin": ["verdict", "curve_max_e_theta2 <= 10"],
     "tune": ["loss", "gains"],

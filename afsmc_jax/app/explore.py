@@ -189,8 +189,17 @@ def sweep_data(d: str) -> dict:
         cols[c] = df[c].to_numpy(np.float64)[keep]
     cols["verdict"] = verdict[keep].astype(str)
     cols["color"] = np.array([COLORS[v] for v in verdict[keep]], dtype=object)
+    traj = None
+    tp = os.path.join(d, "trajectories.npz")
+    if os.path.isfile(tp):
+        with np.load(tp) as f:
+            if "t" in f and "z" in f:
+                t = np.asarray(f["t"], np.float64)
+                traj = {"index": np.asarray(f["index"]).tolist(), "t": t.reshape(-1, t.shape[-1])[0].tolist(),
+                        "z": np.asarray(f["z"], np.float64).tolist()}  # fmt: skip
     return {
         "kind": "sweep",
+        "trajectories": traj,
         "title": f"sweep {man.get('name', '')}",
         "n": int(man.get("n", len(df))),
         "done": len(df),
@@ -367,6 +376,18 @@ def _sweep_views(data: dict):
     """)  # fmt: skip
     src.selected.js_on_change("indices", cb)
     grid = [row(*per[i : i + 3]) for i in range(0, len(per), 3)]
+    tr = data.get("trajectories")
+    if tr:
+        figs = []
+        for j, label in ((1, "theta2 [rad]"), (4, "q21 [m]")):
+            f = figure(title=f"{label} of the saved samples (the worst and the chosen)", width=450, height=280,
+                       name=f"trajectory_{j}")  # fmt: skip
+            for k, idx in enumerate(tr["index"]):
+                z = np.asarray(tr["z"][k])
+                f.line(tr["t"][: len(z)], z[:, j], legend_label=f"sample {idx}")
+            f.xaxis.axis_label = "t [s]"
+            figs.append(f)
+        grid.append(row(*figs))
     return column(*views, *grid, Div(text="<b>Selected samples</b> (box or lasso select in any view)"), table)
 
 
