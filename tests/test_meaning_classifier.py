@@ -26,3 +26,14 @@ def test_a_physical_instability_that_fails_late_is_physical(tmp_path):
     assert t["status"][1] != 0 and t["t_fail"][1] > 0.6 * 6.0  # late
     assert t["failure_kind"][1] == 2  # physical
     assert abs(t["t_fail_fine"][1] - t["t_fail"][1]) < 0.01 * t["t_fail"][1]  # the finer run fails there too
+
+
+def test_a_lost_scheduler_says_how_many_chunks_are_kept_and_why():
+    """docs/distributed.md: a scheduler that goes away stops the run with the count of finished chunks (kept) and
+    the error that ended it."""
+    from afsmc_jax.studies.sweep.engine import DaskEngine
+
+    eng = DaskEngine(scheduler="tcp://127.0.0.1:1")
+    msg = str(eng._lost(OSError("connection refused"), 3))
+    assert "3 chunk(s) of this run finished and are kept" in msg
+    assert "OSError: connection refused" in msg and "tcp://127.0.0.1:1" in msg
