@@ -124,6 +124,23 @@ def test_nonfinite_gradient_skips_only_that_start():
     assert picked == [0, 1]  # J = 5 (the penalty) ranks first
 
 
+def test_a_start_past_its_error_budget_stays_in_place_and_is_never_nan():
+    """optax.apply_if_finite applies the update anyway once max_consecutive_errors non-finite gradients follow each
+    other, so a start stuck where the gradient is nan would move to nan (ntsm's terminal surface gave this in afsmc
+    margin: a nan point reported as the critical one). The step keeps that start where it is and counts it skipped:
+    no nan point is ever evaluated or reported."""
+
+    def fn(u):
+        g = jnp.stack([jnp.where(u[:, 0] < 0.3, jnp.nan, 1.0), jnp.zeros(u.shape[0])], axis=-1)
+        return jnp.where(u[:, 0] < 0.3, 5.0, u[:, 0]), {}, g
+
+    u0 = np.array([[0.1, 0.5], [0.6, 0.5]])
+    asc = wc.ascend(fn, u0, {**OPT, "max_consecutive_errors": 2}, 6)
+    assert np.all(np.isfinite(asc.u)) and np.all(np.isfinite(asc.best_u))
+    assert np.all(asc.skipped[:-1, 0]) and not np.any(asc.skipped[:, 1])
+    np.testing.assert_array_equal(asc.u[:, 0], np.broadcast_to(u0[0], (7, 2)))
+
+
 def test_corners_are_every_vertex_up_to_ten_dimensions_then_a_seeded_sample():
     from afsmc_jax.studies.worstcase.search import corners, is_corner
 

@@ -231,7 +231,9 @@ def ascend_at(ms: MarginSpec, pb, obj: WorstObjective, kb: KBox, k: float, seed:
 
     u0 = lhs_starts(seed, ms.box.names, o["starts"])
     asc = ascend(f, u0, ms.worst.options["optimizer"], o["iterations"], label="afsmc margin")
-    return np.asarray(physical(kb, k, asc.best_u))
+    x = np.asarray(physical(kb, k, asc.best_u))
+    # a start whose every evaluation was non-finite keeps no best point (nan): it is no point of the box
+    return x[np.all(np.isfinite(x), axis=1)]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -289,6 +291,8 @@ class Search:
         violation, unconfirmed = None, 0
         if viol.any():
             idx = np.nonzero(viol)[0]
+            idx = idx[np.all(np.isfinite(x[idx]), axis=1)]  # only points of the box bound k* (never a nan)
+        if viol.any() and idx.size:
             r = radius(self.kb, x[idx])
             order = idx[np.argsort(r, kind="stable")][: self.ev.batch]
             fine = self.ev(x[order], fine=True)

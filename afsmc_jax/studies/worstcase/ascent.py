@@ -78,7 +78,11 @@ def _stepper(op_items: tuple, iterations: int):
         # descent on -J; a start with a non-finite gradient has its update zeroed by apply_if_finite. The gradient
         # takes the dtype of u: a float32 simulation (sim.x64 = false) still moves float64 points.
         upd, state = jax.vmap(opt.update)(-jnp.asarray(g, u.dtype), state, u)
-        return jnp.clip(u + upd, 0.0, 1.0), state, ~state.last_finite
+        # a finite gradient can still overflow Adam's moments (|g| ~ 1e300 at a cliff: inf / inf = nan): a start
+        # whose step is not finite stays where it is, and counts as skipped, so no nan point is ever evaluated
+        new = jnp.clip(u + upd, 0.0, 1.0)
+        bad = ~jnp.all(jnp.isfinite(new), axis=-1)
+        return jnp.where(bad[:, None], u, new), state, ~state.last_finite | bad
 
     return opt, step
 
