@@ -157,29 +157,29 @@ def test_bad_input_exits_2_naming_the_key_before_any_compute(tmp_path, capsys, t
 
 
 def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metric(tmp_path):
-    """The gradient the margin's ascent climbs, d max_e_theta2 / du over the unit cube of the k-box (k an argument,
-    x = centre + k h (2u - 1)), against central differences of the same forward runs, at two k (one compiled
-    function for both)."""
+    """What the margin's ascent climbs, in both gradient modes: J(u) over the unit cube of the k-box (k an argument,
+    x = centre + k h (2u - 1)) is the spec's metric of a plain forward run at those physical points, and dJ/du is
+    its central difference; at two k, one compiled function per mode for both."""
     import jax.numpy as jnp
 
     from afsmc_jax.studies.margin import load_margin, search
 
-    extra = '[sim]\nt_final = 0.3\n[sample."estimate.a_D"]\ndist = "uniform"\nlow = 0.8\nhigh = 1.0\n'
+    extra = '[sim]\nt_final = 0.1\n[sample."estimate.a_D"]\ndist = "uniform"\nlow = 0.8\nhigh = 1.0\n'
     ms = load_margin(_write(tmp_path, _box(0.6, 0.8, extra + FAST)), specs=["max_e_theta2 <= 1.0"])
     s = search.Search(ms, progress=None)
     obj = search.ascent_objective(ms.conditions[0], set(s._names()))  # FAST has the ascent off: built here
-    vg = search._vg_forward if s.pb.mode == "forward" else search._vg_reverse
     u = jnp.array([[0.3, 0.7], [0.8, 0.2]])
     h = 1e-6
-    for k in (0.5, 2.0):
-        kj = jnp.asarray(k)
-        J, _, g = vg(s.pb.setup, obj, s.kb, kj, u, s.pb.smap)
-        for j in range(2):
-            e = jnp.zeros_like(u).at[:, j].set(h)
-            Jp = vg(s.pb.setup, obj, s.kb, kj, u + e, s.pb.smap)[0]
-            Jm = vg(s.pb.setup, obj, s.kb, kj, u - e, s.pb.smap)[0]
-            np.testing.assert_allclose(g[:, j], (Jp - Jm) / (2 * h), rtol=1e-4, atol=1e-12)
-        # the points the gradient is taken at are the k-box's: its physical values, from the centre out
-        x = np.asarray(search.physical(s.kb, k, u))
-        np.testing.assert_allclose(x[:, 0], 0.7 + k * 0.1 * (2 * np.asarray(u[:, 0]) - 1), rtol=1e-12)
-    assert vg._cache_size() == 1
+    for vg in (search._vg_forward, search._vg_reverse):
+        for k in (0.5, 2.0):
+            kj = jnp.asarray(k)
+            J, _, g = vg(s.pb.setup, obj, s.kb, kj, u, s.pb.smap)
+            x = np.asarray(search.physical(s.kb, k, u))
+            np.testing.assert_allclose(x[:, 0], 0.7 + k * 0.1 * (2 * np.asarray(u[:, 0]) - 1), rtol=1e-12)
+            np.testing.assert_allclose(J, s.ev(x)["columns"]["max_e_theta2"], rtol=1e-9)
+            for j in range(2):
+                e = jnp.zeros_like(u).at[:, j].set(h)
+                Jp = vg(s.pb.setup, obj, s.kb, kj, u + e, s.pb.smap)[0]
+                Jm = vg(s.pb.setup, obj, s.kb, kj, u - e, s.pb.smap)[0]
+                np.testing.assert_allclose(g[:, j], (Jp - Jm) / (2 * h), rtol=1e-4, atol=1e-12)
+        assert vg._cache_size() == 1
