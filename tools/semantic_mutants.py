@@ -26,9 +26,9 @@ from __future__ import annotations
 import argparse
 import ast
 import concurrent.futures
+import hashlib
 import json
 import os
-import random
 import sys
 import time
 
@@ -165,15 +165,18 @@ def sites(rel: str) -> list[Mutant]:
                 old, repl = lines[k] + old, lines[k] + repl
             if text.count(old) != 1 or old == repl:
                 continue
-            name = f"{rel.replace('/', '.')[:-3]}:{node.lineno}:{op}:{len(out)}"
+            name = f"{rel.replace('/', '.')[:-3]}:{node.lineno}:{node.col_offset}:{op}:{why.replace(' ', '-')}"
             out.append(Mutant(name, rel, old, repl, f"{op}: {why} ({seg!r})", MODULES[rel]))
     return out
 
 
 def sample(muts: list[Mutant], n: int, seed: int = 0) -> list[Mutant]:
+    """n mutants, ranked by a hash of the seed and the change itself (not its line or place in the file): the same
+    mutants are drawn again after edits elsewhere in the module, and a larger n extends the same sample."""
     if n <= 0 or len(muts) <= n:
         return muts
-    return sorted(random.Random(seed).sample(muts, n), key=lambda m: m.name)
+    rank = lambda m: hashlib.sha256(f"{seed}|{m.path}|{m.old}|{m.new}".encode()).hexdigest()  # noqa: E731
+    return sorted(sorted(muts, key=rank)[:n], key=lambda m: m.name)
 
 
 def main(argv=None) -> int:
