@@ -165,7 +165,9 @@ def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metri
     from afsmc_jax.studies.margin import load_margin, search
 
     extra = '[sim]\nt_final = 0.1\n[sample."estimate.a_D"]\ndist = "uniform"\nlow = 0.8\nhigh = 1.0\n'
-    ms = load_margin(_write(tmp_path, _box(0.6, 0.8, extra + FAST)), specs=["max_e_theta2 <= 1.0"])
+    # rms u2 over 0.1 s moves with a_B and a_D (gravity compensation, inertia); max |e_theta2| would not (it is the
+    # initial error 0.52 rad at every point)
+    ms = load_margin(_write(tmp_path, _box(0.6, 0.8, extra + FAST)), specs=["rms_u_theta2 <= 1e9"])
     s = search.Search(ms, progress=None)
     obj = search.ascent_objective(ms.conditions[0], set(s._names()))  # FAST has the ascent off: built here
     u = jnp.array([[0.3, 0.7], [0.8, 0.2]])
@@ -176,10 +178,31 @@ def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metri
             J, _, g = vg(s.pb.setup, obj, s.kb, kj, u, s.pb.smap)
             x = np.asarray(search.physical(s.kb, k, u))
             np.testing.assert_allclose(x[:, 0], 0.7 + k * 0.1 * (2 * np.asarray(u[:, 0]) - 1), rtol=1e-12)
-            np.testing.assert_allclose(J, s.ev(x)["columns"]["max_e_theta2"], rtol=1e-9)
+            ref = s.ev(x)["columns"]["rms_u_theta2"]
+            np.testing.assert_allclose(J, ref, rtol=1e-9)
+            assert abs(ref[0] - ref[1]) > 1e-3 * abs(ref[0])  # the two points differ: J depends on where it is taken
             for j in range(2):
                 e = jnp.zeros_like(u).at[:, j].set(h)
                 Jp = vg(s.pb.setup, obj, s.kb, kj, u + e, s.pb.smap)[0]
                 Jm = vg(s.pb.setup, obj, s.kb, kj, u - e, s.pb.smap)[0]
                 np.testing.assert_allclose(g[:, j], (Jp - Jm) / (2 * h), rtol=1e-4, atol=1e-12)
         assert vg._cache_size() == 1
+
+
+def test_the_ascent_stage_climbs_inside_the_k_box(tmp_path):
+    """margin.gradient on: the ascent at a k returns points of that k-box whose metric is at least its starts'."""
+    from afsmc_jax.studies.margin import load_margin, search
+    from afsmc_jax.studies.worstcase.ascent import lhs_starts
+
+    extra = "[sim]\nt_final = 0.1\n[margin]\nsamples = 4\nstarts = 2\niterations = 3\n"
+    ms = load_margin(_write(tmp_path, _box(0.6, 0.8, extra)), specs=["rms_u_theta2 <= 1e9"])
+    s = search.Search(ms, progress=None)
+    assert s.objectives[0] is not None and s.objectives[0].terms == ("rms_u_theta2",)
+    k = 1.5
+    x = search.ascend_at(ms, s.pb, s.objectives[0], s.kb, k, seed=0)
+    assert x.shape == (2, 1) and np.all(search.radius(s.kb, x) <= k + 1e-9)
+    x0 = np.asarray(search.physical(s.kb, k, lhs_starts(0, ms.box.names, 2)))
+    got, start = s.ev(x)["columns"]["rms_u_theta2"], s.ev(x0)["columns"]["rms_u_theta2"]
+    assert np.all(got >= start * (1 - 1e-12)) and np.any(got > start * (1 + 1e-6))
+    p = s.probe(k)  # the whole stage: corners, uniform points, then the ascent's points
+    assert p.points == 2 + 4 + 2 and p.violation is None

@@ -441,7 +441,10 @@ def find_margin(ms: MarginSpec, progress=sys.stderr) -> Margin:
                 ),
             }
             break
+        before = hi
         take(p)
+        if hi == before:  # pragma: no cover - a certificate point lies in the k_lo-box, so its radius is below hi
+            raise AssertionError("a violation of the certificate did not lower k_hi")
     return Margin(lo_below(hi), hi, False, crit, cert, s.probes, _budget(s, t0))
 
 
