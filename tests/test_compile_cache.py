@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from afsmc_jax.runtime import compile_cache
 
 
@@ -21,6 +23,7 @@ def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert compile_cache.cache_dir() == os.path.join(str(tmp_path / "xdg"), "afsmc_jax", "xla")
 
 
+@pytest.mark.slow  # ~22 s (two processes); the cache commands run by default
 def test_a_simulate_run_stores_its_program_and_a_rerun_gives_the_same_result(tmp_path):
     cache = tmp_path / "xla"
     env = {**os.environ, "AFSMC_CACHE_DIR": str(cache)}

@@ -6,7 +6,8 @@
   the controller's model, damping, per-rule fuzzy sets, a moving initial state);
 * float32 tracks the float64 XLA run as the XLA float32 run does;
 * each lane computes alone: chunk sizes, batch sizes and ``vmap`` of one-sample runs give identical bits;
-* derivatives are the XLA loop's: ``grad`` and ``jacfwd`` through a fused run equal those through ``"xla"``;
+* derivatives are the XLA loop's: ``jacfwd`` through a fused run equals it through ``"xla"`` (``grad``:
+  test_fused_adjoint.py);
 * ``"auto"`` takes the XLA loop where the kernel does not apply (bit-identical to ``"xla"``); ``"fused"`` there is an
   error naming the setting; a bad ``sim.kernel`` is an error naming the key.
 
@@ -125,10 +126,8 @@ def _loss(kernel, lam, A):
 def test_derivatives_are_those_of_the_xla_loop():
     sc = to_batch_last(workload(6, jnp.float64))
     lam, A = sc.gains.lam, sc.gains.A
-    g = {k: jax.jit(jax.grad(lambda a, b, k=k: _loss(k, a, b), argnums=(0, 1)))(lam, A) for k in ("xla", "fused")}
-    for a, b in zip(g["fused"], g["xla"], strict=True):
-        assert np.all(np.isfinite(a)) and np.any(a != 0)
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+    # reverse mode through the fused step: tests/test_fused_adjoint.py (its own adjoint against the XLA loop's
+    # gradient in the gains and the plant, 1e-10); here forward mode and the value
     j = {k: jax.jit(jax.jacfwd(lambda a, k=k: _loss(k, a * lam, A)))(jnp.float64(1.0)) for k in ("xla", "fused")}
     np.testing.assert_allclose(j["fused"], j["xla"], rtol=1e-12)
     # the value of a non-differentiated fused run is the kernel's, within rounding of the XLA loop's

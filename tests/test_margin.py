@@ -13,6 +13,7 @@ and refuses bad input before any compute, naming the key."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -187,22 +188,16 @@ def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metri
                 Jm = vg(s.pb.setup, obj, s.kb, kj, u - e, s.pb.smap)[0]
                 np.testing.assert_allclose(g[:, j], (Jp - Jm) / (2 * h), rtol=1e-4, atol=1e-12)
         assert vg._cache_size() == 1
-
-
-def test_the_ascent_stage_climbs_inside_the_k_box(tmp_path):
-    """margin.gradient on: the ascent at a k returns points of that k-box whose metric is at least its starts'."""
-    from afsmc_jax.studies.margin import load_margin, search
+    # the ascent stage (margin.gradient on): points of the k-box whose metric is at least their starts'
     from afsmc_jax.studies.worstcase.ascent import lhs_starts
 
-    extra = "[sim]\nt_final = 0.1\n[margin]\nsamples = 4\nstarts = 2\niterations = 3\n"
-    ms = load_margin(_write(tmp_path, _box(0.6, 0.8, extra)), specs=["rms_u_theta2 <= 1e9"])
-    s = search.Search(ms, progress=None)
-    assert s.objectives[0] is not None and s.objectives[0].terms == ("rms_u_theta2",)
     k = 1.5
-    x = search.ascend_at(ms, s.pb, s.objectives[0], s.kb, k, seed=0)
-    assert x.shape == (2, 1) and np.all(search.radius(s.kb, x) <= k + 1e-9)
+    x = search.ascend_at(dataclasses.replace(ms, options={**ms.options, "starts": 2, "iterations": 3}), s.pb, obj,
+                         s.kb, k, seed=0)  # fmt: skip
+    assert x.shape == (2, 2) and np.all(search.radius(s.kb, x) <= k + 1e-9)
     x0 = np.asarray(search.physical(s.kb, k, lhs_starts(0, ms.box.names, 2)))
     got, start = s.ev(x)["columns"]["rms_u_theta2"], s.ev(x0)["columns"]["rms_u_theta2"]
     assert np.all(got >= start * (1 - 1e-12)) and np.any(got > start * (1 + 1e-6))
-    p = s.probe(k)  # the whole stage: corners, uniform points, then the ascent's points
-    assert p.points == 2 + 4 + 2 and p.violation is None
+    s.objectives = [obj]  # the whole stage: corners, uniform points, then the ascent's points
+    p = search.Search.probe(s, k)
+    assert p.points == 4 + 8 + 4 and p.violation is None

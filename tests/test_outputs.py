@@ -69,6 +69,7 @@ def test_sweep_keeps_sentinels_and_refuses_a_foreign_directory(place, capsys):
         _untouched(theirs)
 
 
+@pytest.mark.slow  # ~45 s, the whole reproduce command; the other commands' refusals of a foreign directory run fast
 def test_reproduce_writes_no_report_beside_a_non_default_out(place, capsys, monkeypatch):
     from afsmc_jax import config
     from afsmc_jax.app import reproduce

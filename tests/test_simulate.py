@@ -204,6 +204,7 @@ def test_simulate_batch_matches_vmap_and_chunking():
     assert np.any(np.asarray(ref.status) != STATUS_OK)  # the workload contains diverging samples
 
 
+@pytest.mark.slow  # ~34 s (two gradients); the checkpointed gradient is the fused adjoint test's default case
 def test_every_step_rematerialised_gives_the_plain_gradient():
     """checkpoint >= n_steps (every step rematerialised, no blocks): the same run and, to rounding, the same gradient
     as the plain scan; a diverging sample in the batch keeps both finite and equal."""

@@ -130,6 +130,7 @@ def test_afsmc_tune_reports_the_worst_case_before_and_after(tiny_path, tmp_path,
     assert mm.box.names == ("estimate.a_D", "estimate.a_B")
 
 
+@pytest.mark.slow  # ~22 s; the L-BFGS run of tests/test_tune.py runs by default
 def test_lbfgs_never_raises_the_training_loss(tiny_path):
     """tune.optimizer.name = "lbfgs": the backtracking line search accepts a step only if the (deterministic, fixed
     set) training loss decreases, and a step it cannot find stops the run ("stalled") rather than being taken; so
