@@ -37,7 +37,7 @@ def _same_program(k) -> bool:
         return False
 
 
-def _cases(most: int = 6):
+def _cases(most: int = 24):
     """The keys, one case each, but keys whose examples are values of one compiled run set together: the gains of one
     controller kind other than the default (their examples need only that kind), and, in groups of at most ``most``,
     the keys whose examples change only the scenario's arrays. Every key is still set to its example."""

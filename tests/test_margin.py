@@ -72,6 +72,7 @@ def _run(tmp_path, text, *specs, sets=()):
         return rc, json.load(fh), out
 
 
+@pytest.mark.slow  # ~22 s (two fused compiles); the search and its refusals run fast
 def test_the_stability_margin_in_a_b_is_bracketed_within_1e_3(tmp_path):
     assert AB_STAR == pytest.approx(1.0045114, rel=1e-6)  # the paper's gains
     rc, m, out = _run(tmp_path, _box(0.85, 0.95, FAST), "stable")
@@ -157,6 +158,7 @@ def test_bad_input_exits_2_naming_the_key_before_any_compute(tmp_path, capsys, t
     assert not os.path.exists(out)
 
 
+@pytest.mark.slow  # ~30 s (both gradient modes)
 def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metric(tmp_path):
     """What the margin's ascent climbs, in both gradient modes: J(u) over the unit cube of the k-box (k an argument,
     x = centre + k h (2u - 1)) is the spec's metric of a plain forward run at those physical points, and dJ/du is

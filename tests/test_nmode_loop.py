@@ -191,6 +191,7 @@ def test_strang_step_is_exact_on_its_linear_part():
     np.testing.assert_allclose([float(x[0]), float(x[1])], [np.cos(w * 0.1), -w * np.sin(w * 0.1)], atol=1e-9 * w)
 
 
+@pytest.mark.slow  # ~23 s; the split step is exact on its linear part, fast
 def test_rk4_split_is_second_order_and_holds_beyond_rk4s_step_at_three_modes():
     """rk4_split (the unmodelled modes' stiffness exact, the rest RK4) on a 3-mode plant under the 2-mode controller:
     error ratio ~4 per halving of dt (order 2); at dt = 1 ms, beyond RK4's stable step (0.67 ms), RK4 fails and the
