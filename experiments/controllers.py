@@ -122,7 +122,7 @@ def summarise(sweep_dir: str) -> tuple[dict, dict]:
     """(table row, per-sample columns) of a finished sweep: medians over the samples that are ok, that is neither
     failed, nor growing, nor unsettled (the sweep's own verdicts, core/solution.py), each of those counted apart."""
     from afsmc_jax import load_samples
-    from afsmc_jax.core.solution import is_growing, is_unsettled
+    from afsmc_jax.core.solution import column_verdicts
 
     df = load_samples(sweep_dir)
     with open(os.path.join(sweep_dir, "summary.json")) as fh:
@@ -130,9 +130,7 @@ def summarise(sweep_dir: str) -> tuple[dict, dict]:
     col = lambda name: df[name].to_numpy(np.float64)  # noqa: E731
     status = np.where((df["status"] == "ok").to_numpy(), 0, 1)
     q_end = np.max([col(c) for c in df.columns if c.startswith("max_q_end_q")], axis=0)
-    growing = is_growing(status, col("growth_rate_q"), q_end)
-    t_reach = np.stack([col(c) for c in df.columns if c.startswith("t_reach_")], axis=-1)
-    unsettled = is_unsettled(status, t_reach, sim["t_final"], sim["residual_window"]) & ~growing
+    growing, unsettled = column_verdicts(status, df, sim["t_final"], sim["residual_window"])
     ok = (status == 0) & ~growing & ~unsettled
     per = {
         "ise": sum(col(f"ise_{a}") for a in ANGLES),

@@ -26,6 +26,7 @@ import sys
 import numpy as np
 
 from afsmc_jax.app.common import error
+from afsmc_jax.studies.sweep.outputs import read_csv
 
 CAP = 20_000  # points per verdict class drawn; above it a seeded subsample (counts stay over all samples)
 OUT_NAME = "explore.html"
@@ -115,7 +116,7 @@ def _provenance(versions: dict | None, extra: dict | None = None) -> dict:
 
 
 def _verdicts(df, t_end, window) -> np.ndarray:
-    from afsmc_jax.core.solution import FAILURE_KINDS, is_growing, is_unsettled
+    from afsmc_jax.core.solution import FAILURE_KINDS, column_verdicts
 
     status = df["status"].astype(str).to_numpy() if "status" in df else np.array(["ok"] * len(df))
     code = np.where(status == "ok", 0, 1)
@@ -125,12 +126,9 @@ def _verdicts(df, t_end, window) -> np.ndarray:
         k = kinds[i] if kinds[i] in FAILURE_KINDS.values() and kinds[i] not in ("", "nan", "None") else "unclassified"
         out[i] = f"failed ({k})"
     if "growth_rate_q" in df:
-        q = [df[c].to_numpy() for c in df.columns if c.startswith("max_q_end_")]
-        g = is_growing(code, df["growth_rate_q"].to_numpy(), np.max(q, axis=0) if q else None)
+        g, u = column_verdicts(code, df, t_end or 0.0, window)
         out[g] = "growing"
-        tr = [c for c in df.columns if c.startswith("t_reach_")]
-        if tr and t_end:
-            u = is_unsettled(code, np.stack([df[c].to_numpy() for c in tr], axis=-1), t_end, window) & ~g
+        if t_end:
             out[u] = "unsettled"
     return out
 
@@ -218,10 +216,6 @@ def sweep_data(d: str) -> dict:
     }
 
 
-def _lines(series: dict) -> dict:
-    return {k: [float(x) if x is not None else float("nan") for x in v] for k, v in series.items()}
-
-
 def sensitivity_data(d: str) -> dict:
     s = _read(d, "sensitivity.json")
     outs = {}
@@ -235,35 +229,17 @@ def sensitivity_data(d: str) -> dict:
             "outputs": outs, "provenance": _provenance(s.get("versions") or _versions_near(d))}  # fmt: skip
 
 
-def _csv(path: str) -> dict:
-    import csv
-
-    with open(path) as fh:
-        rows = list(csv.DictReader(fh))
-    cols: dict = {}
-    for r in rows:
-        for k, v in r.items():
-            cols.setdefault(k, []).append(v)
-    out = {}
-    for k, v in cols.items():
-        try:
-            out[k] = np.array([float(x) if x not in ("", None) else np.nan for x in v])
-        except ValueError:
-            out[k] = np.array(v, dtype=object)
-    return out
-
-
 def worstcase_data(d: str) -> dict:
     w = _read(d, "worstcase.json")
     names = [b["target"] for b in w["box"]] if isinstance(w.get("box"), list) else []
-    hist = _csv(os.path.join(d, "history.csv")) if os.path.isfile(os.path.join(d, "history.csv")) else {}
+    hist = read_csv(os.path.join(d, "history.csv")) if os.path.isfile(os.path.join(d, "history.csv")) else {}
     return {"kind": "worstcase", "title": "worst case", "names": names, "history": hist, "worst": w["worst"],
             "provenance": _provenance(w.get("versions"))}  # fmt: skip
 
 
 def tune_data(d: str) -> dict:
     t = _read(d, "tune.json")
-    log = _csv(os.path.join(d, "log.csv")) if os.path.isfile(os.path.join(d, "log.csv")) else {}
+    log = read_csv(os.path.join(d, "log.csv")) if os.path.isfile(os.path.join(d, "log.csv")) else {}
     return {"kind": "tune", "title": "tuning", "log": log, "bounds": t.get("bounds", {}),
             "provenance": _provenance(t.get("versions"))}  # fmt: skip
 

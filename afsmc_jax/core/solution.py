@@ -63,6 +63,20 @@ def is_unsettled(status, t_reach, t_end: float, window: float) -> np.ndarray:
     return (np.asarray(status) == STATUS_OK) & late
 
 
+def column_verdicts(status, cols, t_end: float, window: float) -> tuple[np.ndarray, np.ndarray]:
+    """(growing, unsettled) of runs from their per-sample columns (``metric_columns``, samples.parquet, a DataFrame):
+    the growth test on ``growth_rate_q`` with the peak of the ``max_q_end_*`` columns, and the settle test on the
+    ``t_reach_*`` columns, unsettled excluding growing -- the verdicts a sweep counts. No ``t_reach_*`` column: none
+    unsettled."""
+    status = np.asarray(status)
+    q_end = [np.asarray(cols[k], np.float64) for k in cols if k.startswith("max_q_end_")]
+    growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
+    tr = [np.asarray(cols[k], np.float64) for k in cols if k.startswith("t_reach_")]
+    if not tr:
+        return growing, np.zeros_like(growing)
+    return growing, is_unsettled(status, np.stack(tr, axis=-1), t_end, window) & ~growing
+
+
 def is_successful(status) -> np.ndarray:
     """True where a run (or each sample of a batch) ended without failing."""
     return np.asarray(status) == STATUS_OK

@@ -39,7 +39,7 @@ import numpy as np
 from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.core.simulate import run
-from afsmc_jax.core.solution import STATUS_NAMES, is_growing, is_unsettled
+from afsmc_jax.core.solution import STATUS_NAMES, column_verdicts
 from afsmc_jax.studies.margin.spec import STABLE, MarginSpec
 from afsmc_jax.studies.worstcase.ascent import ascend, lhs_starts
 from afsmc_jax.studies.worstcase.embed import scenario_at
@@ -101,10 +101,8 @@ def violations(ms: MarginSpec, cols: dict, status, t_end: float, window: float) 
     out = []
     for cond in ms.conditions:
         if cond.metric == STABLE:
-            q_end = [cols[k] for k in cols if k.startswith("max_q_end_")]
-            growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
-            t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
-            out.append(failed | growing | is_unsettled(status, t_reach, t_end, window))
+            growing, unsettled = column_verdicts(status, cols, t_end, window)
+            out.append(failed | growing | unsettled)
         else:
             out.append(failed | ~cond.holds(cols[cond.metric]))
     return np.asarray(out)

@@ -70,7 +70,8 @@ def write_csv(path: str, cols: dict, man: dict) -> None:
 
 
 def read_csv(path: str) -> dict[str, np.ndarray]:
-    """samples.csv -> {column: array}: numbers as float64 (index, status codes as written), text as str."""
+    """samples.csv (or any output CSV) -> {column: array}: numbers as float64 (index, status codes as written), text
+    as str."""
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
     header, body = rows[0], rows[1:]
@@ -79,8 +80,11 @@ def read_csv(path: str) -> dict[str, np.ndarray]:
         col = [r[j] for r in body]
         if name in ("status", "failure_kind"):
             out[name] = np.asarray(col, dtype=str)
-        else:
+            continue
+        try:
             out[name] = np.asarray([float(x) if x != "" else np.nan for x in col], dtype=np.float64)
+        except ValueError:  # a text column of another output (tune's log.csv phase, worst.csv status)
+            out[name] = np.asarray(col, dtype=str)
     return out
 
 
@@ -186,14 +190,11 @@ class Tally:
         }
 
     def add(self, cols: dict) -> None:
-        from afsmc_jax.core.solution import is_growing, is_unsettled
+        from afsmc_jax.core.solution import column_verdicts
 
         status, kinds = cols["status"], cols["failure_kind"]
         failed = status != 0
-        q_end = [cols[k] for k in ("max_q_end_q11", "max_q_end_q12", "max_q_end_q21", "max_q_end_q22") if k in cols]
-        growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
-        t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
-        unsettled = is_unsettled(status, t_reach, self.t_end, self.window) & ~growing
+        growing, unsettled = column_verdicts(status, cols, self.t_end, self.window)
         # ok: neither failed, nor still growing, nor unsettled (limit cycle); the only samples in the statistics
         ok = ~failed & ~growing & ~unsettled
         sim_unstable, pred = kinds == 2, cols["predicted_unstable"] == 1
