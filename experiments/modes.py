@@ -120,7 +120,9 @@ def boundary_sweep(n: int, n_ctrl: int, aB_star: float, dt: float, points: int, 
     wall = time.perf_counter() - t0
     status = np.asarray(sol.status)
     arrs = metric_arrays(sol.metrics, setup.dt)
-    unstable = (status != af.STATUS_OK) | is_growing(status, arrs["growth_rate_q"], arrs["max_q_end"])
+    unstable = (status != af.STATUS_OK) | is_growing(
+        status, arrs["growth_rate_q"], arrs["max_q_end"], arrs["growth_rate_ms"]
+    )
     held, gone = aB[~unstable], aB[unstable]
     mid = 0.5 * (held.max() + gone.min()) if held.size and gone.size else None
     return {

@@ -196,7 +196,9 @@ def boundary_shift(ts, ctrl_tables: dict, half_width: float = 1.5e-4, step: floa
         sol = jax.block_until_ready(af.simulate_batch(setup, batch))
         status = np.asarray(sol.status)
         arrs = metric_arrays(sol.metrics, setup.dt)
-        unstable = (status != af.STATUS_OK) | is_growing(status, arrs["growth_rate_q"], arrs["max_q_end"])
+        unstable = (status != af.STATUS_OK) | is_growing(
+            status, arrs["growth_rate_q"], arrs["max_q_end"], arrs["growth_rate_ms"]
+        )
         b = bexp.boundary(aB, unstable)
         out[label] = dict(
             A_modes=p["A"],

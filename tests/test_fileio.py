@@ -86,5 +86,34 @@ def test_failure_while_staging_leaves_previous_output(tmp_path):
             with open(os.path.join(tmp, "summary.json"), "w") as fh:
                 fh.write("half")
             raise RuntimeError("late bad input")
-    assert (out / "summary.json").read_text() == '{"ok": true}'
+    kept = json.loads((out / "summary.json").read_text())
+    assert kept["ok"] is True and "versions" in kept  # the first run's file, as it published it
     assert sorted(os.listdir(tmp_path)) == ["run"]
+
+
+def test_every_published_data_file_names_the_code_that_wrote_it(tmp_path):
+    """publish_dir gives each JSON data file (a dict) the versions record of the command -- its versions.json where
+    it wrote one -- and leaves configs, manifests, chunks, non-dicts and files that carry their own record alone."""
+    out = tmp_path / "out"
+    rec = {"git": {"commit": "abc", "dirty": False, "code": "c0de"}}
+    with staging_dir(str(out)) as tmp:
+        files = {
+            "versions.json": rec,
+            "results.json": {"x": 1.5},
+            "config.json": {"sim": {"dt": 1e-3}},
+            "rows.json": [1, 2],
+            "own.json": {"versions": {"git": {"commit": "other"}}},
+            "sub/worstcase.json": {"worst": 2.0},
+            "sub/chunks/c0.json": {"n": 3},
+            "sub/manifest.json": {"n": 3},
+        }
+        for name, data in files.items():
+            os.makedirs(os.path.dirname(os.path.join(tmp, name)), exist_ok=True)
+            with open(os.path.join(tmp, name), "w") as fh:
+                json.dump(data, fh)
+        publish_dir(tmp, str(out))
+    read = {name: json.loads((out / name).read_text()) for name in files}
+    assert read["results.json"] == {"x": 1.5, "versions": rec}
+    assert read["sub/worstcase.json"] == {"worst": 2.0, "versions": rec}
+    for name in ("config.json", "rows.json", "own.json", "sub/chunks/c0.json", "sub/manifest.json", "versions.json"):
+        assert read[name] == files[name], name

@@ -5,8 +5,9 @@ the sliding variable are written down as functions of t.
 
 What the docs say, and what each case checks:
 
-* growing: log |q|^2 is fitted over the **last** sim.residual_window of the run; faster than GROWTH_THRESHOLD =
-  0.25 1/s is growing, but only where the peak |q| over that same window exceeds GROWTH_Q_FLOOR = 1e-6 m;
+* growing: log |q|^2 is fitted over the **last** sim.residual_window of the run, and the mean square of |q| over it is
+  set against the window before it; growing where both rates exceed GROWTH_THRESHOLD = 0.25 1/s, and only where the
+  peak |q| over the last window exceeds GROWTH_Q_FLOOR = 1e-6 m; a stationary random deflection is not growing;
 * unsettled: |s_i| outside sim.reach_tol within the last residual_window; a reaching phase over before it is fine.
 """
 
@@ -21,7 +22,7 @@ from afsmc_jax.core.batch import to_batch_first
 from afsmc_jax.core.params import BoomParams
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.simulate import SimSetup
-from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, is_growing, is_unsettled
+from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, column_verdicts, is_growing
 
 jax.config.update("jax_enable_x64", True)
 
@@ -50,11 +51,8 @@ def _run(q_of_t, s_of_t):
 
 
 def _verdicts(cols):
-    status = np.zeros(len(cols["growth_rate_q"]), int)
-    q_end = np.max([cols[f"max_q_end_q{j}"] for j in ("11", "12", "21", "22")], axis=0)
-    growing = is_growing(status, cols["growth_rate_q"], q_end)
-    t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
-    return growing, is_unsettled(status, t_reach, T_END, WIN) & ~growing
+    """(growing, unsettled): the sweep's own verdicts of its per-sample columns."""
+    return column_verdicts(np.zeros(len(cols["growth_rate_q"]), int), cols, T_END, WIN)
 
 
 def _mode(j: int, amp):
@@ -72,29 +70,65 @@ def test_growth_in_any_one_mode_is_growing_at_its_rate():
 
     cols = _run(q, lambda t: jnp.zeros((6, 6)))
     np.testing.assert_allclose(cols["growth_rate_q"], np.asarray(rates), atol=1e-6)
+    # the mean-square ratio of the last two windows: the rate of an exponential, to the one step by which the last
+    # window (which holds its start) is longer than the one before
+    np.testing.assert_allclose(cols["growth_rate_ms"], np.asarray(rates), atol=1e-3)
     growing, unsettled = _verdicts(cols)
     assert growing.tolist() == [True, True, True, True, False, False]
     assert not unsettled.any()
 
 
-def test_the_growth_is_fitted_over_the_last_window_only():
-    """Growing early and decaying over the last window: not growing; decaying until the last window, then growing:
-    growing (a fit over the whole run would give the opposite)."""
+def _switching(at: float):
+    """Two deflections of mode q21 whose rate switches at t = at: growing at 1 1/s before and decaying after, and
+    decaying at 1 1/s before and growing after."""
 
     def amp(t):
-        early = jnp.where(
-            t < T_END - WIN, 1e-4 * jnp.exp(1.0 * (t - (T_END - WIN))), 1e-4 * jnp.exp(-1.0 * (t - (T_END - WIN)))
-        )
-        late = jnp.where(
-            t < T_END - WIN,
-            1e-2 * jnp.exp(-1.0 * t),
-            1e-2 * jnp.exp(-(T_END - WIN)) * jnp.exp(1.0 * (t - (T_END - WIN))),
-        )
+        early = jnp.where(t < at, 1e-4 * jnp.exp(1.0 * (t - at)), 1e-4 * jnp.exp(-1.0 * (t - at)))
+        late = jnp.where(t < at, 1e-2 * jnp.exp(-1.0 * t), 1e-2 * jnp.exp(-at) * jnp.exp(1.0 * (t - at)))
         return jnp.stack([early, late])
 
-    cols = _run(_mode(2, amp), lambda t: jnp.zeros((6, 2)))
+    return _mode(2, amp)
+
+
+def test_the_growth_is_fitted_over_the_last_window_only():
+    """The fit reads the last window only: a switch at its start gives the rate after it (a fit over the whole run
+    would give the opposite). The verdict wants the growth over the last two windows (the mean-square estimate sets
+    the last against the one before): a switch two windows before the end is read as growing / not growing, a switch
+    at the start of the last window is not growing yet."""
+    cols = _run(_switching(T_END - WIN), lambda t: jnp.zeros((6, 2)))
     np.testing.assert_allclose(cols["growth_rate_q"], [-1.0, 1.0], atol=0.02)
+    assert _verdicts(cols)[0].tolist() == [False, False]
+    cols = _run(_switching(T_END - 2 * WIN), lambda t: jnp.zeros((6, 2)))
+    np.testing.assert_allclose(cols["growth_rate_q"], [-1.0, 1.0], atol=0.02)
+    np.testing.assert_allclose(cols["growth_rate_ms"], [-1.0, 1.0], atol=0.02)
     assert _verdicts(cols)[0].tolist() == [False, True]
+
+
+def _narrowband(B: int, f0=20.0, band=5.0, k=40):
+    """(t -> (4, B)) stationary Gaussian narrowband deflections, each mode k sinusoids of equal amplitude and random
+    phase with frequencies spread over f0 +- band [Hz]: the envelope of |q| wanders on a time scale of about
+    1 / band, like the sensor-driven deflections of the controller comparison's loop (experiments/boundary.py: there
+    the fit's rate over a 1 s window scatters about twice as much as the mean-square ratio's, as it does here).
+    RMS 1e-5 m per mode."""
+    rng = np.random.default_rng(0)
+    f = jnp.asarray(rng.uniform(f0 - band, f0 + band, (4, k, B)))
+    ph = jnp.asarray(rng.uniform(0, 2 * np.pi, (4, k, B)))
+    return lambda t: 1e-5 * jnp.sqrt(2.0 / k) * jnp.sum(jnp.cos(2 * np.pi * f * t + ph), axis=1)
+
+
+def test_a_stationary_random_deflection_is_not_growing_though_its_fitted_trend_may_be():
+    """The fit's trend over one window reads the wander of a random envelope as growth in some runs (that is why the
+    verdict asks the mean-square ratio too); the verdict calls none of them growing, and the same deflections times
+    exp(t) growing (the fit's scatter still misses a few: its power against a rate of four times the threshold)."""
+    B = 200
+    noise = _narrowband(B)
+    cols = _run(noise, lambda t: jnp.zeros((6, B)))
+    fit_says = np.asarray(cols["growth_rate_q"]) > GROWTH_THRESHOLD
+    assert fit_says.mean() >= 0.05, fit_says.mean()  # the fit alone would flag these
+    assert np.abs(np.median(cols["growth_rate_ms"])) < 0.05
+    assert not _verdicts(cols)[0].any()
+    grow = _run(lambda t: noise(t) * jnp.exp(1.0 * (t - T_END)), lambda t: jnp.zeros((6, B)))
+    assert _verdicts(grow)[0].mean() >= 0.95
 
 
 def test_the_amplitude_floor_is_read_over_the_fit_window():

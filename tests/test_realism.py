@@ -379,7 +379,9 @@ def test_bounded_is_not_converged_the_realistic_loop_is_unsettled_and_the_papers
         t_reach = np.stack([cols[k] for k in cols if k.startswith("t_reach_")], axis=-1)
         status = np.asarray(sol.status)[None]
         q_end = np.max([cols[k] for k in cols if k.startswith("max_q_end_")], axis=0)
-        assert status[0] == STATUS_OK and not is_growing(status, cols["growth_rate_q"], q_end)[0], name
+        assert (
+            status[0] == STATUS_OK and not is_growing(status, cols["growth_rate_q"], q_end, cols["growth_rate_ms"])[0]
+        ), name
         # independent of t_reach: |s| of the joints over the last second of the recorded trajectory
         late = np.asarray(sol.t) > 7.0
         peak_s = np.max(np.abs(np.asarray(sol.s)[late, :2]))

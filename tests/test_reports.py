@@ -64,7 +64,16 @@ def test_boundary_report_quotes_its_data_file():
     d = json.loads(_read("boundary", "boundary.json"))
     text = _read("boundary", "REPORT.md")
     assert f"{d['prediction']['aB_star']:.6f}" in text
-    for key in ("error_by_bound", "error_by_growth"):
-        assert f"{d[key]:+.2e}" in text, key
-    for b in ("boundary_by_bound", "boundary_by_growth"):
-        assert f"{d[b]['held_max']:.6f}" in text and f"{d[b]['unstable_min']:.6f}" in text, b
+    # one grid per (run, window) setting (boundary.json before the settings: one grid at the top level)
+    for g in d.get("grids", [d]):
+        for key in ("error_by_bound", "error_by_growth"):
+            assert f"{g[key]:+.2e}" in text, key
+        if "grids" not in d:
+            for b in ("boundary_by_bound", "boundary_by_growth"):
+                assert f"{g[b]['held_max']:.6f}" in text and f"{g[b]['unstable_min']:.6f}" in text, b
+        else:
+            assert f"{g['misread_within']:.1e}" in text
+    nz = d.get("noise_floor")
+    if nz:
+        for key in ("fit", "ms", "both"):
+            assert f"{nz[key]['std']:.3f} | {nz[key]['above']} / {nz['n_ok_status']}" in text, key

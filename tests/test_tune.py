@@ -25,6 +25,7 @@ from afsmc_jax.app import tune as tune_cli
 from afsmc_jax.studies import objective as om
 from afsmc_jax.studies import tune
 from afsmc_jax.studies.sampling import load_sweep, nominal
+from afsmc_jax.studies.sampling.spec import config_hash
 
 TINY = """
 [sim]
@@ -429,3 +430,22 @@ def test_the_objectives_defaults_are_the_configs():
     from afsmc_jax.config.schema import DEFAULTS
 
     assert obj.split == (DEFAULTS["sim"]["steady_start"] > 0)  # no steady window by default: the whole window
+
+
+def test_heldout_toml_reruns_the_same_sweep_realism_options_included(tmp_path):
+    """heldout.toml is "the complete held-out sweep config": loaded back by afsmc sweep it is the same sweep (same
+    config hash), the sensor, actuator and disturbance sections included (they were once left out, so that the
+    rerun ran a noiseless loop)."""
+    src = tmp_path / "box.toml"
+    src.write_text(
+        "[sim]\nt_final = 0.05\ncontrol_period = 1.0e-3\n\n[sensor]\nnoise_z = 1.0e-5\n\n"
+        '[actuator]\nkind = "lag"\ntau = 0.002\nu_max = 3.0e5\n\n[disturbance]\nkind = "step"\nforce = [500.0, 0.0]\n\n'
+        '[sweep]\nname = "box"\nn = 4\n\n[sample."estimate.a_B"]\ndist = "uniform"\nlow = 0.4\nhigh = 1.0\n'
+    )
+    spec = load_sweep(str(src))
+    out = tmp_path / "heldout.toml"
+    out.write_text(tune.sweep_toml(spec))
+    back = load_sweep(str(out))
+    assert back.base == spec.base
+    assert back.base["sensor"]["noise_z"] == 1.0e-5 and back.base["actuator"]["kind"] == "lag"
+    assert config_hash(back) == config_hash(spec)

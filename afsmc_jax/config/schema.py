@@ -442,7 +442,8 @@ KEYS: tuple[Key, ...] = (
         "sim.residual_window",
         1.0,
         "s",
-        "the last part of the run over which max_q_end is taken and the growth of |q| is fitted (growth_rate_q)",
+        "the last part of the run over which max_q_end is taken and the growth of |q| is fitted (growth_rate_q; "
+        "growth_rate_ms sets its mean square against the window before)",
         0.005,
     ),
     Key(

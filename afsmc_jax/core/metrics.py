@@ -69,6 +69,10 @@ def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metr
         fit_tt=jnp.zeros(batch, dtype),
         fit_y=jnp.zeros(batch, dtype),
         fit_ty=jnp.zeros(batch, dtype),
+        ms_n=jnp.zeros(batch, dtype),
+        ms_t=jnp.zeros(batch, dtype),
+        ms_prev=jnp.zeros(batch, dtype),
+        ms_last=jnp.zeros(batch, dtype),
         n_steady=jnp.zeros(batch, dtype),
         sum_e2_steady=z6,
         sum_pe2_steady=jnp.zeros((2, *batch), dtype),
@@ -101,23 +105,36 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     y2 = jnp.where(first, 0.0, m.hp[3])
     y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
     # Growth test: log |q|^2 over the last residual_window, fitted by least squares against t - t_end (centred, so
-    # the sums stay small in float32); a positive slope is a deflection that still grows (docs/sweep.md). Only a run
-    # at least twice the window, whose window lies after the transient, gets a fit: a shorter one would fit its own
-    # start, where |q| rises from rest (a static choice, so the fit is empty and the verdict nan otherwise).
+    # the sums stay small in float32); a positive slope is a deflection that still grows (docs/sweep.md). Beside the
+    # fit, the mean square of |q| over that window and over the window before it: their log-ratio is a second estimate
+    # of the rate, far less noisy on a stationary random deflection (sensor noise), whose envelope wanders on the
+    # fit's time scale. Only a run at least twice the window, whose last window lies after the transient, gets a fit:
+    # a shorter one would fit its own start, where |q| rises from rest (a static choice, so the fit is empty and the
+    # verdict nan otherwise).
     win = setup.residual_window
     fits = t_end >= 2 * win and t_end - win >= setup.transient
-    fit_sums = (m.fit_n, m.fit_t, m.fit_tt, m.fit_y, m.fit_ty)
+    sums = ((m.fit_n, m.fit_t, m.fit_tt, m.fit_y, m.fit_ty), (m.ms_n, m.ms_t, m.ms_prev, m.ms_last))
 
-    def add_step(sums):
+    def add_last(sums):
+        (fn, ft, ftt, fy, fty), (mn, mt, mp, ml) = sums
         late = jnp.asarray(use).astype(e.dtype)
         tau = t - t_end
-        logq2 = jnp.log(jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype))
-        terms = (late, late * tau, late * tau**2, late * logq2, late * tau * logq2)
-        return tuple(x + y for x, y in zip(sums, terms, strict=True))
+        q2 = jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype)
+        logq2 = jnp.log(q2)
+        fit = (fn + late, ft + late * tau, ftt + late * tau**2, fy + late * logq2, fty + late * tau * logq2)
+        return fit, (mn, mt, mp, ml + late * q2)
+
+    def add_prev(sums):
+        (mn, mt, mp, ml) = sums[1]
+        late = jnp.asarray(use).astype(e.dtype)
+        q2 = jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype)
+        return sums[0], (mn + late, mt + late * (t - t_end), mp + late * q2, ml)
 
     if fits:
-        # t is common to the batch: a real branch, so the log is taken only on the window's steps
-        fit_sums = jax.lax.cond(t >= t_end - win, add_step, lambda sums: sums, fit_sums)
+        # t is common to the batch: a real branch, so the log is taken only on the windows' steps
+        phase = jnp.where(t >= t_end - win, 2, jnp.where(t >= t_end - 2 * win, 1, 0))
+        sums = jax.lax.switch(phase, (lambda x: x, add_prev, add_last), sums)
+    fit_sums, ms_sums = sums
     rev = _reversals(m, u, first)
     steady = (m.n_steady, m.sum_e2_steady, m.sum_pe2_steady)
     if setup.steady_start > 0:  # static: the paper's loop carries the zeros through unchanged
@@ -154,6 +171,10 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         fit_tt=fit_sums[2],
         fit_y=fit_sums[3],
         fit_ty=fit_sums[4],
+        ms_n=ms_sums[0],
+        ms_t=ms_sums[1],
+        ms_prev=ms_sums[2],
+        ms_last=ms_sums[3],
         n_steady=steady[0],
         sum_e2_steady=steady[1],
         sum_pe2_steady=steady[2],
@@ -212,6 +233,8 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "t_reach": np.where(np.asarray(met.t_reach) >= t_end[..., None] - 0.5 * dt, np.inf, np.asarray(met.t_reach)),
         # growth rate [1/s] of |q| over the last residual_window: half the fitted slope of log |q|^2 (nan if < 3 steps)
         "growth_rate_q": growth_rate(met),
+        # ... and from the mean square of |q| over that window against the window before it (nan if either is empty)
+        "growth_rate_ms": growth_rate_ms(met),
     }
 
 
@@ -233,6 +256,19 @@ def growth_rate(met: Metrics) -> np.ndarray:
     with np.errstate(all="ignore"):
         slope = (n * sty - st * sy) / (n * stt - st**2)
     return np.where(n >= 3, 0.5 * slope, np.nan)
+
+
+def growth_rate_ms(met: Metrics) -> np.ndarray:
+    """Growth rate [1/s] of |q| from its mean square over the last residual_window against the window before it: half
+    the log-ratio over the distance of the windows' mean times (exp(2 sigma t) has mean squares in that ratio over
+    any two windows of equal length). Averaging over whole windows makes it insensitive to the dips of |q| and to a
+    stationary envelope's wander that move the fit's trend. nan where a window is empty (too short a run, or the
+    earlier window inside the transient)."""
+    n0, t0, s0 = (np.asarray(x, np.float64) for x in (met.ms_n, met.ms_t, met.ms_prev))
+    n1, t1, s1 = (np.asarray(x, np.float64) for x in (met.fit_n, met.fit_t, met.ms_last))
+    with np.errstate(all="ignore"):
+        rate = 0.5 * np.log((s1 / n1) / (s0 / n0)) / (t1 / n1 - t0 / n0)
+    return np.where((n0 >= 1) & (n1 >= 1), rate, np.nan)
 
 
 def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:

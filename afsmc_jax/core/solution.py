@@ -35,16 +35,25 @@ GROWTH_THRESHOLD = 0.25
 GROWTH_Q_FLOOR = 1e-6
 
 
-def is_growing(status, growth_rate, q_end=None) -> np.ndarray:
-    """True where a run did not fail but its deflections still grow: growth_rate > GROWTH_THRESHOLD (nan: no) and,
-    when ``q_end`` (the peak |q| over the fit window, max_q_end: (..., 4) or already reduced) is given, a
-    deflection above GROWTH_Q_FLOOR."""
+def is_growing(status, growth_rate, q_end=None, growth_ms=None) -> np.ndarray:
+    """True where a run did not fail but its deflections still grow: growth_rate (the fit's, growth_rate_q) >
+    GROWTH_THRESHOLD (nan: no); when ``q_end`` (the peak |q| over the fit window, max_q_end: (..., 4) or already
+    reduced) is given, a deflection above GROWTH_Q_FLOOR; and when ``growth_ms`` (growth_rate_ms, the mean-square
+    estimate) is given, that estimate above the threshold too (nan: no second estimate, the fit decides).
+
+    Two estimates must agree because the fit's trend alone reads a stationary random deflection (sensor noise) as
+    growth in some runs: its envelope wanders on the fit's time scale. The mean square over whole windows scatters
+    about half as much, and false alarms of both at once are rarer still (experiments/boundary.py measures all three
+    on the controller comparison's noisy loop, results/boundary/REPORT.md)."""
     g = np.asarray(growth_rate, np.float64)
     out = (np.asarray(status) == STATUS_OK) & np.isfinite(g) & (g > GROWTH_THRESHOLD)
     if q_end is not None:
         q = np.asarray(q_end, np.float64)
         q = q.max(axis=-1) if q.ndim > g.ndim else q
         out = out & (q > GROWTH_Q_FLOOR)
+    if growth_ms is not None:
+        gm = np.asarray(growth_ms, np.float64)
+        out = out & ~(np.isfinite(gm) & (gm <= GROWTH_THRESHOLD))
     return out
 
 
@@ -65,12 +74,14 @@ def is_unsettled(status, t_reach, t_end: float, window: float) -> np.ndarray:
 
 def column_verdicts(status, cols, t_end: float, window: float) -> tuple[np.ndarray, np.ndarray]:
     """(growing, unsettled) of runs from their per-sample columns (``metric_columns``, samples.parquet, a DataFrame):
-    the growth test on ``growth_rate_q`` with the peak of the ``max_q_end_*`` columns, and the settle test on the
+    the growth test on ``growth_rate_q`` and ``growth_rate_ms`` (where present) with the peak of the ``max_q_end_*``
+    columns, and the settle test on the
     ``t_reach_*`` columns, unsettled excluding growing -- the verdicts a sweep counts. No ``t_reach_*`` column: none
     unsettled."""
     status = np.asarray(status)
     q_end = [np.asarray(cols[k], np.float64) for k in cols if k.startswith("max_q_end_")]
-    growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None)
+    ms = cols["growth_rate_ms"] if "growth_rate_ms" in cols else None
+    growing = is_growing(status, cols["growth_rate_q"], np.max(q_end, axis=0) if q_end else None, ms)
     tr = [np.asarray(cols[k], np.float64) for k in cols if k.startswith("t_reach_")]
     if not tr:
         return growing, np.zeros_like(growing)
@@ -118,6 +129,12 @@ class Metrics(NamedTuple):
     fit_tt: jax.Array  # () sum of tau^2 [s^2]
     fit_y: jax.Array  # () sum of y
     fit_ty: jax.Array  # () sum of tau y [s]
+    # ... and the mean square of |q| over that window against the window before it (the second estimate of the growth
+    # rate, which a stationary random deflection does not fool as the fit's trend can; growth_rate_ms):
+    ms_n: jax.Array  # () steps in the window before the last
+    ms_t: jax.Array  # () sum of tau over it [s]
+    ms_prev: jax.Array  # () sum of |q|^2 over it [m^2]
+    ms_last: jax.Array  # () sum of |q|^2 over the last window [m^2]
     # the steady window t >= SimSetup.steady_start (all zero while steady_start = 0): the tuning objective's
     # *_steady terms, and with them (sums - steady sums) its reaching-phase terms
     n_steady: jax.Array  # () steps reduced in the steady window

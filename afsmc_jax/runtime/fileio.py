@@ -108,6 +108,44 @@ def staging_dir(out: str):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+# JSON files of a published directory that are not data: configs to rerun, the sweep's manifest and chunks (whose code
+# versions are per chunk), the versions record itself and the list of entries
+_NOT_DATA = ("config.json", "manifest.json", "versions.json", OWNED)
+
+
+def stamp_versions(root: str) -> list[str]:
+    """Give every JSON data file under ``root`` (a dict at the top) the record of the code that wrote it, as its
+    ``versions`` entry, where it has none: ``root``'s versions.json if the command wrote one, else
+    :func:`afsmc_jax.runtime.provenance.versions` now. So a data file taken out of its directory still names its commit
+    (issue of provenance: a file can be copied without versions.json beside it). Returns the paths stamped."""
+    paths = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = [d for d in dirnames if d != "chunks"]
+        paths += [os.path.join(dirpath, f) for f in filenames if f.endswith(".json") and f not in _NOT_DATA]
+    record, stamped = None, []
+    for path in sorted(paths):
+        try:
+            with open(path) as fh:
+                data = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        if not isinstance(data, dict) or "versions" in data:
+            continue
+        if record is None:
+            try:
+                with open(os.path.join(root, "versions.json")) as fh:
+                    record = json.load(fh)
+            except (OSError, ValueError):
+                from afsmc_jax.runtime.provenance import versions
+
+                record = versions()
+        data["versions"] = record
+        text = json.dumps(data, indent=1) + "\n"
+        atomic_write(path, lambda fh, text=text: fh.write(text.encode()))
+        stamped.append(path)
+    return stamped
+
+
 def publish_dir(tmp: str, out: str, last: str | None = None, command: str | None = None) -> None:
     """Move the staged directory ``tmp`` to ``out``, with the list of its entries (:data:`OWNED`).
 
@@ -117,6 +155,7 @@ def publish_dir(tmp: str, out: str, last: str | None = None, command: str | None
     did not are removed. Entries that no afsmc command wrote are never touched.
     """
     names = sorted((n for n in os.listdir(tmp) if n != OWNED), key=lambda n: n == last)
+    stamp_versions(tmp)
     write_json(os.path.join(tmp, OWNED), {"entries": names, "command": command})
     if not os.path.isdir(out):
         try:

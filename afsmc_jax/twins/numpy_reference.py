@@ -99,6 +99,10 @@ METRIC_KEYS = (
     "fit_tt",
     "fit_y",
     "fit_ty",
+    "ms_n",
+    "ms_t",
+    "ms_prev",
+    "ms_last",
     "n_steady",
     "sum_e2_steady",
     "sum_pe2_steady",
@@ -589,7 +593,10 @@ def _simulate_batch(
         "rev_ext": np.zeros((6, B), dtype),
         "rev_dir": np.zeros((6, B), dtype),
         "n_rev": np.zeros((6, B), dtype),
-        **{k: np.zeros(B, dtype) for k in ("fit_n", "fit_t", "fit_tt", "fit_y", "fit_ty")},
+        **{
+            k: np.zeros(B, dtype)
+            for k in ("fit_n", "fit_t", "fit_tt", "fit_y", "fit_ty", "ms_n", "ms_t", "ms_prev", "ms_last")
+        },
         # the steady window of the tuning objective is not implemented in the twin (steady_start = 0 only)
         "n_steady": np.zeros(B, dtype),
         "sum_e2_steady": np.zeros((6, B), dtype),
@@ -706,14 +713,22 @@ def _simulate_batch(
         # the growth fit: log |q|^2 against tau = t - t_end, over the same last window, in runs at least twice the
         # window whose window lies after the transient
         w = dtype.type(residual_window)
-        if t >= t_end - w and t_end >= 2 * w and t_end - w >= transient_:
+        fits = t_end >= 2 * w and t_end - w >= transient_
+        if fits and t >= t_end - w:
             tau = t - t_end
-            logq2 = np.log(np.sum(zq**2, axis=0) + dtype.type(1e-30))
+            q2 = np.sum(zq**2, axis=0) + dtype.type(1e-30)
+            logq2 = np.log(q2)
             met["fit_n"] += wgt
             met["fit_t"] += wgt * tau
             met["fit_tt"] += wgt * tau * tau
             met["fit_y"] += wgt * logq2
             met["fit_ty"] += wgt * tau * logq2
+            met["ms_last"] += wgt * q2
+        elif fits and t >= t_end - 2 * w:
+            # the window before the last: the mean-square estimate's reference (growth_rate_ms)
+            met["ms_n"] += wgt
+            met["ms_t"] += wgt * (t - t_end)
+            met["ms_prev"] += wgt * (np.sum(zq**2, axis=0) + dtype.type(1e-30))
         x1 = np.where(first, u, hp[0])
         x2 = np.where(first, u, hp[1])
         y1 = np.where(first, 0.0, hp[2]).astype(dtype)

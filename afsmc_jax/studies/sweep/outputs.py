@@ -227,7 +227,7 @@ class Tally:
 def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None) -> dict:
     """summary.json from the chunks' :class:`Tally` and the per-sample ``table`` (a mapping column -> array; read
     one metric at a time for the quantiles)."""
-    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES
+    from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, STATUS_NAMES
     from afsmc_jax.runtime import provenance
 
     n, k_fail, t = tally.n, tally.failed, tally
@@ -260,8 +260,11 @@ def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None
             "window_s": t.window,
         },
         "growth_test": {
-            "rule": "ok = not failed and growth_rate_q <= threshold (|q| fitted over the last residual_window)",
+            "rule": "growing = not failed, growth_rate_q > threshold (log |q|^2 fitted over the last residual_window) "
+            "and growth_rate_ms > threshold (mean square of |q| there against the window before), where the peak "
+            "|q| over the last window > q_floor_m",
             "threshold_per_s": GROWTH_THRESHOLD,
+            "q_floor_m": GROWTH_Q_FLOOR,
         },
         "failure_rate": k_fail / n if n else 0.0,
         "failure_rate_wilson95": [lo, hi],

@@ -121,11 +121,12 @@ def tuned_toml(ts: TuneSpec, res: TuneResult, ctrl: dict) -> str:
 
 
 def sweep_toml(spec) -> str:
-    """A complete sweep config (nominal sections, [sweep], [sample."..."]) of a SweepSpec."""
+    """A complete sweep config (every section of the nominal config, the realism options' included, then [sweep] and
+    [sample."..."]) of a SweepSpec: ``afsmc sweep --config`` of it reruns the same samples."""
     base = spec.base
     text = "# Held-out sweep of `afsmc tune` with the tuned gains: afsmc sweep --config heldout.toml --out DIR\n\n"
-    for section in ("plant", "controller", "sim", "initial"):
-        text += _toml_table(section, base[section]) + "\n"
+    for section, table in base.items():
+        text += _toml_table(section, table) + "\n"
     sw = {k: v for k, v in spec.raw["sweep"].items()}
     text += _toml_table("sweep", sw) + "\n"
     for target, table in spec.raw["sample"].items():
