@@ -174,7 +174,10 @@ def _noise_sets():
     return [f"sensor.noise_z={json.dumps(sen['noise_z'])}", f"sensor.noise_zdot={json.dumps(sen['noise_zdot'])}"]
 
 
-def median_ci(x: np.ndarray, q: float = 0.5, level: float = 0.95) -> tuple[float, float, float]:
+N_BOOT, LEVEL = 2000, 0.95  # the bootstrap's resamples and the level of every interval of this report
+
+
+def median_ci(x: np.ndarray, q: float = 0.5, level: float = LEVEL) -> tuple[float, float, float]:
     """The q-quantile of x with a distribution-free order-statistic interval (binomial, normal approximation)."""
     x = np.sort(np.asarray(x, np.float64))
     n = x.size
@@ -348,12 +351,13 @@ def _draw(seed: int, n: int) -> dict[str, np.ndarray]:
     return {k: rng.uniform(lo, hi, n) for k, (lo, hi) in MC_BOX.items()}
 
 
-def bootstrap_ci(x, stat, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_ci(x, stat, n_boot: int = N_BOOT, seed: int = 0) -> tuple[float, float, float]:
     rng = np.random.default_rng(seed)
     x = np.asarray(x, np.float64)
     idx = rng.integers(0, x.size, (n_boot, x.size))
     bs = stat(x[idx], axis=1)
-    return float(stat(x)), float(np.quantile(bs, 0.025)), float(np.quantile(bs, 0.975))
+    tail = (1 - LEVEL) / 2
+    return float(stat(x)), float(np.quantile(bs, tail)), float(np.quantile(bs, 1 - tail))
 
 
 def seeds_study(quick: bool, window: float, n_mc: int) -> dict:
@@ -421,9 +425,14 @@ def _ci(d, spec="{:.3g}"):
     return f"{_f(d['median'], spec)} [{_f(d['lo'], spec)}, {_f(d['hi'], spec)}]"
 
 
-def write_report(res: dict) -> str:
+def write_report(res: dict, q=None) -> str:
+    """The report from results.json alone; the numbers it derives for its sentences go through ``q`` (a Quoted,
+    written as quoted.json beside the report)."""
     fz, nz, lm, sd = res["fuzzy"], res["noise"], res["limit"], res["seeds"]
     from afsmc_jax.core.solution import STATUS_NAMES
+    from afsmc_jax.runtime.quoted import Quoted
+
+    q = Quoted() if q is None else q
 
     L = []
     L.append("# Ablations and controls\n")
@@ -456,12 +465,13 @@ def write_report(res: dict) -> str:
             f"{r['hf_frac_u2']:.2g} | {r['share_k2_reaching']:.2g} | {r['share_k2_steady']:.2g} |"
         )
     p, z0, smcsat = _row(fz, "afsmc", gamma=1.0), _row(fz, "afsmc", gamma=0.0), _row(fz, "smc_sat")
+    rel_fuzzy = (p["rms_e_theta2"] - z0["rms_e_theta2"]) / z0["rms_e_theta2"]
     L.append(
         f"\n**Reading.** At the paper's gamma = 1 the fuzzy term is {100 * p['share_k2_whole']:.2g} % of u2 over the "
         f"run ({100 * p['share_k2_reaching']:.2g} % in reaching, {100 * p['share_k2_steady']:.2g} % in the steady "
         f"window). Without it (gamma = 0) the steady RMS e_theta2 is {z0['rms_e_theta2']:.4g} rad against "
         f"{p['rms_e_theta2']:.4g} rad with it (a relative difference of "
-        f"{(p['rms_e_theta2'] - z0['rms_e_theta2']) / z0['rms_e_theta2']:+.1e}), "
+        f"{q('fuzzy_rel_diff_rms_e_theta2_gamma1_vs_0', rel_fuzzy, '+.1e')}), "
         f"and the boundary-layer SMC reaches {smcsat['rms_e_theta2']:.3g} rad. So at the paper's gains the tracking "
         "and the absence of chattering are the work of the equivalent control and -A s; the fuzzy term starts to "
         "matter only when gamma is raised by decades (table), as the adaptive gain then integrates the steady "
@@ -472,7 +482,8 @@ def write_report(res: dict) -> str:
     L.append(
         f"{nz['t_final']:g} s runs, window t >= {nz['window']:g} s. Noise (the `sensors` setting of "
         f"docs/realism.md): {', '.join(nz['noise'])}. Noisy cases: medians over the noise seeds that stayed ok, "
-        "with 95 % order-statistic intervals in brackets. std(u2) is the standard deviation of u2 over the window "
+        f"with {q('interval_level_pct', 100 * LEVEL, 'g')} % order-statistic intervals in brackets. std(u2) is the "
+        "standard deviation of u2 over the window "
         "(running variance in the scan).\n"
     )
     L.append(
@@ -517,10 +528,12 @@ def write_report(res: dict) -> str:
     )
     # 3
     L.append("## 3. The reaching torque under a torque limit\n")
+    peak_over_gravity = _row(lm, "afsmc", limit_u2=None)["peak_u2"] / lm["gravity_torque_u2_at_start"]
     L.append(
         f"{lm['t_final']:g} s runs. The paper's u2 peaks at {_row(lm, 'afsmc', limit_u2=None)['peak_u2']:.3g} N m at "
         f"the start; the gravity torque on axis 2 there is {lm['gravity_torque_u2_at_start']:.3g} N m "
-        f"({_row(lm, 'afsmc', limit_u2=None)['peak_u2'] / lm['gravity_torque_u2_at_start']:.0f}x). Ideal actuators "
+        f"({q('peak_u2_over_gravity', peak_over_gravity, '.0f')}x). "
+        "Ideal actuators "
         "saturated at |u2| <= L, |u1| <= 2 L (the modal forces unlimited). peak |q| is over the whole run (in-scan); "
         "sat time = time u2 sits on its limit.\n"
     )
@@ -543,7 +556,8 @@ def write_report(res: dict) -> str:
         f"{a_low['sat_time_s']:.2f} s). Over the steady window the RMS e_theta2 is {a_low['rms_e_theta2']:.3g} rad "
         f"against {a_inf['rms_e_theta2']:.3g} rad without a limit, and the chattering index "
         f"{a_low['hf_frac_u2']:.2g} against {a_inf['hf_frac_u2']:.2g}. The paper's "
-        f"{a_inf['peak_u2'] / lm['gravity_torque_u2_at_start']:.0f}x-gravity reaching torque is not needed for its "
+        f"{q('peak_u2_over_gravity', a_inf['peak_u2'] / lm['gravity_torque_u2_at_start'], '.0f')}x-gravity reaching "
+        "torque is not needed for its "
         f"tracking: a limit of {LIMITS[-1] / lm['gravity_torque_u2_at_start']:.2g}x the gravity torque costs little "
         "once the loop has reached the surface. "
         + (
@@ -558,7 +572,9 @@ def write_report(res: dict) -> str:
     L.append(
         f"{sd['n_per_seed']} samples per seed, seeds {sd['seeds']}, box {json.dumps(sd['box'])} (uniform), "
         f"{sd['t_final']:g} s runs, window t >= {fz['window']:g} s; statistics over the samples that stayed ok, each "
-        "with a 95 % bootstrap interval (2000 resamples).\n"
+        f"with a {q('interval_level_pct', 100 * LEVEL, 'g')} % bootstrap interval "
+        f"({q('bootstrap_resamples', N_BOOT, 'g')} "
+        "resamples).\n"
     )
     keys = ("max_e_theta2", "rms_platform_norm", "tv_u2_per_s", "residual_q")
     L.append(
@@ -633,6 +649,7 @@ def main(argv=None) -> int:
         args.seeds, args.mc = min(args.seeds, 4), min(args.mc, 16)
     from afsmc_jax.runtime.fileio import OutputError, check_out, publish_dir, staging_dir
     from afsmc_jax.runtime.provenance import versions
+    from afsmc_jax.runtime.quoted import Quoted
 
     out = os.path.abspath(args.out)
     try:
@@ -664,8 +681,10 @@ def main(argv=None) -> int:
             json.dump(cfg, fh, indent=1)
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=1)
+        quoted = Quoted()
         with open(os.path.join(tmp, "REPORT.md"), "w") as fh:
-            fh.write(write_report(data))
+            fh.write(write_report(data, quoted))
+        quoted.write(tmp)
         publish_dir(
             tmp, out, last="REPORT.md", command="python experiments/ablations.py " + " ".join(argv or sys.argv[1:])
         )

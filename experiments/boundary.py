@@ -320,9 +320,9 @@ def _report(d: dict, args) -> str:
         "deflection makes |q| dip and recover, so the verdict there depends on the window; the bound alone places "
         "the boundary later, because a sample just past it grows for longer than the run before it reaches 1 m.\n",
         f"![growth rates against a_B, {g0['t_final']:g} s runs](boundary.png)\n",
-        f"At {g0['t_final']:g} s runs with a {g0['window']:g} s window, past the boundary by {d['far_from_boundary']:g} "
-        "or more (and not "
-        "yet failed), the fitted growth rate matches the linearised slow root to "
+        f"At {g0['t_final']:g} s runs with a {g0['window']:g} s window, past the boundary by "
+        f"{d['far_from_boundary']:g} or more (and not yet failed), the fitted growth rate matches the linearised "
+        "slow root to "
         f"{f(g0['growth_vs_linear_rel_diff_beyond_5em5'], '{:.2g}')} (largest relative difference).\n",
     ]
     nz = d["noise_floor"]

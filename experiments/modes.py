@@ -199,7 +199,12 @@ def _f(x, spec="{:.4g}"):
     return "–" if x is None else spec.format(x)
 
 
-def write_report(d: dict) -> str:
+def write_report(d: dict, q=None) -> str:
+    """The report from results.json; the numbers it derives go through ``q`` (a Quoted: quoted.json beside it)."""
+    from afsmc_jax.core.simulate import SimSetup
+    from afsmc_jax.runtime.quoted import Quoted
+
+    q = Quoted() if q is None else q
     a = d["args"]
     big = max(r["n"] for r in d["scenario"])
     ref = next(r for r in d["scenario"] if r["n"] == big)
@@ -233,7 +238,7 @@ def write_report(d: dict) -> str:
         "",
         "| n | dt [ms] | status | RMS platform error [m] | RMS e_θ2 [rad] | peak midspan w1, w2 [mm] "
         "| final w1, w2 [mm] "
-        "| u2 power above 20 Hz |",
+        f"| u2 power above {q('chatter_cutoff_hz', SimSetup.chatter_cutoff, 'g')} Hz |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in d["scenario"]:
@@ -251,9 +256,11 @@ def write_report(d: dict) -> str:
         def rel(k, i=None, r=r):
             return abs((r[k] if i is None else r[k][i]) / (ref[k] if i is None else ref[k][i]) - 1)
 
+        n = r["n"]
         lines.append(
-            f"- n = {r['n']}: platform {100 * rel('rms_platform_norm'):.2g} %, e_θ2 {100 * rel('rms_e_theta2'):.2g} %, "
-            f"peak w2 {100 * rel('peak_midspan', 1):.2g} %"
+            f"- n = {n}: platform {q(f'rel_diff_pct.n{n}.platform', 100 * rel('rms_platform_norm'), '.2g')} %, "
+            f"e_θ2 {q(f'rel_diff_pct.n{n}.e_theta2', 100 * rel('rms_e_theta2'), '.2g')} %, "
+            f"peak w2 {q(f'rel_diff_pct.n{n}.peak_w2', 100 * rel('peak_midspan', 1), '.2g')} %"
         )
     lines += [
         "",
@@ -308,12 +315,14 @@ def write_report(d: dict) -> str:
                     )
                     + f"{r['wall_s']:.2f} |"
                 )
-    lines += ["", "## Which conclusions hold as n grows", "", *_conclusions(d)]
+    lines += ["", "## Which conclusions hold as n grows", "", *_conclusions(d, q)]
     return "\n".join(lines) + "\n"
 
 
-def _conclusions(d: dict) -> list[str]:
+def _conclusions(d: dict, q) -> list[str]:
     """Each conclusion of the paper or of the project, with the numbers above that decide it (from results.json)."""
+    from afsmc_jax.core.simulate import SimSetup
+
     sc = {r["n"]: r for r in d["scenario"]}
     big = max(sc)
     ref = sc[big]
@@ -338,12 +347,15 @@ def _conclusions(d: dict) -> list[str]:
         hf = [r["hf_frac_u2"] for r in sc.values()]
         span = f"{min(hf):.2g}" if f"{min(hf):.2g}" == f"{max(hf):.2g}" else f"{min(hf):.2g} to {max(hf):.2g}"
         out.append(
-            f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above 20 Hz is {span} of its "
+            f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above "
+            f"{q('chatter_cutoff_hz', SimSetup.chatter_cutoff, 'g')} Hz is {span} of its "
             f"total for every n = {min(sc)} .. {big}: the stiffer modes added do not bring the switching back."
         )
     if len(own) > 1:
         errs = [abs(b["error_over_margin"]) for b in own.values() if b["error_over_margin"] is not None]
-        margins = ", ".join(f"{b['aB_star'] - 1:.2g} (n = {n})" for n, b in sorted(own.items()))
+        margins = ", ".join(
+            f"{q(f'margin_aB_star_minus_1.n{n}', b['aB_star'] - 1, '.2g')} (n = {n})" for n, b in sorted(own.items())
+        )
         out.append(
             "- **The a_B boundary a_B* = 1 + A λ / k_max (the project's headline robustness result): the formula "
             f"holds at every n, its value does not.** Measured against predicted within {max(errs):.2g} of the "
@@ -496,8 +508,12 @@ def main(argv=None) -> int:
             json.dump({"args": res["args"], "dt": dt}, fh, indent=1)
         with open(os.path.join(tmp, "versions.json"), "w") as fh:
             json.dump(versions(), fh, indent=1)
+        from afsmc_jax.runtime.quoted import Quoted
+
+        quoted = Quoted()
         with open(os.path.join(tmp, "REPORT.md"), "w") as fh:
-            fh.write(write_report(data))
+            fh.write(write_report(data, quoted))
+        quoted.write(tmp)
         publish_dir(tmp, out, last="REPORT.md", command="python experiments/modes.py " + " ".join(argv))
     print(f"modes -> {args.out} ({res['wall_s']:.0f} s)")
     return 0

@@ -223,17 +223,18 @@ def _drivers(res: dict, output: str) -> list[str]:
     ]
 
 
-def _n_to_resolve(n: int, v: float, c: float) -> str:
-    """'N ~ 2048': the smallest power of 2 at which the half-width c (at N = n), shrinking as 1 / sqrt(N), falls below
-    the value v; 'no estimate' where v <= 0."""
+def _n_to_resolve(n: int, v: float, c: float) -> int | None:
+    """The smallest power of 2 at which the half-width c (at N = n), shrinking as 1 / sqrt(N), falls below the value
+    v; None (no estimate) where v <= 0."""
     if v is None or c is None or v <= 0:
-        return "no estimate: the value is not positive"
+        return None
     need = n * (c / v) ** 2
-    return f"N ~ {2 ** int(np.ceil(np.log2(max(need, n))))}"
+    return 2 ** int(np.ceil(np.log2(max(need, n))))
 
 
-def _unresolved_text(n: int, f: str, st: tuple) -> str:
-    return f"{_short(f)} ({_fmt(*st)}; {_n_to_resolve(n, *st)})"
+def _unresolved_text(f: str, st: tuple, n_need: int | None) -> str:
+    need = "no estimate: the value is not positive" if n_need is None else f"N ~ {n_need}"
+    return f"{_short(f)} ({_fmt(*st)}; {need})"
 
 
 def _unresolved(res: dict, output: str) -> list[str]:
@@ -277,6 +278,8 @@ def _summary(results, walls, cost, total, args) -> dict:
                 "ST": _ix(res, name, "ST"),
                 "drivers_ST_ge_0.05": _drivers(res, name),
                 "not_resolved": _unresolved(res, name),
+                # the N at which each of them would be resolved, if its value holds (_n_to_resolve)
+                "n_to_resolve": {f: _n_to_resolve(args.n, *_ix(res, name, "ST")[f]) for f in _unresolved(res, name)},
                 "convergence": _convergence(res, name),
             }
         out["controllers"][kind] = r
@@ -362,7 +365,7 @@ def _report(s: dict, results: dict, args) -> str:
                 f"{name}: "
                 + (
                     ", ".join(
-                        _unresolved_text(s["n_base"], f, r["outputs"][name]["ST"][f])
+                        _unresolved_text(f, r["outputs"][name]["ST"][f], r["outputs"][name]["n_to_resolve"][f])
                         for f in r["outputs"][name]["not_resolved"]
                     )
                     or "none"

@@ -5,7 +5,7 @@
 A section of results/ is a REPORT.md beside the data it was written from (JSON and CSV files, any depth, chunks
 excluded). A number in the report's prose or tables is *supported* when a number of the data rounds to it at the
 precision it is printed with: the value itself, or the value in another unit prefix or as a percentage (times
-10^k for k in 0, +-2, +-3, +-6, -9), of either sign. Numbers inside code spans (commands, file names) and link or
+10^k for k in 0, +-2, +-3, +-6, +-9), of either sign. Numbers inside code spans (commands, file names) and link or
 image targets are not read; integers up to 10 in magnitude are structural (figure numbers, counts of items) and
 dotted version strings are skipped. An unsupported number is one the report's generator computed or typed without
 writing it to the data beside the report: a derived ratio, a constant in a sentence, or a number left over from
@@ -28,7 +28,7 @@ import sys
 import numpy as np
 
 NUMBER = re.compile(r"(?<![\w.])[-+\u2212]?\d+(?:,\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.]*\d)")
-SCALES = (1.0, 1e-2, 1e2, 1e-3, 1e3, 1e-6, 1e6, 1e-9)
+SCALES = (1.0, 1e-2, 1e2, 1e-3, 1e3, 1e-6, 1e6, 1e-9, 1e9)
 STRUCTURAL = 10  # integers up to this magnitude are not claims read from the data
 MAX_CSV_BYTES = 20e6
 

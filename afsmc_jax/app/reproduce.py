@@ -198,7 +198,20 @@ def _fmt(x):
     return "n/a" if x is None else f"{x:.3g}"
 
 
-def write_report(runs, out):
+def _rk4_limit_s() -> float:
+    """The linearised RK4 step limit of the paper's loop at its start [s] (core/stability)."""
+    from afsmc_jax.config import build_run, load_config
+    from afsmc_jax.core.stability import stable_dt_estimate
+
+    return float(stable_dt_estimate(*build_run(load_config(None))))
+
+
+def write_report(runs, out, dt_limit: float | None = None):
+    """REPORT.md of the paper's runs; the numbers its sentences derive are recorded in quoted.json beside it."""
+    from afsmc_jax.runtime.quoted import Quoted
+
+    q = Quoted()
+    dt_limit = _rk4_limit_s() if dt_limit is None else dt_limit
     rows = []
     for kind, r in runs.items():
         m = r["metrics"]
@@ -234,9 +247,9 @@ def write_report(runs, out):
 
 Rerun: `afsmc reproduce` (code: `afsmc_jax/app/reproduce.py`; resolved configs in `config.json`, versions in
 `versions.json`). Paper scenario: m1 = 650 kg, m2 = 550 kg, m = 150 kg, l1 = 7.5 m, l2 = 8.5 m, EI1 = 6e8, EI2 = 5e8 N m^2,
-theta(0) = (2 pi/3, 0.52) rad, z_d = [2 pi/3, pi t/180, 0, 0, 0, 0], lam = 100, A = 5e4, estimates 0.9 D, 0.8 C,
-0.7 B, five Gaussian sets (centres 0, +-pi/12, +-pi/6; width pi/24); plant and controller model "consistent"
-(the paper's D and B, Christoffel C); RK4, dt = 1 ms (linearised RK4 limit 2.84 ms), 10 s, float64.
+theta(0) = (2 pi/3, 0.52) rad, `z_d = [2 pi/3, pi t/180, 0, 0, 0, 0]`, lam = 100, A = 5e4, estimates 0.9 D, 0.8 C,
+0.7 B, five Gaussian sets (`centres 0, +-pi/12, +-pi/6; width pi/24`); plant and controller model "consistent"
+(the paper's D and B, Christoffel C); RK4, dt = 1 ms (linearised RK4 limit {q("rk4_limit_ms", 1e3 * dt_limit, ".3g")} ms), 10 s, float64.
 Sign convention e = z - z_d (the paper's figures use z_d - z, so error curves are mirrored).
 
 ## Metrics over the steady window t >= {t_win:g} s
@@ -255,29 +268,52 @@ and its Euclidean norm.
         + f"""
 
 (max q11 is over t >= {t_win:g} s; over the whole run the AFSMC's peak |q11| is {peak:.3g} m, reached
-at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
+at t = {q("t_peak_q11_s", t[np.argmax(np.abs(q11))], ".3g")} s.)
 
 ## What the figures show, against what the paper claims
 
 * **Tracking (Figs. 1-4).** theta2 starts 0.52 rad above z_d and reaches it within about
-  {t[np.argmax(np.abs(e2) < 0.01)]:.2g} s (|e_theta2| < 0.01 rad). After that the AFSMC tracks with a small error that
-  does not vanish in 10 s: e_theta2(10 s) = {e2_end:.3g} rad. This is the uncompensated 30 % of gravity,
-  (1 - a_B) B_2 / (A lam) = {e2_pred:.3g} rad, which the adaptive gain k removes only slowly because its update
-  rate is gamma s xi and s = lam e is ~ {100 * abs(e2_end):.2g} rad/s near steady state. The paper says the errors are
+  {
+            q("t_e_theta2_below_0.01_s", t[np.argmax(np.abs(e2) < 0.01)], ".2g")
+        } s (|e_theta2| < 0.01 rad). After that the AFSMC tracks with a small error that
+  does not vanish in 10 s: e_theta2(10 s) = {
+            q("e_theta2_end_rad", e2_end, ".3g")
+        } rad. This is the uncompensated 30 % of gravity,
+  (1 - a_B) B_2 / (A lam) = {
+            q("e_theta2_predicted_rad", e2_pred, ".3g")
+        } rad, which the adaptive gain k removes only slowly because its update
+  rate is gamma s xi and s = lam e is ~ {
+            q("s2_end_rad_per_s", 100 * abs(e2_end), ".2g")
+        } rad/s near steady state. The paper says the errors are
   "very small"; that holds at the level of ~1e-3 rad (the platform error is {a["rms_platform_x"]:.2g} m RMS in x,
   {a["rms_platform_y"]:.2g} m in y, {a["rms_platform_norm"]:.2g} m as a norm over the steady window),
   not asymptotically within the simulated 10 s.
-* **Vibration (Fig. 5).** q11 is excited by the 2.6e6 N m reaching torque (A s_2(0) with s_2(0) = 52) to
-  {peak:.2g} m and stays below 5 % of that after t = {t_settle_q:.2g} s, ending at {
-            abs(q11[-1]):.2g} m, a small steady value, as the paper
+* **Vibration (Fig. 5).** q11 is excited by the {
+            q("reaching_torque_A_s2_0", 5e4 * s2[0], ".2g")
+        } N m reaching torque (A s_2(0) with s_2(0) =
+  {q("s2_0", s2[0], ".3g")}) to {peak:.2g} m and stays below 5 % of that after t = {
+            q("t_q11_settled_s", t_settle_q, ".2g")
+        } s, ending at {q("q11_end_m", abs(q11[-1]), ".2g")} m, a small steady value, as the paper
   describes ("converges to a small steady state value with a transient").
-* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({whole["max_u"]["theta2"]:.3g} N m
-  peak). k2 moves from 0 to {k2[np.argmax(np.abs(k2))]:.3g} N m during the reaching phase and then drifts slowly
-  (k2(10 s) = {k2[-1]:.3g} N m), so the fuzzy term is small next to A s here. s2 falls from 52 to ~0 in the
-  reaching phase and stays near zero (RMS {s2_rms_late:.2g} rad/s for t >= 2 s), as in Fig. 8.
+* **Control and gain (Figs. 6-8).** u2 is dominated by -A s at the start ({
+            q("peak_u2_whole_run", whole["max_u"]["theta2"], ".3g")
+        } N m
+  peak). k2 moves from 0 to {
+            q("k2_extreme", k2[np.argmax(np.abs(k2))], ".3g")
+        } N m during the reaching phase and then drifts slowly
+  (k2(10 s) = {q("k2_end", k2[-1], ".3g")} N m), so the fuzzy term is small next to A s here. s2 falls from {
+            q("s2_0", s2[0], ".3g")
+        } to ~0 in the
+  reaching phase and stays near zero (RMS {q("s2_rms_after_2s", s2_rms_late, ".2g")} rad/s for t >= 2 s), as in Fig. 8.
 * **Chattering (compare_*.png).** SMC with sign switching (K = 2.5e4, see docs/model.md) drives u2 with a
   total variation of {s["tv_u_per_s"]["theta2"]:.3g} N m/s against {a["tv_u_per_s"]["theta2"]:.3g} N m/s for the AFSMC
-  ({s["tv_u_per_s"]["theta2"] / max(a["tv_u_per_s"]["theta2"], 1e-300):.3g}x), and puts
+  ({
+            q(
+                "tv_u2_ratio_smc_sign_to_afsmc",
+                s["tv_u_per_s"]["theta2"] / max(a["tv_u_per_s"]["theta2"], 1e-300),
+                ".3g",
+            )
+        }x), and puts
   {100 * s["hf_frac_u"]["theta2"]:.3g} % of u2's power above {CHATTER_CUTOFF_HZ:g} Hz against
   {
             100
@@ -289,17 +325,27 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
 ## What the paper's claims become
 
 * **"lim z = z_d" (asymptotic tracking).** Not in these runs: the AFSMC holds a steady offset,
-  e_theta2(10 s) = {e2_end:.3g} rad, which matches the uncompensated gravity (1 - a_B) B_2 / (A lam) =
-  {e2_pred:.3g} rad. The proof's step (13) assumes |Delta f_i - theta_kid^T xi(s_i)| <= eps_i <= eta_i |s_i| with
+  e_theta2(10 s) = {
+            q("e_theta2_end_rad", e2_end, ".3g")
+        } rad, which matches the uncompensated gravity (1 - a_B) B_2 / (A lam) =
+  {
+            q("e_theta2_predicted_rad", e2_pred, ".3g")
+        } rad. The proof's step (13) assumes |Delta f_i - theta_kid^T xi(s_i)| <= eps_i <= eta_i |s_i| with
   0 < eta_i < 1, i.e. that the fuzzy approximation error vanishes with s. The gravity error Delta f_2 = (a_B - 1)
-  B_2 (about {abs(e2_pred) * 5e4 * 100:.3g} N m here) does not vanish as s -> 0, and the fuzzy term cannot cancel it
-  near s = 0 at gamma = 1 (k2(10 s) = {k2[-1]:.3g} N m), so (13) cannot hold in a neighbourhood of s = 0, and the
+  B_2 (about {
+            q("gravity_error_N_m", abs(e2_pred) * 5e4 * 100, ".3g")
+        } N m here) does not vanish as s -> 0, and the fuzzy term cannot cancel it
+  near s = 0 at gamma = 1 (k2(10 s) = {
+            q("k2_end", k2[-1], ".3g")
+        } N m), so (13) cannot hold in a neighbourhood of s = 0, and the
   argument gives only convergence of s to a set of size ~|Delta f_2| / A around 0: e_theta2 -> offset, as measured.
 * **"Chattering removed".** True of the AFSMC (u2 power above {CHATTER_CUTOFF_HZ:g} Hz {_fmt(a["hf_frac_u"]["theta2"])}
   against SMC-sign's {_fmt(s["hf_frac_u"]["theta2"])}), but a boundary-layer SMC, with no fuzzy system and no
   adaptation, achieves the same ({_fmt(b["hf_frac_u"]["theta2"])}) with better tracking: RMS e_theta2 over the
   steady window {_fmt(b["rms_e"]["theta2"])} rad against the AFSMC's {_fmt(a["rms_e"]["theta2"])} rad
-  ({a["rms_e"]["theta2"] / b["rms_e"]["theta2"]:.2g}x smaller), platform error norm {_fmt(b["rms_platform_norm"])} m
+  ({
+            q("rms_e_theta2_ratio_afsmc_to_smc_sat", a["rms_e"]["theta2"] / b["rms_e"]["theta2"], ".2g")
+        }x smaller), platform error norm {_fmt(b["rms_platform_norm"])} m
   against {_fmt(a["rms_platform_norm"])} m. At the paper's gains the fuzzy term is a small part of u (ablations:
   `results/ablations/REPORT.md`, gamma = 0 gives the same tracking), so the smoothness comes from replacing
   K sgn(s) by a continuous law, not from the fuzzy adaptation. And only in the ideal loop of the paper's Simulink
@@ -318,6 +364,7 @@ at t = {t[np.argmax(np.abs(q11))]:.3g} s.)
     )
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text)
+    q.write(out)
 
 
 def main(argv=None) -> int:

@@ -129,7 +129,8 @@ def bench_diffrax(B: int, n_steps: int, dtype, repeats: int = 3, tsit5_steps: in
     return out
 
 
-def text(res) -> str:
+def text(res, q=None) -> str:
+    """The diffrax rows of the bench report; the project / diffrax ratios go through ``q`` (a Quoted) if given."""
     d = res.get("diffrax")
     if d is None:
         return "diffrax: not installed (`pip install -e '.[bench]'`), so not measured."
@@ -144,8 +145,10 @@ def text(res) -> str:
                 else f"{x['steps_taken_median']:.0f} steps median, {x['steps_taken_max']} max, for {x['n_steps']} ms"
             )
             ratio = p / x["sample_steps_per_s"]
+            key = f"project_over_diffrax.{r['dtype']}.{name}"
+            ratio_s = q(key, ratio, ".2g") if q else format(ratio, ".2g")
             rows.append(
-                f"| {r['dtype']} | {label} | {x['sample_steps_per_s']:.3g} | {p:.3g} | {ratio:.2g}x "
+                f"| {r['dtype']} | {label} | {x['sample_steps_per_s']:.3g} | {p:.3g} | {ratio_s}x "
                 f"| {x['compile_s']:.1f} | {extra} |"
             )
     b = d[0]

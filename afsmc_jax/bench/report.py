@@ -24,13 +24,14 @@ def _grad_memory_text(res) -> str:
     )
 
 
-def _lever_text(res) -> str:
+def _lever_text(res, q) -> str:
     rows = res.get("levers") or []
     if not rows:
         return "(not measured)"
     base = rows[0]["sample_steps_per_s"]
     body = "\n".join(
-        f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | {r['sample_steps_per_s'] / base:.2f} | "
+        f"| {r['lever']} | {r['B']} | {r['sample_steps_per_s']:.3g} | "
+        f"{q('lever_vs_xla_loop.' + r['lever'], r['sample_steps_per_s'] / base, '.2f')} | "
         f"{r['compile_s']:.1f} | {r['note']} |"
         for r in rows
     )
@@ -65,7 +66,7 @@ def _profile_text(res) -> str:
     )
 
 
-def _peers_table(res) -> str:
+def _peers_table(res, q) -> str:
     """The project against its peers, all cores against all cores and one core against one core."""
     m = res["machine"]
     b = {d: _best(res, d)["sample_steps_per_s"] for d in ("float32", "float64")}
@@ -75,11 +76,12 @@ def _peers_table(res) -> str:
     nba = {r["dtype"]: r for r in res.get("numba") or [] if r is not None}
     simd = {r["dtype"]: r for r in res.get("simd") or [] if r is not None}
 
-    def cell(x, ref):
-        return f"{x:.3g} (project {ref / x:.2g}x)" if x and ref else "not measured"
+    def cell(x, ref, key):
+        return f"{x:.3g} (project {q(key, ref / x, '.2g')}x)" if x and ref else "not measured"
 
     def row(label, vals, refs):
-        return f"| {label} | " + " | ".join(cell(vals.get(d), refs.get(d)) for d in ("float32", "float64")) + " |"
+        cells = (cell(vals.get(d), refs.get(d), f"project_over.{label}.{d}") for d in ("float32", "float64"))
+        return f"| {label} | " + " | ".join(cells) + " |"
 
     best_b = {d: _best(res, d)["B"] for d in b}
     lines = [
@@ -162,6 +164,9 @@ def _fmt_mb(x):
 
 
 def write_outputs(res, out):
+    from afsmc_jax.runtime.quoted import Quoted
+
+    q = Quoted()  # the numbers the text derives (ratios, fractions): quoted.json beside the report
     os.makedirs(out, exist_ok=True)
     import matplotlib
 
@@ -239,7 +244,7 @@ Medians over repeats, compile reported apart, `block_until_ready`.
 
 Each ratio compares equal hardware: all cores against all cores, one core against one core.
 
-{_peers_table(res)}
+{_peers_table(res, q)}
 
 Beside them (as the first thing a user might write, not equal hardware): plain JAX, `vmap` + `jnp.linalg.solve`
 (B={res["plain_jax"][0]["B"]}, one device): {pj32:.3g} float32, {pj64:.3g} float64 sample-steps/s; scipy `solve_ivp`
@@ -250,10 +255,10 @@ per {res["scipy"]["t_final"]} s).
 
 {simd_text(res.get("simd"))}
 
-{diffrax_text(res)}
+{diffrax_text(res, q)}
 
 Throughput over batch sizes 1024-65536, worst as a fraction of best: \
-{", ".join(f"{k} {v:.2f}" for k, v in flat.items())}.
+{", ".join(f"{k} {q('batch_flatness.' + k, v, '.2f')}" for k, v in flat.items())}.
 
 ## Gradients
 
@@ -269,7 +274,7 @@ of peak is derived from it for the default rows; the FMA-bound ceiling XLA reach
 
 ## Levers (one at a time; one device, one compiled chunk, float32, same run)
 
-{_lever_text(res)}
+{_lever_text(res, q)}
 
 {_profile_text(res)}
 
@@ -307,4 +312,5 @@ max relative difference of RMS angle error over samples ok in both {res["f32_vs_
     from afsmc_jax.runtime.fileio import write_json
 
     write_json(os.path.join(out, "bench.json"), res, default=str)
-    print(f"wrote {out}/bench.json, BENCHMARKS.md, throughput.png")
+    q.write(out)
+    print(f"wrote {out}/bench.json, quoted.json, BENCHMARKS.md, throughput.png")

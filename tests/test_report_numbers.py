@@ -1,0 +1,74 @@
+"""Numbers in sentences come from the data (issue: conclusions that hold): every number of a results/ report is one
+its data files hold, at the precision it is printed with (tools/report_numbers.py, which says what counts). The
+tool is tested on reports written here; then every committed section is held to it."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+import report_numbers as rn  # noqa: E402
+
+RESULTS = os.path.join(ROOT, "results")
+
+# Numbers of the committed reports that their data do not hold, per section: the reports made at code aa75f9d,
+# before their generators recorded the numbers they derive (quoted.json). A new unsupported number fails the test;
+# the next rerun of results/ (afsmc report) leaves none, and this table is then emptied.
+KNOWN = {
+    "ablations": {"-9.6e-06"},
+    "boundary": {"4e-5", "61"},
+    "modes": {"0.00054", "0.00089", "0.00097", "0.052"},
+    "paper": {"-1.08", "1.05e+04", "180", "2.54e+06", "2.84", "20", "4.4", "9.1e+03"},
+    "sensitivity": {"2048", "4096"},
+    "bench": {"0.54", "0.75", "1.72", "15", "3.71", "6.3"},
+}
+
+
+def _section(tmp_path, report: str, data: dict) -> str:
+    d = tmp_path / "sec"
+    d.mkdir()
+    (d / "REPORT.md").write_text(report)
+    (d / "results.json").write_text(json.dumps(data))
+    return str(d)
+
+
+def test_a_number_from_the_data_passes_and_one_typed_into_the_sentence_fails(tmp_path):
+    sec = _section(
+        tmp_path,
+        "The error is 0.00195 rad (1.95 mrad), 12.5 % of the bound, 70x gravity.\n",
+        {"rms_e": 0.0019482, "share": 0.125, "gravity_ratio": 83.2},
+    )
+    assert [t for t, _ in rn.unsupported(sec)] == ["70"]
+
+
+def test_precision_code_spans_small_integers_and_versions(tmp_path):
+    sec = _section(
+        tmp_path,
+        "Rerun `afsmc sweep --set sweep.n=4096` with jax 0.4.30; 3 runs; value 2.0 and 2.00 against 1.96; 1.96\n"
+        "![a figure](fig_2024.png) and [a link](x_99.md).\n",
+        {"v": 1.96},
+    )
+    # 2.0 is 1.96 at its printed precision, 2.00 is not; the command, the version, the count 3 and link targets are
+    # not claims
+    assert [t for t, _ in rn.unsupported(sec)] == ["2.00"]
+
+
+def test_unit_prefixes_and_signs(tmp_path):
+    sec = _section(
+        tmp_path,
+        "7.61 mrad, 2.84 ms, 42.2 GFLOP/s, 3.5e+04, -0.00209 and 0.00209.\n",
+        {"a": 0.0076099, "b": 0.002841, "c": 4.22e10, "d": 35012.0, "e": -0.0020899},
+    )
+    assert rn.unsupported(sec) == []
+
+
+@pytest.mark.parametrize("section", rn.sections(RESULTS))
+def test_every_number_of_a_committed_report_is_in_its_data(section):
+    found = {t for t, _ in rn.unsupported(os.path.join(RESULTS, section))}
+    new = found - KNOWN.get(section, set())
+    assert not new, f"{section}: numbers the data do not hold (python tools/report_numbers.py --show): {sorted(new)}"
