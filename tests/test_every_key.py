@@ -9,6 +9,7 @@ exits 2 with a message naming the key -- never a traceback."""
 import json
 import math
 import os
+import tomllib
 
 import numpy as np
 import pytest
@@ -29,32 +30,51 @@ def _argv(sets):
     return [a for s in sets for a in ("--set", s)]
 
 
-def _same_program(k) -> bool:
-    """The key's example changes only array values of the run (the SimSetup, what is compiled, is the default's)."""
+def _program(sets):
+    """The SimSetup (what is compiled) of a run with these --set items; None if they do not build."""
     try:
-        return build_run(load_config(None, [SHORT, *example_sets(k)]))[0] == build_run(load_config(None, [SHORT]))[0]
+        return build_run(load_config(None, [SHORT, *sets]))[0]
     except Exception:  # noqa: BLE001 - an invalid example fails in its own case below
-        return False
+        return None
+
+
+def _merge(a: list[str], b: list[str]) -> list[str] | None:
+    """The --set items of a and b together, or None where they set one key to two values (compared as TOML)."""
+    out = dict(s.split("=", 1) for s in a)
+    for item in b:
+        key, value = item.split("=", 1)
+        old = out.setdefault(key, value)
+        if tomllib.loads(f"v = {old}")["v"] != tomllib.loads(f"v = {value}")["v"]:
+            return None
+    return [f"{k}={v}" for k, v in out.items()]
 
 
 def _cases(most: int = 24):
-    """The keys, one case each, but keys whose examples are values of one compiled run set together: the gains of one
+    """The keys, one case each, but keys whose examples compile to one program set together: the gains of one
     controller kind other than the default (their examples need only that kind), and, in groups of at most ``most``,
-    the keys whose examples change only the scenario's arrays. Every key is still set to its example."""
+    the keys whose examples give the same SimSetup (only the scenario's arrays differ between them) and do not set a
+    key to two values. Every key is still set to its example, in simulate, sweep and the step-size estimate."""
     cases: dict = {}
-    values: list = []
+    groups: list = []  # [program, sets, keys]
     for k in KEYS:
         kind = (
             k.example_with[0] if len(k.example_with) == 1 and k.example_with[0].startswith("controller.kind=") else None
         )
         if kind and k.needs:
             cases.setdefault(kind, []).append(k)
-        elif not k.example_with and k.name != "sim.t_final" and _same_program(k):
-            values.append(k)
-        else:
+            continue
+        prog = None if k.name == "sim.t_final" else _program(example_sets(k))
+        if prog is None:
             cases[k.name] = [k]
-    groups = [values[i : i + most] for i in range(0, len(values), most)]
-    return list(cases.values()) + groups
+            continue
+        for g in groups:
+            merged = _merge(g[1], example_sets(k)) if g[0] == prog and len(g[2]) < most else None
+            if merged is not None and _program(merged) == prog:
+                g[1], g[2] = merged, [*g[2], k]
+                break
+        else:
+            groups.append([prog, example_sets(k), [k]])
+    return list(cases.values()) + [g[2] for g in groups]
 
 
 CASES = _cases()
