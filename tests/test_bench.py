@@ -46,6 +46,7 @@ def test_bench_rejects_bad_modes_before_compiling(capsys):
         assert "--modes" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # ~14 s: a bench peer, run by afsmc bench itself; its RK4 agreement with the loop is this check
 def test_diffrax_peer_runs_the_same_closed_loop():
     pytest.importorskip("diffrax")
     import jax.numpy as jnp

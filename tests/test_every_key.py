@@ -49,11 +49,13 @@ def _merge(a: list[str], b: list[str]) -> list[str] | None:
     return [f"{k}={v}" for k, v in out.items()]
 
 
-def _cases(most: int = 24):
-    """The keys, one case each, but keys whose examples compile to one program set together: the gains of one
-    controller kind other than the default (their examples need only that kind), and, in groups of at most ``most``,
-    the keys whose examples give the same SimSetup (only the scenario's arrays differ between them) and do not set a
-    key to two values. Every key is still set to its example, in simulate, sweep and the step-size estimate."""
+def _cases(most: int = 24, together: int = 6):
+    """The keys, but set together where one compiled run serves several: the gains of one controller kind other than
+    the default (their examples need only that kind); in groups of at most ``most``, the keys whose examples give the
+    same SimSetup (only the scenario's arrays differ between them); then up to ``together`` such groups of other
+    programs in one run, where their examples set no key to two values and build together. Every key is still set to
+    its example, in simulate, sweep and the step-size estimate; a failing case names all its keys (rerun one alone
+    with ``--set`` to tell which)."""
     cases: dict = {}
     groups: list = []  # [program, sets, keys]
     for k in KEYS:
@@ -74,7 +76,16 @@ def _cases(most: int = 24):
                 break
         else:
             groups.append([prog, example_sets(k), [k]])
-    return list(cases.values()) + [g[2] for g in groups]
+    runs: list = []  # [sets, keys, number of programs]
+    for _, sets, keys in groups:
+        for r in runs:
+            merged = _merge(r[0], sets) if r[2] < together else None
+            if merged is not None and _program(merged) is not None:
+                r[0], r[1], r[2] = merged, [*r[1], *keys], r[2] + 1
+                break
+        else:
+            runs.append([sets, keys, 1])
+    return list(cases.values()) + [r[1] for r in runs]
 
 
 CASES = _cases()
