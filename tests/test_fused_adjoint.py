@@ -35,8 +35,9 @@ from afsmc_jax.native import fused
 
 pytestmark = pytest.mark.skipif(not fused.available(), reason=f"fused kernel: {fused.description()}")
 
-N = 60
-SETUP = SimSetup(dt=DT, n_steps=N, save_every=0, transient=0.005, steady_start=0.02, residual_window=0.02)
+N = 30
+SETUP = SimSetup(dt=DT, n_steps=N, save_every=0, transient=0.005, steady_start=0.02, residual_window=0.01)
+# (a run of 30 steps: every window of the metrics lies inside it, the growth fit and its mean-square windows too)
 
 
 def _loss(setup, sc):

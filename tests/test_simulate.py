@@ -41,7 +41,7 @@ def test_convergence_order_closed_loop(method, order):
 
 def test_jit_equals_no_jit():
     sc = make_scenario()
-    setup = SimSetup(n_steps=12, save_every=3)
+    setup = SimSetup(n_steps=6, save_every=3)  # op by op without jit: ~3 s a step here
     a = simulate(setup, sc)
     with jax.disable_jit():
         b = simulate(setup, sc)

@@ -594,7 +594,7 @@ KEYS: tuple[Key, ...] = (
         "s",
         "start of the step or the wind",
         0.005,
-        example_with=('disturbance.kind="step"', "disturbance.force=[500.0, 0.0]"),
+        example_with=('disturbance.kind="step"', "disturbance.force=[500.0, -200.0]"),
         lower=_NONNEG,
         leaf=("disturbance", "t_on"),
         needs=_STEP_WIND,
