@@ -18,7 +18,7 @@ from helpers import rel
 pytest.importorskip("numba")
 
 from afsmc_jax.bench import numba_peer  # noqa: E402
-from afsmc_jax.bench.peers import _numpy_leaves  # noqa: E402
+from afsmc_jax.bench.peers import numpy_leaves  # noqa: E402
 from afsmc_jax.bench.workload import DT, workload  # noqa: E402
 from afsmc_jax.twins.numpy_reference import simulate_numpy  # noqa: E402
 
@@ -29,7 +29,7 @@ KEYS = numba_peer.METRIC_KEYS + STATES
 
 
 def _run(dtype, **kw):
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     opts = dict(dt=DT, n_steps=N_STEPS, dtype=dtype, **kw)
     return numba_peer.simulate_numba(*leaves, **opts), simulate_numpy(*leaves, **opts)
 

@@ -17,7 +17,7 @@ import pytest
 from helpers import rel
 
 from afsmc_jax.bench import numba_peer, simd_peer
-from afsmc_jax.bench.peers import _numpy_leaves
+from afsmc_jax.bench.peers import numpy_leaves
 from afsmc_jax.bench.workload import DT, workload
 from afsmc_jax.twins.numpy_reference import simulate_numpy
 
@@ -29,7 +29,7 @@ KEYS = numba_peer.METRIC_KEYS + ("z_final", "zdot_final", "theta_final")
 
 
 def _run(dtype, B=B, **kw):
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     opts = dict(dt=DT, n_steps=N_STEPS, dtype=dtype, **kw)
     return simd_peer.simulate_simd(*leaves, **opts), simulate_numpy(*leaves, **opts)
 
@@ -57,7 +57,7 @@ def test_transient_and_a_batch_below_one_tile():
 
 
 def test_threads_do_not_change_the_result():
-    leaves = _numpy_leaves(workload(B, np.float64))
+    leaves = numpy_leaves(workload(B, np.float64))
     a, b = (simd_peer.simulate_simd(*leaves, dt=DT, n_steps=50, threads=t) for t in (1, 2))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -7,11 +7,11 @@ samples, each one stepped to the end by scalar code (locals for z, zdot and ever
 the RK4 stages allocated once per sample), compiled once per dtype with ``@njit(parallel=True, fastmath=False)``
 and Numba's default schedule. The right-hand side and the metrics are ``njit`` helpers left to LLVM to inline
 (``inline="always"`` would cost ~15 s more compile per dtype for a few per cent). The per-sample
-constants (the ``p_*``, ``c_*``, ``f_*`` of :class:`numpy_reference._BatchLoop`) are made by NumPy before the
+constants (the ``p_*``, ``c_*``, ``f_*`` of :class:`numpy_reference.BatchLoop`) are made by NumPy before the
 kernel and passed as one (B, 181) array; the run's constants and the per-step times as arrays of the run's dtype,
 so a float32 run computes in float32 throughout (no float64 literal reaches the kernel's arithmetic).
 
-The operations are those of ``_BatchLoop.rhs`` in the same order, so float64 results agree with the NumPy twin to
+The operations are those of ``BatchLoop.rhs`` in the same order, so float64 results agree with the NumPy twin to
 rounding (``exp``, ``sin``, ``cos`` come from another library). Metrics: ``n``, ``sum_e2``, ``max_e``, ``sum_pe2``,
 ``max_pe``, ``max_pe_norm``, ``sum_u2``, ``max_u``, ``tv_u``, ``u_prev``, ``max_q``, ``sum_q2``, the chattering
 high-pass ``hp`` / ``sum_hp2`` and ``t_reach``, reduced at each step start while the sample is alive; not
@@ -132,17 +132,17 @@ from afsmc_jax.native.layout import (
 )
 from afsmc_jax.native.layout import METRIC_KEYS as METRIC_KEYS  # re-exported: the keys simulate_numba returns
 from afsmc_jax.twins.numpy_reference import (
-    _EXP_FLOOR,
-    _RATE,
-    _THETA1_D,
+    EXP_FLOOR,
     N_DOF,
     N_RULES,
     N_STATE,
+    RATE,
     STATUS_BOUND,
     STATUS_NONFINITE,
-    _batched_leaves,
-    _BatchLoop,
-    _full,
+    THETA1_D,
+    BatchLoop,
+    batched_leaves,
+    full_batch,
 )
 
 
@@ -163,7 +163,7 @@ def _kernel():
 
     @numba.njit(fastmath=False)
     def rhs(zd1, x, p, g, dx, aux, ex, uniform):
-        """dx = d/dt x of one sample, the operations of _BatchLoop.rhs in its order; e, u, s, cos z[:2] into aux."""
+        """dx = d/dt x of one sample, the operations of BatchLoop.rhs in its order; e, u, s, cos z[:2] into aux."""
         rate, one, floor = g[G_RATE], g[G_ONE], g[G_FLOOR]
         z0, z1, q0, q1, q2, q3 = x[0], x[1], x[2], x[3], x[4], x[5]
         w0, w1, w2, w3, w4, w5 = x[6], x[7], x[8], x[9], x[10], x[11]
@@ -379,9 +379,9 @@ def _kernel():
 
 
 def _sample_constants(leaves: dict, B: int, dtype) -> tuple[np.ndarray, bool]:
-    """P (B, N_P): the per-sample constants of _BatchLoop (its formulas, float64 then cast), and whether every
+    """P (B, N_P): the per-sample constants of BatchLoop (its formulas, float64 then cast), and whether every
     axis has one fuzzy width (then (s - alpha) / sigma is computed as s / sigma - alpha / sigma, as there)."""
-    lp = _BatchLoop(leaves, B, dtype)
+    lp = BatchLoop(leaves, B, dtype)
     P = np.empty((B, N_P), dtype)
     for col, a in (
         (S00A, lp.p_s00a),
@@ -456,14 +456,14 @@ def prepare(
     if dtype not in (np.float32, np.float64):
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")
     ty = dtype.type
-    leaves, B = _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
+    leaves, B = batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
     P, uniform = _sample_constants(leaves, B, dtype)
 
     (hb0, hb1, hb2), (ha1, ha2) = highpass_coefficients(chatter_cutoff, dt)
     dt_ = ty(dt)
     G = np.array(
-        [_THETA1_D, _RATE, 0, dt_, dt_ / ty(6), transient, max_deflection, max_rate, _EXP_FLOOR[dtype.itemsize]]
-        + [1, 0, reach_tol, hb0, hb1, hb2, ha1, ha2, math.cos(_THETA1_D), math.sin(_THETA1_D)],
+        [THETA1_D, RATE, 0, dt_, dt_ / ty(6), transient, max_deflection, max_rate, EXP_FLOOR[dtype.itemsize]]
+        + [1, 0, reach_tol, hb0, hb1, hb2, ha1, ha2, math.cos(THETA1_D), math.sin(THETA1_D)],
         dtype,
     )
     G[G_HDT] = ty(0.5) * dt_
@@ -475,8 +475,8 @@ def prepare(
     TT = np.ascontiguousarray(np.stack([t, t_half, t_end, td, rate * t_half, rate * t_end, np.cos(td), np.sin(td)], 1))
 
     X = np.zeros((B, N_STATE), dtype)
-    X[:, 0:6] = _full(leaves["z0"], B, dtype).T
-    X[:, 6:12] = _full(leaves["zdot0"], B, dtype).T
+    X[:, 0:6] = full_batch(leaves["z0"], B, dtype).T
+    X[:, 6:12] = full_batch(leaves["zdot0"], B, dtype).T
     M = np.zeros((B, N_M), dtype)
     status = np.zeros(B, np.int32)
     t_fail = np.full(B, np.inf, dtype)
@@ -514,10 +514,10 @@ def bench_numba(B: int, n_steps: int, dtype, repeats: int = 3) -> dict | None:
         return None
     import numba
 
-    from afsmc_jax.bench.peers import _numpy_leaves
+    from afsmc_jax.bench.peers import numpy_leaves
     from afsmc_jax.bench.workload import DT, time_median, workload
 
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numba(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
     n_threads = numba.get_num_threads()
     first, med, _ = time_median(fn, repeats)  # the first call compiles this dtype's specialisation

@@ -97,14 +97,15 @@ def bench_plain_jax(B, n_steps, dtype, repeats):
     )
 
 
-def _numpy_leaves(sc):
+def numpy_leaves(sc):
+    """The leaves of a Scenario as NumPy arrays, in the order the twin and the native peers take them."""
     return [jax.tree_util.tree_map(np.asarray, x) for x in (sc.plant, sc.model, sc.gains, sc.estimate, sc.z0, sc.zdot0)]
 
 
 def bench_numpy(B, n_steps, dtype, repeats):
     from afsmc_jax.twins.numpy_reference import simulate_numpy
 
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
     first, med, ts = time_median(fn, repeats)
     return dict(B=B, n_steps=n_steps, dtype=np.dtype(dtype).name, median_s=med, sample_steps_per_s=B * n_steps / med)
@@ -132,7 +133,7 @@ def bench_numpy_pool(B, n_steps, dtype, workers, repeats=2):
     ``repeats``). The processes are started and warmed before the clock runs."""
     import multiprocessing as mp
 
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     share = -(-B // workers)
     parts = [
         [jax.tree_util.tree_map(lambda x, lo=lo: x[lo : lo + share], t) for t in leaves] for lo in range(0, B, share)

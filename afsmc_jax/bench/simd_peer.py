@@ -73,10 +73,10 @@ def bench_simd(B: int, n_steps: int, dtype, repeats: int = 3) -> dict | None:
     """Throughput on the bench workload on every core and on one; None without a compiler."""
     if not available():
         return None
-    from afsmc_jax.bench.peers import _numpy_leaves
+    from afsmc_jax.bench.peers import numpy_leaves
     from afsmc_jax.bench.workload import DT, time_median, workload
 
-    leaves = _numpy_leaves(workload(B, dtype))
+    leaves = numpy_leaves(workload(B, dtype))
     n_all = len(os.sched_getaffinity(0))
     run = lambda nt: simulate_simd(*leaves, dt=DT, n_steps=n_steps, dtype=dtype, threads=nt)  # noqa: E731
     _, med, _ = time_median(lambda: run(n_all), repeats)

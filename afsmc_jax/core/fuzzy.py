@@ -17,7 +17,7 @@ import jax.numpy as jnp
 # |s - alpha| / sigma is clipped to this many widths beyond the outermost centre. Past a few widths the
 # basis is one-hot to machine precision, so the clip does not change xi; it keeps the squared logits
 # (<= 1e8) finite in float32 for any finite s.
-_CLIP_WIDTHS = 1.0e4
+CLIP_WIDTHS = 1.0e4
 
 
 @jax.named_scope("fuzzy_basis")
@@ -29,7 +29,7 @@ def fuzzy_basis(s: jax.Array, centers: jax.Array, widths: jax.Array) -> jax.Arra
     Subtracting the largest logit before exponentiating (a softmax) gives the same ratio exactly.
     """
     wmax = widths.max(axis=1, keepdims=True)
-    sc = jnp.clip(s[:, None], centers[:, :1] - _CLIP_WIDTHS * wmax, centers[:, -1:] + _CLIP_WIDTHS * wmax)
+    sc = jnp.clip(s[:, None], centers[:, :1] - CLIP_WIDTHS * wmax, centers[:, -1:] + CLIP_WIDTHS * wmax)
     logits = -jnp.square((sc - centers) / widths)
     # the rule axis is axis 1 so that a batch on the last axis reduces across rules as vector operations
     logits = logits - jax.lax.stop_gradient(jnp.max(logits, axis=1, keepdims=True))

@@ -36,14 +36,14 @@ import numpy as np
 
 from afsmc_jax.core import model
 from afsmc_jax.core.backends import Backend
-from afsmc_jax.core.fuzzy import _CLIP_WIDTHS
+from afsmc_jax.core.fuzzy import CLIP_WIDTHS
 from afsmc_jax.native import build
 from afsmc_jax.native import layout as L
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fused_step.cpp")
 _TARGETS = {np.dtype(np.float64): "afsmc_fused_step_f64", np.dtype(np.float32): "afsmc_fused_step_f32"}
 _ADJOINTS = {np.dtype(np.float64): "afsmc_fused_adjoint_f64", np.dtype(np.float32): "afsmc_fused_adjoint_f32"}
-# the exponent floor of the fuzzy basis, by itemsize (numpy_reference._EXP_FLOOR: exp(-300) = 5e-131 is noise)
+# the exponent floor of the fuzzy basis, by itemsize (numpy_reference.EXP_FLOOR: exp(-300) = 5e-131 is noise)
 _EXP_FLOOR = {8: -300.0, 4: -30.0}
 
 
@@ -124,7 +124,7 @@ def _full(a, lead: tuple, batch: tuple, dtype) -> jax.Array:
 
 def coefficients(setup, sc) -> tuple[jax.Array, jax.Array]:
     """(P (N_P, N), G (N_G,)): the kernel's per-sample constants of ``sc`` (batch on the trailing axes, N samples)
-    and the run's constants, in the run's dtype -- the NumPy twin's formulas (numpy_reference._BatchLoop)."""
+    and the run's constants, in the run's dtype -- the NumPy twin's formulas (numpy_reference.BatchLoop)."""
     dtype = sc.z0.dtype
     batch = sc.z0.shape[1:]
     one = lambda a: _full(a, (), batch, dtype)[0]  # noqa: E731
@@ -215,8 +215,8 @@ def coefficients(setup, sc) -> tuple[jax.Array, jax.Array]:
     put(L.LAM, gn.lam, 6)
     put(L.AG, gn.A, 6)
     put(L.GAM, gn.gamma, 6)
-    put(L.LO, centers[:, 0] - _CLIP_WIDTHS * wmax, 6)
-    put(L.HI, centers[:, -1] + _CLIP_WIDTHS * wmax, 6)
+    put(L.LO, centers[:, 0] - CLIP_WIDTHS * wmax, 6)
+    put(L.HI, centers[:, -1] + CLIP_WIDTHS * wmax, 6)
     put(L.IW6, 1.0 / widths[:, 0], 6)
     n_rules = L.N_RULES
     put(L.CEN, centers.reshape((6 * n_rules,) + centers.shape[2:]), 6 * n_rules)

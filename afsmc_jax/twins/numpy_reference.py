@@ -63,10 +63,10 @@ STATUS_NONFINITE = 1
 STATUS_BOUND = 2
 
 _PI = math.pi
-_RATE = math.pi / 180  # paper reference: theta2_d = pi t / 180
-_THETA1_D = 2 * math.pi / 3  # paper reference: theta1_d = 120 deg
-_CLIP_WIDTHS = 1.0e4  # as fuzzy._CLIP_WIDTHS
-_EXP_FLOOR = {8: -300.0, 4: -30.0, 2: -6.0}  # by itemsize; see _BatchLoop.rhs
+RATE = math.pi / 180  # paper reference: theta2_d = pi t / 180
+THETA1_D = 2 * math.pi / 3  # paper reference: theta1_d = 120 deg
+_CLIP_WIDTHS = 1.0e4  # as fuzzy.CLIP_WIDTHS
+EXP_FLOOR = {8: -300.0, 4: -30.0, 2: -6.0}  # by itemsize; see BatchLoop.rhs
 
 _PLANT_FIELDS = ("m1", "m2", "m", "l1", "l2", "g", "EI1", "EI2", "zeta")
 
@@ -114,7 +114,7 @@ METRIC_KEYS = (
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis: str):
+def batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis: str):
     """All leaves as arrays in the batch-last layout, unbatched ones with a trailing axis of 1."""
     if batch_axis not in ("first", "last"):
         raise ValueError(f"batch_axis must be 'first' or 'last', got {batch_axis!r}")
@@ -168,7 +168,7 @@ def _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis:
     return out, (sizes.pop() if sizes else 1)
 
 
-def _full(a, B, dtype):
+def full_batch(a, B, dtype):
     """Broadcast a batch-last leaf to its full batch and cast it (a fresh C-contiguous array)."""
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), a.shape[:-1] + (B,))).astype(dtype)
 
@@ -178,7 +178,7 @@ def _full(a, B, dtype):
 # ----------------------------------------------------------------------------------------------------------
 
 
-class _BatchLoop:
+class BatchLoop:
     """Constants and work arrays of one batched run; :meth:`rhs` is the closed-loop right-hand side.
 
     The state is one (42, B) array: rows 0-5 z, 6-11 zdot, 12-41 theta_k rule-major (a (5, 6, B) view:
@@ -193,7 +193,7 @@ class _BatchLoop:
     def __init__(self, leaves: dict, B: int, dtype):
         self.B = B
         self.dtype = dt = np.dtype(dtype)
-        L = {k: _full(v, B, np.float64) for k, v in leaves.items()}  # constants in float64, then cast
+        L = {k: full_batch(v, B, np.float64) for k, v in leaves.items()}  # constants in float64, then cast
         zero = np.zeros(B)
 
         def cast(x):
@@ -271,14 +271,14 @@ class _BatchLoop:
         self.f_uniform = bool(np.all(widths == widths[:, :1]))
         self.f_iw6 = cast(1.0 / widths[:, 0])
         self.f_ciw = cast(centers.transpose(1, 0, 2) / widths.transpose(1, 0, 2))
-        self.exp_floor = np.full((N_RULES, N_DOF, B), _EXP_FLOOR[dt.itemsize], dt)
+        self.exp_floor = np.full((N_RULES, N_DOF, B), EXP_FLOOR[dt.itemsize], dt)
 
         # ---- reference z_d, zdot_d at full size (row 1 of zd is refreshed at every call)
         self.zd = np.zeros((N_DOF, B), dt)
-        self.zd[0] = _THETA1_D
+        self.zd[0] = THETA1_D
         self.zd1 = self.zd[1]
         self.zdd = np.zeros((N_DOF, B), dt)
-        self.zdd[1] = _RATE
+        self.zdd[1] = RATE
 
         # ---- work arrays (and the views of them that rhs uses)
         e6 = lambda: np.empty((N_DOF, B), dt)  # noqa: E731
@@ -338,7 +338,7 @@ class _BatchLoop:
         q20, q21 = self.v_q2
 
         # ---------------- controller: e, s, zdot_r, zddot_r
-        self.zd1.fill(_RATE * t)
+        self.zd1.fill(RATE * t)
         sub(z, self.zd, e)
         sub(w, self.zdd, edot)
         mul(self.lam, e, le)
@@ -401,7 +401,7 @@ class _BatchLoop:
             mul(T, self.f_iw, T)
         np.square(T, T)  # -logits
         np.minimum.reduce(T, axis=0, out=mn)
-        # logits - max logit, floored at _EXP_FLOOR: NumPy's SIMD exp takes a slow scalar path (~8x) where the
+        # logits - max logit, floored at EXP_FLOOR: NumPy's SIMD exp takes a slow scalar path (~8x) where the
         # result is subnormal or underflows, and subnormal products are slow too; exp(floor) = 5e-131 in
         # float64 (9e-14 in float32) is far below round-off of the sum (>= 1) and of every k and theta_dot.
         # (A NaN s, which makes u and theta_dot NaN anyway, is floored here instead of propagating.)
@@ -524,7 +524,7 @@ def simulate_numpy(
     if chunk is not None and chunk < 1:
         raise ValueError(f"chunk must be >= 1 or None, got {chunk}")
     dtype = np.dtype(dtype)
-    leaves, B = _batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
+    leaves, B = batched_leaves(plant, model_params, gains, estimate, z0, zdot0, batch_axis)
     opts = dict(
         dt=dt,
         n_steps=n_steps,
@@ -550,11 +550,11 @@ def _simulate_batch(
     leaves, B, *, dt, n_steps, transient, dtype, max_deflection, max_rate, residual_window, chatter_cutoff, reach_tol
 ):
     """:func:`simulate_numpy` on batch-last leaves of one (sub-)batch of B samples."""
-    loop = _BatchLoop(leaves, B, dtype)
+    loop = BatchLoop(leaves, B, dtype)
 
     X = np.zeros((N_STATE, B), dtype)
-    X[0:6] = _full(leaves["z0"], B, dtype)
-    X[6:12] = _full(leaves["zdot0"], B, dtype)
+    X[0:6] = full_batch(leaves["z0"], B, dtype)
+    X[6:12] = full_batch(leaves["zdot0"], B, dtype)
     Xn, Xs, acc = np.empty_like(X), np.empty_like(X), np.empty_like(X)
     K = np.empty_like(X)
 
@@ -623,7 +623,7 @@ def _simulate_batch(
         _extra_metrics(t, alive)
         zq = X[2:6]
         # platform error: l1 (cos th1 - cos th1_d) + l2 (...),  l1 (sin th1 - sin th1_d) + ...
-        td = _RATE * t
+        td = RATE * t
         pe = m_a2
         np.multiply(pl, cz, out=pe)
         np.add(pe[0], pe[1], out=m_1)
@@ -631,11 +631,11 @@ def _simulate_batch(
         np.sin(X[0:2], out=m_b2)
         np.multiply(m_b2, pl, out=m_b2)
         np.add(m_b2[0], m_b2[1], out=pe[1])
-        np.multiply(pl[0], math.cos(_THETA1_D), out=m_1)
+        np.multiply(pl[0], math.cos(THETA1_D), out=m_1)
         np.multiply(pl[1], np.cos(td), out=m_b2[0])
         np.add(m_1, m_b2[0], out=m_1)
         pe[0] -= m_1
-        np.multiply(pl[0], math.sin(_THETA1_D), out=m_1)
+        np.multiply(pl[0], math.sin(THETA1_D), out=m_1)
         np.multiply(pl[1], np.sin(td), out=m_b2[0])
         np.add(m_1, m_b2[0], out=m_1)
         pe[1] -= m_1
@@ -868,8 +868,8 @@ def scipy_rhs(plant: Any, model_params: Any, gains: Any, estimate: Any):
         z0, z1, q0, q1, q2, q3, w0, w1, w2, w3, w4, w5 = y[:12].tolist()
         z = (z0, z1, q0, q1, q2, q3)
         w = (w0, w1, w2, w3, w4, w5)
-        zd = (_THETA1_D, _RATE * t, 0.0, 0.0, 0.0, 0.0)
-        zdd = (0.0, _RATE, 0.0, 0.0, 0.0, 0.0)
+        zd = (THETA1_D, RATE * t, 0.0, 0.0, 0.0, 0.0)
+        zdd = (0.0, RATE, 0.0, 0.0, 0.0, 0.0)
         e = [z[j] - zd[j] for j in range(6)]
         ed = [w[j] - zdd[j] for j in range(6)]
         s = [ed[j] + lam_l[j] * e[j] for j in range(6)]

@@ -34,8 +34,8 @@ from afsmc_jax.studies.sweep.table import (
     PARQUET,
     SampleTable,
     TableWriter,
-    _csv_rows,
     column_order,
+    csv_rows,
     iter_chunks,
 )
 
@@ -65,7 +65,7 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 
 def write_csv(path: str, cols: dict, man: dict) -> None:
     """samples.csv of columns held in memory (the sweep itself streams it: :class:`~.table.TableWriter`)."""
-    data = (",".join(column_order(man)) + "\n").encode() + _csv_rows(cols, man)
+    data = (",".join(column_order(man)) + "\n").encode() + csv_rows(cols, man)
     fileio.atomic_write(path, lambda fh: fh.write(data))
 
 

@@ -117,7 +117,8 @@ def _fmt(x) -> str:
     return "" if math.isnan(x) else repr(x)  # repr round-trips exactly; inf -> 'inf'
 
 
-def _csv_rows(cols: dict, man: dict) -> bytes:
+def csv_rows(cols: dict, man: dict) -> bytes:
+    """The samples.csv rows of per-sample columns (no header), in the manifest's column order."""
     order = column_order(man)
     status = [STATUS_NAMES[int(s)] for s in cols["status"]]
     kind = [FAILURE_KINDS[int(k)] for k in cols["failure_kind"]]
@@ -176,7 +177,7 @@ class TableWriter:
         if self.rows >= ROW_GROUP:
             self._flush()
         if self.csv:
-            self.csv.fh.write(_csv_rows(cols, self.man))
+            self.csv.fh.write(csv_rows(cols, self.man))
 
     def _flush(self) -> None:
         import pyarrow as pa
