@@ -556,7 +556,7 @@ def write_report(res: dict, q=None) -> str:
         f"{a_low['sat_time_s']:.2f} s). Over the steady window the RMS e_theta2 is {a_low['rms_e_theta2']:.3g} rad "
         f"against {a_inf['rms_e_theta2']:.3g} rad without a limit, and the chattering index "
         f"{a_low['hf_frac_u2']:.2g} against {a_inf['hf_frac_u2']:.2g}. The paper's "
-        f"{q('peak_u2_over_gravity', a_inf['peak_u2'] / lm['gravity_torque_u2_at_start'], '.0f')}x-gravity reaching "
+        f"{q('peak_u2_over_gravity', peak_over_gravity, '.0f')}x-gravity reaching "
         "torque is not needed for its "
         f"tracking: a limit of {LIMITS[-1] / lm['gravity_torque_u2_at_start']:.2g}x the gravity torque costs little "
         "once the loop has reached the surface. "

@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import os
-import subprocess
 import sys
 import time
 
@@ -145,30 +144,28 @@ def grid(af, aB_of, t_final: float, window: float) -> dict:
     )
 
 
-def noise_floor(n: int, tmp: str) -> dict:
+def noise_floor(n: int) -> dict:
     """The growth estimates of n stable samples of the controller comparison's noisy loop (its box and its sweep, at
     the AFSMC's default gains): a stationary random deflection, so every sample above the threshold is a false
-    alarm. Run through ``afsmc sweep`` itself, as the comparison runs it."""
+    alarm. Run by the sweep machinery ``afsmc sweep`` runs (studies.sweep.run_sweep), in a temporary directory."""
+    import tempfile
+
     import pandas as pd
 
-    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES, column_verdicts
-    from afsmc_jax.studies.sweep import wilson_interval
+    from afsmc_jax.core.solution import GROWTH_THRESHOLD, STATUS_NAMES
+    from afsmc_jax.studies.sampling import load_sweep
+    from afsmc_jax.studies.sweep import run_sweep, wilson_interval
 
-    d = os.path.join(tmp, "noise_sweep")
-    cmd = [sys.executable, "-c", "import sys; from afsmc_jax.app.cli import main; sys.exit(main())", "sweep"]
-    cmd += ["--config", os.path.join(ROOT, NOISE_CONFIG), "--set", f"sweep.n={n}", "--out", d]
-    cmd += ["--set", f"sim.t_final={NOISE_T_FINAL}"]
+    spec = load_sweep(os.path.join(ROOT, NOISE_CONFIG), [f"sweep.n={n}", f"sim.t_final={NOISE_T_FINAL}"])
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    with tempfile.TemporaryDirectory() as d:
+        summary = run_sweep(spec, os.path.join(d, "sweep"), progress=None).summary
+        df = pd.read_parquet(os.path.join(d, "sweep", "samples.parquet"))
     wall = time.perf_counter() - t0
-    df = pd.read_parquet(os.path.join(d, "samples.parquet"))
-    with open(os.path.join(d, "summary.json")) as fh:
-        summary = json.load(fh)
     status = df["status"].map({name: code for code, name in STATUS_NAMES.items()}).to_numpy()
     ok = status == 0
     fit, ms = df["growth_rate_q"].to_numpy()[ok], df["growth_rate_ms"].to_numpy()[ok]
-    t_final = float(summary["config"]["base"]["sim"]["t_final"])
-    growing, _ = column_verdicts(status, df, t_final, summary["settle_test"]["window_s"])
+    t_final = float(spec.base["sim"]["t_final"])
 
     def row(x):
         k = int(np.sum(x > GROWTH_THRESHOLD))
@@ -184,7 +181,7 @@ def noise_floor(n: int, tmp: str) -> dict:
         fit=row(fit),
         ms=row(ms),
         both=row(both),
-        growing_by_verdict=int(growing.sum()),
+        growing_by_verdict=int(summary["n_unstable_growing"]),
         wall_s=wall,
     )
 
@@ -222,11 +219,7 @@ def main(argv=None) -> int:
     n = int(round(args.half_width / args.step))
     grids = [grid(af, lambda a: a + args.step * np.arange(-n, n + 1), tf, w) for tf, w in settings]
     with staging_dir(out) as tmp:
-        noise = noise_floor(args.noise_n, tmp) if args.noise_n else None
-        if noise:
-            import shutil
-
-            shutil.rmtree(os.path.join(tmp, "noise_sweep"))
+        noise = noise_floor(args.noise_n) if args.noise_n else None
         head = grids[0]
         data = dict(
             prediction=head["prediction"],

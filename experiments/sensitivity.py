@@ -272,14 +272,15 @@ def _summary(results, walls, cost, total, args) -> dict:
             "outputs": {},
         }
         for name, o in res["outputs"].items():
+            unresolved, st = _unresolved(res, name), _ix(res, name, "ST")
             r["outputs"][name] = {
                 "n_blocks_used": o["n_blocks_used"],
                 "S1": _ix(res, name, "S1"),
                 "ST": _ix(res, name, "ST"),
                 "drivers_ST_ge_0.05": _drivers(res, name),
-                "not_resolved": _unresolved(res, name),
+                "not_resolved": unresolved,
                 # the N at which each of them would be resolved, if its value holds (_n_to_resolve)
-                "n_to_resolve": {f: _n_to_resolve(args.n, *_ix(res, name, "ST")[f]) for f in _unresolved(res, name)},
+                "n_to_resolve": {f: _n_to_resolve(args.n, *st[f]) for f in unresolved},
                 "convergence": _convergence(res, name),
             }
         out["controllers"][kind] = r

@@ -206,12 +206,12 @@ def _rk4_limit_s() -> float:
     return float(stable_dt_estimate(*build_run(load_config(None))))
 
 
-def write_report(runs, out, dt_limit: float | None = None):
+def write_report(runs, out):
     """REPORT.md of the paper's runs; the numbers its sentences derive are recorded in quoted.json beside it."""
     from afsmc_jax.runtime.quoted import Quoted
 
     q = Quoted()
-    dt_limit = _rk4_limit_s() if dt_limit is None else dt_limit
+    dt_limit = _rk4_limit_s()
     rows = []
     for kind, r in runs.items():
         m = r["metrics"]

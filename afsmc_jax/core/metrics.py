@@ -115,19 +115,21 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     fits = t_end >= 2 * win and t_end - win >= setup.transient
     sums = ((m.fit_n, m.fit_t, m.fit_tt, m.fit_y, m.fit_ty), (m.ms_n, m.ms_t, m.ms_prev, m.ms_last))
 
+    def _step_q2():
+        """(1 where the step counts, |q|^2 floored) of this step: the terms both windows add."""
+        return jnp.asarray(use).astype(e.dtype), jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype)
+
     def add_last(sums):
         (fn, ft, ftt, fy, fty), (mn, mt, mp, ml) = sums
-        late = jnp.asarray(use).astype(e.dtype)
+        late, q2 = _step_q2()
         tau = t - t_end
-        q2 = jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype)
         logq2 = jnp.log(q2)
         fit = (fn + late, ft + late * tau, ftt + late * tau**2, fy + late * logq2, fty + late * tau * logq2)
         return fit, (mn, mt, mp, ml + late * q2)
 
     def add_prev(sums):
         (mn, mt, mp, ml) = sums[1]
-        late = jnp.asarray(use).astype(e.dtype)
-        q2 = jnp.sum(z[2:] ** 2, axis=0) + jnp.asarray(_LOG_FLOOR, e.dtype)
+        late, q2 = _step_q2()
         return sums[0], (mn + late, mt + late * (t - t_end), mp + late * q2, ml)
 
     if fits:

@@ -116,8 +116,8 @@ _NOT_DATA = ("config.json", "manifest.json", "versions.json", OWNED)
 def stamp_versions(root: str) -> list[str]:
     """Give every JSON data file under ``root`` (a dict at the top) the record of the code that wrote it, as its
     ``versions`` entry, where it has none: ``root``'s versions.json if the command wrote one, else
-    :func:`afsmc_jax.runtime.provenance.versions` now. So a data file taken out of its directory still names its commit
-    (issue of provenance: a file can be copied without versions.json beside it). Returns the paths stamped."""
+    :func:`afsmc_jax.runtime.provenance.versions` now. So a data file copied out of its directory, without versions.json
+    beside it, still names its commit. Returns the paths stamped."""
     paths = []
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = [d for d in dirnames if d != "chunks"]
