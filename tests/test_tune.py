@@ -299,11 +299,21 @@ def test_forward_mode_gradient_of_K_matches_finite_differences(tiny_path):
 
 def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
     from afsmc_jax.app import cli
+    from afsmc_jax.runtime.checkpoint import Checkpoint
 
     out = tmp_path / "run"
-    assert cli.main(["tune", "--config", tiny_path, "--out", str(out)]) == 0
+    # an interrupted run of another code version in DIR: refused, naming both versions; --fresh starts over
+    other = {"commit": "c" * 40, "dirty": False, "source": "0" * 64}
+    Checkpoint(str(out), "tune", tune.config_hash(tune.load_tune(tiny_path)), code=other).save({"iteration": 0})
+    assert cli.main(["tune", "--config", tiny_path, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("afsmc: error: --out") and "cccccccccccc" in err and "--allow-mixed" in err
+    assert set(os.listdir(out)) == {"checkpoint.npz", ".afsmc-outputs.json"}
+    assert cli.main(["tune", "--config", tiny_path, "--out", str(out), "--fresh"]) == 0
     err = capsys.readouterr().err
     assert "afsmc tune: it 0/2" in err
+    assert not (out / "checkpoint.npz").exists()  # the published output replaced it
+    assert len(json.loads((out / "tune.json").read_text())["code_versions"]) == 1
     names = set(os.listdir(out))
     assert {
         "tuned.toml",
@@ -345,6 +355,54 @@ def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
     assert "rms_platform_x" in comp["change"] and "failure_rate" in comp["dt_check"]["after"]
     for lab in tune.HELDOUT_RUNS:
         assert (out / "heldout" / lab / "summary.json").is_file()
+
+
+class _Stop(Exception):
+    pass
+
+
+class _StopAfter:
+    """A progress stream that stops the run after ``n`` lines: a kill between two iterations."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def write(self, s):
+        self.n -= s.count("\n")
+        if self.n < 0:
+            raise _Stop
+
+    def flush(self):
+        pass
+
+
+def test_an_interrupted_tuning_run_resumes_to_the_uninterrupted_result(tiny_path, tmp_path):
+    """Killed after iteration 1 (its state saved before iteration 2), the rerun continues there: its log (timings
+    aside) and its gains equal those of a run that went through; the finished optimisation is kept for a rerun that
+    stops in the held-out part. Adam with the cosine schedule, so the optimiser's state and step count matter."""
+    from afsmc_jax.runtime.checkpoint import Checkpoint
+
+    ts = tune.load_tune(tiny_path, ["tune.iterations=3", "tune.patience=9"])
+    whole = tune.optimise(ts, None)
+
+    def ck():
+        return Checkpoint(str(tmp_path), "tune", tune.config_hash(ts), every_s=0)
+
+    with pytest.raises(_Stop):
+        tune.optimise(ts, _StopAfter(2), checkpoint=ck())
+    assert ck().meta["iteration"] == 2 and not ck().meta.get("finished")
+    resumed = tune.optimise(ts, None, checkpoint=ck())
+    assert resumed.timings["resumed_at"] == 2
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    assert drop(resumed.rows) == drop(whole.rows) and len(whole.rows) == 4
+    for name in ("raw_best", "raw_last"):
+        assert np.array_equal(_flat(getattr(resumed, name)), _flat(getattr(whole, name))), name
+    assert resumed.best_iteration == whole.best_iteration
+    assert np.array_equal(_flat(resumed.scales), _flat(whole.scales))
+    again = tune.optimise(ts, _StopAfter(0), checkpoint=ck())  # finished: nothing runs, nothing is printed
+    assert drop(again.rows) == drop(whole.rows) and np.array_equal(_flat(again.raw_best), _flat(whole.raw_best))
+    with pytest.raises(Exception, match="different config"):
+        Checkpoint(str(tmp_path), "tune", tune.config_hash(tune.load_tune(tiny_path, ["tune.iterations=4"])))
 
 
 @pytest.mark.parametrize(

@@ -389,10 +389,23 @@ def test_cli_writes_the_search_and_failures_rank_first(tmp_path, capsys, tiny):
     wt = tomllib.loads((out / "worst.toml").read_text())
     spec = parse_sweep(wt)
     assert spec.n == 1 and spec.params[0].args["value"] == pytest.approx(w[0]["estimate.a_B"])
-    # a second run into its own output directory replaces it; a foreign non-empty one is refused before compute
+    # the ascent's checkpoint is gone once the output is published; the summary names the one code version
+    assert "checkpoint.npz" not in files and len(s["code_versions"]) == 1
+    # a second run into its own output directory replaces it; a checkpoint of another code version is refused
+    # (naming both) unless --fresh or --allow-mixed; a foreign non-empty directory is refused before compute
+    from afsmc_jax.runtime.checkpoint import Checkpoint
+    from afsmc_jax.studies.worstcase import config_hash, load_worstcase
+
+    other = {"commit": "c" * 40, "dirty": False, "source": "0" * 64}
+    Checkpoint(str(out), "worstcase", config_hash(load_worstcase(str(cfg))), code=other).save({"iteration": 0})
+    capsys.readouterr()
+    assert wc_cli.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("afsmc: error: --out") and "cccccccccccc" in err and "--allow-mixed" in err
     (out / "worst.csv").unlink()
-    assert wc_cli.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    assert (out / "worst.csv").exists()
+    assert wc_cli.main(["--config", str(cfg), "--out", str(out), "--quiet", "--fresh"]) == 0
+    assert (out / "worst.csv").exists() and not (out / "checkpoint.npz").exists()
+    assert json.loads((out / "worstcase.json").read_text())["code_versions"] == s["code_versions"]
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "mine.txt").write_text("x")

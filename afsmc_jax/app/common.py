@@ -15,6 +15,17 @@ def error(msg: str) -> int:
     return EXIT_CONFIG
 
 
+def add_resume_arguments(ap: argparse.ArgumentParser, what: str, record: str) -> None:
+    """``--fresh`` and ``--allow-mixed``, the same for every resumable command: ``what`` is resumed from DIR,
+    ``record`` says where the mix of code versions is recorded."""
+    ap.add_argument("--fresh", action="store_true", help=f"discard {what} in DIR instead of resuming it")
+    ap.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help=f"resume {what} in DIR that another code version began ({record})",
+    )
+
+
 def add_config_arguments(ap: argparse.ArgumentParser, *, required: bool, config_help: str, set_help: str) -> None:
     """``--config FILE.toml`` (repeatable, later files override earlier ones table by table) and ``--set KEY=VALUE``
     (repeatable, TOML value, applied after the files in order), the same for every command."""

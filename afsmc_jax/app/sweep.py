@@ -7,7 +7,7 @@ import argparse
 import os
 import sys
 
-from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.app.common import add_config_arguments, add_resume_arguments, error
 
 EXIT_ENGINE = 1  # the engine broke off (scheduler gone); finished chunks kept, rerun to resume
 
@@ -22,12 +22,7 @@ def _parser() -> argparse.ArgumentParser:
         "--set sweep.n=100 --set sample.plant.m.high=200 --set controller.kind=smc",
     )
     ap.add_argument("--out", metavar="DIR", help="output directory (default: results/<sweep name>)")
-    ap.add_argument("--fresh", action="store_true", help="discard a previous sweep in DIR instead of resuming it")
-    ap.add_argument(
-        "--allow-mixed",
-        action="store_true",
-        help="resume a sweep in DIR that another code version began (the summary records every version and its chunks)",
-    )
+    add_resume_arguments(ap, "a previous sweep", "the summary records every version and its chunks")
     ap.add_argument(
         "--chunk-size", type=int, metavar="N", help="samples per compiled chunk (speed only; default sweep.chunk_size)"
     )

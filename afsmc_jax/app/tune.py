@@ -7,7 +7,7 @@ import argparse
 import os
 import sys
 
-from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.app.common import add_config_arguments, add_resume_arguments, error
 from afsmc_jax.runtime.fileio import OutputError, check_out
 
 
@@ -22,6 +22,7 @@ def _parser() -> argparse.ArgumentParser:
         "controller.lam=80, ...",
     )
     ap.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
+    add_resume_arguments(ap, "an interrupted tuning run (its checkpoint)", "tune.json records every version")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return ap
 
@@ -43,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         except OutputError as exc:
             raise ConfigError("--out", str(exc)) from None
         sweep.prepare(ts.heldout, os.path.join(out, "heldout", "_check"), fresh=True)  # metric names etc.
-        res, comp = run(ts, out, progress=None if args.quiet else sys.stderr)
+        res, comp = run(
+            ts, out, progress=None if args.quiet else sys.stderr, fresh=args.fresh, allow_mixed=args.allow_mixed
+        )
     except ConfigError as exc:
         return error(str(exc))
     fr, ob = comp["failure_rate"], comp["objective"]

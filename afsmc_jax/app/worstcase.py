@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.app.common import add_config_arguments, add_resume_arguments, error
 from afsmc_jax.runtime.fileio import OutputError, check_out
 
 
@@ -26,6 +26,7 @@ def _parser() -> argparse.ArgumentParser:
         "sample.estimate.a_B.low=0.3, controller.kind=smc_sat, ...",
     )
     ap.add_argument("--out", metavar="DIR", required=True, help="output directory (created or updated)")
+    add_resume_arguments(ap, "an interrupted search (its checkpoint)", "worstcase.json records every version")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return ap
 
@@ -42,7 +43,9 @@ def main(argv: list[str] | None = None) -> int:
             check_out(out)  # before any compute
         except OutputError as exc:
             raise ConfigError("--out", str(exc)) from None
-        _, res, summ = run(ws, out, progress=None if args.quiet else sys.stderr)
+        _, res, summ = run(
+            ws, out, progress=None if args.quiet else sys.stderr, fresh=args.fresh, allow_mixed=args.allow_mixed
+        )
     except ConfigError as exc:
         return error(str(exc))
     w = summ["worst"][0]

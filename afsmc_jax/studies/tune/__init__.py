@@ -55,6 +55,7 @@ from afsmc_jax.studies.tune.training import (
     TuneResult,
     batch,
     calibrate,
+    config_hash,
     evaluate,
     loss_fn,
     make_optimizer,
@@ -64,6 +65,7 @@ from afsmc_jax.studies.tune.training import (
 )
 
 __all__ = [
+    "config_hash",
     "POSITION_TOL",
     "bound_table",
     "verdict",

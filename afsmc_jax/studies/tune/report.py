@@ -34,12 +34,13 @@ import numpy as np
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.tune import minmax
 from afsmc_jax.studies.tune.bounds import GRAD_RATIO, bound_table, stationary, verdict
 from afsmc_jax.studies.tune.space import columns, expand_param, physical
 from afsmc_jax.studies.tune.spec import TuneSpec, sample_spec
-from afsmc_jax.studies.tune.training import TuneResult, batch, evaluate, grad_fn, optimise
+from afsmc_jax.studies.tune.training import TuneResult, batch, config_hash, evaluate, grad_fn, optimise
 
 HELDOUT_RUNS = ("before", "after", "before_dt4", "after_dt4")
 COMPARE_METRICS = (
@@ -314,16 +315,30 @@ def bounds_record(ts: TuneSpec, res: TuneResult) -> dict:
     }
 
 
-def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
-    """Optimise, compare on held-out samples and write every output into ``out`` atomically."""
+def run(
+    ts: TuneSpec,
+    out: str,
+    progress=sys.stderr,
+    *,
+    fresh: bool = False,
+    allow_mixed: bool = False,
+    every_s: float | None = None,
+) -> tuple[TuneResult, dict]:
+    """Optimise, compare on held-out samples and write every output into ``out`` atomically.
+
+    The optimisation resumes from ``out``'s checkpoint (:mod:`afsmc_jax.runtime.checkpoint`, saved at most every
+    ``every_s`` seconds) unless ``fresh``; one made by another code version is refused unless ``allow_mixed``, and
+    then tune.json's ``code_versions`` lists both."""
     from afsmc_jax.runtime import provenance
 
     out = os.path.abspath(out)
     try:
         fileio.check_out(out)
-    except fileio.OutputError as exc:
+        ck = Checkpoint(out, "tune", config_hash(ts), fresh=fresh, allow_mixed=allow_mixed, command="afsmc tune",
+                        every_s=EVERY_S if every_s is None else every_s)  # fmt: skip
+    except (fileio.OutputError, CheckpointError) as exc:
         raise ConfigError("--out", str(exc)) from None
-    res = optimise(ts, progress)
+    res = optimise(ts, progress, checkpoint=ck)
     bounds = bounds_record(ts, res)
     with fileio.staging_dir(out) as tmp:
         ctrl = controller_table(ts, res.raw_best)
@@ -368,6 +383,7 @@ def run(ts: TuneSpec, out: str, progress=sys.stderr) -> tuple[TuneResult, dict]:
             "config": ts.data,
             "base": ts.train.base,
             "versions": provenance.versions(),
+            "code_versions": ck.codes,  # every code version that ran part of the optimisation (resumed: see timings)
         }
         fileio.write_json(os.path.join(tmp, "tune.json"), summary)
         fileio.publish_dir(tmp, out, last="tune.json", command="afsmc tune")  # tune.json marks a complete output

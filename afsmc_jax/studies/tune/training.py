@@ -33,6 +33,7 @@ from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core import simulate as loop
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.runtime.checkpoint import fingerprint
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
 from afsmc_jax.studies.tune import minmax
@@ -165,25 +166,58 @@ def grad_fn(mode: str):
     return value_and_grad_reverse if mode == "reverse" else value_and_grad_forward
 
 
-def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
-    """The optimisation loop (no files): returns the log and the best-validation parameters."""
+def config_hash(ts: TuneSpec) -> str:
+    """sha256 of what defines a tuning run's result: the config's tables with every --set, and [tune]."""
+    return fingerprint({"data": ts.data, "tune": ts.options})
+
+
+def _finished(ts: TuneSpec, ck, train0) -> TuneResult:
+    """The TuneResult a finished optimisation left in its checkpoint (the run stopped in the held-out comparison)."""
+    m = ck.meta
+    raw = init_raw(ts.space, _nominal_gains(ts))
+    scales = ck.tree("scales", _scales_template(ts)) if ts.scales is None else ts.scales
+    raws = [ck.tree(n, raw) for n in ("raw_init", "raw_best", "raw_last")]
+    timings = {**m["timings"], "resumed_at": m["iteration"]}
+    return TuneResult(ts, *raws, m["best_iteration"], scales, m["rows"], train0, timings, m["searches"])
+
+
+def _nominal_gains(ts: TuneSpec):
+    from afsmc_jax.studies.sampling import nominal
+
+    return nominal(ts.train)[1].gains
+
+
+def _scales_template(ts: TuneSpec) -> Scales:
+    return objmod.unit_scales(n_dof=2 + 2 * ts.train.base["plant"]["modes"])
+
+
+def optimise(ts: TuneSpec, progress=sys.stderr, checkpoint=None) -> TuneResult:
+    """The optimisation loop (no files but the checkpoint): returns the log and the best-validation parameters.
+
+    ``checkpoint``: an :class:`afsmc_jax.runtime.checkpoint.Checkpoint` of kind "tune" (with :func:`config_hash`),
+    or None. The loop's state before an iteration is saved there (at most every ``every_s``; with [tune.minmax],
+    only before an iteration that searches, which then searches again at the same gains), and the finished
+    optimisation at the end; a checkpoint that was loaded continues from its iteration, so the run gives what an
+    uninterrupted run gives (timings aside)."""
     o = ts.options
     B = o["train"]
     setup, space, obj = ts.setup, ts.space, ts.objective
     train0 = batch(ts.train, np.arange(B))
     val = batch(ts.validation, np.arange(o["validation"]))
-    from afsmc_jax.studies.sampling import nominal
-
-    raw = init_raw(space, nominal(ts.train)[1].gains)
+    ck = checkpoint if checkpoint is not None and checkpoint.resumed else None
+    if ck is not None and ck.meta.get("finished"):
+        return _finished(ts, ck, train0)
+    raw = init_raw(space, _nominal_gains(ts))
     raw_init = raw
     t0 = time.perf_counter()
-    if ts.scales is None:
-        n_plant = 2 + 2 * ts.train.base["plant"]["modes"]  # effort and chattering: per axis of the plant
-        _, aux0 = evaluate(setup, space, obj, raw, train0, objmod.unit_scales(n_dof=n_plant))
-        scales = calibrate(aux0)
-    else:
+    if ts.scales is not None:
         scales = ts.scales
-    t_cal = time.perf_counter() - t0
+    elif ck is not None:
+        scales = ck.tree("scales", _scales_template(ts))
+    else:  # effort and chattering: per axis of the plant
+        _, aux0 = evaluate(setup, space, obj, raw, train0, _scales_template(ts))
+        scales = calibrate(aux0)
+    t_cal = time.perf_counter() - t0 if ck is None else ck.meta["t_cal"]
     mm = minmax.prepare(ts)
     if mm is not None and mm.options["every"] == 0:
         mm = None  # report only (studies/tune/report.py)
@@ -205,8 +239,45 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         from tqdm import tqdm
 
         bar = tqdm(total=total + 1, unit="it", desc="afsmc tune", file=progress)
-    start = time.perf_counter()
-    for it in range(total + 1):
+    start, first = time.perf_counter(), 0
+    if ck is not None:  # continue before iteration `first`, in the state the checkpoint holds
+        m = ck.meta
+        first, best, best_it = m["iteration"], float(m["best"]), m["best_iteration"]
+        phase_start, switched_at, rows, searches = m["phase_start"], m["switched_at"], m["rows"], m["searches"]
+        grad_times, val_times = m["grad_times"], m["val_times"]
+        if switched_at is not None:
+            opt, lbfgs = polish, True
+        raw, best_raw = ck.tree("raw", raw), ck.tree("best_raw", raw)
+        state = ck.tree("state", opt.init(raw))
+        start -= m["elapsed_s"]
+        if progress:
+            print(f"afsmc tune: resuming at iteration {first} of {total} ({ck.path})", file=progress, flush=True)
+        if bar is not None:
+            bar.update(first)
+
+    def save(it, force=False, trees=None, **extra):
+        if checkpoint is None:
+            return
+        meta = {
+            "iteration": it,
+            "best": best,
+            "best_iteration": best_it,
+            "phase_start": phase_start,
+            "switched_at": switched_at,
+            "rows": rows,
+            "searches": searches,
+            "grad_times": grad_times,
+            "val_times": val_times,
+            "elapsed_s": time.perf_counter() - start,
+            "t_cal": t_cal,
+            **extra,
+        }
+        trees = {"raw": raw, "best_raw": best_raw, "state": state, "scales": scales, **(trees or {})}
+        checkpoint.save(meta, trees, force=force)
+
+    for it in range(first, total + 1):
+        if mm is None or it % mm.options["every"] == 0:
+            save(it)  # the state before this iteration
         sc = train0 if (not o["resample"] or it == 0) else batch(ts.train, np.arange(it * B, (it + 1) * B))
         if mm is not None:
             if it % mm.options["every"] == 0:  # the inner max, at the current gains (held fixed)
@@ -310,4 +381,9 @@ def optimise(ts: TuneSpec, progress=sys.stderr) -> TuneResult:
         "lbfgs_from": switched_at if switched_at is not None else (0 if lbfgs else None),
         "worstcase_searches_s": float(sum(r["search_s"] for r in searches)),
     }
+    if ck is not None:
+        timings["resumed_at"] = first
+    if checkpoint is not None:  # the finished optimisation: a rerun after a stop in the held-out part starts there
+        save(len(rows), force=True, finished=True, timings=timings, trees={"raw_init": raw_init, "raw_best": best_raw,
+             "raw_last": raw})  # fmt: skip
     return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings, searches)

@@ -15,7 +15,7 @@ from afsmc_jax.studies.worstcase.ascent import Ascent, ascend, distinct_best, lh
 from afsmc_jax.studies.worstcase.box import Box, Dim, box_of
 from afsmc_jax.studies.worstcase.embed import ScenarioMap, scenario_at, scenario_map
 from afsmc_jax.studies.worstcase.objective import WorstObjective, columns, evaluate, metric, parse_column
-from afsmc_jax.studies.worstcase.report import run
+from afsmc_jax.studies.worstcase.report import config_hash, run
 from afsmc_jax.studies.worstcase.search import (
     Problem,
     WorstCase,
@@ -33,6 +33,7 @@ from afsmc_jax.studies.worstcase.search import (
 from afsmc_jax.studies.worstcase.spec import WorstCaseSpec, load_worstcase, parse_worstcase
 
 __all__ = [
+    "config_hash",
     "Ascent",
     "Box",
     "Dim",

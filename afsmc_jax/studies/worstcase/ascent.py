@@ -87,17 +87,44 @@ def _stepper(op_items: tuple, iterations: int):
     return opt, step
 
 
-def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: str = "worstcase") -> Ascent:
-    """Projected gradient ascent of ``value_and_grad`` from the starts u0 (S, d) (see module doc)."""
+def ascend(
+    value_and_grad, u0, op: dict, iterations: int, progress=None, label: str = "worstcase", checkpoint=None
+) -> Ascent:
+    """Projected gradient ascent of ``value_and_grad`` from the starts u0 (S, d) (see module doc).
+
+    ``checkpoint``: an :class:`afsmc_jax.runtime.checkpoint.Checkpoint`, or None. The state before an iteration
+    (the points, the optimisers' states and the history so far) is saved there (at most every ``every_s``), and the
+    finished ascent at the end; a checkpoint that was loaded continues from its iteration, so the ascent is the
+    one an uninterrupted run makes (timings aside)."""
     opt, step = _stepper(tuple(sorted(op.items())), iterations)
     u = jnp.asarray(u0)
     state = jax.vmap(opt.init)(u)
 
     hist: dict[str, list] = {"u": [], "J": [], "grad": [], "skipped": []}
     aux_hist: dict[str, list] = {}
-    times = []
-    t_start = time.perf_counter()
-    for it in range(iterations + 1):
+    times: list = []
+    t_start, first = time.perf_counter(), 0
+    ck = checkpoint if checkpoint is not None and checkpoint.resumed else None
+    if ck is not None:
+        first, times = ck.meta["iteration"], ck.meta["times"]
+        u, state = ck.tree("u", u), ck.tree("state", state)
+        if first:
+            hist = {k: list(ck.array(f"hist/{k}")) for k in hist}
+            aux_hist = {k: list(ck.array(f"aux/{k}")) for k in ck.meta["aux"]}
+        t_start -= ck.meta["elapsed_s"]
+        if progress:
+            print(f"{label}: resuming at iteration {first} of {iterations} ({ck.path})", file=progress, flush=True)
+
+    def save(it, force=False):
+        if checkpoint is None or not (force or checkpoint.due()):
+            return
+        arrays = {f"hist/{k}": np.stack(v) for k, v in hist.items() if v}
+        arrays.update({f"aux/{k}": np.stack(v) for k, v in aux_hist.items()})
+        meta = {"iteration": it, "times": times, "elapsed_s": time.perf_counter() - t_start, "aux": list(aux_hist)}
+        checkpoint.save(meta, {"u": u, "state": state}, arrays, force=True)
+
+    for it in range(first, iterations + 1):
+        save(it)  # the state before this iteration
         t0 = time.perf_counter()
         J, aux, g = jax.block_until_ready(value_and_grad(u))
         times.append(time.perf_counter() - t0)
@@ -119,6 +146,7 @@ def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: 
                 file=progress,
                 flush=True,
             )
+    save(iterations + 1, force=True)  # the finished ascent: a rerun that stops later starts after it
     Js = np.stack(hist["J"])
     # best per start; a non-finite J (it cannot be: failures cost a finite penalty) would never be chosen
     Jb = np.where(np.isfinite(Js), Js, -np.inf)
@@ -129,6 +157,7 @@ def ascend(value_and_grad, u0, op: dict, iterations: int, progress=None, label: 
         "first_s": times[0],
         "median_s": float(np.median(times[1:])) if len(times) > 1 else math.nan,
         "total_s": time.perf_counter() - t_start,
+        **({"resumed_at": first} if ck is not None else {}),
     }
     return Ascent(
         u=us,

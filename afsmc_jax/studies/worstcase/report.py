@@ -27,6 +27,7 @@ import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError, fingerprint
 
 
 def _rel(a, b) -> float | None:
@@ -274,8 +275,17 @@ def corner_record(pb, res, cor: dict, is_corner) -> dict:
     }
 
 
-def run(ws, out: str, progress=sys.stderr):
-    """Search, confirm and write every output into ``out`` atomically; returns (Problem, WorstCase, summary)."""
+def config_hash(ws) -> str:
+    """sha256 of what defines a worst-case search's result: the config's tables with every --set, and [worstcase]."""
+    return fingerprint({"data": ws.data, "worstcase": ws.options})
+
+
+def run(ws, out: str, progress=sys.stderr, *, fresh: bool = False, allow_mixed: bool = False, every_s=None):
+    """Search, confirm and write every output into ``out`` atomically; returns (Problem, WorstCase, summary).
+
+    The ascent resumes from ``out``'s checkpoint (:mod:`afsmc_jax.runtime.checkpoint`, saved at most every
+    ``every_s`` seconds) unless ``fresh``; one made by another code version is refused unless ``allow_mixed``, and
+    then worstcase.json's ``code_versions`` lists both."""
     from afsmc_jax.runtime import provenance
     from afsmc_jax.studies.worstcase.search import (
         evaluate_corners,
@@ -289,10 +299,13 @@ def run(ws, out: str, progress=sys.stderr):
     out = os.path.abspath(out)
     try:
         fileio.check_out(out)
-    except fileio.OutputError as exc:
+        ck = Checkpoint(out, "worstcase", config_hash(ws), fresh=fresh,
+                        allow_mixed=allow_mixed, command="afsmc worstcase",
+                        every_s=EVERY_S if every_s is None else every_s)  # fmt: skip
+    except (fileio.OutputError, CheckpointError) as exc:
         raise ConfigError("--out", str(exc)) from None
     pb = problem(ws)
-    res = find_worst(pb, progress=progress, nominal_sc=nominal_scenario(ws))
+    res = find_worst(pb, progress=progress, nominal_sc=nominal_scenario(ws), checkpoint=ck)
     t_fwd = forward_cost(pb, res.ascent.u[0])
     cost = {
         "forward_batch_s": t_fwd,
@@ -304,6 +317,7 @@ def run(ws, out: str, progress=sys.stderr):
     summ = summary(ws, pb, res, cost, rows)
     summ["corners"] = corner_record(pb, res, evaluate_corners(pb, seed=ws.options["seed"]), is_corner)
     summ["versions"] = provenance.versions()
+    summ["code_versions"] = ck.codes  # every code version that ran part of the ascent (resumed: timings.resumed_at)
     with fileio.staging_dir(out) as tmp:
         write_csv(os.path.join(tmp, "worst.csv"), rows)
         write_csv(os.path.join(tmp, "history.csv"), history_rows(pb, h))

@@ -249,11 +249,13 @@ def find_worst(
     report: int | None = None,
     progress=sys.stderr,
     nominal_sc=None,
+    checkpoint=None,
 ) -> WorstCase:
     """Projected gradient ascent of J from Latin-hypercube starts (the options of ``pb`` unless given), then the
     distinct worst points rerun by plain forward simulation at dt and dt / dt_check. ``gains``: a Gains of one
     sample to search at (a tuner's current gains) instead of the config's. ``nominal_sc``: a batch-first Scenario
-    of one sample to report beside the worst points (e.g. :func:`nominal_scenario`)."""
+    of one sample to report beside the worst points (e.g. :func:`nominal_scenario`). ``checkpoint``: where the ascent
+    saves its state and resumes from (:func:`afsmc_jax.studies.worstcase.ascent.ascend`)."""
     import time
 
     o = pb.options
@@ -262,7 +264,7 @@ def find_worst(
     seed = o["seed"] if seed is None else seed
     k = o["report"] if report is None else report
     u0 = lhs_starts(seed, pb.box.names, S)
-    asc = ascend(gradient_fn(pb, gains), u0, o["optimizer"], K, progress=progress)
+    asc = ascend(gradient_fn(pb, gains), u0, o["optimizer"], K, progress=progress, checkpoint=checkpoint)
     failed_best = ~asc.aux["ok"][asc.best_iteration, np.arange(S)]
     picked = distinct_best(asc, k, o["distinct"], failed=failed_best)
     u = asc.best_u[picked]
