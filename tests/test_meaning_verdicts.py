@@ -8,7 +8,9 @@ What the docs say, and what each case checks:
 * growing: log |q|^2 is fitted over the **last** sim.residual_window of the run, and the mean square of |q| over it is
   set against the window before it; growing where both rates exceed GROWTH_THRESHOLD = 0.25 1/s, and only where the
   peak |q| over the last window exceeds GROWTH_Q_FLOOR = 1e-6 m; a stationary random deflection is not growing;
-* unsettled: |s_i| outside sim.reach_tol within the last residual_window; a reaching phase over before it is fine.
+* unsettled: |s_i| outside sim.reach_tol within the last residual_window; a reaching phase over before it is fine;
+* settled window: the RMS error of each boom angle changes by at most SETTLE_DRIFT between the halves of the metric
+  window, or is below SETTLE_E_FLOOR.
 """
 
 from __future__ import annotations
@@ -16,13 +18,23 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from afsmc_jax.core import metrics
 from afsmc_jax.core.batch import to_batch_first
 from afsmc_jax.core.params import BoomParams
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.simulate import SimSetup
-from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, column_verdicts, is_growing
+from afsmc_jax.core.solution import (
+    GROWTH_Q_FLOOR,
+    GROWTH_THRESHOLD,
+    SETTLE_DRIFT,
+    SETTLE_E_FLOOR,
+    column_settled,
+    column_verdicts,
+    is_growing,
+    is_settled,
+)
 
 jax.config.update("jax_enable_x64", True)
 
@@ -171,3 +183,57 @@ def test_the_floor_takes_the_largest_mode_whether_or_not_the_caller_reduced_q_en
     status = np.zeros(4, int)
     per_mode = is_growing(status, rate, q_end)
     assert per_mode.tolist() == is_growing(status, rate, q_end.max(axis=-1)).tolist() == [True, False, True, False]
+
+
+def _run_angles(e_of_t):
+    """Metrics columns of B synthetic runs whose boom angles are off the reference by e_of_t(t) -> (2, B) [rad]; no
+    deflection, u = 0, s = 0."""
+    B = e_of_t(jnp.asarray(0.0)).shape[1]
+    m0 = metrics.init(jnp.float64, batch=(B,))
+
+    def body(carry, i):
+        m, first = carry
+        t = (i + 1) * DT
+        zd = paper_reference(t)[0][:2]
+        z = jnp.concatenate([zd[:, None] + e_of_t(t), jnp.zeros((4, B))])
+        m = metrics.update(SETUP, m, jnp.ones((B,), bool), first, P, t, z, jnp.zeros((6, B)), jnp.zeros((6, B)))
+        return (m, jnp.asarray(False)), None
+
+    (m, _), _ = jax.lax.scan(body, (m0, jnp.asarray(True)), jnp.arange(SETUP.n_steps))
+    return metrics.metric_columns(to_batch_first(jax.device_get(m)), DT)
+
+
+def test_the_settle_test_reads_the_drift_of_the_error_between_the_windows_halves():
+    """drift_e = (rms of the second half - rms of the first) / the larger, over the metric window [0, 10 s]: for
+    e0 exp(r t) the RMS over a half of H = 5 s is exp(r H) times the other's, so drift = exp(-|r| H) - 1 decaying
+    and 1 - exp(-r H) growing; a constant offset with a stationary oscillation on it has none; an error below the
+    microradian floor is settled however it decays; settled needs both angles."""
+    r = 0.05
+
+    def e(t):
+        th2 = jnp.stack(
+            [
+                1e-3 + 1e-4 * jnp.sin(2 * jnp.pi * 3.3 * t),  # offset + stationary ripple: settled
+                1e-3 * jnp.exp(-r * t),  # still decaying: not settled
+                1e-4 * jnp.exp(r * t),  # growing: not settled
+                1e-7 * jnp.exp(-t),  # negligible: settled
+                1e-3 * jnp.sin(2 * jnp.pi * 3.3 * t),  # a stationary oscillation: the drift test passes it
+                0.0 * t,  # theta2 exact, theta1 decaying (below): not settled
+            ]
+        )
+        th1 = jnp.zeros(6).at[5].set(1e-3 * jnp.exp(-r * t))
+        return jnp.stack([th1, th2])
+
+    cols = _run_angles(e)
+    H = 5.0
+    d = cols["drift_e_theta2"]
+    assert abs(d[0]) < 0.01 and abs(d[4]) < 0.01
+    np.testing.assert_allclose(d[1], np.exp(-r * H) - 1, rtol=0.02)
+    np.testing.assert_allclose(d[2], 1 - np.exp(-r * H), rtol=0.02)
+    assert d[3] < -0.99 and d[5] == 0.0 and cols["drift_e_theta1"][5] == pytest.approx(np.exp(-r * H) - 1, rel=0.02)
+    status = np.zeros(6, int)
+    assert column_settled(status, cols).tolist() == [True, False, False, True, True, False]
+    # a failed run is never settled; a half window with no step (nan drift) is not settled
+    assert not column_settled(np.ones(6, int), cols).any()
+    assert not is_settled([0], [[np.nan, 0.0]], [[1e-3, 0.0]])[0]
+    assert SETTLE_DRIFT == 0.1 and SETTLE_E_FLOOR == 1e-6  # the values docs/sweep.md states

@@ -56,6 +56,13 @@ def test_outputs_and_summary(ref):
     for k in v:  # the CSV holds the exact sampled values
         np.testing.assert_array_equal(table[k], v[k])
     assert np.all(table["status"] == "ok") and np.all(np.isinf(table["t_fail"]))
+    # the settled-window count is the settle rule applied to the table's own columns (recomputed here from drift_e
+    # and rms_e by the documented rule, not by core/solution.is_settled)
+    sw = s["steady_window"]
+    each = [(np.abs(table[f"drift_e_{a}"]) <= sw["drift"]) | (table[f"rms_e_{a}"] <= sw["e_floor_rad"])
+            for a in ("theta1", "theta2")]  # fmt: skip
+    assert sw["n_settled"] == int(np.sum(each[0] & each[1])) and sw["of_ok"] == s["n_ok"]
+    assert sw["window_s"] == [ref["spec"].base["sim"]["transient"], pytest.approx(ref["spec"].base["sim"]["t_final"])]
 
 
 def test_parquet_typed_with_metadata_and_equal_to_csv(ref):

@@ -76,6 +76,8 @@ def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metr
         n_steady=jnp.zeros(batch, dtype),
         sum_e2_steady=z6,
         sum_pe2_steady=jnp.zeros((2, *batch), dtype),
+        n_late=jnp.zeros(batch, dtype),
+        sum_e2_late=z6,
     )
 
 
@@ -142,6 +144,8 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     if setup.steady_start > 0:  # static: the paper's loop carries the zeros through unchanged
         ws = w * (t >= setup.steady_start).astype(e.dtype)
         steady = (m.n_steady + ws, m.sum_e2_steady + ws * e**2, m.sum_pe2_steady + ws * pe**2)
+    # the second half of the metric window (static start): the drift of the tracking error between the halves
+    wl = w * (t >= 0.5 * (setup.transient + t_end)).astype(e.dtype)
     return Metrics(
         n=n_new,
         sum_e2=m.sum_e2 + w * e**2,
@@ -180,6 +184,8 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         n_steady=steady[0],
         sum_e2_steady=steady[1],
         sum_pe2_steady=steady[2],
+        n_late=m.n_late + wl,
+        sum_e2_late=m.sum_e2_late + wl * e**2,
     )
 
 
@@ -237,6 +243,8 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "growth_rate_q": growth_rate(met),
         # ... and from the mean square of |q| over that window against the window before it (nan if either is empty)
         "growth_rate_ms": growth_rate_ms(met),
+        # the RMS error's change from the first to the second half of the window, over the larger (the settle test)
+        "drift_e": drift(met),
     }
 
 
@@ -271,6 +279,22 @@ def growth_rate_ms(met: Metrics) -> np.ndarray:
     with np.errstate(all="ignore"):
         rate = 0.5 * np.log((s1 / n1) / (s0 / n0)) / (t1 / n1 - t0 / n0)
     return np.where((n0 >= 1) & (n1 >= 1), rate, np.nan)
+
+
+def drift(met: Metrics) -> np.ndarray:
+    """(rms_late - rms_early) / max(rms_early, rms_late) of the tracking error of each coordinate, the RMS over the
+    first and the second half of the metric window: 0 for a settled (stationary) error, -1 + exp(-r W / 2) for one
+    that still decays at rate r over a window of W seconds, positive for one that grows; 0 where the error is exactly
+    zero in both halves, nan where a half is empty (a run that failed before the second half, or too short)."""
+    n, nl = (np.asarray(x, np.float64) for x in (met.n, met.n_late))
+    s, sl = (np.asarray(x, np.float64) for x in (met.sum_e2, met.sum_e2_late))
+    n0, n1 = (n - nl)[..., None], nl[..., None]
+    with np.errstate(all="ignore"):
+        early = np.sqrt(np.maximum(s - sl, 0.0) / n0)
+        late = np.sqrt(sl / n1)
+        ref = np.maximum(early, late)
+        d = np.where(ref > 0, (late - early) / ref, 0.0)
+    return np.where((n0 >= 1) & (n1 >= 1), d, np.nan)
 
 
 def summarize(sol: Solution, dt: float, transient: float = 0.0) -> dict:

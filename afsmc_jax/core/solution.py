@@ -72,6 +72,37 @@ def is_unsettled(status, t_reach, t_end: float, window: float) -> np.ndarray:
     return (np.asarray(status) == STATUS_OK) & late
 
 
+# Settled window: a run counts as settled over its metric window where the RMS tracking error of each boom angle
+# changes by at most this fraction between the window's two halves (drift_e_theta*: (late - early) / max(early,
+# late)), or is negligible over the window (rms_e_theta* at most SETTLE_E_FLOOR [rad]: a loop that converges to zero
+# error keeps halving a microradian, which is settled for every purpose). A window whose error still drifts by more
+# gives statistics that depend on where it starts: the robustness studies report the fraction of ok samples that
+# meet this, and choose the window so that nearly all do.
+SETTLE_DRIFT = 0.1
+SETTLE_E_FLOOR = 1e-6
+
+
+def is_settled(status, drift, rms) -> np.ndarray:
+    """True where a run did not fail and its tracking error is settled over the metric window: for every boom angle,
+    |drift| <= SETTLE_DRIFT or rms <= SETTLE_E_FLOOR (``drift``, ``rms``: (..., n_angles), the drift_e and rms_e
+    of the angles; nan drift -- a half of the window empty -- is not settled)."""
+    d, r = np.asarray(drift, np.float64), np.asarray(rms, np.float64)
+    with np.errstate(invalid="ignore"):
+        each = (np.abs(d) <= SETTLE_DRIFT) | (r <= SETTLE_E_FLOOR)
+    return (np.asarray(status) == STATUS_OK) & np.all(each, axis=-1)
+
+
+def column_settled(status, cols) -> np.ndarray | None:
+    """:func:`is_settled` of runs from their per-sample columns (drift_e_theta1/2, rms_e_theta1/2); None where the
+    columns are absent (a sweep written before drift_e existed)."""
+    keys = ("theta1", "theta2")
+    if not all(f"drift_e_{k}" in cols for k in keys):
+        return None
+    drift = np.stack([np.asarray(cols[f"drift_e_{k}"], np.float64) for k in keys], axis=-1)
+    rms = np.stack([np.asarray(cols[f"rms_e_{k}"], np.float64) for k in keys], axis=-1)
+    return is_settled(status, drift, rms)
+
+
 def column_verdicts(status, cols, t_end: float, window: float) -> tuple[np.ndarray, np.ndarray]:
     """(growing, unsettled) of runs from their per-sample columns (``metric_columns``, samples.parquet, a DataFrame):
     the growth test on ``growth_rate_q`` and ``growth_rate_ms`` (where present) with the peak of the ``max_q_end_*``
@@ -140,6 +171,10 @@ class Metrics(NamedTuple):
     n_steady: jax.Array  # () steps reduced in the steady window
     sum_e2_steady: jax.Array  # (6,) sum of squared tracking error there
     sum_pe2_steady: jax.Array  # (2,) sum of squared platform error (x, y) there
+    # the second half of the metric window, t >= (transient + t_end) / 2: the tracking error's drift between the
+    # window's halves (drift_e), the per-sample test of whether the window is settled (is_settled)
+    n_late: jax.Array  # () steps reduced there
+    sum_e2_late: jax.Array  # (6,) sum of squared tracking error there
 
 
 class Solution(NamedTuple):

@@ -106,6 +106,8 @@ METRIC_KEYS = (
     "n_steady",
     "sum_e2_steady",
     "sum_pe2_steady",
+    "n_late",
+    "sum_e2_late",
 )
 
 
@@ -601,9 +603,12 @@ def _simulate_batch(
         "n_steady": np.zeros(B, dtype),
         "sum_e2_steady": np.zeros((6, B), dtype),
         "sum_pe2_steady": np.zeros((2, B), dtype),
+        "n_late": np.zeros(B, dtype),
+        "sum_e2_late": np.zeros((6, B), dtype),
     }
     (hb0, hb1, hb2), (ha1, ha2) = (tuple(dtype.type(c) for c in cs) for cs in highpass_coefficients(chatter_cutoff, dt))
     t_end = dtype.type(n_steps * dt)
+    t_mid = 0.5 * (transient + n_steps * dt)  # a Python float, compared as metrics.update compares it
     m_a6, m_b6 = np.empty((6, B), dtype), np.empty((6, B), dtype)
     m_a2, m_b2 = np.empty((2, B), dtype), np.empty((2, B), dtype)
     m_1 = np.empty(B, dtype)
@@ -741,6 +746,9 @@ def _simulate_batch(
         met["m2_u"] += wgt * delta * (u - met["mean_u"])
         np.copyto(met["t_reach"], np.broadcast_to(t + dt_, u.shape), where=use & (np.abs(loop.s) > reach_tol))
         met["sum_ae"] += wgt * np.abs(loop.e)
+        if t >= t_mid:  # the second half of the metric window (drift_e)
+            met["n_late"] += wgt
+            met["sum_e2_late"] += wgt * loop.e**2
         met["sum_tae"] += wgt * t * np.abs(loop.e)
         # turning points of u beyond the band (the Schmitt trigger of metrics.update)
         band = dtype.type(REVERSAL_BAND) * np.maximum(met["max_u"], np.abs(u))

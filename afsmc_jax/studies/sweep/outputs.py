@@ -171,6 +171,8 @@ class Tally:
         self.t_end = round(sim["t_final"] / sim["dt"]) * sim["dt"]
         self.window = float(sim["residual_window"])
         self.false_stable = self.false_unstable = 0
+        self.settled = 0  # ok samples whose metric window is settled (column_settled); None: columns absent
+        self.transient = float(sim["transient"])
         self.status = dict.fromkeys(STATUS_NAMES, 0)
         self.kinds = dict.fromkeys((1, 2, 3), 0)
         self.ok: list[np.ndarray] = []
@@ -190,13 +192,18 @@ class Tally:
         }
 
     def add(self, cols: dict) -> None:
-        from afsmc_jax.core.solution import column_verdicts
+        from afsmc_jax.core.solution import column_settled, column_verdicts
 
         status, kinds = cols["status"], cols["failure_kind"]
         failed = status != 0
         growing, unsettled = column_verdicts(status, cols, self.t_end, self.window)
         # ok: neither failed, nor still growing, nor unsettled (limit cycle); the only samples in the statistics
         ok = ~failed & ~growing & ~unsettled
+        settled = column_settled(status, cols)
+        if settled is None or self.settled is None:
+            self.settled = None
+        else:
+            self.settled += int(np.sum(settled & ok))
         sim_unstable, pred = kinds == 2, cols["predicted_unstable"] == 1
         self.n += len(status)
         self.failed += int(failed.sum())
@@ -227,7 +234,7 @@ class Tally:
 def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None) -> dict:
     """summary.json from the chunks' :class:`Tally` and the per-sample ``table`` (a mapping column -> array; read
     one metric at a time for the quantiles)."""
-    from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, STATUS_NAMES
+    from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, SETTLE_DRIFT, SETTLE_E_FLOOR, STATUS_NAMES
     from afsmc_jax.runtime import provenance
 
     n, k_fail, t = tally.n, tally.failed, tally
@@ -258,6 +265,20 @@ def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None
             "apart and kept out of the metrics over ok samples",
             "reach_tol": spec.base["sim"]["reach_tol"],
             "window_s": t.window,
+        },
+        "steady_window": {
+            "rule": "settled = ok, and for each boom angle the RMS tracking error of the second half of the metric "
+            "window differs from the first half's by at most `drift` of the larger (drift_e_theta*), or the RMS "
+            "error over the window is at most `e_floor_rad`; the window's statistics depend on its start where "
+            "samples are not settled",
+            "window_s": [t.transient, t.t_end],
+            "drift": SETTLE_DRIFT,
+            "e_floor_rad": SETTLE_E_FLOOR,
+            "n_settled": t.settled,
+            "of_ok": int(ok.sum()),
+            "settled_fraction_wilson95": (
+                list(wilson_interval(t.settled, int(ok.sum()))) if t.settled is not None and ok.sum() else None
+            ),
         },
         "growth_test": {
             "rule": "growing = not failed, growth_rate_q > threshold (log |q|^2 fitted over the last residual_window) "
