@@ -77,7 +77,7 @@ def init(dtype, batch=(), modes: int = 2, ctrl_modes: int | None = None) -> Metr
         sum_e2_steady=z6,
         sum_pe2_steady=jnp.zeros((2, *batch), dtype),
         n_late=jnp.zeros(batch, dtype),
-        sum_e2_late=z6,
+        sum_e2_late=jnp.zeros((2, *batch), dtype),
     )
 
 
@@ -185,7 +185,7 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
         sum_e2_steady=steady[1],
         sum_pe2_steady=steady[2],
         n_late=m.n_late + wl,
-        sum_e2_late=m.sum_e2_late + wl * e**2,
+        sum_e2_late=m.sum_e2_late + wl * e[:2] ** 2,
     )
 
 
@@ -243,7 +243,7 @@ def metric_arrays(met: Metrics, dt: float, transient: float = 0.0) -> dict[str, 
         "growth_rate_q": growth_rate(met),
         # ... and from the mean square of |q| over that window against the window before it (nan if either is empty)
         "growth_rate_ms": growth_rate_ms(met),
-        # the RMS error's change from the first to the second half of the window, over the larger (the settle test)
+        # the RMS error's change from the first to the second half of the window, over the larger, per boom angle
         "drift_e": drift(met),
     }
 
@@ -282,12 +282,12 @@ def growth_rate_ms(met: Metrics) -> np.ndarray:
 
 
 def drift(met: Metrics) -> np.ndarray:
-    """(rms_late - rms_early) / max(rms_early, rms_late) of the tracking error of each coordinate, the RMS over the
+    """(rms_late - rms_early) / max(rms_early, rms_late) of the tracking error of each boom angle, the RMS over the
     first and the second half of the metric window: 0 for a settled (stationary) error, -1 + exp(-r W / 2) for one
     that still decays at rate r over a window of W seconds, positive for one that grows; 0 where the error is exactly
     zero in both halves, nan where a half is empty (a run that failed before the second half, or too short)."""
     n, nl = (np.asarray(x, np.float64) for x in (met.n, met.n_late))
-    s, sl = (np.asarray(x, np.float64) for x in (met.sum_e2, met.sum_e2_late))
+    s, sl = np.asarray(met.sum_e2, np.float64)[..., :2], np.asarray(met.sum_e2_late, np.float64)
     n0, n1 = (n - nl)[..., None], nl[..., None]
     with np.errstate(all="ignore"):
         early = np.sqrt(np.maximum(s - sl, 0.0) / n0)

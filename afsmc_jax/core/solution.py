@@ -174,7 +174,7 @@ class Metrics(NamedTuple):
     # the second half of the metric window, t >= (transient + t_end) / 2: the tracking error's drift between the
     # window's halves (drift_e), the per-sample test of whether the window is settled (is_settled)
     n_late: jax.Array  # () steps reduced there
-    sum_e2_late: jax.Array  # (6,) sum of squared tracking error there
+    sum_e2_late: jax.Array  # (2,) sum of squared tracking error of the boom angles there
 
 
 class Solution(NamedTuple):

@@ -604,7 +604,7 @@ def _simulate_batch(
         "sum_e2_steady": np.zeros((6, B), dtype),
         "sum_pe2_steady": np.zeros((2, B), dtype),
         "n_late": np.zeros(B, dtype),
-        "sum_e2_late": np.zeros((6, B), dtype),
+        "sum_e2_late": np.zeros((2, B), dtype),
     }
     (hb0, hb1, hb2), (ha1, ha2) = (tuple(dtype.type(c) for c in cs) for cs in highpass_coefficients(chatter_cutoff, dt))
     t_end = dtype.type(n_steps * dt)
@@ -748,7 +748,7 @@ def _simulate_batch(
         met["sum_ae"] += wgt * np.abs(loop.e)
         if t >= t_mid:  # the second half of the metric window (drift_e)
             met["n_late"] += wgt
-            met["sum_e2_late"] += wgt * loop.e**2
+            met["sum_e2_late"] += wgt * loop.e[:2] ** 2
         met["sum_tae"] += wgt * t * np.abs(loop.e)
         # turning points of u beyond the band (the Schmitt trigger of metrics.update)
         band = dtype.type(REVERSAL_BAND) * np.maximum(met["max_u"], np.abs(u))
