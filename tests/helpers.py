@@ -1,5 +1,6 @@
 """Helpers several test modules share (no test module imports another): the tiny sweep, the one-chunk sweep of the
-every-key test, the Lyapunov tests' run, the fused tests' varied workload, the schema's example --set strings."""
+every-key test, the Lyapunov tests' run, the fused tests' varied workload, the schema's example --set strings, the
+sensitivity tests' designs of known indices."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import numpy as np
 from afsmc_jax.bench.workload import workload
 from afsmc_jax.core.controllers import ControllerSpec
 from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.studies import sampling
+from afsmc_jax.studies.sensitivity import SensitivityData
 
 # ---- the Lyapunov tests' run (tests/test_lyapunov.py, tests/test_controller_properties.py: one compile each)
 LYAPUNOV_DT, LYAPUNOV_N_STEPS = 2.5e-4, 400  # 0.1 s: the reaching phase, where s^T A s is large and V falls by a third
@@ -137,3 +140,42 @@ def rel(a, b, rows=slice(None)):
     """max |a - b| / max |b| over ``rows``."""
     a, b = np.asarray(a, np.float64)[rows], np.asarray(b, np.float64)[rows]
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
+
+
+# ---- the sensitivity tests' designs (tests/test_sensitivity.py, tests/test_meaning_sensitivity.py)
+RESAMPLES = 200  # bootstrap resamples in the tests (speed); the default is 1000
+
+
+def sweep_spec(samples: dict, n: int, design: str = "sobol", **sweep):
+    return sampling.parse_sweep(
+        {"sim": {"t_final": 0.1}, "sweep": {"n": n, "design": design, **sweep}, "sample": samples}
+    )
+
+
+LINEAR_INPUTS = {  # normal (inverse CDF), normal, uniform, and a dummy that y does not use
+    "initial.z0[0]": {"dist": "normal", "mean": 0.0, "sigma": 1.0},
+    "initial.z0[1]": {"dist": "normal", "mean": 2.0, "sigma": 0.5},
+    "estimate.a_C": {"dist": "uniform", "low": 0.2, "high": 1.2},
+    "plant.zeta": {"dist": "uniform", "low": 0.0, "high": 1.0},
+}
+LINEAR_C = np.array([1.0, 2.0, 3.0, 0.0])
+
+
+def values(spec, idx=None) -> np.ndarray:
+    idx = np.arange(spec.n) if idx is None else idx
+    v = sampling.draw(spec, idx)
+    return np.stack([v[p.target] for p in spec.factors], axis=1)
+
+
+def data_of(spec, outputs: dict, failed=None) -> SensitivityData:
+    idx = np.arange(spec.n)
+    return SensitivityData(
+        design=spec.design,
+        factors=tuple(p.target for p in spec.factors),
+        n_base=spec.options["n"],
+        units=sampling.design_units(spec, idx),
+        metrics=outputs,
+        failed=np.zeros(spec.n, bool) if failed is None else failed,
+        second_order=spec.options["second_order"],
+        levels=spec.options["levels"],
+    )

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sensitivity import LINEAR_C, LINEAR_INPUTS, RESAMPLES, data_of, sweep_spec, values
+from helpers import LINEAR_C, LINEAR_INPUTS, RESAMPLES, data_of, sweep_spec, values
 
 from afsmc_jax.studies.sensitivity import analyze
 

@@ -18,22 +18,16 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import LINEAR_C, LINEAR_INPUTS, RESAMPLES, data_of, sweep_spec, values
 
 from afsmc_jax.config import ConfigError
 from afsmc_jax.studies import sampling
-from afsmc_jax.studies.sensitivity import SensitivityData, analyze, load_sweep_data, write_outputs
+from afsmc_jax.studies.sensitivity import analyze, load_sweep_data, write_outputs
 from afsmc_jax.studies.sensitivity.estimators import morris_delta
 
 PI = math.pi
 ISHIGAMI_S1 = np.array([0.3139, 0.4424, 0.0])
 ISHIGAMI_ST = np.array([0.5576, 0.4424, 0.2437])
-RESAMPLES = 200  # bootstrap resamples in the tests (speed); the default is 1000
-
-
-def sweep_spec(samples: dict, n: int, design: str = "sobol", **sweep):
-    return sampling.parse_sweep(
-        {"sim": {"t_final": 0.1}, "sweep": {"n": n, "design": design, **sweep}, "sample": samples}
-    )
 
 
 def ishigami(x, a=7.0, b=0.1):
@@ -45,13 +39,6 @@ ISHIGAMI_INPUTS = {
     "initial.z0[1]": {"dist": "uniform", "low": -PI, "high": PI},
     "initial.zdot0[0]": {"dist": "uniform", "low": -PI, "high": PI},
 }
-LINEAR_INPUTS = {  # normal (inverse CDF), normal, uniform, and a dummy that y does not use
-    "initial.z0[0]": {"dist": "normal", "mean": 0.0, "sigma": 1.0},
-    "initial.z0[1]": {"dist": "normal", "mean": 2.0, "sigma": 0.5},
-    "estimate.a_C": {"dist": "uniform", "low": 0.2, "high": 1.2},
-    "plant.zeta": {"dist": "uniform", "low": 0.0, "high": 1.0},
-}
-LINEAR_C = np.array([1.0, 2.0, 3.0, 0.0])
 BOUNDED_INPUTS = {  # for Morris: bounded distributions of every kind
     "initial.z0[0]": {"dist": "normal", "mean": 0.0, "sigma": 1.0, "low": -2.0, "high": 2.0},
     "gains.A": {"dist": "log-uniform", "low": 1e4, "high": 1e5},
@@ -59,26 +46,6 @@ BOUNDED_INPUTS = {  # for Morris: bounded distributions of every kind
     "plant.zeta": {"dist": "choice", "values": [0.0, 0.01, 0.02]},
 }
 LINEAR_S = np.array([1.0, 4 * 0.25, 9 / 12, 0.0]) / (1.0 + 1.0 + 0.75)
-
-
-def values(spec, idx=None) -> np.ndarray:
-    idx = np.arange(spec.n) if idx is None else idx
-    v = sampling.draw(spec, idx)
-    return np.stack([v[p.target] for p in spec.factors], axis=1)
-
-
-def data_of(spec, outputs: dict, failed=None) -> SensitivityData:
-    idx = np.arange(spec.n)
-    return SensitivityData(
-        design=spec.design,
-        factors=tuple(p.target for p in spec.factors),
-        n_base=spec.options["n"],
-        units=sampling.design_units(spec, idx),
-        metrics=outputs,
-        failed=np.zeros(spec.n, bool) if failed is None else failed,
-        second_order=spec.options["second_order"],
-        levels=spec.options["levels"],
-    )
 
 
 # --------------------------------------------------------------------------------------------------
