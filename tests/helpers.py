@@ -64,6 +64,8 @@ def varied(B=12, seed=3):
 
 # ---- config examples (tests/test_schema.py, tests/test_every_key.py)
 def toml_value(v):
+    if isinstance(v, dict):  # an inline table
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + "}"
     return json.dumps(v) if not isinstance(v, bool) else ("true" if v else "false")
 
 

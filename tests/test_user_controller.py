@@ -133,3 +133,26 @@ def test_user_controller_in_a_sweep(mine, tmp_path):
     for a_b, rms in zip(df["estimate.a_B"], df["rms_e_theta2"], strict=True):
         one = af.simulate(setup, sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=jnp.asarray(a_b))))
         assert rms == pytest.approx(float(np.sqrt(one.metrics.sum_e2[1] / one.metrics.n)), rel=1e-9)
+
+
+def test_the_shipped_example_is_the_docs_code_and_controller_gains_sets_its_fields():
+    import afsmc_jax.examples.smc_pi as shipped
+
+    code = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)[0]
+    assert Path(shipped.__file__).read_text().endswith("\n" + code)  # one copy of the example: the docs'
+    kind = 'controller.kind="afsmc_jax.examples.smc_pi:factory"'
+    lam = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    setup, sc = _base(kind, f"controller.gains={{Ki = 2.0e5, lam = {lam}}}")
+    g = shipped.factory().gains(6)
+    np.testing.assert_array_equal(np.asarray(sc.gains.Ki), np.full(6, 2.0e5))
+    np.testing.assert_array_equal(np.asarray(sc.gains.lam), lam)
+    np.testing.assert_array_equal(np.asarray(sc.gains.A), np.asarray(g.A))  # the factory's default stays
+    # the config's gains are the API's gains replaced by hand: the same run, bit for bit
+    by_hand = sc._replace(gains=dataclasses.replace(g, Ki=jnp.full(6, 2.0e5), lam=jnp.asarray(lam)))
+    np.testing.assert_array_equal(np.asarray(af.simulate(setup, sc).z), np.asarray(af.simulate(setup, by_hand).z))
+    with pytest.raises(ConfigError, match=r"controller\.gains\.Kj: 'smc_pi' has no gain 'Kj'; its gains: lam, A, Ki"):
+        _base(kind, "controller.gains={Kj = 1.0}")
+    with pytest.raises(ConfigError, match=r"controller\.gains\.Ki must be a number or a list of 6"):
+        _base(kind, "controller.gains={Ki = [1.0, 2.0]}")
+    with pytest.raises(ConfigError, match=r"controller\.gains .* needs a controller\.kind with its own gains"):
+        _base("controller.gains={Ki = 1.0}")  # the built-ins take controller.lam, controller.A, ...

@@ -194,6 +194,21 @@ KEYS: tuple[Key, ...] = (
         '"package.module:factory", a Controller of your own (this runs your code; docs/controllers.md)',
         "smc_sat",
     ),
+    Key(
+        "controller.gains",
+        {},
+        "-",
+        "the gains of a controller.kind with its own gains pytree (a Controller whose gains(n) gives them): a table "
+        "{field = a number or one per axis} over the factory's defaults, e.g. {Ki = 2.0e5} (afsmc tune writes the "
+        "tuned ones here)",
+        {"Ki": 2.0e5},
+        ('controller.kind="afsmc_jax.examples.smc_pi:factory"',),
+        needs=(
+            "a controller.kind with its own gains pytree (Controller.gains)",
+            lambda c: resolve(c["controller"]["kind"]).gains is not None,
+        ),
+        paper=False,
+    ),
     Key("controller.model", "consistent", "-", "model variant of D_hat, C_hat, B_hat (as plant.model)", "paper"),
     Key(
         "controller.modes",
@@ -669,6 +684,8 @@ def _toml(v: Any) -> str:
         return json.dumps(v)
     if isinstance(v, list):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
     return repr(v)
 
 

@@ -8,12 +8,14 @@ import dataclasses
 import json
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.config import schema
 from afsmc_jax.config.checks import (
     ConfigError,
     describe,
+    did_you_mean,
     enum,
     integer,
     is_number,
@@ -25,7 +27,7 @@ from afsmc_jax.config.checks import (
 from afsmc_jax.config.schema import DEFAULTS, check_known
 from afsmc_jax.core import backends, integrators, model, nmode
 from afsmc_jax.core.actuators import ACTUATORS
-from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS, resolve
+from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS, gain_fields, replace_gains, resolve
 from afsmc_jax.core.disturbance import DISTURBANCES
 from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, N_RULES, BoomParams, Estimate, Gains
 
@@ -178,8 +180,9 @@ def validate(cfg: dict) -> Validated:
     except ValueError as exc:
         raise as_config_error("controller", exc) from None
     law = resolve(co["kind"])
+    co["gains"] = c["gains"]
     if law.gains is not None:  # a user's controller with its own gains pytree: its defaults for N_c axes
-        gains = law.gains(N_c)
+        gains, co["gains"] = own_gains(law, c["gains"], N_c)
 
     co["actuated"] = enum("controller.actuated", c["actuated"], ACTUATED)
     co["qdot_feedback"] = positive("controller.qdot_feedback", c["qdot_feedback"], allow_zero=True)
@@ -295,6 +298,28 @@ def validate(cfg: dict) -> Validated:
     for key, need in schema.unused_values(out):
         raise ConfigError(key.name, f"{key.name} = {out[key.section][key.key]!r} needs {need} (else it has no effect)")
     return Validated(out, {"plant": plant, "gains": gains, "estimate": estimate})
+
+
+def own_gains(law, table, n: int):
+    """(gains pytree, normalised table) of a controller with its own gains: ``law.gains(n)`` with the fields
+    controller.gains sets replaced (a number for every axis, or one per axis); unknown fields and fields that are not
+    one value per axis are refused, naming the key."""
+    if not isinstance(table, dict):
+        raise ConfigError("controller.gains", f"controller.gains must be a table {{field = value}}, got {table!r}")
+    gains = law.gains(n)
+    fields = gain_fields(gains)
+    norm, new = {}, {}
+    for name, v in table.items():
+        key = f"controller.gains.{name}"
+        if name not in fields:
+            tip = did_you_mean(name, fields, "controller.gains.")
+            raise ConfigError(key, f"{key}: {law.name!r} has no gain {name!r}; its gains: {', '.join(fields)}{tip}")
+        old = np.asarray(getattr(gains, name))
+        if old.shape != (n,):
+            raise ConfigError(key, f"{key}: {name} has shape {old.shape}; only one value per axis ({n},) is set here")
+        norm[name] = scalar_or_vector(key, v, n)
+        new[name] = jnp.broadcast_to(jnp.asarray(norm[name], old.dtype), (n,))
+    return (replace_gains(gains, **new) if new else gains), norm
 
 
 def _kind(kind) -> str:

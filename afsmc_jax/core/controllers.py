@@ -143,6 +143,20 @@ class Controller(NamedTuple):
         return tuple(b[0] for b in self.bounds)
 
 
+def gain_fields(gains) -> tuple[str, ...]:
+    """The field names of a gains pytree: a dataclass (as :class:`~afsmc_jax.core.params.Gains`) or a NamedTuple."""
+    if dataclasses.is_dataclass(gains):
+        return tuple(f.name for f in dataclasses.fields(gains))
+    if hasattr(gains, "_fields"):
+        return tuple(gains._fields)
+    raise TypeError(f"a gains pytree must be a dataclass or a NamedTuple, got {type(gains).__name__}")
+
+
+def replace_gains(gains, **fields):
+    """``gains`` with ``fields`` replaced (a dataclass or a NamedTuple)."""
+    return dataclasses.replace(gains, **fields) if dataclasses.is_dataclass(gains) else gains._replace(**fields)
+
+
 def _zeros_state(gains, z, zdot):
     """theta_k = 0, (N, N_RULES, *batch): the paper's family (the non-adaptive kinds keep it at zero)."""
     return jnp.zeros((z.shape[0], N_RULES, *z.shape[1:]), z.dtype)
