@@ -4,6 +4,7 @@ without any edit to the package; and the refusals of a controller whose outputs 
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 from pathlib import Path
 
@@ -156,3 +157,83 @@ def test_the_shipped_example_is_the_docs_code_and_controller_gains_sets_its_fiel
         _base(kind, "controller.gains={Ki = [1.0, 2.0]}")
     with pytest.raises(ConfigError, match=r"controller\.gains .* needs a controller\.kind with its own gains"):
         _base("controller.gains={Ki = 1.0}")  # the built-ins take controller.lam, controller.A, ...
+
+
+TUNE_PI = """
+[controller]
+kind = "afsmc_jax.examples.smc_pi:factory"
+
+[sim]
+t_final = 0.05
+dt = 1.0e-3
+reach_tol = 1.0e3  # 50 ms runs are still reaching
+
+[sweep]
+classify = "none"
+
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.6
+high = 0.8
+
+[tune]
+train = 3
+validation = 3
+heldout = 3
+iterations = 2
+patience = 5
+checkpoint = "off"
+
+[tune.params.Ki]
+share = "group"
+[tune.params.A]
+share = "shared"
+"""
+
+
+def test_a_user_controllers_own_gains_are_tuned(tmp_path):
+    """afsmc tune moves the fields of a user's gains pytree within its Controller.bounds: the gradient through its
+    law against central differences, the tuned gains written to controller.gains, which simulate then runs."""
+    import tomllib
+
+    from afsmc_jax.app import tune as tune_cli
+    from afsmc_jax.studies import objective as om
+    from afsmc_jax.studies import tune
+
+    cfg = tmp_path / "pi.toml"
+    cfg.write_text(TUNE_PI)
+    ts = tune.load_tune(str(cfg))
+    assert [(p.name, p.share, p.low, p.high) for p in ts.space.params] == [
+        ("Ki", "group", 1.0, 1.0e8), ("A", "shared", 1.0e2, 1.0e7)]  # fmt: skip
+    sc = tune.batch(ts.train, np.arange(3))
+    from afsmc_jax.studies.sampling import nominal
+
+    raw = tune.init_raw(ts.space, nominal(ts.train)[1].gains)
+    np.testing.assert_allclose(np.asarray(tune.physical(ts.space, raw)["Ki"]), [1.0e5, 1.0e5], rtol=1e-12)
+    scales = om.unit_scales()
+    vg = tune.value_and_grad_forward if ts.options["mode"] == "forward" else tune.value_and_grad_reverse
+    v, _, g = vg(ts.setup, ts.space, ts.objective, raw, sc, scales)
+
+    def loss(r):
+        return float(tune.evaluate(ts.setup, ts.space, ts.objective, r, sc, scales)[0])
+
+    for name, j in (("Ki", 0), ("Ki", 1), ("A", 0)):
+        h = 1e-4
+        up = {**raw, name: raw[name].at[j].add(h)}
+        dn = {**raw, name: raw[name].at[j].add(-h)}
+        fd = (loss(up) - loss(dn)) / (2 * h)
+        assert float(g[name][j]) == pytest.approx(fd, rel=1e-5, abs=1e-9), (name, j)
+    assert abs(float(g["Ki"][0])) > 0 and abs(float(g["Ki"][1])) > 0
+    # the command: tuned.toml holds the best iteration's gains in [controller.gains], and runs as is
+    out = tmp_path / "run"
+    assert tune_cli.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "tune.json").read_text())
+    tuned = tomllib.loads((out / "tuned.toml").read_text())["controller"]["gains"]
+    assert tuned["A"] == pytest.approx(summary["tuned"]["A"], rel=1e-12)
+    assert tuned["Ki"] == pytest.approx([summary["tuned"]["Ki_angles"]] * 2 + [summary["tuned"]["Ki_modes"]] * 4)
+    setup, sc1 = af.build_run(af.load_config(str(out / "tuned.toml")))[:2]
+    np.testing.assert_allclose(np.asarray(sc1.gains.Ki), tuned["Ki"], rtol=1e-15)
+    assert float(sc1.gains.lam[0]) == 100.0  # not tuned: the factory's default
+    # a gain the controller does not declare tunable is refused, naming the key and what it has
+    with pytest.raises(ConfigError, match=r"tune\.params.*lam, A, Ki"):
+        tune.load_tune(str(cfg), ['tune.params={K = {share = "shared"}}'])

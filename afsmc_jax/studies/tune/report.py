@@ -33,6 +33,7 @@ import numpy as np
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core.controllers import resolve
 from afsmc_jax.runtime import fileio
 from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError
 from afsmc_jax.studies import objective as objmod
@@ -62,13 +63,17 @@ COMPARE_METRICS = (
 
 def controller_table(ts: TuneSpec, raw: dict) -> dict:
     """The [controller] table of the base config with the tuned gains substituted (TOML-ready values):
-    a shared gain as a number, otherwise one value per axis (widths per set: 6 lists of 5)."""
+    a shared gain as a number, otherwise one value per axis (widths per set: 6 lists of 5); a controller with its own
+    gains pytree gets them in its controller.gains table."""
     ctrl = copy.deepcopy(ts.train.base["controller"])
     phys = physical(ts.space, raw)
+    own = resolve(ctrl["kind"]).gains is not None  # its own gains pytree: the tuned ones go to controller.gains
     for p in ts.space.params:
         v = np.asarray(phys[p.name], np.float64)
         full = np.asarray(expand_param(p, jnp.asarray(v)), np.float64)
-        if p.name == "centers":
+        if own:
+            ctrl["gains"] = {**ctrl.get("gains", {}), p.name: float(v[0]) if p.share == "shared" else full.tolist()}
+        elif p.name == "centers":
             ctrl[p.name] = v.tolist() if p.share == "shared" else full.tolist()
         elif p.share == "shared":
             ctrl[p.name] = float(v[0])

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core.controllers import replace_gains
 from afsmc_jax.core.params import N_DOF, N_RULES, Gains
 
 GROUP = np.array([0, 0, 1, 1, 1, 1])  # angles | modes (the paper's 2 modes per beam; group_of(n_dof) in general)
@@ -110,7 +111,7 @@ def apply_params(space: ParamSpace, raw: dict, gains: Gains) -> Gains:
     for name, v in expanded(space, raw).items():
         old = getattr(gains, name)
         new[name] = jnp.broadcast_to(v.reshape(v.shape + (1,) * (old.ndim - v.ndim)).astype(old.dtype), old.shape)
-    return dataclasses.replace(gains, **new)
+    return replace_gains(gains, **new)
 
 
 def _reduce_init(p: Tunable, full: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
-from afsmc_jax.core.controllers import BUILTIN, GAIN_BOUNDS
+from afsmc_jax.core.controllers import BUILTIN, GAIN_BOUNDS, resolve
 from afsmc_jax.core.simulate import SimSetup, checkpoint_for, forward_max_tangents
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
@@ -103,12 +103,26 @@ USES = {k: set(law.tunable) | ({"centers"} & set(law.reads)) for k, law in BUILT
 DEFAULT_PARAMS = {"lam": {"share": "shared"}, "A": {"share": "shared"}, "widths": {"share": "shared"}}
 
 
-def default_params(kind: str) -> dict:
+def uses(law) -> set:
+    """The gains a tuner may move for a controller: a built-in's (USES), or the names in the bounds of a
+    controller with its own gains pytree (Controller.bounds)."""
+    return set(law.tunable) if law.gains is not None else USES.get(law.name, set())
+
+
+def bounds_of(law) -> dict:
+    """Default [low, high] of each tunable gain: DEFAULT_BOUNDS, or a controller's own Controller.bounds."""
+    return {n: (lo, hi) for n, lo, hi in law.bounds} if law.gains is not None else DEFAULT_BOUNDS
+
+
+def default_params(kind) -> dict:
     """tune.params when the config names none: lam, A and the widths where the kind uses them all (the paper's
-    family), else every gain the kind declares tunable, each one value shared by every axis."""
-    if set(DEFAULT_PARAMS) <= USES.get(kind, set()):
+    family), else every gain the kind declares tunable, each one value shared by every axis (``kind``: a name or a
+    Controller)."""
+    law = resolve(kind)
+    if law.gains is None and set(DEFAULT_PARAMS) <= uses(law):
         return DEFAULT_PARAMS
-    return {n: {"share": "shared"} for n in sorted(USES.get(kind, ()))}
+    order = law.tunable if law.gains is not None else sorted(uses(law))
+    return {n: {"share": "shared"} for n in order}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,7 +141,10 @@ class TuneSpec:
     setup: SimSetup  # training setup (save_every 0, checkpoint set)
 
 
-def _options(t: dict) -> dict:
+def _options(t: dict, law=None) -> dict:
+    """The normalised [tune] table; ``law``: the controller (its tunable gains and their default bounds; default the
+    built-ins')."""
+    law = BUILTIN["afsmc"] if law is None else law
     check_keys("tune", t, _TUNE_KEYS)
     o = {**copy.deepcopy(_TUNE_KEYS), **copy.deepcopy(t)}
     for k in ("train", "validation", "heldout"):
@@ -201,17 +218,20 @@ def _options(t: dict) -> dict:
             else:
                 norm[k] = number(f"tune.scales.{k}", v, 0.0, lo_open=True)
         o["scales"] = norm
-    params = DEFAULT_PARAMS if o["params"] is None else o["params"]
-    check_keys("tune.params", params, TUNABLE)
+    own = law.gains is not None  # a controller with its own gains pytree: its tunable names and bounds
+    params = (default_params(law) if own else DEFAULT_PARAMS) if o["params"] is None else o["params"]
+    check_keys("tune.params", params, law.tunable if own else TUNABLE)
     if not params:
         raise ConfigError("tune.params", "tune.params: at least one parameter to tune is needed")
-    norm_p = {}
+    norm_p, bounds = {}, bounds_of(law)
     for name, table in params.items():
         key = f"tune.params.{name}"
         check_keys(key, table, _PARAM_KEYS)
-        share = enum(f"{key}.share", table.get("share", "shared"), _ALLOWED_SHARES[name])
-        lo = number(f"{key}.low", table.get("low", DEFAULT_BOUNDS[name][0]), 0.0, lo_open=True)
-        hi = number(f"{key}.high", table.get("high", DEFAULT_BOUNDS[name][1]), 0.0, lo_open=True)
+        share = enum(
+            f"{key}.share", table.get("share", "shared"), _ALLOWED_SHARES.get(name, ("shared", "group", "axis"))
+        )
+        lo = number(f"{key}.low", table.get("low", bounds[name][0]), 0.0, lo_open=True)
+        hi = number(f"{key}.high", table.get("high", bounds[name][1]), 0.0, lo_open=True)
         if not lo < hi:
             raise ConfigError(f"{key}.low", f"{key}.low must be < {key}.high, got {lo:g} >= {hi:g}")
         norm_p[name] = {"share": share, "low": lo, "high": hi}
@@ -283,13 +303,24 @@ def sample_spec(data: dict, n: int, seed: int, name: str):
     return spec
 
 
+def _law(data: dict):
+    """The Controller that controller.kind names (the tunable gains depend on it), before the sweep checks the rest."""
+    c = data.get("controller", {})
+    kind = c.get("kind", "afsmc") if isinstance(c, dict) else "afsmc"
+    try:
+        return resolve(kind)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError("controller.kind", str(exc)) from None
+
+
 def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
     """A TuneSpec from the TOML tables and --set overrides; every check happens here, before any compute."""
     if not isinstance(data, dict):
         raise ConfigError("config", "a tune config must be a table of sections")
     data = apply_sets(data, sets)
     tune_table = data.pop("tune", {})
-    opts = _options(tune_table)
+    law = _law(data)
+    opts = _options(tune_table, law)
     name = data.get("sweep", {}).get("name", "tune") if isinstance(data.get("sweep"), dict) else "tune"
     seed = opts["seed"]
     n_train = opts["train"] * (opts["iterations"] + 1 if opts["resample"] else 1)
@@ -325,18 +356,18 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
 
     kind = base["controller"]["kind"]
     if not (isinstance(tune_table, dict) and "params" in tune_table):  # the defaults of the kind
-        opts["params"] = _options({"params": default_params(kind)})["params"]
+        opts["params"] = _options({"params": default_params(law)}, law)["params"]
     if kind == "smc":
         raise ConfigError(
             "controller.kind",
             "controller.kind = 'smc' (k = K sgn s) is not differentiable in s; tune 'smc_sat' or 'fsmc' instead",
         )
     for name in opts["params"]:
-        if name not in USES.get(kind, ()):
+        if name not in uses(law):
             raise ConfigError(
                 f"tune.params.{name}",
                 f"tune.params.{name}: controller.kind = {kind!r} does not use "
-                f"{name} (it uses {', '.join(sorted(USES.get(kind, ()))) or 'none of the built-in gains'})",
+                f"{name} (it uses {', '.join(sorted(uses(law))) or 'none of the built-in gains'})",
             )
     n_dof = 2 + 2 * base["controller"]["modes"]
     space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"], n_dof) for k, v in opts["params"].items()))
