@@ -12,12 +12,15 @@ import platform
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from afsmc_jax.bench.workload import DT, workload
-from afsmc_jax.core.batch import simulate_batch
+from afsmc_jax.core.batch import simulate_batch, simulate_batch_last, to_batch_first, to_batch_last
 from afsmc_jax.core.metrics import metric_arrays
 from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype
-from afsmc_jax.core.simulate import Scenario, SimSetup
+from afsmc_jax.core.reference import paper_initial_state
+from afsmc_jax.core.simulate import Scenario, SimSetup, simulate
+from afsmc_jax.runtime.provenance import versions
 
 
 def machine():
@@ -32,7 +35,6 @@ def machine():
                     model_name = line.split(":", 1)[1].strip()
     except OSError:
         pass
-    from afsmc_jax.runtime.provenance import versions
 
     return dict(
         cpu=model_name,
@@ -55,10 +57,6 @@ def check_sharding_bit_identical(B=512, n_steps=100):
     The first is what :func:`simulate_batch` does with ``devices``; the second splits one chunk's batch axis
     with a NamedSharding (the SPMD partitioner compiles its own program) and is measured for comparison.
     """
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
-
     devs = jax.devices()
     if len(devs) < 2:
         return None
@@ -86,8 +84,6 @@ def check_sharding_bit_identical(B=512, n_steps=100):
 
 def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: float = 1.0) -> dict:
     """RMS and peak tracking error, peak deflection and RMS u of one run (metrics over t >= transient)."""
-    from afsmc_jax.core.simulate import simulate
-
     m = simulate(SimSetup(dt=dt, n_steps=int(round(t_final / dt)), save_every=0, transient=transient), sc).metrics
     arrs = metric_arrays(m, dt, transient)
     return {k: arrs[k] for k in ("rms_e", "max_e", "max_q", "rms_u")}
@@ -95,8 +91,6 @@ def reduced_metrics(sc: Scenario, dt: float, t_final: float = 3.0, transient: fl
 
 def check_dt_accuracy() -> dict:
     """{dtype: largest relative difference of :func:`reduced_metrics` between dt = 1 ms and dt / 10} (paper run)."""
-    from afsmc_jax.core.reference import paper_initial_state
-
     out = {}
     for dtype in (jnp.float64, jnp.float32):
         p = as_dtype(BoomParams(), dtype)

@@ -24,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.bench.workload import DT, time_median, workload
+from afsmc_jax.core.batch import simulate_batch
+from afsmc_jax.core.simulate import SimSetup, closed_loop_rhs
 
 
 def available() -> bool:
@@ -35,7 +37,7 @@ def available() -> bool:
 
 
 def _rk4_solver():
-    import diffrax
+    import diffrax  # deferred: an optional or heavy dependency, loaded on use
 
     class RK4(diffrax.AbstractERK):
         """Classical Runge-Kutta, order 4 (no error estimate: fixed steps only)."""
@@ -56,9 +58,7 @@ def _rk4_solver():
 
 def _one_sample(setup, solver: str, n_steps: int, max_steps: int):
     """sample Scenario -> ((z, zdot) at t = n_steps dt, steps taken)."""
-    import diffrax
-
-    from afsmc_jax.core.simulate import closed_loop_rhs
+    import diffrax  # deferred: an optional or heavy dependency, loaded on use
 
     t1 = n_steps * DT
 
@@ -88,8 +88,6 @@ def bench_diffrax(B: int, n_steps: int, dtype, repeats: int = 3, tsit5_steps: in
     """{"rk4": ..., "tsit5": ..., "project": ...} on one device; None without diffrax."""
     if not available():
         return None
-    from afsmc_jax.core.batch import simulate_batch
-    from afsmc_jax.core.simulate import SimSetup
 
     sc = workload(B, dtype)
     # a_B clipped to 1: no sample diverges (an adaptive solver would spend max_steps on one that does, and the

@@ -29,7 +29,7 @@ import numpy as np
 
 from afsmc_jax.bench.workload import DT, workload
 from afsmc_jax.core.batch import to_batch_last
-from afsmc_jax.core.simulate import SimSetup, checkpoint_for, run, step_state_bytes
+from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS, SimSetup, checkpoint_for, run, step_state_bytes
 
 
 def buffers_mb(compiled) -> float | None:
@@ -136,7 +136,6 @@ def text(res) -> str:
     rows = res.get("gradients") or []
     if not rows:
         return "(gradients not measured)"
-    from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS
 
     def mb(x):
         return "n/a" if x is None else f"{x:.3g} MB"

@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import glob
+import gzip
 import json
 import os
+import re
+import tempfile
 import time
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.bench.workload import DT, workload
+from afsmc_jax.core import simulate as sim
 from afsmc_jax.core.batch import simulate_batch, to_batch_last
+from afsmc_jax.core.controllers import ControllerSpec
 from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.native import fused
 
 
 def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
@@ -27,18 +35,12 @@ def bench_levers(B=2048, n_steps=300, dtype=jnp.float32, repeats=3):
     chunk size of ``simulate_batch`` on a batch of 4 B (cache), and batches where every sample diverges early
     or none does (frozen samples keep computing finite numbers: they should cost the same, not more).
     """
-    from dataclasses import replace
-
-    from afsmc_jax.core import simulate as sim
-    from afsmc_jax.core.controllers import ControllerSpec
-
     base = SimSetup(dt=DT, n_steps=n_steps, save_every=0, kernel="xla")
     sc = workload(B, dtype)
     last = to_batch_last(sc)
     fresh = lambda setup: jax.jit(lambda a: sim.run(setup, a))  # noqa: E731  (a new cache entry per lever)
     shipped = fresh(base)
     cases = [("XLA loop (batch last, Schur, unroll 1)", shipped, last, 'sim.kernel = "xla"')]
-    from afsmc_jax.native import fused
 
     if fused.available():
         cases.append(("fused step (the default where it applies)", fresh(replace(base, kernel="auto")), last, ""))
@@ -119,13 +121,6 @@ def profile_by_scope(B=2048, n_steps=50, dtype=jnp.float32):
     status checks, and the rest (RK4 stage arithmetic, state freezing, loop). Returns None if the trace cannot
     be read on this JAX build.
     """
-    import glob
-    import gzip
-    import re
-    import tempfile
-
-    from afsmc_jax.core import simulate as sim
-
     setup = SimSetup(dt=DT, n_steps=n_steps, save_every=0, kernel="xla")  # the XLA loop's kernels
     last = to_batch_last(workload(B, dtype))
     run = jax.jit(lambda a: sim.run(setup, a))

@@ -50,13 +50,12 @@ from afsmc_jax.bench.peers import (
 )
 from afsmc_jax.bench.report import write_outputs
 from afsmc_jax.bench.workload import DT
+from afsmc_jax.native import fused
 from afsmc_jax.runtime.fileio import publish_dir, staging_dir
 
 
 def _kernel_text() -> str:
     """How the project's rows integrate a step (the default sim.kernel = "auto")."""
-    from afsmc_jax.native import fused
-
     if fused.available():
         return f'the fused step (sim.kernel = "auto", the default: one native call per RK4 step, {fused.description()})'
     return f'the XLA loop (sim.kernel = "auto" without the fused step: {fused.description()})'
@@ -222,8 +221,6 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
 def _stages(total: int):
     """say(line): one measurement done. On a terminal a tqdm bar over the measurements, the lines above it; in a
     log, the lines alone."""
-    import sys
-
     if not sys.stdout.isatty():
 
         def say(line: str) -> None:
@@ -231,7 +228,7 @@ def _stages(total: int):
 
         say.close = lambda: None
         return say
-    from tqdm import tqdm
+    from tqdm import tqdm  # deferred: an optional or heavy dependency, loaded on use
 
     bar = tqdm(total=total, unit="measurement", desc="afsmc bench", file=sys.stdout)
 

@@ -18,17 +18,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import afsmc_jax as af
 from afsmc_jax.bench.workload import time_median
+from afsmc_jax.core import nmode
+from afsmc_jax.core.batch import simulate_batch_last, to_batch_last
+from afsmc_jax.core.params import BoomParams, as_dtype
+from afsmc_jax.core.stability import stable_dt_estimate
 
 MODES = (1, 2, 3, 4, 6, 8)
 
 
 def _scenario(n: int, B: int, n_steps: int, dtype, seed: int = 0):
-    import afsmc_jax as af
-    from afsmc_jax.core.batch import to_batch_last
-    from afsmc_jax.core.params import as_dtype
-    from afsmc_jax.core.stability import stable_dt_estimate
-
     cfg = af.load_config(None, [f"plant.modes={n}", f"controller.modes={n}", "sim.t_final=0.01"])
     setup, sc = af.build_run(cfg)
     dt = min(1e-3, 0.5 * float(stable_dt_estimate(setup, sc)))
@@ -44,8 +44,6 @@ def _scenario(n: int, B: int, n_steps: int, dtype, seed: int = 0):
 
 def bench_loop(n: int, B: int, n_steps: int, dtype=jnp.float32, repeats: int = 3) -> dict:
     """One n: the closed loop's rate on one device, one chunk of B, batch-last."""
-    from afsmc_jax.core.batch import simulate_batch_last
-
     setup, sc = _scenario(n, B, n_steps, dtype)
     fn = jax.jit(simulate_batch_last, static_argnums=0)
     first, med, ts = time_median(lambda: fn(setup, sc).status, repeats)
@@ -67,9 +65,6 @@ def bench_loop(n: int, B: int, n_steps: int, dtype=jnp.float32, repeats: int = 3
 
 def bench_solve(n: int, B: int, dtype=jnp.float32, repeats: int = 5, inner: int = 200) -> dict:
     """One n: ``inner`` mass solves of a batch of B (batch last), structured against batched LU."""
-    from afsmc_jax.core import nmode
-    from afsmc_jax.core.params import BoomParams, as_dtype
-
     N = 2 + 2 * n
     rng = np.random.default_rng(n)
     p = as_dtype(BoomParams(), dtype)

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from afsmc_jax.bench.peers import numpy_leaves
+from afsmc_jax.bench.workload import DT, time_median, workload
 from afsmc_jax.core.filters import highpass_coefficients
 from afsmc_jax.native.layout import (
     A_CZ,
@@ -157,7 +159,7 @@ def available() -> bool:
 @functools.cache
 def _kernel():
     """The compiled kernel (numba imported here; one specialisation per dtype, made at its first call)."""
-    import numba
+    import numba  # deferred: an optional or heavy dependency, loaded on use
 
     prange = numba.prange
 
@@ -512,10 +514,7 @@ def bench_numba(B: int, n_steps: int, dtype, repeats: int = 3) -> dict | None:
     """Throughput on the bench workload with all of Numba's threads and with one; None without numba."""
     if not available():
         return None
-    import numba
-
-    from afsmc_jax.bench.peers import numpy_leaves
-    from afsmc_jax.bench.workload import DT, time_median, workload
+    import numba  # deferred: an optional or heavy dependency, loaded on use
 
     leaves = numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numba(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731

@@ -14,6 +14,7 @@ and the roofline: XLA's flop count of one step against the flop rate of an FMA-b
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
 import subprocess
 import sys
@@ -25,11 +26,12 @@ import numpy as np
 
 from afsmc_jax.bench.workload import DT, time_median, workload
 from afsmc_jax.core import model
-from afsmc_jax.core.batch import simulate_batch
+from afsmc_jax.core.batch import simulate_batch, to_batch_last
 from afsmc_jax.core.controllers import control
 from afsmc_jax.core.integrators import rk4
 from afsmc_jax.core.reference import paper_reference
-from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.core.simulate import SimSetup, run
+from afsmc_jax.twins.numpy_reference import simulate_numpy, simulate_scipy
 
 
 def bench_project(B, n_steps, dtype, chunk, repeats, devices):
@@ -103,8 +105,6 @@ def numpy_leaves(sc):
 
 
 def bench_numpy(B, n_steps, dtype, repeats):
-    from afsmc_jax.twins.numpy_reference import simulate_numpy
-
     leaves = numpy_leaves(workload(B, dtype))
     fn = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
     first, med, ts = time_median(fn, repeats)
@@ -113,8 +113,6 @@ def bench_numpy(B, n_steps, dtype, repeats):
 
 def _numpy_chunk(args):
     """One worker's share of :func:`bench_numpy_pool`: its leaves, run once untimed, then timed."""
-    from afsmc_jax.twins.numpy_reference import simulate_numpy
-
     leaves, n_steps, dtype, start = args
     run = lambda: simulate_numpy(*leaves, dt=DT, n_steps=n_steps, dtype=dtype)  # noqa: E731
     if start is None:  # warm-up call: imports done, caches filled
@@ -131,8 +129,6 @@ def bench_numpy_pool(B, n_steps, dtype, workers, repeats=2):
     """The NumPy twin on all cores: B samples dealt to ``workers`` processes (spawned, so none inherits JAX's
     threads), each running its share as one batch; rate = B x n_steps / the slowest worker's time (median over
     ``repeats``). The processes are started and warmed before the clock runs."""
-    import multiprocessing as mp
-
     leaves = numpy_leaves(workload(B, dtype))
     share = -(-B // workers)
     parts = [
@@ -156,8 +152,6 @@ def bench_numpy_pool(B, n_steps, dtype, workers, repeats=2):
 
 
 def bench_scipy(n_samples, t_final):
-    from afsmc_jax.twins.numpy_reference import simulate_scipy
-
     sc = workload(n_samples, jnp.float64)
     per = []
     nfev = []
@@ -185,9 +179,6 @@ def flops_per_sample_step(B=1024, dtype=jnp.float32):
     """XLA's cost analysis of one compiled RK4 step of the batched loop, divided by the batch size: the XLA loop
     (``sim.kernel = "xla"``), whose graph holds the whole step -- XLA cannot count inside the fused step's native
     call, so the flop count of the default loop would be that of the metrics around it only."""
-    from afsmc_jax.core.batch import to_batch_last
-    from afsmc_jax.core.simulate import run
-
     sc = to_batch_last(workload(B, dtype))
     setup = SimSetup(dt=DT, n_steps=1, save_every=0, kernel="xla")
     c = jax.jit(lambda s: run(setup, s)).lower(sc).compile()

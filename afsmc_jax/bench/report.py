@@ -10,6 +10,8 @@ from afsmc_jax.bench.modes import text as modes_text
 from afsmc_jax.bench.numba_peer import text as numba_text
 from afsmc_jax.bench.simd_peer import text as simd_text
 from afsmc_jax.bench.workload import DT
+from afsmc_jax.runtime.fileio import write_json
+from afsmc_jax.runtime.quoted import Quoted
 
 
 def _grad_memory_text(res) -> str:
@@ -164,14 +166,12 @@ def _fmt_mb(x):
 
 
 def write_outputs(res, out):
-    from afsmc_jax.runtime.quoted import Quoted
-
     q = Quoted()  # the numbers the text derives (ratios, fractions): quoted.json beside the report
     os.makedirs(out, exist_ok=True)
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for dtype, c in (("float32", "C0"), ("float64", "C1")):
@@ -309,7 +309,6 @@ max relative difference of RMS angle error over samples ok in both {res["f32_vs_
         fh.write(text)
     with open(os.path.join(out, "REPORT.md"), "w") as fh:
         fh.write(text.replace("# Benchmark: batched closed-loop throughput", "# Performance benchmark"))
-    from afsmc_jax.runtime.fileio import write_json
 
     write_json(os.path.join(out, "bench.json"), res, default=str)
     q.write(out)

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from afsmc_jax.bench import numba_peer
+from afsmc_jax.bench.peers import numpy_leaves
+from afsmc_jax.bench.workload import DT, time_median, workload
 from afsmc_jax.native import build
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "simd_kernel.cpp")
@@ -73,8 +75,6 @@ def bench_simd(B: int, n_steps: int, dtype, repeats: int = 3) -> dict | None:
     """Throughput on the bench workload on every core and on one; None without a compiler."""
     if not available():
         return None
-    from afsmc_jax.bench.peers import numpy_leaves
-    from afsmc_jax.bench.workload import DT, time_median, workload
 
     leaves = numpy_leaves(workload(B, dtype))
     n_all = len(os.sched_getaffinity(0))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from afsmc_jax.core import model, nmode
 from afsmc_jax.core.params import BoomParams
@@ -83,8 +84,6 @@ def coords(n: int) -> tuple[str, ...]:
 def controller_index(n_plant: int, n_ctrl: int):
     """Indices of the controller's coordinates in the plant's state: the angles and the first n_ctrl modes of each
     beam (a controller designed on fewer modes than the plant has)."""
-    import numpy as np
-
     if n_ctrl > n_plant:
         raise ValueError(f"controller.modes = {n_ctrl} exceeds plant.modes = {n_plant}")
     return np.concatenate([[0, 1], 2 + np.arange(n_ctrl), 2 + n_plant + np.arange(n_ctrl)])

@@ -18,7 +18,9 @@ only; the controller keeps its model, and the load is picked up without impulse)
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import json
 from typing import Any
 
 import jax
@@ -157,8 +159,6 @@ def overrides(name: str) -> dict:
     the same by writing these tables into its nominal sections (e.g. the robustness sweep with joint-only
     actuation: ``[controller] actuated = "joints"``).
     """
-    import copy
-
     if name not in SETTINGS:
         raise ValueError(f"realism setting must be one of {sorted(SETTINGS)}, got {name!r}")
     return copy.deepcopy(SETTINGS[name])
@@ -166,6 +166,4 @@ def overrides(name: str) -> dict:
 
 def as_sets(name: str) -> list[str]:
     """The same overrides as ``--set section.key=value`` strings (for ``afsmc simulate|sweep|tune``)."""
-    import json
-
     return [f"{sec}.{k}={json.dumps(v)}" for sec, table in overrides(name).items() for k, v in table.items()]

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afsmc_jax.core import backends, dynamics, integrators, metrics, model
+from afsmc_jax.core import backends, dynamics, integrators, metrics, model, nmode
 from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
 from afsmc_jax.core.options import Context, Option, options_of
 from afsmc_jax.core.params import BoomParams, Estimate, Gains
@@ -345,8 +345,6 @@ def modal_split(sc: Scenario, n_ctrl: int):
     that linear part of d/dt x for a state x = (z, zdot, ...), ``rot(x, h)`` its exact flow (a rotation of each
     (q_j, qdot_j / omega_j)); every other coordinate and state is left to RK4. What is left for RK4 on those modes
     is the inertial coupling with the joints (D's H block), the damping and the forces."""
-    from afsmc_jax.core import nmode
-
     n = dynamics.modes_of(sc.z0)
     idx = np.setdiff1d(np.arange(2 + 2 * n), dynamics.controller_index(n, n_ctrl))
     if idx.size == 0:

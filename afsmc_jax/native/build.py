@@ -25,6 +25,9 @@ import subprocess
 import tempfile
 import time
 
+from afsmc_jax.native import layout
+from afsmc_jax.runtime.compile_cache import cache_dir
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC")
 LIBS = ("-lmvec", "-lm")
@@ -32,8 +35,6 @@ LIBS = ("-lmvec", "-lm")
 
 def constants_header() -> str:
     """The index constants of :mod:`afsmc_jax.native.layout` as C++ (N_P, S00A, G_*, T_*, M_*, A_*, N_*, STATUS_*)."""
-    from afsmc_jax.native import layout
-
     names = {k: v for k, v in vars(layout).items() if k.isupper() and not k.startswith("_") and isinstance(v, int)}
     return "#pragma once\n" + "".join(f"constexpr int {k} = {v};\n" for k, v in sorted(names.items()))
 
@@ -59,8 +60,6 @@ def _compiler_version(cxx: str) -> str:
 
 
 def _dir() -> str:
-    from afsmc_jax.runtime.compile_cache import cache_dir
-
     base = cache_dir()
     if base is not None:
         d = os.path.join(base, "native")

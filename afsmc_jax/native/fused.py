@@ -36,7 +36,9 @@ import numpy as np
 
 from afsmc_jax.core import model
 from afsmc_jax.core.backends import Backend
+from afsmc_jax.core.controllers import ControllerSpec
 from afsmc_jax.core.fuzzy import CLIP_WIDTHS
+from afsmc_jax.core.realism import RealismSpec
 from afsmc_jax.native import build
 from afsmc_jax.native import layout as L
 
@@ -77,9 +79,6 @@ def description() -> str:
 def unsupported_setup(setup) -> str | None:
     """Why the fused step cannot run ``setup`` (a :class:`~afsmc_jax.core.simulate.SimSetup`), naming the setting;
     None if it can (the scenario is checked by :func:`unsupported`)."""
-    from afsmc_jax.core.controllers import ControllerSpec
-    from afsmc_jax.core.realism import RealismSpec
-
     c = setup.controller
     checks = (
         (setup.method == "rk4", f'sim.method = "{setup.method}" (it has "rk4" only)'),

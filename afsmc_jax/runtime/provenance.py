@@ -4,6 +4,7 @@ package and library versions, machine, backend. Written beside every output (``v
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import subprocess
@@ -34,7 +35,6 @@ def git_state(repo: str = REPO) -> dict:
         trees = git("rev-parse", *(f"HEAD:{p}" for p in CODE_PATHS)).split()
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None, "code": None}
-    import hashlib
 
     code = hashlib.sha256(" ".join(trees).encode()).hexdigest()
     return {"commit": commit, "dirty": dirty, "code": code}
@@ -47,8 +47,6 @@ SOURCE_SUFFIXES = (".py", ".cpp", ".h")
 def source_hash(package: str = PACKAGE) -> str:
     """sha256 of the package's source as it is on disk (every .py, .cpp and .h under afsmc_jax/, by relative path
     and contents): the code that computes, committed or not, in a checkout or an installed wheel alike."""
-    import hashlib
-
     h = hashlib.sha256()
     for root, dirs, files in os.walk(package):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")
@@ -98,8 +96,8 @@ def records() -> dict:
 
 
 def versions() -> dict:
-    import matplotlib
-    import optax
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
+    import optax  # deferred: its version only, not worth its import time in every process
 
     return {
         "git": git_state(),

@@ -971,7 +971,7 @@ def simulate_scipy(
     ``t`` (the final time reached), ``nfev``, ``n_steps`` (accepted steps), ``success``, ``status`` and
     ``message`` of solve_ivp.
     """
-    from scipy.integrate import solve_ivp
+    from scipy.integrate import solve_ivp  # deferred: an optional or heavy dependency, loaded on use
 
     f = scipy_rhs(plant, model_params, gains, estimate)
     y0 = np.zeros(N_STATE)

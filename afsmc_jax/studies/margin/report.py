@@ -20,7 +20,8 @@ import sys
 import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
-from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime import fileio, provenance
+from afsmc_jax.studies.margin.search import find_margin, kbox_of
 from afsmc_jax.studies.margin.spec import STABLE
 
 
@@ -85,10 +86,10 @@ def write_probes(path: str, ms, m) -> None:
 
 
 def plot(path: str, ms, m) -> None:
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     n = len(ms.conditions)
     fig, axes = plt.subplots(n, 1, figsize=(6.4, 2.8 * n), squeeze=False)
@@ -140,9 +141,6 @@ def markdown(summ: dict) -> str:
 
 def run(ms, out: str, progress=sys.stderr):
     """Bracket the margin and write every output into ``out`` atomically; returns (Margin, summary)."""
-    from afsmc_jax.runtime import provenance
-    from afsmc_jax.studies.margin.search import find_margin, kbox_of
-
     out = os.path.abspath(out)
     try:
         fileio.check_out(out)

@@ -40,7 +40,8 @@ from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_l
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.core.simulate import run
 from afsmc_jax.core.solution import STATUS_NAMES, column_verdicts
-from afsmc_jax.studies.margin.spec import STABLE, MarginSpec
+from afsmc_jax.studies.margin.spec import STABLE, MarginSpec, metric_names
+from afsmc_jax.studies.sampling.targets import LOWER_BOUNDS
 from afsmc_jax.studies.worstcase.ascent import ascend, lhs_starts
 from afsmc_jax.studies.worstcase.embed import scenario_at
 from afsmc_jax.studies.worstcase.objective import WorstObjective, columns, evaluate
@@ -58,8 +59,6 @@ class KBox(NamedTuple):
 
 
 def kbox_of(ms: MarginSpec) -> KBox:
-    from afsmc_jax.studies.sampling.targets import LOWER_BOUNDS
-
     c, h, log, lower = [], [], [], []
     for d in ms.box.dims:
         lo, hi = (math.log(d.lo), math.log(d.hi)) if d.log else (d.lo, d.hi)
@@ -268,8 +267,6 @@ class Search:
         self.rng = np.random.default_rng(ms.options["seed"])
 
     def _names(self):
-        from afsmc_jax.studies.margin.spec import metric_names
-
         base = self.ms.worst.sweep.base
         return metric_names(int(base["plant"]["modes"]), int(base["controller"]["modes"]))
 

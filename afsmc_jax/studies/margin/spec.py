@@ -29,7 +29,12 @@ import math
 import re
 from typing import Any
 
+import numpy as np
+
+from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, did_you_mean, integer, number
+from afsmc_jax.core import metrics
+from afsmc_jax.core.batch import to_batch_first
 from afsmc_jax.studies.worstcase.box import Box
 from afsmc_jax.studies.worstcase.objective import columns as gradient_columns
 from afsmc_jax.studies.worstcase.spec import WorstCaseSpec, parse_worstcase
@@ -64,19 +69,12 @@ class Condition:
 
     def holds(self, value):
         """(B,) bool of the column's values (NaN: a run with no such value violates)."""
-        import numpy as np
-
         v = np.asarray(value, np.float64)
         return (v <= self.bound) if self.op == "<=" else (v < self.bound)
 
 
 def metric_names(modes: int = 2, ctrl_modes: int | None = None) -> list[str]:
     """Every per-sample metric column of a run (core/metrics.metric_columns), for a plant with ``modes`` modes."""
-    import numpy as np
-
-    from afsmc_jax.core import metrics
-    from afsmc_jax.core.batch import to_batch_first
-
     m = metrics.init(np.float64, batch=(1,), modes=modes, ctrl_modes=ctrl_modes)
     return sorted(metrics.metric_columns(to_batch_first(m), 1e-3))
 
@@ -144,8 +142,6 @@ def _options(t: Any) -> dict:
 
 def parse_margin(data: dict, sets: list[str] | None = None, specs: list[str] | None = None) -> MarginSpec:
     """A MarginSpec from the TOML tables, --set overrides and --spec strings (added to margin.specs)."""
-    from afsmc_jax import config as cfgmod
-
     if not isinstance(data, dict):
         raise ConfigError("config", "a margin config must be a table of sections")
     data = cfgmod.apply_sets(data, sets, tables=("margin", "worstcase", "sweep", "sample"))
@@ -166,6 +162,4 @@ def parse_margin(data: dict, sets: list[str] | None = None, specs: list[str] | N
 
 
 def load_margin(path: str | list[str], sets: list[str] | None = None, specs: list[str] | None = None) -> MarginSpec:
-    from afsmc_jax import config as cfgmod
-
     return parse_margin(cfgmod.merge_tomls(path), sets, specs)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import functools
 import math
 import statistics
+import warnings
 import zlib
 
 import jax
@@ -199,9 +200,7 @@ def _lms_shift(ints: np.ndarray, L: np.ndarray, shift: int) -> np.ndarray:
 
 def _sobol_points(rows: np.ndarray, dim: int) -> np.ndarray:
     """(len(rows), dim) unscrambled Sobol' points as integers in 0..2**30 - 1 (scipy, Joe-Kuo numbers)."""
-    import warnings
-
-    from scipy.stats import qmc
+    from scipy.stats import qmc  # deferred: an optional or heavy dependency, loaded on use
 
     uniq, inv = np.unique(rows, return_inverse=True)
     out = np.zeros((uniq.size, dim), np.int64)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from afsmc_jax import config as cfgmod
-from afsmc_jax.config import schema
+from afsmc_jax.config import merge_tomls, schema
 from afsmc_jax.config.checks import ConfigError, check_keys, did_you_mean, integer, number
 from afsmc_jax.studies.sampling.targets import LOWER_BOUNDS, PLANT_FIELDS, is_realism, parse_target
 
@@ -475,8 +475,6 @@ def _param_json(p: ParamSpec) -> dict:
 
 def load_sweep(path: str | list[str], sets: list[str] | None = None) -> SweepSpec:
     """:func:`parse_sweep` of a TOML file, or of several merged table by table (``config.merge_tomls``)."""
-    from afsmc_jax.config import merge_tomls
-
     return parse_sweep(merge_tomls(path), sets)
 
 

@@ -18,6 +18,7 @@ which would read as "no factor matters" rather than "nothing to apportion".
 from __future__ import annotations
 
 import warnings
+from statistics import NormalDist
 
 import numpy as np
 
@@ -132,8 +133,6 @@ def morris_indices(
 
 def z_value(conf_level: float) -> float:
     """The normal quantile of a two-sided interval at ``conf_level`` (1.96 for 0.95)."""
-    from statistics import NormalDist
-
     if not 0 < conf_level < 1:
         raise ValueError(f"conf_level must be in (0, 1), got {conf_level}")
     return NormalDist().inv_cdf(0.5 + conf_level / 2)

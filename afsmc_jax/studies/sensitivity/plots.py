@@ -23,10 +23,10 @@ def _arr(x) -> np.ndarray:
 
 
 def _grid(n: int):
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     cols = min(3, max(n, 1))
     rows = math.ceil(max(n, 1) / cols)

@@ -20,7 +20,6 @@ from afsmc_jax.studies.sweep.chunks import (
     chunk_done,
     chunk_path,
     compute_chunk,
-    load_chunks,
     local_devices,
     net_modal_stiffness,
 )
@@ -51,6 +50,7 @@ from afsmc_jax.studies.sweep.table import (
     SAMPLES,
     SampleTable,
     iter_chunks,
+    load_chunks,
     load_samples,
     read_columns,
 )

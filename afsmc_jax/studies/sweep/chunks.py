@@ -21,11 +21,17 @@ import dataclasses
 import os
 import zipfile
 
+import jax
 import numpy as np
 
+from afsmc_jax.core import dynamics
+from afsmc_jax.core.batch import simulate_batch
 from afsmc_jax.core.metrics import metric_columns
+from afsmc_jax.core.solution import STATUS_OK
+from afsmc_jax.studies.sampling import draw, scenario_batch
 
 CHUNKS = "chunks"
+MANIFEST = "manifest.json"  # the sweep's record beside its chunks (studies/sweep/run.py)
 # samples per compiled call; a chunk of more is split into tiles spread over the devices. 256: the fused step's
 # working set (its constants, the state and the metrics of a tile) stays in L2; on this project's 2-core machine
 # 256 ran 1.3-1.8x faster than 512-1024 in float64 (the XLA loop is the same at 256-1024)
@@ -36,8 +42,6 @@ def net_modal_stiffness(sc) -> np.ndarray:
     """(B, 2 n_plant) net stiffness [N/m] of the plant's modes (q11, q12, q21, q22 for 2) in the closed loop
     linearised about the reference: k_plant - a_B k_model + A lam on the modes the controller models (it cancels
     a_B times its model's elastic force, -A s adds A lam), k_plant on the others (no input, no measurement)."""
-    from afsmc_jax.core import dynamics
-
     n_p = (np.shape(sc.z0)[1] - 2) // 2
     n_c = (np.shape(sc.gains.lam)[1] - 2) // 2
     net = np.asarray(dynamics.modal_stiffness(sc.plant, n_p), np.float64).T.copy()
@@ -61,19 +65,12 @@ def _pad(values: dict, size: int) -> tuple[dict, int]:
 
 def local_devices():
     """This process's own devices when it has several (the tiles are spread over them), else None (one device)."""
-    import jax
-
     devs = jax.local_devices()  # also under jax.distributed: never another host's devices
     return devs if len(devs) > 1 else None
 
 
 def simulate_values(spec, setup, values: dict, size: int, devices):
     """Simulate the samples in ``values`` in batches of exactly ``size`` (one compiled shape) -> (Solution, sc)."""
-    import jax
-
-    from afsmc_jax.core.batch import simulate_batch
-    from afsmc_jax.studies.sampling import scenario_batch
-
     values, B = _pad(values, size)
     _, sc = scenario_batch(spec, values)
     # the compiled unit is a tile of at most TILE samples, whatever the device count, so the results do not
@@ -86,9 +83,6 @@ def simulate_values(spec, setup, values: dict, size: int, devices):
 
 def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, devices) -> dict:
     """Results of samples lo..hi-1 as a dict of arrays (the content of one chunk file)."""
-    from afsmc_jax.core.solution import STATUS_OK
-    from afsmc_jax.studies.sampling import draw
-
     idx = np.arange(lo, hi)
     values = draw(spec, idx)
     sol, sc = simulate_values(spec, setup, values, chunk, devices)
@@ -117,6 +111,12 @@ def compute_chunk(spec, setup, lo: int, hi: int, chunk: int, refine_chunk: int, 
         "metrics": np.stack(list(cols.values()), axis=1) if cols else np.zeros((idx.size, 0)),
         "metric_names": np.asarray(list(cols), dtype=str),
     }
+
+
+def chunk_bounds(man: dict) -> list[tuple[int, int, int]]:
+    """(chunk, lo, hi) of every chunk of the manifest's sweep."""
+    chunk, n = man["chunk_size"], man["n"]
+    return [(c, c * chunk, min((c + 1) * chunk, n)) for c in range(man["n_chunks"])]
 
 
 def chunk_path(out: str, c: int) -> str:
@@ -151,8 +151,6 @@ def chunk_done(path: str, lo: int, hi: int, metric_names: list[str]) -> bool:
 def chunk_sources(out: str, man: dict) -> dict[str, int]:
     """How many of the sweep's chunk files each code version made: {source hash: chunks} ("" for a chunk that
     records none). Reads one small entry per file."""
-    from afsmc_jax.studies.sweep.table import chunk_bounds
-
     counts: dict[str, int] = {}
     for c, _, _ in chunk_bounds(man):
         try:
@@ -162,12 +160,3 @@ def chunk_sources(out: str, man: dict) -> dict[str, int]:
             continue
         counts[src] = counts.get(src, 0) + 1
     return counts
-
-
-def load_chunks(out: str, man: dict) -> dict[str, np.ndarray]:
-    """All chunk files -> columns (n,) at once (small sweeps; the outputs stream over the chunks instead:
-    :func:`afsmc_jax.studies.sweep.table.iter_chunks`)."""
-    from afsmc_jax.studies.sweep.table import iter_chunks
-
-    parts = [cols for _, cols in iter_chunks(out, man)]
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -22,11 +22,16 @@ a worker that replaces a dead one, or the next sweep of the same shapes, does no
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterator
+from concurrent.futures import CancelledError
 
 from afsmc_jax.config import ConfigError
+from afsmc_jax.runtime.compile_cache import enable
 from afsmc_jax.runtime.hostdevices import FLAG
+from afsmc_jax.studies.sampling import config_hash, nominal
+from afsmc_jax.studies.sweep.chunks import compute_chunk, local_devices
 
 DASK_HINT = "pip install -e '.[distributed]'"
 MAX_RESUBMITS = 3  # a chunk whose task the scheduler cancelled (while still connected) is resubmitted this often
@@ -59,11 +64,7 @@ def worker_env(environ=None) -> dict[str, str]:
 
 def chunk_task(spec, lo: int, hi: int, chunk: int, refine_chunk: int) -> dict:
     """One chunk, run in whichever process executes it (a Dask worker), on that process's local devices."""
-    from afsmc_jax.runtime.compile_cache import enable
-
     enable()  # the persistent XLA cache (AFSMC_CACHE_DIR, inherited): a restarted worker does not recompile
-    from afsmc_jax.studies.sampling import nominal
-    from afsmc_jax.studies.sweep.chunks import compute_chunk, local_devices
 
     setup, _ = nominal(spec)
     return compute_chunk(spec, setup, lo, hi, chunk, refine_chunk, local_devices())
@@ -115,10 +116,9 @@ class DaskEngine:
         if not self.own:
             return self
         require_dask("--scheduler" if self.scheduler else "--workers")
-        import logging
 
-        import dask
-        from distributed import Client, LocalCluster
+        import dask  # deferred: an optional or heavy dependency, loaded on use
+        from distributed import Client, LocalCluster  # deferred: an optional or heavy dependency, loaded on use
 
         if self.scheduler:
             try:
@@ -157,13 +157,10 @@ class DaskEngine:
         return False
 
     def map(self, spec, jobs, chunk: int, refine_chunk: int) -> Iterator[tuple[int, dict]]:
-        from concurrent.futures import CancelledError
-
-        from distributed import KilledWorker, as_completed
+        from distributed import KilledWorker, as_completed  # deferred: an optional or heavy dependency, loaded on use
 
         if not jobs:
             return
-        from afsmc_jax.studies.sampling import config_hash
 
         tag = config_hash(spec)[:12]
         try:

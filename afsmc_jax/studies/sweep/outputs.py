@@ -22,13 +22,25 @@ import io
 import math
 import os
 import sys
+import time
 from typing import NamedTuple
 
 import numpy as np
 
-from afsmc_jax.core.solution import FAILURE_KINDS
-from afsmc_jax.runtime import fileio
-from afsmc_jax.studies.sweep.chunks import simulate_values
+from afsmc_jax.core.solution import (
+    FAILURE_KINDS,
+    GROWTH_Q_FLOOR,
+    GROWTH_THRESHOLD,
+    SETTLE_DRIFT,
+    SETTLE_E_FLOOR,
+    STATUS_NAMES,
+    column_settled,
+    column_verdicts,
+)
+from afsmc_jax.runtime import fileio, provenance
+from afsmc_jax.studies.sampling import draw, grid_cells, nominal
+from afsmc_jax.studies.sweep import table
+from afsmc_jax.studies.sweep.chunks import chunk_sources, simulate_values
 from afsmc_jax.studies.sweep.plots import make_plots
 from afsmc_jax.studies.sweep.table import (
     PARQUET,
@@ -101,8 +113,6 @@ def _quantiles(x: np.ndarray) -> dict:
 
 def grid_maps(spec, cols: dict, metric: str) -> list[dict]:
     """For each pair of grid axes: per-cell fractions (physical failure, numerical, predicted) and metric median."""
-    from afsmc_jax.studies.sampling import grid_cells
-
     axes = spec.grid_axes
     if len(axes) < 2:
         return []
@@ -162,8 +172,6 @@ class Tally:
     TOP = 10
 
     def __init__(self, spec, man: dict):
-        from afsmc_jax.core.solution import STATUS_NAMES
-
         self.by, self.params = spec.options["worst_by"], man["param_names"]
         self.n = self.failed = self.growing = self.unsettled = self.pred = self.agree = self.agree_g = 0
         sim = spec.base["sim"]
@@ -180,8 +188,6 @@ class Tally:
         self.first: list[tuple[float, int, dict]] = []
 
     def _row(self, cols: dict, i: int) -> dict:
-        from afsmc_jax.core.solution import STATUS_NAMES
-
         return {
             "index": int(cols["index"][i]),
             **{p: float(cols[p][i]) for p in self.params},
@@ -192,8 +198,6 @@ class Tally:
         }
 
     def add(self, cols: dict) -> None:
-        from afsmc_jax.core.solution import column_settled, column_verdicts
-
         status, kinds = cols["status"], cols["failure_kind"]
         failed = status != 0
         growing, unsettled = column_verdicts(status, cols, self.t_end, self.window)
@@ -234,9 +238,6 @@ class Tally:
 def summarize(spec, tally: Tally, table, man: dict, versions: dict | None = None) -> dict:
     """summary.json from the chunks' :class:`Tally` and the per-sample ``table`` (a mapping column -> array; read
     one metric at a time for the quantiles)."""
-    from afsmc_jax.core.solution import GROWTH_Q_FLOOR, GROWTH_THRESHOLD, SETTLE_DRIFT, SETTLE_E_FLOOR, STATUS_NAMES
-    from afsmc_jax.runtime import provenance
-
     n, k_fail, t = tally.n, tally.failed, tally
     ok = np.concatenate(t.ok) if t.ok else np.zeros(0, bool)
     lo, hi = wilson_interval(k_fail, n)
@@ -325,8 +326,6 @@ def trajectory_indices(spec, cols: dict) -> list[int]:
 
 def write_trajectories(spec, out: str, indices: list[int]) -> None:
     """Rerun ``indices`` with trajectories saved (every sim.save_every-th step) -> trajectories.npz."""
-    from afsmc_jax.studies.sampling import draw, nominal
-
     path = os.path.join(out, TRAJECTORIES)
     if os.path.isfile(path):
         try:
@@ -348,9 +347,6 @@ def write_trajectories(spec, out: str, indices: list[int]) -> None:
 def write_table(spec, out: str, man: dict, *, csv: bool | None = None, versions: dict | None = None) -> Tally:
     """samples.parquet (+ samples.csv when ``csv``, by default for n <= CSV_AUTO_MAX) from the chunk files, one
     chunk in memory at a time; returns the chunks' :class:`Tally`."""
-    from afsmc_jax.runtime import provenance
-    from afsmc_jax.studies.sweep import table
-
     meta = {
         "config": spec.raw,
         "manifest": {k: v for k, v in man.items() if k != "spec"},
@@ -372,8 +368,6 @@ def write_table(spec, out: str, man: dict, *, csv: bool | None = None, versions:
 def code_record(out: str, man: dict) -> dict:
     """What code made the chunks: the versions the manifest lists, the chunks each made, and whether they mix.
     ``versions.git`` of summary.json is the process that assembled the outputs; this is the code of the results."""
-    from afsmc_jax.studies.sweep.chunks import chunk_sources
-
     by = chunk_sources(out, man)
     return {
         "versions": man.get("codes", []),
@@ -385,10 +379,6 @@ def code_record(out: str, man: dict) -> dict:
 
 def assemble_outputs(spec, out: str, man: dict, progress=sys.stderr, csv: bool | None = None) -> SweepResult:
     """samples.parquet (+ .csv), plots/, trajectories.npz and (last: it marks a complete sweep) summary.json."""
-    import time
-
-    from afsmc_jax.runtime import provenance
-
     versions = provenance.versions()
     t0 = time.perf_counter()
     tally = write_table(spec, out, man, csv=csv, versions=versions)

@@ -63,10 +63,10 @@ def plot_metrics(spec, man: dict) -> list[str]:
 
 
 def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     os.makedirs(pdir, exist_ok=True)
     ok = cols["status"] == 0
@@ -158,10 +158,10 @@ def make_plots(spec, cols: dict, man: dict, summary: dict, pdir: str) -> None:
 def plot_map(m: dict, path: str, title: str = "") -> None:
     """Physical-failure fraction per cell (colour), numerical failures (dots), predicted boundary (dashed), and
     the median metric of the cells' surviving samples."""
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     xv, yv = np.asarray(m["x_values"]), np.asarray(m["y_values"])
     F = np.asarray(m["physical_failure_fraction"], np.float64)

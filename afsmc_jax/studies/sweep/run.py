@@ -21,30 +21,27 @@ import os
 import shutil
 import sys
 
+import jax
 import numpy as np
 
 from afsmc_jax.config import ConfigError
 from afsmc_jax.core.metrics import metric_columns
+from afsmc_jax.core.simulate import simulate
 from afsmc_jax.runtime import fileio, provenance
+from afsmc_jax.studies.sampling import config_hash, nominal
 from afsmc_jax.studies.sampling.spec import SA_DESIGNS
-from afsmc_jax.studies.sweep.chunks import CHUNKS, chunk_done, chunk_path, local_devices
+from afsmc_jax.studies.sweep.chunks import CHUNKS, MANIFEST, chunk_bounds, chunk_done, chunk_path, local_devices
 from afsmc_jax.studies.sweep.engine import InProcess
 from afsmc_jax.studies.sweep.outputs import PLOTS, SUMMARY, TRAJECTORIES, SweepResult, assemble_outputs
 from afsmc_jax.studies.sweep.progress import Progress
-from afsmc_jax.studies.sweep.table import PARQUET, SAMPLES, chunk_bounds
+from afsmc_jax.studies.sweep.table import PARQUET, SAMPLES
 
-MANIFEST = "manifest.json"
 FORMAT = 1
 REFINE_CHUNK = 256  # batch size of the fine-step reruns of failed samples (fixed: one compile)
 
 
 def metric_names(spec) -> list[str]:
     """The metric columns a sweep will produce, found by tracing (no compute) so bad names fail up front."""
-    import jax
-
-    from afsmc_jax.core.simulate import simulate
-    from afsmc_jax.studies.sampling import nominal
-
     setup, sc = nominal(spec)
     setup = dataclasses.replace(setup, n_steps=1)
     shapes = jax.eval_shape(lambda s: simulate(setup, s).metrics, sc)
@@ -116,8 +113,6 @@ def prepare(
     """Check ``out`` against the spec and return the manifest to use; raises ConfigError (nothing written).
 
     ``code``: the code version of this process (default :func:`afsmc_jax.runtime.provenance.code_version`)."""
-    from afsmc_jax.studies.sampling import config_hash
-
     code = code if code is not None else provenance.code_version()
     mnames = metric_names(spec)
     for key, name in (

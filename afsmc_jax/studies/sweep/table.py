@@ -31,7 +31,7 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 
 from afsmc_jax.core.solution import FAILURE_KINDS, STATUS_NAMES
-from afsmc_jax.studies.sweep.chunks import chunk_path, load_chunk
+from afsmc_jax.studies.sweep.chunks import MANIFEST, chunk_bounds, chunk_path, load_chunk
 
 PARQUET = "samples.parquet"
 SAMPLES = "samples.csv"
@@ -60,12 +60,6 @@ def chunk_columns(data: dict, man: dict) -> dict[str, np.ndarray]:
     return cols
 
 
-def chunk_bounds(man: dict) -> list[tuple[int, int, int]]:
-    """(chunk, lo, hi) of every chunk of the manifest's sweep."""
-    chunk, n = man["chunk_size"], man["n"]
-    return [(c, c * chunk, min((c + 1) * chunk, n)) for c in range(man["n_chunks"])]
-
-
 def iter_chunks(out: str, man: dict, *, missing_ok: bool = False) -> Iterator[tuple[int, dict]]:
     """(chunk, columns) of every finished chunk file in order; a missing one raises unless ``missing_ok``."""
     for c, lo, hi in chunk_bounds(man):
@@ -82,7 +76,7 @@ def iter_chunks(out: str, man: dict, *, missing_ok: bool = False) -> Iterator[tu
 
 
 def _arrow_table(cols: dict, man: dict, schema):
-    import pyarrow as pa
+    import pyarrow as pa  # deferred: an optional or heavy dependency, loaded on use
 
     arrays = []
     for name in column_order(man):
@@ -101,7 +95,7 @@ def _arrow_table(cols: dict, man: dict, schema):
 
 
 def schema(man: dict, metadata: dict):
-    import pyarrow as pa
+    import pyarrow as pa  # deferred: an optional or heavy dependency, loaded on use
 
     cat = pa.dictionary(pa.int8(), pa.string())
     kinds = {"index": pa.int64(), "status": cat, "failure_kind": cat, "predicted_unstable": pa.bool_()}
@@ -159,7 +153,7 @@ class TableWriter:
     appearing complete or not at all (:meth:`close`)."""
 
     def __init__(self, out: str, man: dict, metadata: dict, *, csv: bool):
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # deferred: an optional or heavy dependency, loaded on use
 
         self.man = man
         self.schema = schema(man, metadata)
@@ -180,7 +174,7 @@ class TableWriter:
             self.csv.fh.write(csv_rows(cols, self.man))
 
     def _flush(self) -> None:
-        import pyarrow as pa
+        import pyarrow as pa  # deferred: an optional or heavy dependency, loaded on use
 
         if self.buf:
             self.writer.write_table(pa.concat_tables(self.buf).combine_chunks(), row_group_size=max(self.rows, 1))
@@ -205,7 +199,7 @@ class TableWriter:
 
 def _numeric(name: str, arr) -> np.ndarray:
     """One Arrow column -> the NumPy array of the in-memory table (codes for the categories)."""
-    import pyarrow as pa
+    import pyarrow as pa  # deferred: an optional or heavy dependency, loaded on use
 
     if pa.types.is_dictionary(arr.type):
         codes = CODES[name]
@@ -225,7 +219,7 @@ def _numeric(name: str, arr) -> np.ndarray:
 def read_column(path: str, name: str) -> np.ndarray:
     """One column of a samples.parquet as a NumPy array (codes for the categories), filled one row group at a time
     so that the column is in memory once (not once as Arrow and once as NumPy)."""
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # deferred: an optional or heavy dependency, loaded on use
 
     pf = pq.ParquetFile(path)
     out, pos = None, 0
@@ -247,7 +241,7 @@ def read_columns(path: str, names) -> dict[str, np.ndarray]:
 
 def metadata(path: str) -> dict:
     """The ``afsmc_jax`` metadata of a samples.parquet: resolved config, manifest, versions."""
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # deferred: an optional or heavy dependency, loaded on use
 
     return json.loads(pq.read_schema(path).metadata[META_KEY])
 
@@ -257,7 +251,7 @@ class SampleTable(Mapping):
     ``cache``, so repeated access is free; without it only the column being used is in memory)."""
 
     def __init__(self, path: str, cache: bool = True):
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # deferred: an optional or heavy dependency, loaded on use
 
         self.path = path
         self.names = list(pq.read_schema(path).names)
@@ -292,10 +286,8 @@ def load_samples(out: str, columns: list[str] | None = None):
     missing (with their sample ranges in ``df.attrs["missing_samples"]``) and a warning says so. ``df.attrs`` also
     holds ``complete``, ``n`` (the sweep's size) and ``afsmc_jax`` (config, manifest, versions; finished sweeps).
     """
-    import pandas as pd
-    import pyarrow as pa
-
-    from afsmc_jax.studies.sweep.run import MANIFEST
+    import pandas as pd  # deferred: an optional or heavy dependency, loaded on use
+    import pyarrow as pa  # deferred: an optional or heavy dependency, loaded on use
 
     out = os.fspath(out)
     mpath = os.path.join(out, MANIFEST)
@@ -338,3 +330,10 @@ def load_samples(out: str, columns: list[str] | None = None):
             stacklevel=2,
         )
     return df
+
+
+def load_chunks(out: str, man: dict) -> dict[str, np.ndarray]:
+    """All chunk files -> columns (n,) at once (small sweeps; the outputs stream over the chunks instead:
+    :func:`iter_chunks`)."""
+    parts = [cols for _, cols in iter_chunks(out, man)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -34,9 +34,10 @@ import numpy as np
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core.controllers import resolve
-from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime import fileio, provenance
 from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError
 from afsmc_jax.studies import objective as objmod
+from afsmc_jax.studies import sweep
 from afsmc_jax.studies.tune import minmax
 from afsmc_jax.studies.tune.bounds import GRAD_RATIO, bound_table, stationary, verdict
 from afsmc_jax.studies.tune.space import columns, expand_param, physical
@@ -150,10 +151,10 @@ def write_log(path: str, rows: list) -> None:
 
 
 def plot_loss(path: str, rows: list, best_it: int) -> None:
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     it = [r["iteration"] for r in rows]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -189,8 +190,6 @@ def _heldout_spec(ts: TuneSpec, ctrl: dict | None, dt_factor: int, label: str):
 
 def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str) -> tuple[dict, dict]:
     """Run the held-out samples through the sweep machinery before / after, at dt and dt / dt_check."""
-    from afsmc_jax.studies import sweep
-
     runs, tables = {}, {}
     k = ts.options["dt_check"]
     for label in HELDOUT_RUNS:
@@ -260,10 +259,10 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
 
 
 def plot_comparison(path: str, tables: dict, comp: dict) -> None:
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     names = [m for m in COMPARE_METRICS if m in tables["before"]][:9]
     ncol = 3
@@ -334,8 +333,6 @@ def run(
     The optimisation resumes from ``out``'s checkpoint (:mod:`afsmc_jax.runtime.checkpoint`, saved at most every
     ``every_s`` seconds) unless ``fresh``; one made by another code version is refused unless ``allow_mixed``, and
     then tune.json's ``code_versions`` lists both."""
-    from afsmc_jax.runtime import provenance
-
     out = os.path.abspath(out)
     try:
         fileio.check_out(out)

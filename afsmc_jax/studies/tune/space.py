@@ -19,6 +19,7 @@ import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.core.controllers import replace_gains
+from afsmc_jax.core.nmode import coords
 from afsmc_jax.core.params import N_DOF, N_RULES, Gains
 
 GROUP = np.array([0, 0, 1, 1, 1, 1])  # angles | modes (the paper's 2 modes per beam; group_of(n_dof) in general)
@@ -32,8 +33,6 @@ def group_of(n_dof: int) -> np.ndarray:
 
 
 def coords_of(n_dof: int) -> tuple[str, ...]:
-    from afsmc_jax.core.nmode import coords
-
     return coords((n_dof - 2) // 2)
 
 

@@ -28,7 +28,9 @@ from afsmc_jax.core.controllers import BUILTIN, GAIN_BOUNDS, resolve
 from afsmc_jax.core.simulate import SimSetup, checkpoint_for, forward_max_tangents
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
+from afsmc_jax.studies.sampling import nominal, parse_sweep
 from afsmc_jax.studies.tune.space import ParamSpace, Tunable, init_raw
+from afsmc_jax.studies.worstcase.spec import ascent_optimizer
 
 # The gains a tuner may move: those the built-in kinds declare (core/controllers.py, Controller.bounds) and the
 # fuzzy sets' centres (their spacing is tuned, studies/tune/space.py).
@@ -242,8 +244,6 @@ def _options(t: dict, law=None) -> dict:
 
 
 def _minmax(t: Any) -> dict:
-    from afsmc_jax.studies.worstcase.spec import ascent_optimizer
-
     check_keys("tune.minmax", t, _MINMAX_KEYS)
     m = {**copy.deepcopy(_MINMAX_KEYS), **copy.deepcopy(t)}
     m["every"] = integer("tune.minmax.every", m["every"], 0)
@@ -278,8 +278,6 @@ def apply_sets(data: dict, sets: list[str] | None) -> dict:
 
 def sample_spec(data: dict, n: int, seed: int, name: str):
     """A SweepSpec of ``data`` (no [tune]) with n, seed and name set by tune."""
-    from afsmc_jax.studies.sampling import parse_sweep
-
     d = copy.deepcopy(data)
     sw = d.get("sweep", {})
     if not isinstance(sw, dict):
@@ -371,7 +369,6 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
             )
     n_dof = 2 + 2 * base["controller"]["modes"]
     space = ParamSpace(tuple(Tunable(k, v["share"], v["low"], v["high"], n_dof) for k, v in opts["params"].items()))
-    from afsmc_jax.studies.sampling import nominal
 
     setup, sc0 = nominal(train)
     raw0 = init_raw(space, sc0.gains)  # checks the starting gains against the bounds

@@ -36,6 +36,7 @@ from afsmc_jax.core.simulate import SimSetup
 from afsmc_jax.runtime.checkpoint import fingerprint
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
+from afsmc_jax.studies.sampling import draw, nominal, scenario_batch
 from afsmc_jax.studies.tune import minmax
 from afsmc_jax.studies.tune.space import ParamSpace, apply_params, columns, init_raw
 from afsmc_jax.studies.tune.spec import TuneSpec
@@ -106,8 +107,6 @@ def calibrate(aux: Aux) -> Scales:
 
 def batch(spec, indices):
     """Scenario of samples ``indices`` of a SweepSpec, batch on the LAST axis (the layout of ``_run``)."""
-    from afsmc_jax.studies.sampling import draw, scenario_batch
-
     _, sc = scenario_batch(spec, draw(spec, np.asarray(indices)))
     return to_batch_last(sc)
 
@@ -182,8 +181,6 @@ def _finished(ts: TuneSpec, ck, train0) -> TuneResult:
 
 
 def _nominal_gains(ts: TuneSpec):
-    from afsmc_jax.studies.sampling import nominal
-
     return nominal(ts.train)[1].gains
 
 

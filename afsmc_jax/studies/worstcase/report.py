@@ -23,11 +23,20 @@ import math
 import os
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
-from afsmc_jax.runtime import fileio
+from afsmc_jax.runtime import fileio, provenance
 from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError, fingerprint
+from afsmc_jax.studies.worstcase.search import (
+    evaluate_corners,
+    find_worst,
+    forward_cost,
+    is_corner,
+    nominal_scenario,
+    problem,
+)
 
 
 def _rel(a, b) -> float | None:
@@ -77,8 +86,6 @@ def write_csv(path: str, rows: list[dict]) -> None:
 
 def history_arrays(pb, asc) -> dict[str, np.ndarray]:
     """The ascent's history as arrays with a leading iteration axis (K = iterations + 1, S starts)."""
-    import jax.numpy as jnp
-
     x = np.asarray(pb.box.physical(jnp.asarray(asc.u)))
     return {
         "u": asc.u,
@@ -132,10 +139,10 @@ def influential_dims(h: dict) -> tuple[int, int]:
 
 
 def plot_ascent(path: str, pb, h: dict, picked: list) -> None:
-    import matplotlib
+    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: an optional or heavy dependency, loaded on use
 
     names = pb.box.names
     K, S = h["J"].shape
@@ -286,16 +293,6 @@ def run(ws, out: str, progress=sys.stderr, *, fresh: bool = False, allow_mixed: 
     The ascent resumes from ``out``'s checkpoint (:mod:`afsmc_jax.runtime.checkpoint`, saved at most every
     ``every_s`` seconds) unless ``fresh``; one made by another code version is refused unless ``allow_mixed``, and
     then worstcase.json's ``code_versions`` lists both."""
-    from afsmc_jax.runtime import provenance
-    from afsmc_jax.studies.worstcase.search import (
-        evaluate_corners,
-        find_worst,
-        forward_cost,
-        is_corner,
-        nominal_scenario,
-        problem,
-    )
-
     out = os.path.abspath(out)
     try:
         fileio.check_out(out)

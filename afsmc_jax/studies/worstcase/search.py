@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import sys
+import time
 from typing import NamedTuple
 
 import jax
@@ -33,6 +34,7 @@ from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_l
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.core.simulate import SimSetup, checkpoint_for, run
 from afsmc_jax.core.solution import STATUS_NAMES
+from afsmc_jax.studies.sampling import nominal
 from afsmc_jax.studies.worstcase.ascent import Ascent, ascend, distinct_best, lhs_starts
 from afsmc_jax.studies.worstcase.box import Box
 from afsmc_jax.studies.worstcase.embed import ScenarioMap, check_gains, scenario_at, scenario_map
@@ -109,8 +111,6 @@ def problem(ws, scales=None) -> Problem:
 
 def nominal_scenario(ws):
     """Batch-first Scenario (1, ...) of the nominal config (the sweep's nominal, not a point of the box)."""
-    from afsmc_jax.studies.sampling import nominal
-
     _, sc = nominal(ws.sweep)
     return jax.tree_util.tree_map(lambda v: jnp.asarray(v)[None], sc)
 
@@ -256,8 +256,6 @@ def find_worst(
     sample to search at (a tuner's current gains) instead of the config's. ``nominal_sc``: a batch-first Scenario
     of one sample to report beside the worst points (e.g. :func:`nominal_scenario`). ``checkpoint``: where the ascent
     saves its state and resumes from (:func:`afsmc_jax.studies.worstcase.ascent.ascend`)."""
-    import time
-
     o = pb.options
     S = o["starts"] if starts is None else starts
     K = o["iterations"] if iterations is None else iterations
@@ -286,8 +284,6 @@ def find_worst(
 def forward_cost(pb: Problem, u, gains=None, repeats: int = 3) -> float:
     """Median wall time [s] of one plain forward run of the batch u (S, d) (compiled first): the yardstick of a
     gradient's cost in forward simulations."""
-    import time
-
     sc = to_batch_last(scenario(pb, np.asarray(pb.box.physical(jnp.asarray(u))), gains))
     setup = _plain(pb.setup)
     jax.block_until_ready(simulate_batch_last(setup, sc))

@@ -44,6 +44,7 @@ from typing import Any
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
 from afsmc_jax.core.simulate import forward_max_tangents
+from afsmc_jax.studies.sampling import parse_sweep
 from afsmc_jax.studies.worstcase.ascent import OPTIMIZERS, SCHEDULES
 from afsmc_jax.studies.worstcase.box import Box, box_of
 from afsmc_jax.studies.worstcase.objective import SURROGATES, WorstObjective, parse_column
@@ -162,8 +163,6 @@ def ascent_optimizer(key: str, table: Any) -> dict:
 
 def parse_worstcase(data: dict, sets: list[str] | None = None) -> WorstCaseSpec:
     """A WorstCaseSpec from the TOML tables and --set overrides; every check happens here, before any compute."""
-    from afsmc_jax.studies.sampling import parse_sweep
-
     if not isinstance(data, dict):
         raise ConfigError("config", "a worst-case config must be a table of sections")
     data = cfgmod.apply_sets(data, sets, tables=("worstcase", "sweep", "sample"))
