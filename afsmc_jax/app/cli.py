@@ -26,6 +26,8 @@ import time
 
 from afsmc_jax import __version__
 from afsmc_jax.app.common import add_config_arguments, error
+from afsmc_jax.runtime.compile_cache import enable
+from afsmc_jax.runtime.fileio import OutputError, check_out
 
 TRAJECTORY = "trajectory.npz"
 SUMMARY = "summary.json"
@@ -95,8 +97,6 @@ def main(argv: list[str] | None = None) -> int:
         argv = argv[1:]
         os.environ["AFSMC_CACHE_DIR"] = "off"  # this process and the workers it starts
     if argv and argv[0] != "cache" and (argv[0] in PASSTHROUGH or argv[0] == "simulate"):
-        from afsmc_jax.runtime.compile_cache import enable
-
         enable()  # a second identical run skips XLA (AFSMC_CACHE_DIR=off to switch it off)
     if argv and argv[0] in PASSTHROUGH:
         name = PASSTHROUGH[argv[0]][0]
@@ -113,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "simulate":
         return _simulate(args)
     if args.command == "config":
+        # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
         from afsmc_jax.config.schema import paper_toml
 
         sys.stdout.write(paper_toml())
@@ -126,6 +127,7 @@ def _finite_or_none(x) -> float | None:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.config import ConfigError, build_run, load_config
 
     try:
@@ -134,13 +136,12 @@ def _simulate(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return error(str(exc))
     out = os.path.abspath(args.out)
-    from afsmc_jax.runtime.fileio import OutputError, check_out
-
     try:
         check_out(out)
     except OutputError as exc:
         return error(str(exc))
 
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import jax
     import numpy as np
 
@@ -191,6 +192,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _write_atomic(out: str, arrays: dict, summary: dict) -> None:
     """Write both files into a temporary directory next to ``out``, then move them into place (summary last)."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import numpy as np
 
     from afsmc_jax.runtime.fileio import json_safe, publish_dir, staging_dir

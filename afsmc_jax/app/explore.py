@@ -116,6 +116,7 @@ def _provenance(versions: dict | None, extra: dict | None = None) -> dict:
 
 
 def _verdicts(df, t_end, window) -> np.ndarray:
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.core.solution import FAILURE_KINDS, column_verdicts
 
     status = df["status"].astype(str).to_numpy() if "status" in df else np.array(["ok"] * len(df))
@@ -143,6 +144,7 @@ def _chunk_versions(man: dict) -> dict | None:
 
 
 def sweep_data(d: str) -> dict:
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import warnings
 
     import afsmc_jax as af
@@ -263,6 +265,7 @@ LOADERS = {"sweep": sweep_data, "sensitivity": sensitivity_data, "worstcase": wo
 
 
 def _table(src, keys, height: int, name: str):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.models import DataTable, TableColumn
 
     cols = [TableColumn(field=k, title=k) for k in keys]
@@ -270,6 +273,7 @@ def _table(src, keys, height: int, name: str):
 
 
 def _prov_div(p: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.models import Div
 
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in p.items())
@@ -277,6 +281,7 @@ def _prov_div(p: dict):
 
 
 def _sweep_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.layouts import column, row
     from bokeh.models import ColumnDataSource, CustomJS, Div
     from bokeh.plotting import figure
@@ -368,6 +373,7 @@ def _sweep_views(data: dict):
 
 
 def _sensitivity_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.layouts import column
     from bokeh.models import ColumnDataSource, Whisker
     from bokeh.plotting import figure
@@ -397,6 +403,7 @@ def _sensitivity_views(data: dict):
 
 
 def _worstcase_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.layouts import column
     from bokeh.models import ColumnDataSource
     from bokeh.plotting import figure
@@ -427,6 +434,7 @@ def _worstcase_views(data: dict):
 
 
 def _tune_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.layouts import column
     from bokeh.models import ColumnDataSource
     from bokeh.plotting import figure
@@ -451,6 +459,7 @@ def _tune_views(data: dict):
 
 
 def _margin_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.layouts import column
     from bokeh.models import Div
     from bokeh.plotting import figure
@@ -470,6 +479,7 @@ def _margin_views(data: dict):
 
 
 def _paper_views(data: dict):
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.models import ColumnDataSource
 
     m = data["metrics"]
@@ -492,6 +502,7 @@ _CDN_ROOT = "https://cdn.bokeh.org/bokeh/release/"
 
 def _bokeh_js(js_dir: str) -> str:
     """Copy BokehJS (the files the CDN resources name) into js_dir once; returns js_dir."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import shutil
 
     import bokeh
@@ -512,6 +523,7 @@ def write_page(d: str, out: str | None = None, js_dir: str | None = None) -> str
     """Write the explorer page of study directory ``d`` (default ``d/explore.html``); returns its path. Raises
     NotAStudy for a directory of no known kind. ``js_dir``: BokehJS is copied there once and the page refers to it
     (the pages of one report share it); None: inlined, the page stands alone."""
+    # deferred: an optional or heavy dependency, loaded on use
     from bokeh.embed import file_html
     from bokeh.layouts import column
     from bokeh.models import Div

@@ -230,6 +230,7 @@ def main(argv=None) -> int:
         print(f"afsmc report: error: {exc}", file=sys.stderr)
         return 2
     if args.html:
+        # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
         from afsmc_jax.app.explore import write_index
 
         print(f"wrote {write_index(args.results, _sections(args.results))}")

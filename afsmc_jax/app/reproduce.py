@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from afsmc_jax.runtime.fileio import publish_dir, staging_dir
+from afsmc_jax.runtime.fileio import OutputError, check_out, owned, publish_dir, staging_dir
 
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc")
 LABELS = {"afsmc": "AFSMC", "smc": "SMC (sign)", "smc_sat": "SMC (boundary layer)", "fsmc": "fixed fuzzy SMC"}
@@ -40,6 +40,7 @@ FIGS = [
 def run_all(kinds=KINDS):
     """Every controller twice: the whole run, recorded at every step (the figures), then the metrics only over the
     steady window, which starts after the reaching phase measured in the first pass (:func:`steady_window`)."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import dataclasses
 
     from afsmc_jax.config import build_run, load_config
@@ -82,6 +83,7 @@ def sampled_noisy(kind: str, t_from: float) -> dict:
     """The same steady window of the paper's scenario with the controller sampled at 1 kHz (zero-order hold) and the
     sensor noise of the realism setting "sensors" (core/realism.py): whether "chattering removed" survives what a
     real loop adds. {"hf_frac_u2", "rms_e_theta2", "status", "sets"}."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     import json as _json
 
     from afsmc_jax.config import build_run, load_config
@@ -122,6 +124,7 @@ def desired(traj):
     t = traj["t"]
     th2d = np.pi * t / 180
     th1d = np.full_like(t, 2 * np.pi / 3)
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
@@ -158,9 +161,11 @@ def _plot_one(ax, traj, name, label, color, t_from=None):
 
 
 def make_figures(runs, out):
+    # deferred: an optional or heavy dependency, loaded on use
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: an optional or heavy dependency, loaded on use
     import matplotlib.pyplot as plt
 
     for name, title, ylabel in FIGS:
@@ -200,6 +205,7 @@ def _fmt(x):
 
 def _rk4_limit_s() -> float:
     """The linearised RK4 step limit of the paper's loop at its start [s] (core/stability)."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.config import build_run, load_config
     from afsmc_jax.core.stability import stable_dt_estimate
 
@@ -208,6 +214,7 @@ def _rk4_limit_s() -> float:
 
 def write_report(runs, out):
     """REPORT.md of the paper's runs; the numbers its sentences derive are recorded in quoted.json beside it."""
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.runtime.quoted import Quoted
 
     q = Quoted()
@@ -230,6 +237,7 @@ def write_report(runs, out):
     th2d, _, _ = desired(traj)
     e2 = traj["z"][:, 1] - th2d
     e2_end = e2[-1]
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
@@ -375,7 +383,7 @@ def main(argv=None) -> int:
         help=f"output directory (default: {DEFAULT_OUT}; only with the default is results/REPORT.md reassembled)",
     )
     args = ap.parse_args(argv)
-    from afsmc_jax.runtime.fileio import OutputError, check_out, owned
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.runtime.provenance import versions
 
     out = os.path.abspath(args.out)
@@ -399,6 +407,7 @@ def main(argv=None) -> int:
         publish_dir(tmp, out, command="afsmc reproduce")  # its own stale outputs go, nothing else
     print(f"wrote {len(owned(out))} files to {args.out}")
     if out == os.path.abspath(DEFAULT_OUT):  # the top-level report only beside the default output, in results/
+        # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
         from afsmc_jax.app import report
 
         print(f"wrote {report.write(os.path.dirname(out), allow_mixed=True)}")  # one section updated

@@ -16,6 +16,7 @@ from afsmc_jax.app.common import error
 
 
 def _parser() -> argparse.ArgumentParser:
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.studies.sensitivity.analysis import POLICIES
     from afsmc_jax.studies.sensitivity.outputs import DEFAULT_METRICS
 
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         return error(f"--conf must be in (0, 1), got {args.conf}")
     if args.seed < 0:
         return error(f"--seed must be >= 0, got {args.seed}")
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.studies.sensitivity import SweepDataError, analyze_sweep
 
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()] if args.metrics else None

@@ -8,6 +8,7 @@ import os
 import sys
 
 from afsmc_jax.app.common import add_config_arguments, add_resume_arguments, error
+from afsmc_jax.runtime.hostdevices import use_all_cores
 
 EXIT_ENGINE = 1  # the engine broke off (scheduler gone); finished chunks kept, rerun to resume
 
@@ -58,18 +59,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from afsmc_jax.runtime.hostdevices import use_all_cores
-
     use_all_cores()  # before JAX starts: one host device per core
     args = _parser().parse_args(argv)
     from afsmc_jax.config import ConfigError  # deferred: JAX loads once the arguments parse
 
     try:  # hand freed Arrow buffers back to the OS at once (jemalloc keeps them ~1 s): RSS then tracks what is in use
+        # deferred: an optional or heavy dependency, loaded on use
         import pyarrow
 
         pyarrow.jemalloc_set_decay_ms(0)
     except Exception:  # another allocator (no jemalloc in this build): nothing to tune
         pass
+    # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
     from afsmc_jax.studies.sampling import load_sweep
     from afsmc_jax.studies.sweep import DaskEngine, EngineError, require_dask, run_sweep
 

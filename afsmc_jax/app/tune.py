@@ -9,6 +9,7 @@ import sys
 
 from afsmc_jax.app.common import add_config_arguments, add_resume_arguments, error
 from afsmc_jax.runtime.fileio import OutputError, check_out
+from afsmc_jax.runtime.hostdevices import use_all_cores
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,8 +29,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from afsmc_jax.runtime.hostdevices import use_all_cores
-
     use_all_cores()  # before JAX starts: one host device per core (the held-out sweeps use them)
     args = _parser().parse_args(argv)
     from afsmc_jax.config import ConfigError  # deferred: JAX loads once the arguments parse
@@ -57,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     if "worstcase" in comp:
+        # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
         from afsmc_jax.studies.tune.minmax import describe
 
         print("afsmc tune: " + describe(comp["worstcase"]).replace("\n", "\nafsmc tune: "), file=sys.stderr)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import os
 
-from afsmc_jax.core.nmode import MAX_MODES
 from afsmc_jax.runtime.fileio import OutputError, check_out
 from afsmc_jax.runtime.hostdevices import use_all_cores
 
@@ -72,6 +71,8 @@ def check_args(ap: argparse.ArgumentParser, args) -> tuple[list[int], list[int]]
     ):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    # deferred: afsmc bench --help answers without JAX
+    from afsmc_jax.core.nmode import MAX_MODES
 
     try:
         modes = [int(n) for n in args.modes.split(",")]

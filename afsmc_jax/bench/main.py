@@ -212,7 +212,7 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
         write_outputs(res, tmp)
         publish_dir(tmp, out, last="REPORT.md", command=res.get("command", "afsmc bench"))
     if out == os.path.abspath(DEFAULT_OUT):  # the top-level report only beside the default output, in results/
-        from afsmc_jax.app import report
+        from afsmc_jax.app import report  # deferred: the report assembler, only for the default output
 
         print(f"wrote {report.write(os.path.dirname(out), allow_mixed=True)}")  # one section updated
     return 0

@@ -81,8 +81,8 @@ def library(name: str, source: str, openmp: bool = False, ffi: bool = False) -> 
     includes = ["-I", HERE, "-I", os.path.dirname(os.path.abspath(source))]
     jaxlib_version = ""
     if ffi:
-        import jax.ffi
-        import jaxlib
+        import jax.ffi  # deferred: only a build against the FFI headers needs JAX
+        import jaxlib  # deferred: as jax.ffi
 
         includes += ["-I", jax.ffi.include_dir()]
         jaxlib_version = jaxlib.__version__

@@ -153,7 +153,7 @@ def stamp_versions(root: str) -> list[str]:
                 with open(os.path.join(root, "versions.json")) as fh:
                     record = json.load(fh)
             except (OSError, ValueError):
-                from afsmc_jax.runtime.provenance import versions
+                from afsmc_jax.runtime.provenance import versions  # deferred: loads JAX, not needed by --help
 
                 record = versions()
         data["versions"] = record

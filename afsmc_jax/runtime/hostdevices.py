@@ -21,7 +21,7 @@ def use_all_cores() -> int | None:
         return None
     if "jax" in sys.modules:  # without JAX imported no backend has started (and this does not import it)
         try:
-            from jax._src import xla_bridge
+            from jax._src import xla_bridge  # deferred: JAX must not load before the flag is set
 
             if xla_bridge.backends_are_initialized():
                 return None

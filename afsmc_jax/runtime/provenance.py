@@ -121,7 +121,7 @@ def versions() -> dict:
 
 def _jaxlib_version():
     try:
-        import jaxlib
+        import jaxlib  # deferred: guarded, an install without it still records versions
 
         return jaxlib.__version__
     except Exception:  # pragma: no cover

@@ -25,7 +25,7 @@ import numpy as np
 
 def _salib():
     try:
-        from SALib.analyze import morris, sobol
+        from SALib.analyze import morris, sobol  # deferred: an optional dependency (the sensitivity extra)
     except ImportError:  # pragma: no cover - SALib is in the sensitivity and test extras
         raise ImportError('the sensitivity analysis needs SALib: pip install "afsmc_jax[sensitivity]"') from None
     return sobol, morris

@@ -15,7 +15,6 @@ import os
 
 import numpy as np
 
-from afsmc_jax.studies.sampling import SA_DESIGNS, config_hash, design_units, draw, parse_sweep
 from afsmc_jax.studies.sensitivity.analysis import SensitivityData
 
 MANIFEST = "manifest.json"
@@ -29,12 +28,16 @@ class SweepDataError(ValueError):
 
 def spec_from_manifest(man: dict):
     """The :class:`~afsmc_jax.studies.sampling.SweepSpec` a sweep ran, from its manifest's resolved spec."""
+    # deferred: afsmc sensitivity --help reads this package without JAX
+    from afsmc_jax.studies.sampling import parse_sweep
+
     raw = man["spec"]
     return parse_sweep({**copy.deepcopy(raw["base"]), "sweep": dict(raw["sweep"]), "sample": dict(raw["sample"])})
 
 
 def _read_table(out: str):
-    import pandas as pd  # deferred: an optional or heavy dependency, loaded on use
+    # deferred: afsmc sensitivity --help reads this package without JAX
+    import pandas as pd
 
     for name in TABLES:
         path = os.path.join(out, name)
@@ -54,6 +57,9 @@ def _read_table(out: str):
 
 def load_sweep_data(out: str) -> SensitivityData:
     """The design, metrics, failures (status != ok) and indicator columns of the sweep in ``out``."""
+    # deferred: afsmc sensitivity --help reads this package without JAX
+    from afsmc_jax.studies.sampling import SA_DESIGNS, config_hash, design_units, draw
+
     mpath = os.path.join(out, MANIFEST)
     try:
         with open(mpath) as fh:
@@ -80,7 +86,8 @@ def load_sweep_data(out: str) -> SensitivityData:
                 f"{out}/{table}: the values of {name} differ from the design of its manifest "
                 "(written by another version of the sampler?)"
             )
-    from pandas.api.types import is_numeric_dtype  # deferred: an optional or heavy dependency, loaded on use
+    # deferred: afsmc sensitivity --help reads this package without JAX
+    from pandas.api.types import is_numeric_dtype
 
     status = df["status"]  # names ("ok", ...) in the files; integer codes (0 = ok) if a table keeps them
     failed = (status.to_numpy() != 0) if is_numeric_dtype(status) else (status.astype(str) != "ok").to_numpy()

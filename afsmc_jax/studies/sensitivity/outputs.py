@@ -18,10 +18,6 @@ import os
 import time
 
 from afsmc_jax.runtime import fileio
-from afsmc_jax.runtime.provenance import versions
-from afsmc_jax.studies.sensitivity.analysis import analyze
-from afsmc_jax.studies.sensitivity.load import load_sweep_data
-from afsmc_jax.studies.sensitivity.plots import plot_convergence, plot_indices
 
 JSON = "sensitivity.json"
 CSV = "sensitivity.csv"
@@ -122,6 +118,9 @@ def _fmt(x) -> str:
 
 def write_outputs(result: dict, out: str) -> list[str]:
     """Write :data:`FILES` into the directory ``out`` (created if needed); returns their paths."""
+    # deferred: afsmc sensitivity --help reads this module without JAX
+    from afsmc_jax.studies.sensitivity.plots import plot_convergence, plot_indices
+
     os.makedirs(out, exist_ok=True)
     fileio.write_json(os.path.join(out, JSON), result)
     sio = io.StringIO()
@@ -149,6 +148,11 @@ def analyze_sweep(
     """Analyse the finished Sobol' / Morris sweep in ``out`` and write :data:`FILES` there (the step to run at the
     end of such a sweep). ``metrics``: metric columns (default: :data:`DEFAULT_METRICS` present in the sweep);
     raises :class:`~afsmc_jax.studies.sensitivity.load.SweepDataError` (not such a sweep) or KeyError (a metric)."""
+    # deferred: afsmc sensitivity --help reads this module without JAX
+    from afsmc_jax.runtime.provenance import versions
+    from afsmc_jax.studies.sensitivity.analysis import analyze
+    from afsmc_jax.studies.sensitivity.load import load_sweep_data
+
     t0 = time.perf_counter()
     data = load_sweep_data(out)
     chosen = choose_metrics(data.metrics, metrics)

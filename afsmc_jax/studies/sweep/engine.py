@@ -144,8 +144,6 @@ class DaskEngine:
         if not self.own:
             return False
         if etype is EngineError:  # the lost scheduler is reported once, by us, not by distributed's tracebacks
-            import logging
-
             for name in ("distributed", "distributed.client"):
                 logging.getLogger(name).setLevel(logging.CRITICAL)
         for x in (self.client, self.cluster):

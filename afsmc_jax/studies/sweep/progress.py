@@ -22,7 +22,7 @@ class Progress:
         self.t0 = self.last = time.perf_counter()
         self.bar = None
         if stream is not None and todo_samples and hasattr(stream, "isatty") and stream.isatty():
-            from tqdm import tqdm
+            from tqdm import tqdm  # deferred: only a terminal shows a bar
 
             self.bar = tqdm(
                 total=todo_samples,

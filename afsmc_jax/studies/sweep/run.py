@@ -15,6 +15,7 @@ assembled (:mod:`afsmc_jax.studies.sweep.outputs`).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import io
 import json
 import os
@@ -120,8 +121,6 @@ def prepare(
         ("sweep.save_trajectories.by", spec.options["save_trajectories"]["by"]),
     ):
         if name not in mnames:
-            import difflib
-
             hint = difflib.get_close_matches(name, mnames, n=1)
             tip = f" (did you mean '{hint[0]}'?)" if hint else ""
             raise ConfigError(key, f"{key}: unknown metric column {name!r}{tip}; columns: {', '.join(mnames)}")
@@ -251,7 +250,7 @@ def run_sweep(
 
 def _sensitivity(spec, out: str, progress) -> None:
     try:
-        from afsmc_jax.studies.sensitivity import analyze_sweep
+        from afsmc_jax.studies.sensitivity import analyze_sweep  # deferred: sensitivity reads sweeps (a cycle)
 
         analyze_sweep(out, spec.options.get("plot_metrics") or None)
     except ImportError as exc:  # SALib is the optional extra "sensitivity"

@@ -30,6 +30,7 @@ from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
 from afsmc_jax.studies.sampling import nominal, parse_sweep
 from afsmc_jax.studies.tune.space import ParamSpace, Tunable, init_raw
+from afsmc_jax.studies.worstcase.box import box_of
 from afsmc_jax.studies.worstcase.spec import ascent_optimizer
 
 # The gains a tuner may move: those the built-in kinds declare (core/controllers.py, Controller.bounds) and the
@@ -381,8 +382,6 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
         ck = checkpoint_for(setup, sc0, samples=opts["train"]) if opts["checkpoint"] == "auto" else opts["checkpoint"]
         setup = dataclasses.replace(setup, checkpoint=ck)
     if opts["minmax"] is not None:
-        from afsmc_jax.studies.worstcase.box import box_of
-
         box_of(train, opts["minmax"]["coverage"])  # a box to search (no "choice" table, some spread)
     scales = None
     if opts["scales"] != "auto":

@@ -233,7 +233,7 @@ def optimise(ts: TuneSpec, progress=sys.stderr, checkpoint=None) -> TuneResult:
     tty = bool(progress) and hasattr(progress, "isatty") and progress.isatty()
     bar = None
     if tty:  # a progress bar on a terminal (iterations/s, ETA, losses); plain lines in a log
-        from tqdm import tqdm
+        from tqdm import tqdm  # deferred: only a terminal shows a bar
 
         bar = tqdm(total=total + 1, unit="it", desc="afsmc tune", file=progress)
     start, first = time.perf_counter(), 0

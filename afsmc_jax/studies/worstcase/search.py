@@ -81,8 +81,6 @@ def problem(ws, scales=None) -> Problem:
     ck = ws.options["checkpoint"]
     if ws.mode == "reverse" and ck != "off":
         if ck == "auto":  # every step rematerialised if the starts' stored steps fit, else sqrt(n) nested blocks
-            from afsmc_jax.studies.sampling import nominal
-
             ck = checkpoint_for(setup, nominal(ws.sweep)[1], samples=ws.options["starts"])
         setup = dataclasses.replace(setup, checkpoint=ck)
     obj = ws.objective
