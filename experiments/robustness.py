@@ -390,6 +390,25 @@ def scenario_rows(results: dict, name: str) -> list[str]:
     return rows
 
 
+def settled_line(results: dict, name: str, tr: float, tf: float) -> str | None:
+    """The settled-window sentence of a scenario from its summaries' steady_window (None for sweeps made before
+    the settle measurement): per controller, the ok samples settled over the window, with the Wilson interval."""
+    parts = []
+    for kind in KINDS:
+        sw = results[(name, kind)]["res"].summary.get("steady_window")
+        if not sw or sw.get("n_settled") is None or not sw["of_ok"]:
+            return None
+        lo, hi = sw["settled_fraction_wilson95"]
+        parts.append(f"{LABELS[kind]} {sw['n_settled']} of {sw['of_ok']} [{_pct(lo)}, {_pct(hi)}]")
+    sw = results[(name, KINDS[0])]["res"].summary["steady_window"]
+    return (
+        f"Settled over {tr:g}-{tf:g} s (summary.json `steady_window`: the RMS error of each boom angle within "
+        f"{100 * sw['drift']:g} % between the window's halves, or below {sw['e_floor_rad']:g} rad), of the ok samples: "
+        + "; ".join(parts)
+        + ". Where this is far below all, the window's statistics depend on where it starts.\n"
+    )
+
+
 def reach_stats(results: dict, name: str, kind: str) -> dict:
     r = results[("reach:" + name, kind)]
     t = r["res"].table
@@ -565,6 +584,9 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         L.append(f"Tracking over {tr:g}-{tf:g} s (samples that did not fail):\n")
         L.append(header)
         L.extend(scenario_rows(results, name))
+        settled = settled_line(results, name, tr, tf)
+        if settled:
+            L.append("\n" + settled)
         L.append(f"\n![CDF of {METRIC}](cdf_{name}.png)\n")
         spec = results[(name, "afsmc")]["spec"]
         dsc = data["scenarios"][name] = {}

@@ -138,7 +138,7 @@ def main(argv=None) -> int:
         check_out(out)
     except OutputError as exc:
         ap.error(str(exc))
-    configs, walls, results, cost = {}, {}, {}, {}
+    configs, walls, results, cost, settled = {}, {}, {}, {}, {}
     t_all = time.perf_counter()
     for kind in KINDS:
         data = {}
@@ -148,7 +148,9 @@ def main(argv=None) -> int:
             configs[f"{kind}/{phase}"] = cfg
             d = os.path.join(os.path.abspath(args.work), kind, phase)
             t0 = time.perf_counter()
-            run_sweep(spec, d, fresh=args.fresh, progress=sys.stderr)
+            swept = run_sweep(spec, d, fresh=args.fresh, progress=sys.stderr)
+            if phase == "steady" and swept.summary.get("steady_window"):  # the settle measurement of its window
+                settled[kind] = swept.summary["steady_window"]
             walls[f"{kind}/{phase}"] = dict(
                 samples=spec.n, t_final=PHASES[phase]["t_final"], wall_s=time.perf_counter() - t0
             )
@@ -182,6 +184,7 @@ def main(argv=None) -> int:
     total = time.perf_counter() - t_all
     summary = _summary(results, walls, cost, total, args)
     summary["linearised_large_n"] = big
+    summary["settled_steady_window"] = settled  # per controller: the steady sweep's summary.json steady_window
     with staging_dir(out) as tmp:
         for kind in KINDS:
             write_outputs(results[kind], os.path.join(tmp, kind))
@@ -320,6 +323,19 @@ def _report(s: dict, results: dict, args) -> str:
         f"the {PHASES['steady']['t_final']:g} s run) on all samples; each metric on the Saltelli rows none of "
         "whose samples failed (the metric's sensitivity among the runs that survive).\n"
     )
+    sw = s.get("settled_steady_window") or {}
+    if sw and all(v.get("n_settled") is not None and v["of_ok"] for v in sw.values()):
+        w.append(
+            "Settled over the steady window (the sweep's `steady_window`: the RMS error of each boom angle within "
+            f"{100 * next(iter(sw.values()))['drift']:g} % between the window's halves), of the samples that did not "
+            "fail: "
+            + "; ".join(
+                f"{k}: {v['n_settled']} of {v['of_ok']} [{100 * v['settled_fraction_wilson95'][0]:.1f} %, "
+                f"{100 * v['settled_fraction_wilson95'][1]:.1f} %]"
+                for k, v in sw.items()
+            )
+            + ". The steady indices rest on that fraction.\n"
+        )
     w.append("| factor | distribution |\n|---|---|")
     for f, t in FACTORS.items():
         dist = t["dist"] + " " + ", ".join(f"{k} = {v:g}" for k, v in t.items() if k not in ("dist", "feed"))
