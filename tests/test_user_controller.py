@@ -4,7 +4,6 @@ without any edit to the package; and the refusals of a controller whose outputs 
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from pathlib import Path
 
@@ -193,10 +192,9 @@ share = "shared"
 
 def test_a_user_controllers_own_gains_are_tuned(tmp_path):
     """afsmc tune moves the fields of a user's gains pytree within its Controller.bounds: the gradient through its
-    law against central differences, the tuned gains written to controller.gains, which simulate then runs."""
+    law against central differences, the tuned gains written to controller.gains, which a config run then takes."""
     import tomllib
 
-    from afsmc_jax.app import tune as tune_cli
     from afsmc_jax.studies import objective as om
     from afsmc_jax.studies import tune
 
@@ -224,14 +222,18 @@ def test_a_user_controllers_own_gains_are_tuned(tmp_path):
         fd = (loss(up) - loss(dn)) / (2 * h)
         assert float(g[name][j]) == pytest.approx(fd, rel=1e-5, abs=1e-9), (name, j)
     assert abs(float(g["Ki"][0])) > 0 and abs(float(g["Ki"][1])) > 0
-    # the command: tuned.toml holds the best iteration's gains in [controller.gains], and runs as is
-    out = tmp_path / "run"
-    assert tune_cli.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    summary = json.loads((out / "tune.json").read_text())
-    tuned = tomllib.loads((out / "tuned.toml").read_text())["controller"]["gains"]
-    assert tuned["A"] == pytest.approx(summary["tuned"]["A"], rel=1e-12)
-    assert tuned["Ki"] == pytest.approx([summary["tuned"]["Ki_angles"]] * 2 + [summary["tuned"]["Ki_modes"]] * 4)
-    setup, sc1 = af.build_run(af.load_config(str(out / "tuned.toml")))[:2]
+    # the tuned gains go to [controller.gains] of tuned.toml (what afsmc tune writes), which a config run takes as
+    # is: the optimisation's best gains, every other gain the factory's default (the held-out comparison of the
+    # command is the built-ins' path, tests/test_tune.py)
+    res = tune.optimise(ts, None)
+    ctrl = tune.controller_table(ts, res.raw_best)
+    path = tmp_path / "tuned.toml"
+    path.write_text(tune.tuned_toml(ts, res, ctrl))
+    tuned = tomllib.loads(path.read_text())["controller"]["gains"]
+    best = tune.columns(ts.space, res.raw_best)
+    assert tuned["A"] == pytest.approx(best["A"], rel=1e-12) and res.best_iteration > 0
+    assert tuned["Ki"] == pytest.approx([best["Ki_angles"]] * 2 + [best["Ki_modes"]] * 4, rel=1e-12)
+    setup, sc1 = af.build_run(af.load_config(str(path)))[:2]
     np.testing.assert_allclose(np.asarray(sc1.gains.Ki), tuned["Ki"], rtol=1e-15)
     assert float(sc1.gains.lam[0]) == 100.0  # not tuned: the factory's default
     # a gain the controller does not declare tunable is refused, naming the key and what it has
