@@ -118,21 +118,35 @@ def test_outputs_of_the_wrong_shape_are_refused_by_name(wrong, shown):
 
 
 def test_user_controller_in_a_sweep(mine, tmp_path):
-    # a config names it by import path; the sweep batches its own gains pytree and runs the samples
-    toml = tmp_path / "sweep.toml"
-    toml.write_text(
+    # a config names it by import path; the sweep batches its own gains pytree and runs the samples, and
+    # sample."gains.<field>" (and [i]) set the fields of that pytree per sample
+    import tomllib
+
+    from afsmc_jax.studies import sampling
+
+    text = (
         '[controller]\nkind = "my_controller:factory"\n[sim]\nt_final = 0.05\n[sweep]\nn = 3\nchunk_size = 3\n'
         '[sample."estimate.a_B"]\ndist = "uniform"\nlow = 0.7\nhigh = 0.9\n'
+        '[sample."gains.Ki"]\ndist = "uniform"\nlow = 0.0\nhigh = 3.0e5\n'
+        '[sample."gains.lam[1]"]\ndist = "uniform"\nlow = 50.0\nhigh = 150.0\n'
     )
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(text)
     out = tmp_path / "sweep"
     assert sweep_cli.main(["--config", str(toml), "--out", str(out), "--quiet"]) == 0
     df = af.load_samples(str(out))
-    assert len(df) == 3 and (df["status"] == "ok").all()
-    # each sample is the single run at its a_B
+    assert len(df) == 3 and (df["status"] == "ok").all() and df["gains.Ki"].nunique() == 3
+    # each sample is the single run at its a_B, with its gains replaced by hand
     setup, sc = _base("controller.kind=my_controller:factory", "sim.t_final=0.05")
-    for a_b, rms in zip(df["estimate.a_B"], df["rms_e_theta2"], strict=True):
-        one = af.simulate(setup, sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=jnp.asarray(a_b))))
+    cols = ("estimate.a_B", "gains.Ki", "gains.lam[1]", "rms_e_theta2")
+    for a_b, ki, lam1, rms in zip(*(df[c] for c in cols), strict=True):
+        g = dataclasses.replace(sc.gains, Ki=jnp.full(6, ki), lam=sc.gains.lam.at[1].set(lam1))
+        est = dataclasses.replace(sc.estimate, a_B=jnp.asarray(a_b))
+        one = af.simulate(setup, sc._replace(estimate=est, gains=g))
         assert rms == pytest.approx(float(np.sqrt(one.metrics.sum_e2[1] / one.metrics.n)), rel=1e-9)
+    # a field its pytree does not have is refused, naming the ones it has
+    with pytest.raises(ConfigError, match=r"unknown sample target 'gains\.K'.*gains\.Ki"):
+        sampling.parse_sweep(tomllib.loads(text.replace('"gains.Ki"', '"gains.K"')))
 
 
 def test_the_shipped_example_is_the_docs_code_and_controller_gains_sets_its_fields():

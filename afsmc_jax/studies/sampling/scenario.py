@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax import config as cfgmod
+from afsmc_jax.core.controllers import replace_gains
 from afsmc_jax.core.params import BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, as_arrays
 from afsmc_jax.studies.sampling.design import INDEX
@@ -84,7 +85,11 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
             k: np.broadcast_to(
                 np.asarray(getattr(sc.gains, k), np.float64), (B, *np.shape(getattr(sc.gains, k)))
             ).copy()
-            for k in (() if own_gains else (*GAIN_VECTORS, "centers", "widths"))
+            for k in (
+                {p.field for p in spec.params if p.section == "gains"}
+                if own_gains
+                else (*GAIN_VECTORS, "centers", "widths")
+            )  # fmt: skip
         },
         "z0": _batched(sc.z0, B),
         "zdot0": _batched(sc.zdot0, B),
@@ -128,7 +133,10 @@ def scenario_batch(spec: SweepSpec, values: dict[str, np.ndarray]):
         model=BoomParams(**{k: cast(v) for k, v in leaves["model"].items()}),
         estimate=Estimate(**{k: cast(v) for k, v in leaves["estimate"].items()}),
         gains=(
-            jax.tree_util.tree_map(lambda x: cast(_batched(x, B)), sc.gains)
+            replace_gains(
+                jax.tree_util.tree_map(lambda x: cast(_batched(x, B)), sc.gains),
+                **{k: cast(v) for k, v in leaves["gains"].items()},  # the sampled fields of its own pytree
+            )
             if own_gains
             else Gains(**{k: cast(v) for k, v in leaves["gains"].items()})
         ),

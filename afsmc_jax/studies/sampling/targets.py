@@ -6,7 +6,8 @@ its physical range (checked by :mod:`afsmc_jax.studies.sampling.spec`, applied b
                                            "model" (only the controller's model) or "both"
     estimate.<a_D|a_C|a_B>                  model-error factors D_hat = a_D D, C_hat = a_C C, B_hat = a_B B
     gains.<lam|A|K|phi|gamma|widths>        shared by the six axes; gains.lam[i] for axis i (i = 0..5), which
-                                           wins over the shared one; gains.widths[i] sets all five sets of axis i
+                                           wins over the shared one; gains.widths[i] sets all five sets of axis i;
+                                           a controller with its own gains pytree: its per-axis fields (gains.Ki)
     initial.<z0|zdot0>[i]                   one coordinate of the initial state
     plant.zeta[j]                           the damping ratio of mode j = 0..3 only (plant.zeta: all four)
 
@@ -25,8 +26,11 @@ from __future__ import annotations
 import dataclasses
 import re
 
+import numpy as np
+
 from afsmc_jax.config import schema
 from afsmc_jax.config.checks import ConfigError, did_you_mean
+from afsmc_jax.core.controllers import gain_fields, resolve
 from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, BoomParams
 
 # Physical range of each target: (lower bound, lower bound allowed?) -- upper bounds are +inf except z0/zdot0.
@@ -58,14 +62,28 @@ def axes(section: str, base: dict | None) -> int:
     return 2 + 2 * int(base[which]["modes"])
 
 
+def gain_targets(base: dict | None) -> tuple[str, ...]:
+    """The gains a sample may set: the built-in Gains' vectors and widths, or, for a controller.kind with its own
+    gains pytree (Controller.gains), its fields of one value per axis."""
+    if base is None:
+        return (*GAIN_VECTORS, "widths")
+    law = resolve(base["controller"]["kind"])
+    if law.gains is None:
+        return (*GAIN_VECTORS, "widths")
+    n = axes("gains", base)
+    g = law.gains(n)
+    return tuple(k for k in gain_fields(g) if np.shape(getattr(g, k)) == (n,))
+
+
 def parse_target(key: str, name: str, base: dict | None = None) -> tuple[str, str, int | None]:
-    """Check a target name against the nominal config ``base`` (its numbers of modes; None: the paper's 2);
-    returns (section, field, index)."""
+    """Check a target name against the nominal config ``base`` (its numbers of modes and its controller; None: the
+    paper's 2 and the built-in gains); returns (section, field, index)."""
     m = _TARGET_RE.match(name)
+    gains = gain_targets(base)
     known = (
         [f"plant.{k}" for k in PLANT_FIELDS]
         + [f"estimate.{k}" for k in ESTIMATE_FIELDS]
-        + [f"gains.{k}" for k in (*GAIN_VECTORS, "widths")]
+        + [f"gains.{k}" for k in gains]
         + ["initial.z0[i]", "initial.zdot0[i]"]
         + list(REALISM_TARGETS)
     )
@@ -81,7 +99,7 @@ def parse_target(key: str, name: str, base: dict | None = None) -> tuple[str, st
     fields = {
         "plant": PLANT_FIELDS,
         "estimate": ESTIMATE_FIELDS,
-        "gains": (*GAIN_VECTORS, "widths"),
+        "gains": gains,
         "initial": ("z0", "zdot0"),
     }
     base_name = f"{section}.{field}"
