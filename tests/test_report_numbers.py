@@ -16,17 +16,10 @@ import report_numbers as rn  # noqa: E402
 
 RESULTS = os.path.join(ROOT, "results")
 
-# Numbers of the committed reports that their data do not hold, per section: the reports made at code aa75f9d,
-# before their generators recorded the numbers they derive (quoted.json). A new unsupported number fails the test;
-# the next rerun of results/ (afsmc report) leaves none, and this table is then emptied.
-KNOWN = {
-    "ablations": {"-9.6e-06"},
-    "boundary": {"4e-5", "61"},
-    "modes": {"0.00054", "0.00089", "0.00097", "0.052"},
-    "paper": {"-1.08", "1.05e+04", "180", "2.54e+06", "2.84", "20", "4.4", "9.1e+03"},
-    "sensitivity": {"2048", "4096"},
-    "bench": {"0.54", "0.75", "1.72", "15", "3.71", "6.3"},
-}
+# Numbers of the committed reports that their data do not hold, per section: none since the rerun of every section
+# at one commit (a1fa305), whose generators record the numbers they derive (quoted.json). A section listed here
+# would be a known exception, named with its numbers; a new unsupported number fails the test.
+KNOWN: dict[str, set[str]] = {}
 
 
 def _section(tmp_path, report: str, data: dict) -> str:
