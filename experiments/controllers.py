@@ -261,6 +261,10 @@ def _wins(rows: dict, paired_rows: dict) -> list[str]:
             out.append(f"- {label}: no controller has a sample ok")
             continue
         best = min(have, key=have.get)
+        tied = sorted(k for k, v in have.items() if _g(v) == _g(have[best]))  # equal at the printed precision
+        if len(tied) > 1:  # e.g. every controller at the actuator's limit: no winner to name
+            out.append(f"- {label}: a tie at {_g(have[best])} between {', '.join(tied)}")
+            continue
         out.append(f"- lowest median {label}: **{best}** ({_g(have[best])}; the AFSMC {_g(rows['afsmc'][m])})")
     for k, d in paired_rows.items():
         for m in ("iae", "hf_frac_u2", "rev_rate_u2"):

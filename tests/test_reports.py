@@ -77,3 +77,15 @@ def test_boundary_report_quotes_its_data_file():
     if nz:
         for key in ("fit", "ms", "both"):
             assert f"{nz[key]['std']:.3f} | {nz[key]['above']} / {nz['n_ok_status']}" in text, key
+
+
+def test_the_controller_comparison_names_no_winner_in_a_tie():
+    """Every controller at the actuator's limit (peak u = u_max) is a tie, not a win of the first one; a real minimum
+    is named with the AFSMC's value beside it."""
+    ctl = _experiment("controllers")
+    row = {m: 1.0 for m, _ in ctl.COLS}
+    rows = {"afsmc": {**row, "peak_u": 3e5}, "ntsm": {**row, "peak_u": 3e5, "ise": 0.5}, "pd": {**row, "peak_u": 3e5}}
+    lines = ctl._wins(rows, {})
+    peak = next(label for m, label in ctl.COLS if m == "peak_u")
+    assert f"- {peak}: a tie at 3e+05 between afsmc, ntsm, pd" in lines
+    assert any(line.startswith("- lowest median ISE [rad^2 s]: **ntsm** (0.5; the AFSMC 1)") for line in lines)
