@@ -135,7 +135,7 @@ def test_final_state_matches_jax(jax_result, numpy_result):
 
 
 def test_metrics_match_jax(jax_result, numpy_result):
-    assert set(METRIC_KEYS) == set(jax_result.metrics._fields)
+    assert METRIC_KEYS == jax_result.metrics._fields and set(METRIC_KEYS) <= set(numpy_result)  # every field filled
     for key in METRIC_KEYS:
         _close(numpy_result[key], getattr(jax_result.metrics, key), 1e-9, f"metrics.{key}")
 

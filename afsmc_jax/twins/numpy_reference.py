@@ -53,6 +53,7 @@ import numpy as np
 
 from afsmc_jax.core.filters import highpass_coefficients
 from afsmc_jax.core.metrics import REVERSAL_BAND
+from afsmc_jax.core.solution import Metrics
 
 N_DOF = 6
 N_RULES = 5
@@ -70,45 +71,9 @@ EXP_FLOOR = {8: -300.0, 4: -30.0, 2: -6.0}  # by itemsize; see BatchLoop.rhs
 
 _PLANT_FIELDS = ("m1", "m2", "m", "l1", "l2", "g", "EI1", "EI2", "zeta")
 
-METRIC_KEYS = (
-    "n",
-    "sum_e2",
-    "sum_ae",
-    "sum_tae",
-    "max_e",
-    "sum_pe2",
-    "max_pe",
-    "max_pe_norm",
-    "sum_u2",
-    "max_u",
-    "tv_u",
-    "u_prev",
-    "max_q",
-    "sum_q2",
-    "max_q_end",
-    "hp",
-    "sum_hp2",
-    "mean_u",
-    "m2_u",
-    "t_reach",
-    "rev_ext",
-    "rev_dir",
-    "n_rev",
-    "fit_n",
-    "fit_t",
-    "fit_tt",
-    "fit_y",
-    "fit_ty",
-    "ms_n",
-    "ms_t",
-    "ms_prev",
-    "ms_last",
-    "n_steady",
-    "sum_e2_steady",
-    "sum_pe2_steady",
-    "n_late",
-    "sum_e2_late",
-)
+# the reductions the twin computes: every field of the loop's Metrics (core/solution.py, the one place a metric is
+# defined); the twin fills each by its own arithmetic below
+METRIC_KEYS = Metrics._fields
 
 
 # ----------------------------------------------------------------------------------------------------------
