@@ -67,7 +67,6 @@ def test_simulate_writes_outputs(first_run, capsys):
 
 def test_config_file_and_replace_existing(first_run, tmp_path, monkeypatch, capsys):
     """--config works; an existing DIR gets both files replaced; dt beyond the stable estimate warns."""
-    import afsmc_jax.core.stability as stability
 
     _, out = first_run
     (out / "keep.txt").write_text("unrelated")
@@ -75,7 +74,9 @@ def test_config_file_and_replace_existing(first_run, tmp_path, monkeypatch, caps
     f = tmp_path / "short.toml"
     f.write_text(f"# short run\n[sim]\nt_final = {T_FINAL}\n[controller]\nlam = 100.0\n")
     # a pretend stability limit below dt: the warning path without compiling a second setup
-    monkeypatch.setattr(stability, "stable_dt_estimate", lambda setup, sc: 1.0e-4)
+    from afsmc_jax.core import warm
+
+    monkeypatch.setattr(warm, "stable_dt_warm", lambda setup, sc: 1.0e-4)  # what afsmc simulate reads (kept or not)
     capsys.readouterr()
     rc = cli.main(["simulate", "--config", str(f), "--out", str(out)])
     captured = capsys.readouterr()

@@ -146,12 +146,13 @@ def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from afsmc_jax.core.metrics import summarize
-    from afsmc_jax.core.simulate import simulate
     from afsmc_jax.core.solution import STATUS_NAMES
-    from afsmc_jax.core.stability import classify_failure, stable_dt_estimate
+    from afsmc_jax.core.stability import classify_failure
+    from afsmc_jax.core.warm import simulate_warm, stable_dt_warm
     from afsmc_jax.runtime.provenance import versions
 
-    dt_stable = float(stable_dt_estimate(setup, scenario))
+    # a second identical command traces nothing again: the exported run and the estimate (core/warm.py)
+    dt_stable = stable_dt_warm(setup, scenario)
     if setup.dt > dt_stable:
         print(
             f"afsmc: warning: sim.dt = {setup.dt:g} s exceeds the estimated stability limit {dt_stable:.3g} s of "
@@ -160,7 +161,7 @@ def _simulate(args: argparse.Namespace) -> int:
         )
 
     t0 = time.perf_counter()
-    sol = jax.block_until_ready(simulate(setup, scenario))
+    sol = jax.block_until_ready(simulate_warm(setup, scenario))
     wall = time.perf_counter() - t0
 
     status_code = int(sol.status)

@@ -33,7 +33,9 @@ class Backend(NamedTuple):
     supports(setup, sc) -> None | reason: every check, the scenario's (modes, dtype, platform) and the build's too;
     available() -> bool: whether it can run here at all; description() -> str: what it runs, or why not;
     make_step(setup, sc, xla_step) -> f(x, ode, state, t, i, status, t_fail) -> (x1, status, t_fail, (u, s)): the
-    step of one run, its constants computed once; ``xla_step`` is core's step of the same run, for derivatives.
+    step of one run, its constants computed once; ``xla_step`` is core's step of the same run, for derivatives;
+    targets: the names of the custom calls its step emits (a run exported with it, :mod:`afsmc_jax.core.warm`, names
+    them; ``available()`` registers them in a process).
     """
 
     name: str
@@ -42,6 +44,7 @@ class Backend(NamedTuple):
     available: Callable
     description: Callable
     make_step: Callable
+    targets: tuple = ()
 
 
 class KernelFallbackWarning(UserWarning):

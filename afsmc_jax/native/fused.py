@@ -336,4 +336,5 @@ BACKEND = Backend(
     available=available,
     description=description,
     make_step=make_step,
+    targets=(*_TARGETS.values(), *_ADJOINTS.values()),
 )

@@ -96,9 +96,7 @@ def records() -> dict:
 
 
 def versions() -> dict:
-    import matplotlib  # deferred: an optional or heavy dependency, loaded on use
-    import optax  # deferred: its version only, not worth its import time in every process
-
+    """The record of the code and the machine that make a result (versions.json, and inside every data file)."""
     return {
         "git": git_state(),
         "source": source_hash(),
@@ -107,8 +105,9 @@ def versions() -> dict:
         "jax": jax.__version__,
         "jaxlib": getattr(jax.lib, "__version__", None) or _jaxlib_version(),
         "numpy": np.__version__,
-        "optax": optax.__version__,
-        "matplotlib": matplotlib.__version__,
+        # the installed distributions' versions (importlib.metadata): no import of either, which costs 0.2 s
+        "optax": _dist_version("optax"),
+        "matplotlib": _dist_version("matplotlib"),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "machine": platform.machine(),

@@ -1,0 +1,99 @@
+"""The warm start of one run (afsmc_jax.core.warm): an exported run and a kept step-size estimate give exactly the
+numbers of a run traced afresh; the key follows every static choice and the shapes (and the values, for the
+estimate); a file that does not load is rebuilt; nothing is kept with the cache off or for a setup that cannot be
+keyed across processes."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+import afsmc_jax as af
+from afsmc_jax.core import backends, warm
+from afsmc_jax.core.stability import stable_dt_estimate
+
+SETS = ["sim.t_final=0.05", "sim.save_every=5"]
+
+
+def _run(*sets):
+    return af.build_run(af.load_config(None, [*SETS, *sets]))[:2]
+
+
+def _same(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b) and len(la) == len(lb)
+    for x, y in zip(la, lb, strict=True):
+        assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("AFSMC_CACHE_DIR", str(tmp_path / "cache"))
+    return tmp_path / "cache" / warm.SUBDIR
+
+
+def test_the_exported_run_is_the_run_and_a_second_call_traces_nothing(cache, monkeypatch):
+    setup, sc = _run()
+    ref = af.simulate(setup, sc)
+    first = warm.simulate_warm(setup, sc)  # exports, keeps, calls
+    _same(first, ref)
+    assert [p.suffix for p in cache.iterdir()] == [".run"]
+    monkeypatch.setattr(warm, "_exported", lambda *a: pytest.fail("exported again"))
+    _same(warm.simulate_warm(setup, sc), ref)  # deserialised: bit for bit the same
+    # another scenario of the same shapes (values do not enter the program): the same file, its own numbers
+    other = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B * 0.9))
+    _same(warm.simulate_warm(setup, other), af.simulate(setup, other))
+    assert len(list(cache.iterdir())) == 1
+
+
+def test_the_key_follows_the_static_choices_and_the_shapes(cache):
+    setup, sc = _run()
+    k = warm.key(setup, sc)
+    assert warm.key(*_run("sim.dt=5e-4")) != k and warm.key(*_run("controller.kind=smc_sat")) != k
+    assert warm.key(setup, sc._replace(z0=sc.z0.astype(np.float32))) != k  # a dtype
+    other = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B * 0.9))
+    assert warm.key(setup, other) == k and warm.key(setup, other, values=True) != warm.key(setup, sc, values=True)
+    # a controller object of this session (its functions' addresses in the repr): no key, nothing kept
+    law = af.Controller("mine", lambda g, z, zd: (), lambda *a: None)
+    assert warm.key(dataclasses.replace(setup, controller=af.ControllerSpec(kind=law)), sc) is None
+
+
+def test_a_file_that_does_not_load_is_rebuilt_and_the_cache_off_keeps_nothing(cache, monkeypatch):
+    setup, sc = _run()
+    ref = af.simulate(setup, sc)
+    cache.mkdir(parents=True)
+    bad = cache / f"{warm.key(setup, sc)}.run"
+    bad.write_bytes(b"not an exported run")
+    _same(warm.simulate_warm(setup, sc), ref)
+    assert bad.read_bytes() != b"not an exported run"
+    monkeypatch.setenv("AFSMC_CACHE_DIR", "off")
+    monkeypatch.setattr(warm, "_exported", lambda *a: pytest.fail("exported with the cache off"))
+    _same(warm.simulate_warm(setup, sc), ref)
+
+
+def test_the_kept_estimate_is_the_estimate_by_the_values(cache, monkeypatch):
+    setup, sc = _run()
+    dt = float(stable_dt_estimate(setup, sc))
+    assert warm.stable_dt_warm(setup, sc) == dt
+    monkeypatch.setattr(warm, "stable_dt_estimate", lambda *a: pytest.fail("estimated again"))
+    assert warm.stable_dt_warm(setup, sc) == dt
+    other = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B * 0.9))
+    with pytest.raises(pytest.fail.Exception):  # other values: estimated afresh, not read
+        warm.stable_dt_warm(setup, other)
+
+
+def test_a_fallback_is_recorded_on_a_warm_run_too(cache):
+    """The backend is chosen as for any run: the reason the fused step cannot run smc_sat is in the process's
+    record (versions.json) after an exported run as after a traced one."""
+    setup, sc = _run("controller.kind=smc_sat")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", backends.KernelFallbackWarning)  # warned once per process: maybe before
+        warm.simulate_warm(setup, sc)
+        backends._FALLBACKS.clear()  # as in a new process
+        warm.simulate_warm(setup, sc)  # deserialised
+    assert any("smc_sat" in r for r in backends.fallbacks()) and os.listdir(cache)
