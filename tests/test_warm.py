@@ -71,8 +71,14 @@ def test_a_file_that_does_not_load_is_rebuilt_and_the_cache_off_keeps_nothing(ca
     bad.write_bytes(b"not an exported run")
     _same(warm.simulate_warm(setup, sc), ref)
     assert bad.read_bytes() != b"not an exported run"
-    monkeypatch.setenv("AFSMC_CACHE_DIR", "off")
     monkeypatch.setattr(warm, "_exported", lambda *a: pytest.fail("exported with the cache off"))
+    for p in cache.iterdir():
+        p.unlink()
+    monkeypatch.setenv("AFSMC_WARM", "off")  # the XLA cache alone (the bench's baseline): nothing exported or kept
+    _same(warm.simulate_warm(setup, sc), ref)
+    assert not list(cache.iterdir())
+    monkeypatch.delenv("AFSMC_WARM")
+    monkeypatch.setenv("AFSMC_CACHE_DIR", "off")
     _same(warm.simulate_warm(setup, sc), ref)
 
 
@@ -97,3 +103,15 @@ def test_a_fallback_is_recorded_on_a_warm_run_too(cache):
         backends._FALLBACKS.clear()  # as in a new process
         warm.simulate_warm(setup, sc)  # deserialised
     assert any("smc_sat" in r for r in backends.fallbacks()) and os.listdir(cache)
+
+
+def test_the_bench_reports_both_start_ups_from_its_data():
+    from afsmc_jax.bench.report import _startup_text
+
+    st = {"command": "afsmc simulate --out DIR", "repeats": 2,
+          "warm_start": {"cold_s": 11.1, "warm_s": [1.85, 1.86], "warm_median_s": 1.855},
+          "xla_cache_only": {"cold_s": 12.0, "warm_s": [2.56, 2.62], "warm_median_s": 2.59}}  # fmt: skip
+    text = _startup_text({"startup": st})
+    assert "| with the warm start (core/warm.py) | 11.1 s | 1.85 s (1.85, 1.86) |" in text
+    assert "| XLA cache only | 12 s | 2.59 s (2.56, 2.62) |" in text
+    assert _startup_text({}) == "Not measured in this run."

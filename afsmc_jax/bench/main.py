@@ -49,6 +49,7 @@ from afsmc_jax.bench.peers import (
     fma_peak,
 )
 from afsmc_jax.bench.report import write_outputs
+from afsmc_jax.bench.startup import bench_startup
 from afsmc_jax.bench.workload import DT
 from afsmc_jax.native import fused
 from afsmc_jax.runtime.fileio import publish_dir, staging_dir
@@ -81,7 +82,7 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
-    say = _stages(2 * len(batches) + 23)  # one call per measurement below: a bar on a terminal, lines in a log
+    say = _stages(2 * len(batches) + 24)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
@@ -206,6 +207,14 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
     res["f32_vs_f64"] = check_f32_vs_f64()
     res["dt_accuracy"] = check_dt_accuracy()
     say(f"  dt vs dt/10: {res['dt_accuracy']}")
+    res["startup"] = bench_startup(1 if args.quick else 3, ("sim.t_final=0.5",) if args.quick else ())
+    say(
+        "  startup afsmc simulate: "
+        + ", ".join(
+            f"{k}: cold {res['startup'][k]['cold_s']:.3g} s, warm {res['startup'][k]['warm_median_s']:.3g} s"
+            for k in ("warm_start", "xla_cache_only")
+        )
+    )
     say.close()
     out = os.path.abspath(args.out)
     with staging_dir(out) as tmp:

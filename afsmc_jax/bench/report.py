@@ -161,6 +161,22 @@ def _dt_text(res) -> str:
     return ", ".join(f"{100 * v:.2g} % ({k})" for k, v in acc.items()) or "not measured"
 
 
+def _startup_text(res) -> str:
+    st = res.get("startup")
+    if not st:
+        return "Not measured in this run."
+    rows = [
+        f"| {label} | {st[k]['cold_s']:.3g} s | {st[k]['warm_median_s']:.3g} s "
+        f"({', '.join(f'{t:.3g}' for t in st[k]['warm_s'])}) |"
+        for k, label in (("warm_start", "with the warm start (core/warm.py)"), ("xla_cache_only", "XLA cache only"))
+    ]
+    return (
+        f"`{st['command']}`, each run a fresh process, an empty cache directory first, then {st['repeats']} more on "
+        "it (AFSMC_WARM=off: the XLA cache alone, what the project had before the warm start):\n\n"
+        "| | cold | warm, median (each) |\n|---|---|---|\n" + "\n".join(rows)
+    )
+
+
 def _fmt_mb(x):
     return "n/a" if x is None else f"{x:.3g} MB"
 
@@ -288,6 +304,10 @@ deflection and RMS u agree within 1 % in float64 and float32 \
 largest relative difference in this run: {_dt_text(res)}. float32 against float64: `test_float32_matches_float64` \
 (RMS angle error within 1 %) and
 the line below.
+
+## Start-up of `afsmc simulate`
+
+{_startup_text(res)}
 
 ## Accelerators
 

@@ -8,12 +8,12 @@ of the linearised loop, which depends on the scenario's values too, is kept besi
 
 The key: the setup's repr (every static choice: model, controller, options, method, dt, steps, what is recorded,
 the backend), the scenario's structure, shapes and dtypes, the package's source hash
-(:func:`afsmc_jax.runtime.provenance.source_hash`), the jax and jaxlib versions and the platform. A file that does
-not load (another format, truncated) is rebuilt. Nothing is kept where the cache is switched off
-(``AFSMC_CACHE_DIR=off``, ``afsmc --no-cache``), or where the setup's repr holds an object address (a user's
-controller defined in a session: no two processes would share the key). The backend is chosen as for any run
-(:func:`afsmc_jax.core.backends.choose`): its fallback warning and provenance record stay, and a native backend's
-custom calls are registered before the exported run is called.
+(:func:`afsmc_jax.runtime.provenance.source_hash`), the jax version and the platform. A file that does not load
+(another format, truncated) is rebuilt. Nothing is kept where the cache is switched off (``AFSMC_CACHE_DIR=off``,
+``afsmc --no-cache``) or the warm start alone is (``AFSMC_WARM=off``), or where the setup's repr holds an object
+address (a user's controller defined in a session: no two processes would share the key). The backend is chosen as
+for any run (:func:`afsmc_jax.core.backends.choose`): its fallback warning and provenance record stay, and a native
+backend's custom calls are registered before the exported run is called.
 """
 
 from __future__ import annotations
@@ -44,8 +44,12 @@ export.register_namedtuple_serialization(Metrics, serialized_name="afsmc_jax.Met
 
 
 def _dir() -> str | None:
+    """``<cache>/warm``, or None where the cache is off or the warm start alone is (``AFSMC_WARM=off``: the bench
+    measures the XLA cache without it)."""
     d = compile_cache.cache_dir()
-    return None if d is None else os.path.join(d, SUBDIR)
+    if d is None or os.environ.get("AFSMC_WARM", "").strip().lower() in ("off", "0", "none"):
+        return None
+    return os.path.join(d, SUBDIR)
 
 
 @functools.cache
