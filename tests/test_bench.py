@@ -87,3 +87,18 @@ def test_gradient_crossover_is_fitted_from_the_forward_rows():
     assert abs(c["a"] - 1.0) < 1e-9 and abs(c["b"] - 2.0) < 1e-9 and abs(c["p_equal"] - 4.0) < 1e-9
     assert "equal at p = 4.0" in text({"gradients": rows})
     assert crossover(rows[-1:]) is None  # no forward rows: no fit
+
+
+def test_every_kind_runs_and_its_row_names_the_backend():
+    """The kinds table: each kind with sim.kernel = "auto" says which backend ran it (the fused step covers the AFSMC
+    only, core/backends.py), the last row is the AFSMC on the XLA loop, and every rate is against that one."""
+    from afsmc_jax.bench.kinds import bench_kinds
+    from afsmc_jax.bench.report import _kinds_text
+    from afsmc_jax.native import fused
+
+    rows = bench_kinds(8, 10, repeats=1, kinds=("afsmc", "pd"))
+    assert [(r["kind"], r["kernel"]) for r in rows] == [("afsmc", "auto"), ("pd", "auto"), ("afsmc", "xla")]
+    assert rows[0]["backend"] == ("fused" if fused.available() else "xla") and rows[1]["backend"] == "xla"
+    assert rows[2]["backend"] == "xla" and rows[2]["vs_afsmc_xla"] == 1.0 and all(r["failed"] == 0 for r in rows)
+    assert rows[1]["vs_afsmc_xla"] == rows[1]["sample_steps_per_s"] / rows[2]["sample_steps_per_s"]
+    assert "| pd | auto | xla |" in _kinds_text({"kinds": rows})

@@ -36,6 +36,7 @@ import numpy as np
 from afsmc_jax.bench import diffrax_peer, numba_peer, simd_peer
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.cli import DEFAULT_OUT, check_args
+from afsmc_jax.bench.kinds import bench_kinds
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
 from afsmc_jax.bench.modes import bench_modes
 from afsmc_jax.bench.peers import (
@@ -82,7 +83,7 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
         project=[],
     )
     print(f"afsmc bench: {len(devices)} devices {[str(d) for d in devices]}", flush=True)
-    say = _stages(2 * len(batches) + 24)  # one call per measurement below: a bar on a terminal, lines in a log
+    say = _stages(2 * len(batches) + 25)  # one call per measurement below: a bar on a terminal, lines in a log
     for dtype in (jnp.float32, jnp.float64):
         for B in batches:
             n = max(10, min(args.steps, int(args.max_sample_steps // B)))
@@ -192,6 +193,12 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
     say(
         "  modes   "
         + ", ".join(f"n={r['n']}: {r['sample_steps_per_s']:.3g}" for r in res["modes"]["loop"])
+        + " sample-steps/s"
+    )
+    res["kinds"] = bench_kinds(args.lever_batch, max(10, min(args.steps, 300)), jnp.float32, args.repeats)
+    say(
+        "  kinds   "
+        + ", ".join(f"{r['kind']} ({r['backend']}): {r['sample_steps_per_s']:.3g}" for r in res["kinds"])
         + " sample-steps/s"
     )
     res["profile"] = profile_by_scope(args.lever_batch, 50)

@@ -161,6 +161,24 @@ def _dt_text(res) -> str:
     return ", ".join(f"{100 * v:.2g} % ({k})" for k, v in acc.items()) or "not measured"
 
 
+def _kinds_text(res) -> str:
+    rows = res.get("kinds")
+    if not rows:
+        return "Not measured in this run."
+    head = (
+        f"Each kind at its default gains, `sim.kernel` as shown, {rows[0]['dtype']}, one device, one chunk of "
+        f"{rows[0]['B']} samples (own a_B in [0.9, 1.0]), {rows[0]['n_steps']} steps; the backend that ran it "
+        "(`auto`: the fused step covers the AFSMC only, every other kind falls back to the XLA loop):\n\n"
+        "| kind | sim.kernel | backend | sample-steps/s | vs the AFSMC on the XLA loop | compile [s] |\n"
+        "|---|---|---|---|---|---|\n"
+    )
+    return head + "\n".join(
+        f"| {r['kind']} | {r['kernel']} | {r['backend']} | {r['sample_steps_per_s']:.3g} | "
+        f"{r['vs_afsmc_xla']:.2f} | {r['compile_s']:.1f} |"
+        for r in rows
+    )
+
+
 def _startup_text(res) -> str:
     st = res.get("startup")
     if not st:
@@ -304,6 +322,10 @@ deflection and RMS u agree within 1 % in float64 and float32 \
 largest relative difference in this run: {_dt_text(res)}. float32 against float64: `test_float32_matches_float64` \
 (RMS angle error within 1 %) and
 the line below.
+
+## Every controller kind
+
+{_kinds_text(res)}
 
 ## Start-up of `afsmc simulate`
 
