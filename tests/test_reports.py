@@ -89,3 +89,24 @@ def test_the_controller_comparison_names_no_winner_in_a_tie():
     peak = next(label for m, label in ctl.COLS if m == "peak_u")
     assert f"- {peak}: a tie at 3e+05 between afsmc, ntsm, pd" in lines
     assert any(line.startswith("- lowest median ISE [rad^2 s]: **ntsm** (0.5; the AFSMC 1)") for line in lines)
+
+
+def test_the_robustness_report_states_the_settled_fraction_from_the_summaries():
+    """The sentence after each scenario's table: per controller, n_settled of of_ok with the Wilson interval, read
+    from the sweeps' steady_window; none where a sweep has no ok sample or predates the measurement."""
+    from types import SimpleNamespace
+
+    rob = _experiment("robustness")
+    sw = {
+        "drift": 0.1,
+        "e_floor_rad": 1e-6,
+        "n_settled": 90,
+        "of_ok": 100,
+        "settled_fraction_wilson95": [0.8256, 0.9448],
+    }
+    results = {("s", k): {"res": SimpleNamespace(summary={"steady_window": sw})} for k in rob.KINDS}
+    line = rob.settled_line(results, "s", 5.0, 8.0)
+    assert line.startswith("Settled over 5-8 s") and "within 10 % between the window's halves" in line
+    assert line.count("90 of 100 [") == len(rob.KINDS) and "82.6" in line and "94.5" in line
+    results[("s", rob.KINDS[0])]["res"].summary = {}
+    assert rob.settled_line(results, "s", 5.0, 8.0) is None
