@@ -181,3 +181,23 @@ def data_of(spec, outputs: dict, failed=None) -> SensitivityData:
         second_order=spec.options["second_order"],
         levels=spec.options["levels"],
     )
+
+
+# ---- a kill between two iterations of a resumable loop (tests/test_checkpoint.py, tests/test_tune.py)
+class Stopped(Exception):
+    """What :class:`StopAfter` raises."""
+
+
+class StopAfter:
+    """A progress stream that stops the run after ``n`` lines: a kill at an arbitrary iteration."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def write(self, s):
+        self.n -= s.count("\n")
+        if self.n < 0:
+            raise Stopped
+
+    def flush(self):
+        pass

@@ -11,6 +11,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import StopAfter, Stopped
 
 from afsmc_jax.runtime import fileio
 from afsmc_jax.runtime.checkpoint import NAME, Checkpoint, CheckpointError, fingerprint
@@ -89,25 +90,6 @@ def test_saves_are_throttled(tmp_path):
     assert json.loads(str(np.load(tmp_path / NAME)["__meta__"]))["iteration"] == 2
 
 
-class _Stop(Exception):
-    pass
-
-
-class _StopAfter:
-    """A progress stream that stops the run after ``n`` lines (a kill at an arbitrary iteration)."""
-
-    def __init__(self, n):
-        self.n = n
-
-    def write(self, s):
-        self.n -= s.count("\n")
-        if self.n < 0:
-            raise _Stop
-
-    def flush(self):
-        pass
-
-
 def _bowl(u):
     """A synthetic objective with a non-finite gradient at some points (the apply_if_finite path)."""
     J = -jnp.sum((u - 0.3) ** 2, axis=-1)
@@ -123,8 +105,8 @@ def test_a_resumed_ascent_is_the_uninterrupted_one(tmp_path):
     u0[0, 0] = 0.97
     whole = ascend(_bowl, u0, op, 12)
     ck = Checkpoint(str(tmp_path), "worstcase", HASH, code=CODE_A, every_s=0)
-    with pytest.raises(_Stop):
-        ascend(_bowl, u0, op, 12, progress=_StopAfter(7), checkpoint=ck)
+    with pytest.raises(Stopped):
+        ascend(_bowl, u0, op, 12, progress=StopAfter(7), checkpoint=ck)
     ck = Checkpoint(str(tmp_path), "worstcase", HASH, code=CODE_A, every_s=0)
     assert ck.meta["iteration"] == 7  # the state before the iteration that was stopped
     resumed = ascend(_bowl, u0, op, 12, checkpoint=ck)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import StopAfter, Stopped
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.app import tune as tune_cli
@@ -357,25 +358,6 @@ def test_afsmc_tune_writes_everything(tiny_path, tmp_path, capsys):
         assert (out / "heldout" / lab / "summary.json").is_file()
 
 
-class _Stop(Exception):
-    pass
-
-
-class _StopAfter:
-    """A progress stream that stops the run after ``n`` lines: a kill between two iterations."""
-
-    def __init__(self, n):
-        self.n = n
-
-    def write(self, s):
-        self.n -= s.count("\n")
-        if self.n < 0:
-            raise _Stop
-
-    def flush(self):
-        pass
-
-
 def test_an_interrupted_tuning_run_resumes_to_the_uninterrupted_result(tiny_path, tmp_path):
     """Killed after iteration 1 (its state saved before iteration 2), the rerun continues there: its log (timings
     aside) and its gains equal those of a run that went through; the finished optimisation is kept for a rerun that
@@ -388,8 +370,8 @@ def test_an_interrupted_tuning_run_resumes_to_the_uninterrupted_result(tiny_path
     def ck():
         return Checkpoint(str(tmp_path), "tune", tune.config_hash(ts), every_s=0)
 
-    with pytest.raises(_Stop):
-        tune.optimise(ts, _StopAfter(2), checkpoint=ck())
+    with pytest.raises(Stopped):
+        tune.optimise(ts, StopAfter(2), checkpoint=ck())
     assert ck().meta["iteration"] == 2 and not ck().meta.get("finished")
     resumed = tune.optimise(ts, None, checkpoint=ck())
     assert resumed.timings["resumed_at"] == 2
@@ -399,7 +381,7 @@ def test_an_interrupted_tuning_run_resumes_to_the_uninterrupted_result(tiny_path
         assert np.array_equal(_flat(getattr(resumed, name)), _flat(getattr(whole, name))), name
     assert resumed.best_iteration == whole.best_iteration
     assert np.array_equal(_flat(resumed.scales), _flat(whole.scales))
-    again = tune.optimise(ts, _StopAfter(0), checkpoint=ck())  # finished: nothing runs, nothing is printed
+    again = tune.optimise(ts, StopAfter(0), checkpoint=ck())  # finished: nothing runs, nothing is printed
     assert drop(again.rows) == drop(whole.rows) and np.array_equal(_flat(again.raw_best), _flat(whole.raw_best))
     with pytest.raises(Exception, match="different config"):
         Checkpoint(str(tmp_path), "tune", tune.config_hash(tune.load_tune(tiny_path, ["tune.iterations=4"])))

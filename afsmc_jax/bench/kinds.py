@@ -17,11 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import afsmc_jax as af
-from afsmc_jax.bench.workload import time_median
+from afsmc_jax.bench.workload import stable_batch, time_median
 from afsmc_jax.core import backends
-from afsmc_jax.core.batch import simulate_batch_last, to_batch_last
+from afsmc_jax.core.batch import simulate_batch_last
 from afsmc_jax.core.controllers import KINDS
-from afsmc_jax.core.params import as_dtype
 
 
 def _scenario(kind: str, kernel: str, B: int, n_steps: int, dtype, seed: int = 0):
@@ -29,11 +28,7 @@ def _scenario(kind: str, kernel: str, B: int, n_steps: int, dtype, seed: int = 0
     cfg = af.load_config(None, [f'controller.kind="{kind}"', f'sim.kernel="{kernel}"', f"sim.x64={x64}"])
     setup, sc = af.build_run(cfg)
     setup = dataclasses.replace(setup, n_steps=n_steps, save_every=0, transient=0.0)
-    rng = np.random.default_rng(seed)
-    sc = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B, *jnp.shape(x))), sc)
-    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=jnp.asarray(rng.uniform(0.9, 1.0, B), dtype)))
-    sc = sc._replace(plant=as_dtype(sc.plant, dtype), model=as_dtype(sc.model, dtype), gains=as_dtype(sc.gains, dtype))
-    return setup, to_batch_last(sc)
+    return setup, stable_batch(sc, B, dtype, seed)
 
 
 def bench_kind(kind: str, B: int, n_steps: int, dtype=jnp.float32, repeats: int = 3, kernel: str = "auto") -> dict:

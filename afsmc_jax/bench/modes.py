@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import afsmc_jax as af
-from afsmc_jax.bench.workload import time_median
+from afsmc_jax.bench.workload import stable_batch, time_median
 from afsmc_jax.core import nmode
-from afsmc_jax.core.batch import simulate_batch_last, to_batch_last
+from afsmc_jax.core.batch import simulate_batch_last
 from afsmc_jax.core.params import BoomParams, as_dtype
 from afsmc_jax.core.stability import stable_dt_estimate
 
@@ -34,12 +34,7 @@ def _scenario(n: int, B: int, n_steps: int, dtype, seed: int = 0):
     dt = min(1e-3, 0.5 * float(stable_dt_estimate(setup, sc)))
     # the XLA loop for every n (the fused step has n = 2 only), so that the rows compare the number of modes alone
     setup = dataclasses.replace(setup, dt=dt, n_steps=n_steps, save_every=0, transient=0.0, kernel="xla")
-    rng = np.random.default_rng(seed)
-    sc = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B, *jnp.shape(x))), sc)
-    a_B = jnp.asarray(rng.uniform(0.9, 1.0, B), dtype)
-    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=a_B))
-    sc = sc._replace(plant=as_dtype(sc.plant, dtype), model=as_dtype(sc.model, dtype), gains=as_dtype(sc.gains, dtype))
-    return setup, to_batch_last(sc)
+    return setup, stable_batch(sc, B, dtype, seed)
 
 
 def bench_loop(n: int, B: int, n_steps: int, dtype=jnp.float32, repeats: int = 3) -> dict:

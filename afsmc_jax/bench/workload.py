@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype
 from afsmc_jax.core.reference import paper_initial_state
 from afsmc_jax.core.simulate import Scenario
@@ -47,6 +48,16 @@ def workload(B: int, dtype, seed: int = 0) -> Scenario:
     )
     bcast = lambda t: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B, *jnp.shape(x))), t)  # noqa: E731
     return Scenario(plant=bcast(p), model=bcast(p), gains=gains, estimate=est, z0=bcast(z0), zdot0=bcast(zd0))
+
+
+def stable_batch(sc: Scenario, B: int, dtype, seed: int = 0) -> Scenario:
+    """One run's scenario as B samples (batch last) in ``dtype``, each with its own a_B in [0.9, 1.0]: inside the
+    stability boundary of every n and controller kind the bench compares (bench/modes.py, bench/kinds.py)."""
+    rng = np.random.default_rng(seed)
+    sc = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B, *jnp.shape(x))), sc)
+    sc = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=jnp.asarray(rng.uniform(0.9, 1.0, B), dtype)))
+    sc = sc._replace(plant=as_dtype(sc.plant, dtype), model=as_dtype(sc.model, dtype), gains=as_dtype(sc.gains, dtype))
+    return to_batch_last(sc)
 
 
 def time_median(fn, repeats):

@@ -27,7 +27,15 @@ from afsmc_jax.config.checks import (
 from afsmc_jax.config.schema import DEFAULTS, check_known
 from afsmc_jax.core import backends, integrators, model, nmode
 from afsmc_jax.core.actuators import ACTUATORS
-from afsmc_jax.core.controllers import ACTUATED, ADAPTATION_MODS, KINDS, gain_fields, replace_gains, resolve
+from afsmc_jax.core.controllers import (
+    ACTUATED,
+    ADAPTATION_MODS,
+    KINDS,
+    gain_fields,
+    per_axis_fields,
+    replace_gains,
+    resolve,
+)
 from afsmc_jax.core.disturbance import DISTURBANCES
 from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, N_RULES, BoomParams, Estimate, Gains
 
@@ -307,18 +315,18 @@ def own_gains(law, table, n: int):
     if not isinstance(table, dict):
         raise ConfigError("controller.gains", f"controller.gains must be a table {{field = value}}, got {table!r}")
     gains = law.gains(n)
-    fields = gain_fields(gains)
+    fields, settable = gain_fields(gains), per_axis_fields(gains, n)
     norm, new = {}, {}
     for name, v in table.items():
         key = f"controller.gains.{name}"
         if name not in fields:
             tip = did_you_mean(name, fields, "controller.gains.")
             raise ConfigError(key, f"{key}: {law.name!r} has no gain {name!r}; its gains: {', '.join(fields)}{tip}")
-        old = np.asarray(getattr(gains, name))
-        if old.shape != (n,):
-            raise ConfigError(key, f"{key}: {name} has shape {old.shape}; only one value per axis ({n},) is set here")
+        if name not in settable:
+            shape = np.shape(getattr(gains, name))
+            raise ConfigError(key, f"{key}: {name} has shape {shape}; only one value per axis ({n},) is set here")
         norm[name] = scalar_or_vector(key, v, n)
-        new[name] = jnp.broadcast_to(jnp.asarray(norm[name], old.dtype), (n,))
+        new[name] = jnp.broadcast_to(jnp.asarray(norm[name], np.asarray(getattr(gains, name)).dtype), (n,))
     return (replace_gains(gains, **new) if new else gains), norm
 
 

@@ -152,6 +152,11 @@ def gain_fields(gains) -> tuple[str, ...]:
     raise TypeError(f"a gains pytree must be a dataclass or a NamedTuple, got {type(gains).__name__}")
 
 
+def per_axis_fields(gains, n: int) -> tuple[str, ...]:
+    """The fields of a gains pytree that hold one value per axis, shape (n,): what a config or a sample may set."""
+    return tuple(k for k in gain_fields(gains) if np.shape(getattr(gains, k)) == (n,))
+
+
 def replace_gains(gains, **fields):
     """``gains`` with ``fields`` replaced (a dataclass or a NamedTuple)."""
     return dataclasses.replace(gains, **fields) if dataclasses.is_dataclass(gains) else gains._replace(**fields)

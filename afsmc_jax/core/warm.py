@@ -88,12 +88,12 @@ def _exported(setup: SimSetup, sc: Scenario, native):
 def simulate_warm(setup: SimSetup, sc: Scenario) -> Solution:
     """:func:`afsmc_jax.core.simulate.simulate` of (setup, sc), from the exported run of an earlier process where
     one was kept (see the module doc); the same numbers either way."""
-    native = backends.choose(setup, sc)  # the fallback warning and record, as for any run
-    if native is not None:
-        native.available()  # registers its custom calls in this process
     d, k = _dir(), key(setup, sc)
     if d is None or k is None:
         return simulate(setup, sc)
+    native = backends.choose(setup, sc)  # the fallback warning and record, as for any run
+    if native is not None:
+        native.available()  # registers its custom calls in this process
     path = os.path.join(d, f"{k}.run")
     exp = None
     if os.path.isfile(path):

@@ -52,20 +52,17 @@ def check_out(out: str, option: str = "--out") -> None:
 
 
 def claim(out: str, name: str, command: str | None = None) -> None:
-    """Add ``name`` to the entries of ``out`` (a directory :func:`check_out` accepted) that an afsmc command wrote: a
-    file written there before the output is published (a resumable run's checkpoint), which the published output
-    then replaces (:func:`publish_dir` removes the entries it no longer writes)."""
-    entries = owned(out)
-    if entries is None and os.listdir(out) and set(os.listdir(out)) != {name}:
-        check_out(out)  # not ours: refuses
-    entries = entries or set()
-    if name not in entries:
-        try:
-            with open(os.path.join(out, OWNED)) as fh:
-                command = json.load(fh).get("command") or command
-        except (OSError, ValueError, AttributeError):
-            pass
-        write_json(os.path.join(out, OWNED), {"entries": sorted(entries | {name}), "command": command})
+    """Add ``name`` to the entries of ``out`` (a directory :func:`check_out` accepts: ours or empty) that an afsmc
+    command wrote: a file written there before the output is published (a resumable run's checkpoint), which the
+    published output then replaces (:func:`publish_dir` removes the entries it no longer writes)."""
+    check_out(out)  # not ours: refuses
+    try:
+        with open(os.path.join(out, OWNED)) as fh:
+            record = json.load(fh)
+    except (OSError, ValueError):
+        record = {"entries": [], "command": command}
+    if name not in record["entries"]:
+        write_json(os.path.join(out, OWNED), {**record, "entries": sorted({*record["entries"], name})})
 
 
 def json_safe(obj, nonfinite: str = "null"):

@@ -26,11 +26,9 @@ from __future__ import annotations
 import dataclasses
 import re
 
-import numpy as np
-
 from afsmc_jax.config import schema
 from afsmc_jax.config.checks import ConfigError, did_you_mean
-from afsmc_jax.core.controllers import gain_fields, resolve
+from afsmc_jax.core.controllers import per_axis_fields, resolve
 from afsmc_jax.core.params import GAIN_VECTORS, N_DOF, BoomParams
 
 # Physical range of each target: (lower bound, lower bound allowed?) -- upper bounds are +inf except z0/zdot0.
@@ -71,8 +69,7 @@ def gain_targets(base: dict | None) -> tuple[str, ...]:
     if law.gains is None:
         return (*GAIN_VECTORS, "widths")
     n = axes("gains", base)
-    g = law.gains(n)
-    return tuple(k for k in gain_fields(g) if np.shape(getattr(g, k)) == (n,))
+    return per_axis_fields(law.gains(n), n)
 
 
 def parse_target(key: str, name: str, base: dict | None = None) -> tuple[str, str, int | None]:

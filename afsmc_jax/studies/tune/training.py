@@ -173,9 +173,9 @@ def config_hash(ts: TuneSpec) -> str:
 def _finished(ts: TuneSpec, ck, train0) -> TuneResult:
     """The TuneResult a finished optimisation left in its checkpoint (the run stopped in the held-out comparison)."""
     m = ck.meta
-    raw = init_raw(ts.space, _nominal_gains(ts))
+    raw = init_raw(ts.space, _nominal_gains(ts))  # the starting point: the config's, not stored
     scales = ck.tree("scales", _scales_template(ts)) if ts.scales is None else ts.scales
-    raws = [ck.tree(n, raw) for n in ("raw_init", "raw_best", "raw_last")]
+    raws = [raw, ck.tree("raw_best", raw), ck.tree("raw_last", raw)]
     timings = {**m["timings"], "resumed_at": m["iteration"]}
     return TuneResult(ts, *raws, m["best_iteration"], scales, m["rows"], train0, timings, m["searches"])
 
@@ -253,7 +253,7 @@ def optimise(ts: TuneSpec, progress=sys.stderr, checkpoint=None) -> TuneResult:
             bar.update(first)
 
     def save(it, force=False, trees=None, **extra):
-        if checkpoint is None:
+        if checkpoint is None or not (force or checkpoint.due()):
             return
         meta = {
             "iteration": it,
@@ -381,6 +381,5 @@ def optimise(ts: TuneSpec, progress=sys.stderr, checkpoint=None) -> TuneResult:
     if ck is not None:
         timings["resumed_at"] = first
     if checkpoint is not None:  # the finished optimisation: a rerun after a stop in the held-out part starts there
-        save(len(rows), force=True, finished=True, timings=timings, trees={"raw_init": raw_init, "raw_best": best_raw,
-             "raw_last": raw})  # fmt: skip
+        save(len(rows), force=True, finished=True, timings=timings, trees={"raw_best": best_raw, "raw_last": raw})
     return TuneResult(ts, raw_init, best_raw, raw, best_it, scales, rows, train0, timings, searches)
