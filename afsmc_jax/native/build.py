@@ -72,12 +72,12 @@ def _dir() -> str:
 
 
 @functools.cache
-def library(name: str, source: str, openmp: bool = False, ffi: bool = False) -> tuple[ctypes.CDLL | None, str]:
+def library(name: str, source: str, openmp: bool = False, ffi: bool = False, opt: str = "-O3") -> tuple[ctypes.CDLL | None, str]:
     """(the loaded library, "") or (None, why not). ``source``: a path; it may include closed_loop.h."""
     cxx = compiler()
     if cxx is None:
         return None, "no C++ compiler ($CXX or g++) on PATH"
-    flags = list(FLAGS) + (["-fopenmp"] if openmp else [])
+    flags = [opt if f == "-O3" else f for f in FLAGS] + (["-fopenmp"] if openmp else [])
     includes = ["-I", HERE, "-I", os.path.dirname(os.path.abspath(source))]
     jaxlib_version = ""
     if ffi:

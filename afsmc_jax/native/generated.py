@@ -1,0 +1,406 @@
+"""The generated kernel: core's own step, traced for one sample and emitted as C++ (``sim.kernel = "generated"``).
+
+The loop's public step (:func:`afsmc_jax.core.simulate.step`) of one sample is traced to a jaxpr, which
+:mod:`afsmc_jax.native.codegen` emits as C++ over lane vectors of W samples; the kernel runs K steps per call (the
+whole run, or a block of the recorded trajectory), metrics, status and freeze included, so a tile of samples stays
+in registers and L1 across steps. No physics is written here: every configuration the loop can build -- every
+controller (a user's too), every realism option, n modes, Euler, Heun, RK4, continuous or sampled control, float32
+or float64 -- is the step JAX traces. A primitive the generator has no rule for is refused by name
+(:func:`unsupported`), and ``sim.kernel = "auto"`` then takes the XLA loop with a warning.
+
+* **State in two buffers.** The scenario's leaves and the loop state's leaves are packed, batch-last, into one
+  float buffer and one int32 buffer each (bools as 0 / 1, uint32 and the PRNG keys' words bit for bit); the traced
+  function unpacks them, steps and packs again, so the kernel has one signature for every configuration.
+* **Same numbers** as the XLA loop to rounding: the same operations, IEEE, no fast-math, no FMA contraction; exp,
+  log, sin, cos from glibc's vector math on x86-64 (libmvec), else the C library lane by lane. Each lane computes
+  alone, so results do not depend on the chunk, the batch size or the device.
+* **Derivatives** are the XLA loop's: the call is a ``jax.custom_jvp`` whose rule is ``jax.jvp`` of the XLA steps on
+  the same inputs (forward mode directly, reverse mode by JAX's transpose of that rule).
+* **Builds.** The source is keyed by the jaxpr, the run-time header and the lane width, kept in the compilation
+  cache (``<cache>/native``) with its library (:mod:`afsmc_jax.native.build`), so a warm cache neither generates nor
+  compiles. No compiler, or a failed build, is a reason (:func:`unsupported`), never an error of the run.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import functools
+import hashlib
+import os
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from afsmc_jax.core.backends import Backend
+from afsmc_jax.native import build, codegen
+from afsmc_jax.runtime.compile_cache import cache_dir
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RUNTIME = os.path.join(HERE, "generated_rt.h")
+# lanes per vector: two AVX2 registers of float64 / float32 (the widths measured fastest here, docs/performance.md)
+LANES = {np.dtype(np.float64): 4, np.dtype(np.float32): 8}
+
+
+class _Leaf:
+    """Where one leaf of a pytree lives in the packed buffers: group "f" (floats) or "i" (int32), its offset and size
+    there, its per-sample shape (``lead``), its kind (float, int32, uint32, bool, key) and whether the batched leaf
+    had the batch axes (an unbatched one is broadcast in and read back from lane 0)."""
+
+    def __init__(self, group, offset, lead, kind, batched, shape, dtype):
+        self.group, self.offset, self.lead, self.kind = group, offset, lead, kind
+        self.batched, self.shape, self.dtype = batched, shape, dtype
+        self.size = int(np.prod(lead, dtype=int))
+
+
+def _layout(tree, batch: tuple, dtype) -> tuple[list[_Leaf], object, int, int]:
+    """The packing of a batched pytree (batch-last): its leaves, treedef and the sizes of the two buffers."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    out, nf, ni = [], 0, 0
+    nb = len(batch)
+    for x in leaves:
+        if codegen._key_dtype(x.dtype):
+            shape, kind = tuple(x.shape), "key"
+            try:
+                full = np.broadcast_shapes(shape, batch)
+            except ValueError:
+                full = shape + batch
+            lead = full[: len(full) - nb] + (2,)
+            batched = shape[len(shape) - nb :] == batch and nb > 0
+        else:
+            shape = tuple(np.shape(x))
+            dt = np.dtype(x.dtype)
+            kind = (
+                "float"
+                if dt == np.dtype(dtype)
+                else {"int32": "int32", "uint32": "uint32", "bool": "bool"}.get(dt.name)
+            )
+            if kind is None:
+                raise codegen.Unsupported(f"a loop leaf of dtype {dt.name}")
+            try:
+                full = np.broadcast_shapes(shape, batch)
+            except ValueError:
+                full = shape + batch
+            lead = full[: len(full) - nb]
+            batched = nb > 0 and shape[len(shape) - nb :] == batch and len(shape) >= nb
+        size = int(np.prod(lead, dtype=int))
+        if kind == "float":
+            out.append(_Leaf("f", nf, lead, kind, batched, shape, x.dtype))
+            nf += size
+        else:
+            out.append(_Leaf("i", ni, lead, kind, batched, shape, x.dtype))
+            ni += size
+    return out, treedef, nf, ni
+
+
+def _pack_one(x, leaf: _Leaf, dtype):
+    """One sample's leaf -> its flat run in its buffer (per-sample, inside the traced function)."""
+    if leaf.kind == "key":
+        x = jax.random.key_data(x)
+    x = jnp.reshape(x, (-1,))
+    if leaf.kind == "float":
+        return x.astype(dtype)
+    if leaf.kind in ("uint32", "key"):
+        return jax.lax.bitcast_convert_type(x.astype(jnp.uint32), jnp.int32)
+    return x.astype(jnp.int32)
+
+
+def _unpack_one(f, i, leaf: _Leaf):
+    if leaf.group == "f":
+        return f[leaf.offset : leaf.offset + leaf.size].reshape(leaf.lead).astype(leaf.dtype)
+    x = i[leaf.offset : leaf.offset + leaf.size].reshape(leaf.lead)
+    if leaf.kind == "bool":
+        return x != 0
+    if leaf.kind == "uint32":
+        return jax.lax.bitcast_convert_type(x, jnp.uint32)
+    if leaf.kind == "key":
+        return jax.random.wrap_key_data(jax.lax.bitcast_convert_type(x, jnp.uint32))
+    return x
+
+
+def _pack_batched(tree, layout, nf, ni, batch, dtype):
+    """A batched pytree -> (F (nf, N), I (ni, N)) buffers."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    n, nb = int(np.prod(batch, dtype=int)), len(batch)
+    fs, is_ = [], []
+    for x, leaf in zip(leaves, layout, strict=True):
+        if leaf.kind == "key":
+            x = jax.random.key_data(x)  # (..., 2): the words last; they go before the batch axes
+            x = jnp.moveaxis(x, -1, x.ndim - 1 - nb) if leaf.batched else x.reshape(x.shape + (1,) * nb)
+        x = jnp.broadcast_to(jnp.asarray(x), leaf.lead + batch).reshape(leaf.size, n)
+        if leaf.group == "f":
+            fs.append(x.astype(dtype))
+        elif leaf.kind in ("uint32", "key"):
+            is_.append(jax.lax.bitcast_convert_type(x.astype(jnp.uint32), jnp.int32))
+        else:
+            is_.append(x.astype(jnp.int32))
+    F = jnp.concatenate(fs, axis=0) if fs else jnp.zeros((0, n), dtype)
+    I = jnp.concatenate(is_, axis=0) if is_ else jnp.zeros((0, n), jnp.int32)  # noqa: E741
+    return F, I
+
+
+def _unpack_batched(F, I, layout, treedef, batch):  # noqa: E741
+    """(F, I) buffers -> the batched pytree, each leaf in its own shape and dtype (an unbatched leaf from lane 0)."""
+    out = []
+    for leaf in layout:
+        buf = F if leaf.group == "f" else I
+        x = buf[leaf.offset : leaf.offset + leaf.size].reshape(leaf.lead + batch)
+        if leaf.kind == "bool":
+            x = x != 0
+        elif leaf.kind in ("uint32", "key"):
+            x = jax.lax.bitcast_convert_type(x, jnp.uint32)
+        else:
+            x = x.astype(leaf.dtype)
+        if not leaf.batched:
+            x = x.reshape(leaf.lead + (-1,))[..., 0]
+        elif leaf.kind == "key":
+            x = jnp.moveaxis(x, len(leaf.lead) - 1, -1)
+        if leaf.kind == "key":
+            x = jax.random.wrap_key_data(x)
+        elif not leaf.batched:
+            x = x.reshape(leaf.shape)
+        out.append(x)
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+class Kernel:
+    """The generated kernel of one (setup, scenario shapes): its FFI target and how to pack for it."""
+
+    def __init__(self, target, sc_layout, sc_tree, st_layout, st_tree, sizes, dtype, source, timings):
+        self.target, self.sc_layout, self.sc_tree = target, sc_layout, sc_tree
+        self.st_layout, self.st_tree, self.sizes, self.dtype = st_layout, st_tree, sizes, dtype
+        self.source, self.timings = source, timings
+
+    def __call__(self, sc, state, k: int, batch: tuple):
+        pf, pi, sf, si = self.sizes
+        PF, PI = _pack_batched(sc, self.sc_layout, pf, pi, batch, self.dtype)
+        SF, SI = _pack_batched(state, self.st_layout, sf, si, batch, self.dtype)
+        sd = lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype)  # noqa: E731
+        call = jax.ffi.ffi_call(self.target, (sd(SF), sd(SI)), vmap_method="broadcast_all")
+        OF, OI = call(PF, PI, SF, SI, k=np.int64(k))
+        return _unpack_batched(OF, OI, self.st_layout, self.st_tree, batch)
+
+
+def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
+    em = codegen.Emitter()
+    pf, pi, sf, si = sizes
+    T = codegen.C_SCALAR[np.dtype(dtype).name]
+    V = codegen.C_VEC[np.dtype(dtype).name]
+    ins = [
+        codegen.Val((pf,), np.dtype(dtype).name, name="pf_v"),
+        codegen.Val((pi,), "int32", name="pi_v"),
+        codegen.Val((sf,), np.dtype(dtype).name, name="sf_v"),
+        codegen.Val((si,), "int32", name="si_v"),
+    ]
+    outs = codegen.emit_closed(em, fn_jaxpr, ins)
+    body = list(em.lines)
+    for o, dst, n in ((outs[0], "nf_v", sf), (outs[1], "ni_v", si)):
+        for k in range(n):
+            body.append(f"{dst}[{k}] = {em.el(o, k)};")
+    w = LANES[np.dtype(dtype)]
+    rt_hash = hashlib.sha256(open(RUNTIME).read().encode()).hexdigest()[:16]
+    lines = [
+        f"// generated by afsmc_jax/native/codegen.py from the jaxpr of one step of one sample; runtime {rt_hash}",
+        f"#define AFSMC_W {w}",
+        '#include "generated_rt.h"',
+        '#include "xla/ffi/api/ffi.h"',
+        "namespace ffi = xla::ffi;",
+        "namespace {",
+        *em.statics,
+        f"static void tile(const {T}* pf, const int32_t* pi, const {T}* sf, const int32_t* si, {T}* of, int32_t* oi,"
+        " int64_t N, int64_t b, int nl, int64_t K) {",
+        f"  {V} pf_v[{max(pf, 1)}]; v_i32 pi_v[{max(pi, 1)}]; {V} sf_v[{max(sf, 1)}]; v_i32 si_v[{max(si, 1)}];",
+        "  for (int l = 0; l < AFSMC_W; ++l) {",
+        "    int64_t c = b + (l < nl ? l : nl - 1);",
+        f"    for (int q = 0; q < {pf}; ++q) pf_v[q][l] = pf[q * N + c];",
+        f"    for (int q = 0; q < {pi}; ++q) pi_v[q][l] = pi[q * N + c];",
+        f"    for (int q = 0; q < {sf}; ++q) sf_v[q][l] = sf[q * N + c];",
+        f"    for (int q = 0; q < {si}; ++q) si_v[q][l] = si[q * N + c];",
+        "  }",
+        "  for (int64_t it = 0; it < K; ++it) {",
+        f"    {V} nf_v[{max(sf, 1)}]; v_i32 ni_v[{max(si, 1)}];",
+        *("    " + ln for ln in body),
+        f"    for (int q = 0; q < {sf}; ++q) sf_v[q] = nf_v[q];",
+        f"    for (int q = 0; q < {si}; ++q) si_v[q] = ni_v[q];",
+        "  }",
+        "  for (int l = 0; l < nl; ++l) {",
+        f"    for (int q = 0; q < {sf}; ++q) of[q * N + b + l] = sf_v[q][l];",
+        f"    for (int q = 0; q < {si}; ++q) oi[q * N + b + l] = si_v[q][l];",
+        "  }",
+        "}",
+        f"ffi::Error run(ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}> pf, ffi::Buffer<ffi::S32> pi,",
+        f"               ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}> sf, ffi::Buffer<ffi::S32> si,",
+        f"               ffi::ResultBuffer<ffi::{'F64' if T == 'double' else 'F32'}> of,",
+        "               ffi::ResultBuffer<ffi::S32> oi, int64_t K) {",
+        "  auto d = sf.dimensions();",
+        "  if (d.size() < 2) return ffi::Error::InvalidArgument(\"the state must be (..., n, N)\");",
+        "  int64_t N = d[d.size() - 1], reps = 1;",
+        "  for (size_t j = 0; j + 2 < d.size(); ++j) reps *= d[j];",
+        "  for (int64_t r = 0; r < reps; ++r) {",
+        f"    const {T}* a = pf.typed_data() + r * {pf} * N; const int32_t* bb = pi.typed_data() + r * {pi} * N;",
+        f"    const {T}* c = sf.typed_data() + r * {sf} * N; const int32_t* e = si.typed_data() + r * {si} * N;",
+        f"    {T}* o = of->typed_data() + r * {sf} * N; int32_t* oo = oi->typed_data() + r * {si} * N;",
+        "    for (int64_t b = 0; b < N; b += AFSMC_W) tile(a, bb, c, e, o, oo, N, b, (int)(N - b < AFSMC_W ? N - b : "
+        "AFSMC_W), K);",
+        "  }",
+        "  return ffi::Error::Success();",
+        "}",
+        "}  // namespace",
+        f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, run, ffi::Ffi::Bind()"
+        f".Arg<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Arg<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Ret<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Ret<ffi::Buffer<ffi::S32>>()"
+        '.Attr<int64_t>("k"));',
+        'extern "C" const char* afsmc_generated_math() { return sizeof(' + T + ') == 8 ? AFSMC_VMATH_F64 : '
+        "AFSMC_VMATH_F32; }",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _per_sample(setup, sc, state, step_fn):
+    """(jaxpr of one step of one sample on the packed buffers, layouts, sizes)."""
+    dtype = sc.z0.dtype
+    batch = tuple(sc.z0.shape[1:])
+    sc_l, sc_t, pf, pi = _layout(sc, batch, dtype)
+    st_l, st_t, sf, si = _layout(state, batch, dtype)
+
+    def g(PF, PI, SF, SI):  # noqa: N803
+        sc1 = jax.tree_util.tree_unflatten(sc_t, [_unpack_one(PF, PI, lf) for lf in sc_l])
+        st1 = jax.tree_util.tree_unflatten(st_t, [_unpack_one(SF, SI, lf) for lf in st_l])
+        st2 = step_fn(sc1, st1)
+        leaves = jax.tree_util.tree_leaves(st2)
+        fs = [_pack_one(x, lf, dtype) for x, lf in zip(leaves, st_l, strict=True) if lf.group == "f"]
+        is_ = [_pack_one(x, lf, dtype) for x, lf in zip(leaves, st_l, strict=True) if lf.group == "i"]
+        return (jnp.concatenate(fs) if fs else jnp.zeros((0,), dtype)), (
+            jnp.concatenate(is_) if is_ else jnp.zeros((0,), jnp.int32)
+        )
+
+    sds = lambda n, d: jax.ShapeDtypeStruct((n,), d)  # noqa: E731
+    closed = jax.make_jaxpr(g)(sds(pf, dtype), sds(pi, jnp.int32), sds(sf, dtype), sds(si, jnp.int32))
+    return closed, (sc_l, sc_t, st_l, st_t), (pf, pi, sf, si)
+
+
+_KERNELS: dict = {}
+# what a generated source depends on besides the jaxpr: the generator, this module and the run-time header
+_GENERATOR = "".join(open(p).read() for p in (codegen.__file__, __file__, RUNTIME))
+
+
+def kernel(setup, sc, state, step_fn) -> Kernel | str:
+    """The generated kernel of (setup, the shapes of sc and state), built once per process (and once per machine:
+    the library is cached); or the reason it cannot be built, naming what it lacks."""
+    dtype = np.dtype(sc.z0.dtype)
+    if dtype not in LANES:
+        return f"dtype {dtype.name} (it has float32 and float64)"
+    if jax.default_backend() != "cpu":
+        return f"the backend is {jax.default_backend()} (the kernel is for CPUs)"
+    shapes = jax.tree_util.tree_map(lambda x: (tuple(np.shape(x)), str(x.dtype)), (sc, state))
+    key = (setup, repr(shapes))
+    if key in _KERNELS:
+        return _KERNELS[key]
+    t0 = time.perf_counter()
+    try:
+        closed, (sc_l, sc_t, st_l, st_t), sizes = _per_sample(setup, sc, state, step_fn)
+        text = str(closed) + "".join(np.asarray(c).tobytes().hex() if not codegen._key_dtype(getattr(c, "dtype",
+            np.float64)) else np.asarray(jax.random.key_data(c)).tobytes().hex() for c in closed.consts)  # fmt: skip
+        tag = hashlib.sha256((text + _GENERATOR + str(LANES[dtype]) + str(dtype)).encode()).hexdigest()[:20]
+        name = f"afsmc_gen_{tag}"
+        path = _source_path(name)
+        t1 = time.perf_counter()
+        if not os.path.exists(path):
+            src = _source(closed, sizes, dtype, name)
+            tmp = path + f".{os.getpid()}.tmp"
+            with open(tmp, "w") as fh:
+                fh.write(src)
+            os.replace(tmp, path)
+        t2 = time.perf_counter()
+    except codegen.Unsupported as e:
+        _KERNELS[key] = f"the generator has no rule for {e}"
+        return _KERNELS[key]
+    lib, why = build.library(name, path, ffi=True, opt="-O2")
+    if lib is None:
+        _KERNELS[key] = why
+        return why
+    jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+    lib.afsmc_generated_math.restype = ctypes.c_char_p
+    timings = dict(trace_s=t1 - t0, emit_s=t2 - t1, compile_s=build.build_seconds(name))
+    k = Kernel(name, sc_l, sc_t, st_l, st_t, sizes, dtype, path, timings)
+    k.math = lib.afsmc_generated_math().decode()
+    _KERNELS[key] = k
+    return k
+
+
+def _source_path(name: str) -> str:
+    base = cache_dir()
+    d = os.path.join(base, "native") if base is not None else tempfile.gettempdir()
+    os.makedirs(d, exist_ok=True)
+    return os.path.join(d, f"{name}.cpp")
+
+
+def supports_setup(setup) -> str | None:
+    if setup.checkpoint > 0 or setup.reverse:
+        return "a checkpointed or reverse-mode run (the generated kernel has no reverse mode of its own yet)"
+    return None
+
+
+def unsupported(setup, sc) -> str | None:
+    """Why the generated kernel cannot run (setup, sc): a setting, or a primitive it has no rule for; None if it can
+    (this generates and compiles the kernel, once)."""
+    why = supports_setup(setup)
+    if why is not None:
+        return why
+    from afsmc_jax.core import simulate  # deferred: core imports the backends, a backend imports core's loop
+
+    xs = dataclasses.replace(setup, kernel="xla")
+    state = jax.eval_shape(lambda: simulate.init(xs, sc))
+    k = kernel(xs, sc, state, lambda s, st: simulate.step(xs, s, st))
+    return k if isinstance(k, str) else None
+
+
+def available() -> bool:
+    return build.compiler() is not None
+
+
+def description() -> str:
+    if not available():
+        return "not available: no C++ compiler ($CXX or g++) on PATH"
+    return "generated from the traced step: 4 float64 / 8 float32 lanes"
+
+
+def make_steps(setup, sc, xla_steps):
+    """f(state, n) -> state after n steps by the generated kernel (one call); derivatives: ``xla_steps``'s jvp."""
+    xs = dataclasses.replace(setup, kernel="xla")
+    from afsmc_jax.core import simulate  # deferred: as in unsupported
+
+    batch = tuple(sc.z0.shape[1:])
+
+    def steps(state, n):
+        k = kernel(xs, sc, state, lambda s, st: simulate.step(xs, s, st))
+        if isinstance(k, str):
+            raise RuntimeError(f"the generated kernel cannot run: {k}")
+
+        @jax.custom_jvp
+        def native(sc_, st):
+            return k(sc_, st, n, batch)
+
+        @native.defjvp
+        def _jvp(primals, tangents):
+            return jax.jvp(lambda a, b: xla_steps(a, b, n), primals, tangents)
+
+        return native(sc, state)
+
+    return steps
+
+
+BACKEND = Backend(
+    name="generated",
+    supports_setup=supports_setup,
+    supports=unsupported,
+    available=available,
+    description=description,
+    make_step=None,
+    targets=(),
+)
+BACKEND_STEPS = make_steps

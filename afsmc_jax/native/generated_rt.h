@@ -1,0 +1,244 @@
+// The run-time of the generated kernels (afsmc_jax/native/codegen.py): lane vectors of W samples and the few
+// functions a primitive maps to that are not one C++ operator.
+//
+// Every per-sample value of the traced step is a GCC vector of W lanes (AFSMC_W, set by the generator; a power of
+// two), whatever the target: the compiler splits a vector wider than the registers. IEEE arithmetic: no fast-math,
+// no FMA contraction (-ffp-contract=off). exp, log, sin and cos are glibc's vector math (libmvec) on x86-64 with
+// AVX2 or AVX-512 where the vector is exactly one register wide; everywhere else (another CPU, another C library,
+// or -DAFSMC_GENERIC, which CI uses to test this path) they are the C library's, lane by lane. This block is the
+// only target-specific part of a generated kernel.
+
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <type_traits>
+#include <utility>
+
+#ifndef AFSMC_W
+#error "AFSMC_W (lanes per vector) must be defined by the generated source"
+#endif
+
+typedef double v_f64 __attribute__((vector_size(8 * AFSMC_W)));
+typedef float v_f32 __attribute__((vector_size(4 * AFSMC_W)));
+typedef int64_t v_i64 __attribute__((vector_size(8 * AFSMC_W)));
+typedef uint64_t v_u64 __attribute__((vector_size(8 * AFSMC_W)));
+typedef int32_t v_i32 __attribute__((vector_size(4 * AFSMC_W)));
+typedef uint32_t v_u32 __attribute__((vector_size(4 * AFSMC_W)));
+typedef int8_t v_i8 __attribute__((vector_size(AFSMC_W)));
+typedef uint8_t v_u8 __attribute__((vector_size(AFSMC_W)));
+typedef int16_t v_i16 __attribute__((vector_size(2 * AFSMC_W)));
+typedef uint16_t v_u16 __attribute__((vector_size(2 * AFSMC_W)));
+// bool: a lane mask, 0 or -1, 32 bits a lane (converted to the element size of the operands where it selects)
+typedef int32_t v_b __attribute__((vector_size(4 * AFSMC_W)));
+
+template <class V>
+using lane_t = std::remove_reference_t<decltype(std::declval<V>()[0])>;
+template <class V>
+using mask_t = decltype(std::declval<V>() < std::declval<V>());
+
+template <class To, class From>
+static inline To cvt(From x) {
+  return __builtin_convertvector(x, To);
+}
+template <class V>
+static inline V bc(lane_t<V> x) {
+  V r;
+  for (int l = 0; l < AFSMC_W; ++l) r[l] = x;
+  return r;
+}
+template <class M>
+static inline v_b as_b(M m) {  // a comparison's mask (any element size) -> bool
+  return cvt<v_b>(m);
+}
+template <class V>
+static inline V sel(v_b m, V on_true, V on_false) {
+  return cvt<mask_t<V>>(m) ? on_true : on_false;
+}
+template <class V>
+static inline V from_b(v_b m) {  // bool -> 0 / 1 of V
+  return cvt<V>(m & 1);
+}
+template <class V>
+static inline v_b isnan_v(V x) {
+  return as_b(x != x);
+}
+// lax.max / lax.min propagate NaN
+template <class V>
+static inline V vmax(V a, V b) {
+  return sel(isnan_v(a), a, sel(isnan_v(b), b, a > b ? a : b));
+}
+template <class V>
+static inline V vmin(V a, V b) {
+  return sel(isnan_v(a), a, sel(isnan_v(b), b, a < b ? a : b));
+}
+template <class V>
+static inline V imax(V a, V b) {
+  return a > b ? a : b;
+}
+template <class V>
+static inline V imin(V a, V b) {
+  return a < b ? a : b;
+}
+
+#define AFSMC_LANEWISE1(NAME, FN)                                  \
+  template <class V>                                               \
+  static inline V NAME(V x) {                                      \
+    V r;                                                           \
+    for (int l = 0; l < AFSMC_W; ++l) r[l] = FN(x[l]);             \
+    return r;                                                      \
+  }
+#define AFSMC_LANEWISE2(NAME, FN)                                  \
+  template <class V>                                               \
+  static inline V NAME(V x, V y) {                                 \
+    V r;                                                           \
+    for (int l = 0; l < AFSMC_W; ++l) r[l] = FN(x[l], y[l]);       \
+    return r;                                                      \
+  }
+
+AFSMC_LANEWISE1(l_exp, std::exp)
+AFSMC_LANEWISE1(l_log, std::log)
+AFSMC_LANEWISE1(l_sin, std::sin)
+AFSMC_LANEWISE1(l_cos, std::cos)
+AFSMC_LANEWISE1(vsqrt, std::sqrt)
+AFSMC_LANEWISE1(vtan, std::tan)
+AFSMC_LANEWISE1(vtanh, std::tanh)
+AFSMC_LANEWISE1(vlog1p, std::log1p)
+AFSMC_LANEWISE1(vexpm1, std::expm1)
+AFSMC_LANEWISE1(vexp2, std::exp2)
+AFSMC_LANEWISE1(vfloor, std::floor)
+AFSMC_LANEWISE1(vceil, std::ceil)
+AFSMC_LANEWISE1(vabs_f, std::fabs)
+AFSMC_LANEWISE1(verf, std::erf)
+AFSMC_LANEWISE1(vasin, std::asin)
+AFSMC_LANEWISE1(vacos, std::acos)
+AFSMC_LANEWISE1(vatan, std::atan)
+AFSMC_LANEWISE1(vcbrt, std::cbrt)
+AFSMC_LANEWISE2(vpow, std::pow)
+AFSMC_LANEWISE2(vatan2, std::atan2)
+AFSMC_LANEWISE2(vfmod, std::fmod)
+AFSMC_LANEWISE2(vnextafter, std::nextafter)
+
+template <class T>
+static inline T round_half_even(T x) {
+  return std::nearbyint(x);  // the default rounding mode: to nearest, ties to even
+}
+template <class T>
+static inline T round_half_away(T x) {
+  return std::round(x);
+}
+AFSMC_LANEWISE1(vround_even, round_half_even)
+AFSMC_LANEWISE1(vround_away, round_half_away)
+
+template <class T>
+static inline T sign_s(T x) {
+  return x != x ? x : (x > 0 ? T(1) : (x < 0 ? T(-1) : x));
+}
+AFSMC_LANEWISE1(vsign, sign_s)
+
+// erf_inv: a first guess (Giles, "Approximating the erfinv function", single precision) refined by two Newton
+// steps on erf in the lane's precision; +-1 -> +-inf, |x| > 1 -> NaN, as lax.erf_inv.
+template <class T>
+static inline T erfinv_s(T x) {
+  if (!(x > T(-1) && x < T(1))) {
+    if (x == T(1)) return std::numeric_limits<T>::infinity();
+    if (x == T(-1)) return -std::numeric_limits<T>::infinity();
+    return std::numeric_limits<T>::quiet_NaN();
+  }
+  double xd = x;
+  double w = -std::log((1.0 - xd) * (1.0 + xd)), p;
+  if (w < 5.0) {
+    w = w - 2.5;
+    p = 2.81022636e-08;
+    p = 3.43273939e-07 + p * w;
+    p = -3.5233877e-06 + p * w;
+    p = -4.39150654e-06 + p * w;
+    p = 0.00021858087 + p * w;
+    p = -0.00125372503 + p * w;
+    p = -0.00417768164 + p * w;
+    p = 0.246640727 + p * w;
+    p = 1.50140941 + p * w;
+  } else {
+    w = std::sqrt(w) - 3.0;
+    p = -0.000200214257;
+    p = 0.000100950558 + p * w;
+    p = 0.00134934322 + p * w;
+    p = -0.00367342844 + p * w;
+    p = 0.00573950773 + p * w;
+    p = -0.0076224613 + p * w;
+    p = 0.00943887047 + p * w;
+    p = 1.00167406 + p * w;
+    p = 2.83297682 + p * w;
+  }
+  double r = p * xd;
+  const double c = 0.88622692545275801364;  // sqrt(pi) / 2
+  for (int k = 0; k < 2; ++k) r -= (std::erf(r) - xd) * c * std::exp(r * r);
+  return T(r);
+}
+AFSMC_LANEWISE1(verfinv, erfinv_s)
+
+#if !defined(AFSMC_GENERIC) && defined(__x86_64__) && defined(__GLIBC__) && \
+    ((AFSMC_W == 8 && defined(__AVX512F__)) || (AFSMC_W == 4 && defined(__AVX2__)))
+#include <immintrin.h>
+#if AFSMC_W == 8
+extern "C" __m512d _ZGVeN8v_exp(__m512d);
+extern "C" __m512d _ZGVeN8v_log(__m512d);
+extern "C" __m512d _ZGVeN8v_sin(__m512d);
+extern "C" __m512d _ZGVeN8v_cos(__m512d);
+static inline v_f64 vexp(v_f64 x) { return (v_f64)_ZGVeN8v_exp((__m512d)x); }
+static inline v_f64 vlog(v_f64 x) { return (v_f64)_ZGVeN8v_log((__m512d)x); }
+static inline v_f64 vsin(v_f64 x) { return (v_f64)_ZGVeN8v_sin((__m512d)x); }
+static inline v_f64 vcos(v_f64 x) { return (v_f64)_ZGVeN8v_cos((__m512d)x); }
+#define AFSMC_VMATH_F64 "libmvec AVX-512"
+#else
+extern "C" __m256d _ZGVdN4v_exp(__m256d);
+extern "C" __m256d _ZGVdN4v_log(__m256d);
+extern "C" __m256d _ZGVdN4v_sin(__m256d);
+extern "C" __m256d _ZGVdN4v_cos(__m256d);
+static inline v_f64 vexp(v_f64 x) { return (v_f64)_ZGVdN4v_exp((__m256d)x); }
+static inline v_f64 vlog(v_f64 x) { return (v_f64)_ZGVdN4v_log((__m256d)x); }
+static inline v_f64 vsin(v_f64 x) { return (v_f64)_ZGVdN4v_sin((__m256d)x); }
+static inline v_f64 vcos(v_f64 x) { return (v_f64)_ZGVdN4v_cos((__m256d)x); }
+#define AFSMC_VMATH_F64 "libmvec AVX2"
+#endif
+#else
+static inline v_f64 vexp(v_f64 x) { return l_exp(x); }
+static inline v_f64 vlog(v_f64 x) { return l_log(x); }
+static inline v_f64 vsin(v_f64 x) { return l_sin(x); }
+static inline v_f64 vcos(v_f64 x) { return l_cos(x); }
+#define AFSMC_VMATH_F64 "the C library, lane by lane"
+#endif
+
+#if !defined(AFSMC_GENERIC) && defined(__x86_64__) && defined(__GLIBC__) && \
+    ((AFSMC_W == 16 && defined(__AVX512F__)) || (AFSMC_W == 8 && defined(__AVX2__)))
+#include <immintrin.h>
+#if AFSMC_W == 16
+extern "C" __m512 _ZGVeN16v_expf(__m512);
+extern "C" __m512 _ZGVeN16v_logf(__m512);
+extern "C" __m512 _ZGVeN16v_sinf(__m512);
+extern "C" __m512 _ZGVeN16v_cosf(__m512);
+static inline v_f32 vexp(v_f32 x) { return (v_f32)_ZGVeN16v_expf((__m512)x); }
+static inline v_f32 vlog(v_f32 x) { return (v_f32)_ZGVeN16v_logf((__m512)x); }
+static inline v_f32 vsin(v_f32 x) { return (v_f32)_ZGVeN16v_sinf((__m512)x); }
+static inline v_f32 vcos(v_f32 x) { return (v_f32)_ZGVeN16v_cosf((__m512)x); }
+#define AFSMC_VMATH_F32 "libmvec AVX-512"
+#else
+extern "C" __m256 _ZGVdN8v_expf(__m256);
+extern "C" __m256 _ZGVdN8v_logf(__m256);
+extern "C" __m256 _ZGVdN8v_sinf(__m256);
+extern "C" __m256 _ZGVdN8v_cosf(__m256);
+static inline v_f32 vexp(v_f32 x) { return (v_f32)_ZGVdN8v_expf((__m256)x); }
+static inline v_f32 vlog(v_f32 x) { return (v_f32)_ZGVdN8v_logf((__m256)x); }
+static inline v_f32 vsin(v_f32 x) { return (v_f32)_ZGVdN8v_sinf((__m256)x); }
+static inline v_f32 vcos(v_f32 x) { return (v_f32)_ZGVdN8v_cosf((__m256)x); }
+#define AFSMC_VMATH_F32 "libmvec AVX2"
+#endif
+#else
+static inline v_f32 vexp(v_f32 x) { return l_exp(x); }
+static inline v_f32 vlog(v_f32 x) { return l_log(x); }
+static inline v_f32 vsin(v_f32 x) { return l_sin(x); }
+static inline v_f32 vcos(v_f32 x) { return l_cos(x); }
+#define AFSMC_VMATH_F32 "the C library, lane by lane"
+#endif
