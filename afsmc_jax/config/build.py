@@ -101,10 +101,12 @@ def build_run(cfg: dict):
     scenario = params.as_dtype(scenario, dtype)
     # None when every option is off, so the Scenario of the paper's config is exactly what it always was
     scenario = scenario._replace(realism=None if _all_off(cfg) else as_arrays(realism, dtype))
-    if s["kernel"] == "fused":  # checked here, with the scenario, so that it fails before anything is computed
-        why = backends.unsupported(setup, scenario)
+    if s["kernel"] in (backends.FUSED, backends.GENERATED):  # checked here, with the scenario, so that it fails
+        why = backends.unsupported(dataclasses.replace(setup, kernel=s["kernel"]), scenario)  # before any compute
         if why is not None:
-            raise ConfigError("sim.kernel", f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto"')
+            raise ConfigError(
+                "sim.kernel", f'sim.kernel = "{s["kernel"]}" cannot run this configuration: {why}; use "auto"'
+            )
     return dataclasses.replace(setup, kernel=s["kernel"]), scenario
 
 

@@ -1,10 +1,12 @@
 """Where the loop integrates a step: the backends of :func:`afsmc_jax.core.simulate.step`, chosen in one place.
 
 ``sim.kernel`` (:data:`KERNELS`): ``"xla"`` is core's own step (the XLA loop, every configuration, every
-derivative); ``"fused"`` is a native backend that integrates a whole RK4 step in one call where it
-:attr:`Backend.supports` the run; ``"auto"`` (the default) takes the fused step where it can and the XLA loop
-elsewhere, warning once per process and reason (:class:`KernelFallbackWarning`) and keeping the reason for
-provenance (:func:`fallbacks`, recorded in every ``versions.json``).
+derivative); ``"fused"`` is the hand-written native step of the paper's loop (one RK4 step per call);
+``"generated"`` is core's own step traced for one sample and emitted as C++ (native/generated.py: K steps per
+call, every configuration the generator has rules for); ``"auto"`` (the default) takes the first of :data:`AUTO`
+that :attr:`Backend.supports` the run and the XLA loop where none does, warning once per process and reason
+(:class:`KernelFallbackWarning`) and keeping the reason for provenance (:func:`fallbacks`, recorded in every
+``versions.json``; :func:`chosen` records which backend ran).
 
 A native backend is a plugin: an entry point of the group :data:`GROUP` that names a :class:`Backend`
 (``pyproject.toml`` registers ``fused = "afsmc_jax.native.fused:BACKEND"``). Core depends on no backend; a backend
@@ -21,9 +23,11 @@ from typing import Callable, NamedTuple
 
 from afsmc_jax.runtime import provenance
 
-KERNELS = ("auto", "xla", "fused")
+KERNELS = ("auto", "xla", "fused", "generated")
 GROUP = "afsmc_jax.backends"
 FUSED = "fused"
+GENERATED = "generated"
+AUTO = (FUSED, GENERATED)  # the order "auto" tries the native backends in (docs/performance.md measures why)
 
 
 class Backend(NamedTuple):
@@ -34,6 +38,8 @@ class Backend(NamedTuple):
     available() -> bool: whether it can run here at all; description() -> str: what it runs, or why not;
     make_step(setup, sc, xla_step) -> f(x, ode, state, t, i, status, t_fail) -> (x1, status, t_fail, (u, s)): the
     step of one run, its constants computed once; ``xla_step`` is core's step of the same run, for derivatives;
+    or make_steps(setup, sc, xla_steps) -> f(LoopState, n) -> LoopState: n whole steps of the loop (metrics, status
+    and freeze included) in one call; ``xla_steps(sc, state, n)`` is core's n steps, for derivatives;
     targets: the names of the custom calls its step emits (a run exported with it, :mod:`afsmc_jax.core.warm`, names
     them; ``available()`` registers them in a process).
     """
@@ -43,8 +49,9 @@ class Backend(NamedTuple):
     supports: Callable
     available: Callable
     description: Callable
-    make_step: Callable
+    make_step: Callable | None
     targets: tuple = ()
+    make_steps: Callable | None = None
 
 
 class KernelFallbackWarning(UserWarning):
@@ -57,35 +64,44 @@ def plugins() -> dict[str, Backend]:
     return {ep.name: ep.load() for ep in entry_points(group=GROUP)}
 
 
-def _not_installed() -> str:
-    return f"no backend {FUSED!r} is installed (entry point group {GROUP})"
+def _not_installed(name: str = FUSED) -> str:
+    return f"no backend {name!r} is installed (entry point group {GROUP})"
 
 
-def native() -> Backend | None:
-    """The fused backend, or None if none is installed."""
-    return plugins().get(FUSED)
+def native(name: str = FUSED) -> Backend | None:
+    """The installed backend ``name`` (default: the fused step), or None if none is installed."""
+    return plugins().get(name)
 
 
-def unsupported_setup(setup) -> str | None:
-    """Why the fused step cannot run ``setup`` (static checks, then whether it is built here); None if it can."""
-    b = native()
+def _names(setup) -> tuple[str, ...]:
+    return AUTO if setup.kernel == "auto" else (FUSED if setup.kernel == "xla" else setup.kernel,)
+
+
+def unsupported_setup(setup, name: str | None = None) -> str | None:
+    """Why the native backend ``name`` (default: the one ``setup.kernel`` names, the fused step for "auto" and
+    "xla") cannot run ``setup`` (static checks, then whether it can run here at all); None if it can."""
+    name = name or _names(setup)[0]
+    b = native(name)
     if b is None:
-        return _not_installed()
+        return _not_installed(name)
     why = b.supports_setup(setup)
     if why is None and not b.available():
         why = b.description()
     return why
 
 
-def unsupported(setup, sc) -> str | None:
-    """Why the fused step cannot run (setup, scenario) here, naming the setting; None if it can."""
-    b = native()
+def unsupported(setup, sc, name: str | None = None) -> str | None:
+    """Why the native backend ``name`` (as :func:`unsupported_setup`) cannot run (setup, scenario) here, naming the
+    setting; None if it can."""
+    name = name or _names(setup)[0]
+    b = native(name)
     if b is None:
-        return _not_installed()
+        return _not_installed(name)
     return b.supports(setup, sc)
 
 
 _FALLBACKS: dict[str, None] = {}  # the reasons "auto" fell back for in this process, in order
+_CHOSEN: dict[str, int] = {}  # how many runs each backend was chosen for in this process
 
 
 def fallbacks() -> list[str]:
@@ -93,31 +109,46 @@ def fallbacks() -> list[str]:
     return list(_FALLBACKS)
 
 
+def chosen() -> dict[str, int]:
+    """The backends chosen in this process (the number of runs traced with each; "xla" for the XLA loop)."""
+    return dict(_CHOSEN)
+
+
 def choose(setup, sc) -> Backend | None:
-    """The backend of a run of (setup, sc): the fused one, or None for the XLA loop. The one place the choice is
-    made: ``"fused"`` that cannot run raises (naming why); ``"auto"`` falling back warns once per reason."""
+    """The backend of a run of (setup, sc): a native one, or None for the XLA loop. The one place the choice is
+    made: ``"fused"`` or ``"generated"`` that cannot run raises (naming why); ``"auto"`` takes the first of
+    :data:`AUTO` that can run it, and falling back to the XLA loop warns once per reason."""
     if setup.kernel == "xla":
+        _CHOSEN["xla"] = _CHOSEN.get("xla", 0) + 1
         return None
-    why = unsupported(setup, sc)
-    if why is not None and setup.kernel == "fused":
-        raise ValueError(f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto" or "xla"')
-    if why is not None:
-        if why not in _FALLBACKS:
-            _FALLBACKS[why] = None
-            warnings.warn(
-                f'sim.kernel = "auto" runs the XLA loop: the fused step cannot run {why} (sim.kernel = "xla" '
-                "chooses the XLA loop without this warning)",
-                KernelFallbackWarning,
-                stacklevel=3,
-            )
-        return None
-    return native()
+    reasons = []
+    for name in _names(setup):
+        why = unsupported(setup, sc, name)
+        if why is None:
+            _CHOSEN[name] = _CHOSEN.get(name, 0) + 1
+            return native(name)
+        if setup.kernel != "auto":
+            raise ValueError(f'sim.kernel = "{name}" cannot run this configuration: {why}; use "auto" or "xla"')
+        reasons.append(f"the {name} step cannot run {why}")
+    why = "; ".join(reasons)
+    _CHOSEN["xla"] = _CHOSEN.get("xla", 0) + 1
+    if why not in _FALLBACKS:
+        _FALLBACKS[why] = None
+        warnings.warn(
+            f'sim.kernel = "auto" runs the XLA loop: {why} (sim.kernel = "xla" chooses the XLA loop without this '
+            "warning)",
+            KernelFallbackWarning,
+            stacklevel=3,
+        )
+    return None
 
 
-def _description() -> str:
-    b = native()
-    return b.description() if b is not None else _not_installed()
+def _description(name: str = FUSED) -> str:
+    b = native(name)
+    return b.description() if b is not None else _not_installed(name)
 
 
 provenance.register("fused_kernel", _description)
+provenance.register("generated_kernel", lambda: _description(GENERATED))
 provenance.register("kernel_fallbacks", fallbacks)
+provenance.register("kernels_chosen", chosen)

@@ -87,10 +87,12 @@ class SimSetup:
     def __post_init__(self):
         if self.kernel not in backends.KERNELS:
             raise ValueError(f"sim.kernel must be one of {backends.KERNELS}, got {self.kernel!r}")
-        if self.kernel == "fused":
+        if self.kernel in (backends.FUSED, backends.GENERATED):
             why = backends.unsupported_setup(self)
             if why is not None:
-                raise ValueError(f'sim.kernel = "fused" cannot run this configuration: {why}; use "auto" or "xla"')
+                raise ValueError(
+                    f'sim.kernel = "{self.kernel}" cannot run this configuration: {why}; use "auto" or "xla"'
+                )
         if self.realism.delay > 0 and self.control_every == 0:
             raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
         if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()
@@ -198,8 +200,9 @@ def forward_max_tangents(setup: SimSetup, sc: Scenario | None = None) -> int:
     through the XLA step's derivatives, 17 forward runs for one tangent: afsmc bench); else
     :data:`FORWARD_MAX_TANGENTS`. Without ``sc`` the scenario's checks (modes, dtype) are not made."""
     if setup.kernel != "xla":
-        why = backends.unsupported(setup, sc) if sc is not None else backends.unsupported_setup(setup)
-        if why is None:
+        f = backends.FUSED
+        why = backends.unsupported(setup, sc, f) if sc is not None else backends.unsupported_setup(setup, f)
+        if why is None and setup.kernel != backends.GENERATED:
             return 0
     return FORWARD_MAX_TANGENTS
 
@@ -427,12 +430,15 @@ class LoopState(NamedTuple):
 
 
 class _Stepper(NamedTuple):
-    """The loop of one (setup, scenario), built once: ``init() -> LoopState``, ``step(LoopState) -> LoopState`` and
-    ``output(LoopState) -> ControlOutput`` (the output of the step that starts at a state, recomputed from it)."""
+    """The loop of one (setup, scenario), built once: ``init() -> LoopState``, ``step(LoopState) -> LoopState``,
+    ``output(LoopState) -> ControlOutput`` (the output of the step that starts at a state, recomputed from it) and
+    ``steps(LoopState, n) -> LoopState`` (n steps: a scan of ``step``, or one call of a backend that runs whole
+    chunks)."""
 
     init: object
     step: object
     output: object
+    steps: object
 
 
 def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
@@ -447,7 +453,16 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
     else:
         step_method = integrators.METHODS[setup.method]
     dt = jnp.asarray(setup.dt, dtype)
-    native = backends.choose(setup, sc)  # the fused step where it runs this configuration (core/backends.py)
+    native = backends.choose(setup, sc)  # a native step where one runs this configuration (core/backends.py)
+    chunk = None
+    if native is not None and native.make_steps is not None:  # whole chunks of steps in one call
+
+        def xla_steps(sc_, st, n):  # closes over nothing traced (the jvp rule)
+            one = _stepper(dataclasses.replace(setup, kernel="xla"), sc_).step
+            return jax.lax.scan(lambda c, _: (one(c), None), st, None, length=n)[0]
+
+        chunk = native.make_steps(setup, sc, xla_steps)
+        native = None
     if native is not None:
 
         def xla_step(sc_, t, i, state, ode, x, status, t_fail):  # closes over nothing traced (the jvp rule)
@@ -509,6 +524,8 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
         return held._replace(u=opt.actuate(st.ode, held.u)[0])
 
     def step(st: LoopState) -> LoopState:
+        if chunk is not None:
+            return chunk(st, 1)
         x, ode, state, status, t_fail, met, held, i = (st.z, st.zdot, st.controller), *st[3:]
         t = i.astype(dtype) * dt
         if fused_step is not None:  # the kernel steps, checks and freezes; the metrics read the status before
@@ -539,7 +556,12 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
             i=jnp.zeros((), jnp.int32),
         )
 
-    return _Stepper(init_state, step, output)
+    def steps(st: LoopState, n: int) -> LoopState:
+        if chunk is not None:
+            return chunk(st, n)
+        return jax.lax.scan(lambda c, _: (step(c), None), st, None, length=n, unroll=setup.unroll)[0]
+
+    return _Stepper(init_state, step, output, steps)
 
 
 def init(setup: SimSetup, sc: Scenario) -> LoopState:
@@ -582,11 +604,11 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     carry = loop.init()
 
     if setup.save_every == 0:
+        if setup.checkpoint == 0:
+            return solution(loop.steps(carry, setup.n_steps))
         return solution(_scan_metrics_only(setup, loop.step, carry))
     n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)
-
-    def steps(c, n):
-        return jax.lax.scan(lambda cc, _: (loop.step(cc), None), c, None, length=n, unroll=setup.unroll)[0]
+    steps = loop.steps
 
     def block(c, _):
         # record the state at the block start (without its metrics); its outputs are recomputed from it below (cheap)

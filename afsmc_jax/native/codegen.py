@@ -70,10 +70,12 @@ def _phys(aval):
 
 
 class Val:
-    """A value of the jaxpr in the kernel: a C array of lane vectors (``name``) or a constant (``const``)."""
+    """A value of the jaxpr in the kernel: a constant (``const``, known now) or its elements, each a C++
+    expression of one lane vector (``elems``, row-major: a variable, an element of an input array, a literal)."""
 
-    def __init__(self, shape, dtype, name=None, const=None, off=0):
-        self.shape, self.dtype, self.name, self.const, self.off = tuple(shape), dtype, name, const, off
+    def __init__(self, shape, dtype, elems=None, const=None, varying=True):
+        self.shape, self.dtype, self.elems, self.const = tuple(shape), dtype, elems, const
+        self.varying = varying and const is None  # changes from step to step (else: computed once, before the loop)
 
     @property
     def size(self) -> int:
@@ -100,77 +102,70 @@ def _lit(x, dtype: str) -> str:
     return f"({C_SCALAR[dtype]}){int(x)}{'ULL' if dtype.startswith('u') else 'LL'}"
 
 
-def _same_order(shape, out_shape) -> bool:
-    """Whether an operand of ``shape`` lists its elements in the order of ``out_shape`` (equal sizes)."""
-    return [d for d in shape if d != 1] == [d for d in out_shape if d != 1]
-
-
 class Emitter:
-    """Collects the C++ of one jaxpr: ``lines`` (the body), ``statics`` (tables of constants and indices)."""
+    """Collects the C++ of one jaxpr: ``body`` (what each step computes), ``pre`` (what depends on no varying input:
+    computed once per call, before the loop of steps), ``statics`` (tables of indices). Every element of every value
+    is a variable of its own (the compiler keeps them in registers where it can); only an array indexed per sample
+    (a delay buffer) is a C array."""
 
     def __init__(self):
-        self.lines: list[str] = []
+        self.body: list[str] = []
+        self.pre: list[str] = []
+        self.lines = self.body  # where the rule being emitted writes
+        self.varying = True
         self.statics: list[str] = []
         self._n = 0
         self._tables: dict = {}
+        self.cse: dict = {}
 
     def name(self, prefix="v") -> str:
         self._n += 1
         return f"{prefix}{self._n}"
 
     def new(self, shape, dtype) -> Val:
-        v = Val(shape, dtype, name=self.name())
-        self.lines.append(f"{v.vec} {v.name}[{max(v.size, 1)}];")
-        return v
+        """A value whose elements the rule then sets (:meth:`set`), each once."""
+        n = self.name()
+        size = int(np.prod(shape, dtype=int))
+        return Val(shape, dtype, elems=[f"{n}_{k}" for k in range(size)], varying=self.varying)
+
+    def set(self, v: Val, k: int, expr: str) -> None:
+        self.lines.append(f"{v.vec} {v.elems[k]} = {expr};")
 
     def table(self, values, ctype="int32_t") -> str:
         """A static table of ``values`` (shared between equal tables)."""
-        values = tuple(values)
+        values = tuple(int(x) for x in values)
         key = (ctype, values)
         if key not in self._tables:
             t = self.name("t")
-            body = ", ".join(x if isinstance(x, str) else str(int(x)) for x in values)
-            self.statics.append(f"static const {ctype} {t}[{len(values)}] = {{{body}}};")
+            self.statics.append(f"static const {ctype} {t}[{len(values)}] = {{{', '.join(map(str, values))}}};")
             self._tables[key] = t
         return self._tables[key]
 
-    def el(self, v: Val, k) -> str:
-        """The C++ expression of element ``k`` (an int or an index expression) of ``v`` (size 1 broadcasts)."""
+    def el(self, v: Val, k: int) -> str:
+        """The C++ expression of element ``k`` of ``v`` (a value of size 1 broadcasts)."""
         if v.const is None:
-            k = 0 if v.size == 1 else k
-            if v.off:
-                k = v.off + k if isinstance(k, (int, np.integer)) else f"{v.off} + {k}"
-            return f"{v.name}[{k}]"
+            return v.elems[0 if v.size == 1 else k]
         flat = np.asarray(v.const).reshape(-1)
-        if flat.size == 1 or np.all(flat == flat[0]):
-            return f"bc<{v.vec}>({_lit(flat[0], v.dtype)})"
-        if isinstance(k, (int, np.integer)):
-            return f"bc<{v.vec}>({_lit(flat[k], v.dtype)})"
-        t = self.table([_lit(x, v.dtype) for x in flat], C_SCALAR[v.dtype])
-        return f"bc<{v.vec}>({t}[{k}])"
+        return f"bc<{v.vec}>({_lit(flat[0 if flat.size == 1 else k], v.dtype)})"
 
-    def loop(self, n: int, body) -> None:
-        """``body(k)`` for every element k < n: a loop (k an index expression), or one line for n = 1."""
-        if n == 1:
-            self.lines.append(body(0))
-        else:
-            self.lines.append(f"for (int k = 0; k < {n}; ++k) {{ {body('k')} }}")
+    def array(self, v: Val) -> str:
+        """``v`` as a C array of lane vectors (for indexing per sample); its name."""
+        a = self.name("a")
+        self.lines.append(f"{v.vec} {a}[{max(v.size, 1)}] = {{{', '.join(self.el(v, k) for k in range(v.size))}}};")
+        return a
 
     def elementwise(self, out: Val, args, expr) -> Val:
-        """out[k] = expr(*(element k of each arg)); a constant arg with different elements is read from a table."""
+        """out[k] = expr(*(element k of each arg)); lax's binary operations broadcast size-1 axes (e.g. (3, 1) *
+        (1, 4)), and so does this."""
         idx = []
-        for a in args:  # lax's binary operations broadcast size-1 axes (e.g. (3, 1) * (1, 4))
-            if a.size in (1, out.size) and (a.size == 1 or a.shape == out.shape or _same_order(a.shape, out.shape)):
+        for a in args:
+            if a.size == 1 or a.shape == out.shape:
                 idx.append(None)
             else:
-                src = np.broadcast_to(np.arange(a.size).reshape(a.shape), out.shape).reshape(-1)
-                idx.append(self.table(src))
-
-        if out.size == 1:
-            self.lines.append(f"{out.name}[0] = {expr(*(self.el(a, 0) for a in args))};")
-        else:
-            terms = lambda k: [self.el(a, k if t is None else f"{t}[{k}]") for a, t in zip(args, idx)]  # noqa: E731
-            self.lines.append(f"for (int k = 0; k < {out.size}; ++k) {{ {out.name}[k] = {expr(*terms('k'))}; }}")
+                idx.append(np.broadcast_to(np.arange(a.size).reshape(a.shape), out.shape).reshape(-1))
+        for k in range(out.size):
+            terms = [self.el(a, k if t is None else int(t[k])) for a, t in zip(args, idx)]
+            self.set(out, k, expr(*terms))
         return out
 
 
@@ -400,36 +395,21 @@ def _move(em, eqn, *args):
             base += a.size
         else:
             ids.append(np.asarray(a.const))
-    res = eqn.primitive.bind(*map(jnp.asarray, ids), **eqn.params)
-    res = res if eqn.primitive.multiple_results else [res]
-    srcs = [(i, a) for i, a in enumerate(args) if i in data]
-    starts = np.cumsum([0] + [a.size for _, a in srcs])
+    res = _eval(eqn, ids)
+    srcs = [a for i, a in enumerate(args) if i in data]
+    starts = np.cumsum([0] + [a.size for a in srcs])
     outs = []
     for r, var in zip(res, eqn.outvars, strict=True):
-        r = np.asarray(r).reshape(-1)
+        r = r.reshape(-1)
         j = np.searchsorted(starts, r, side="right") - 1
-        # a contiguous run of one input's elements (a reshape, a slice of leading rows, a split): no code
-        a = srcs[j[0]][1]
-        if np.all(j == j[0]) and a.const is None and np.array_equal(r - r[0], np.arange(r.size)):
-            outs.append(Val(_phys(var.aval)[0], a.dtype, name=a.name, off=a.off + int(r[0] - starts[j[0]])))
-            continue
         shape, dtype = _phys(var.aval)
-        if all(srcs[q][1].const is not None for q in set(j.tolist())):
-            vals = np.array([np.asarray(srcs[q][1].const).reshape(-1)[e - starts[q]] for q, e in zip(j, r)])
+        if all(srcs[q].const is not None for q in set(j.tolist())):
+            vals = np.array([np.asarray(srcs[q].const).reshape(-1)[e - starts[q]] for q, e in zip(j, r)])
             outs.append(Val(shape, dtype, const=vals.reshape(shape).astype(dtype)))
             continue
-        o = em.new(shape, dtype)
-        for q in sorted(set(j.tolist())):
-            a = srcs[q][1]
-            ks = np.nonzero(j == q)[0]
-            es = r[ks] - starts[q]
-            if len(ks) <= 8 or a.const is not None:
-                for k, e in zip(ks, es):
-                    em.lines.append(f"{o.name}[{k}] = {em.el(a, int(e))};")
-            else:
-                to, ti = em.table(ks), em.table(es)
-                em.lines.append(f"for (int k = 0; k < {len(ks)}; ++k) {o.name}[{to}[k]] = {em.el(a, ti + '[k]')};")
-        outs.append(o)
+        # the elements are the inputs' elements, renamed: no code
+        elems = [em.el(srcs[q], int(e - starts[q])) for q, e in zip(j, r)]
+        outs.append(Val(shape, dtype, elems=elems, varying=any(srcs[q].varying for q in set(j.tolist()))))
     return outs
 
 
@@ -437,22 +417,15 @@ for _n in MOVES:
     RULES[_n] = _move
 
 
-def _materialise(em, v: Val) -> Val:
-    if v.const is None:
-        return v
-    o = em.new(v.shape, v.dtype)
-    return em.elementwise(o, [v], lambda a: a)
-
-
-def _starts(em, eqn, operand_shape, window, idx) -> list[str]:
-    """C++ lines computing ``o`` (the flat offset of the window's first element, lane l), clamped as XLA does."""
+def _starts(em, operand_shape, window, idx) -> str:
+    """C++ computing ``o``, the flat offset of the window's first element in lane l, clamped as XLA does."""
     strides = [int(np.prod(operand_shape[d + 1 :], dtype=int)) for d in range(len(operand_shape))]
     lines = ["int64_t o = 0;"]
     for d, s in enumerate(idx):
         hi = operand_shape[d] - window[d]
         lines.append(f"{{ int64_t s = (int64_t)({em.el(s, 0)})[l]; s = s < 0 ? 0 : (s > {hi} ? {hi} : s); "
                      f"o += s * {strides[d]}; }}")  # fmt: skip
-    return lines
+    return " ".join(lines)
 
 
 def _rel(operand_shape, window) -> np.ndarray:
@@ -462,23 +435,24 @@ def _rel(operand_shape, window) -> np.ndarray:
 
 
 def _dynamic_slice(em, eqn, x, *idx):
-    x = _materialise(em, x)
     window = tuple(eqn.params["slice_sizes"])
+    src = em.array(x)
     o = _out(em, eqn)
-    rel = em.table(_rel(x.shape, window))
-    em.lines.append(f"for (int l = 0; l < AFSMC_W; ++l) {{ {' '.join(_starts(em, eqn, x.shape, window, idx))} "
-                    f"for (int q = 0; q < {o.size}; ++q) {o.name}[q][l] = {x.name}[{x.off} + o + {rel}[q]][l]; }}")  # fmt: skip
+    rel = _rel(x.shape, window)
+    for k in range(o.size):
+        em.lines.append(f"{o.vec} {o.elems[k]};")
+    copy = " ".join(f"{o.elems[q]}[l] = {src}[o + {int(rel[q])}][l];" for q in range(o.size))
+    em.lines.append(f"for (int l = 0; l < AFSMC_W; ++l) {{ {_starts(em, x.shape, window, idx)} {copy} }}")
     return [o]
 
 
 def _dynamic_update_slice(em, eqn, x, u, *idx):
-    o = _out(em, eqn)
-    em.elementwise(o, [x], lambda a: a)
-    u = _materialise(em, u)
-    rel = em.table(_rel(x.shape, u.shape))
-    em.lines.append(f"for (int l = 0; l < AFSMC_W; ++l) {{ {' '.join(_starts(em, eqn, x.shape, u.shape, idx))} "
-                    f"for (int q = 0; q < {u.size}; ++q) {o.name}[o + {rel}[q]][l] = {u.name}[{u.off} + q][l]; }}")  # fmt: skip
-    return [o]
+    dst = em.array(x)
+    rel = _rel(x.shape, u.shape)
+    copy = " ".join(f"{dst}[o + {int(rel[q])}][l] = ({em.el(u, q)})[l];" for q in range(u.size))
+    em.lines.append(f"for (int l = 0; l < AFSMC_W; ++l) {{ {_starts(em, x.shape, u.shape, idx)} {copy} }}")
+    shape, dtype = _phys(eqn.outvars[0].aval)
+    return [Val(shape, dtype, elems=[f"{dst}[{k}]" for k in range(x.size)], varying=em.varying)]
 
 
 # ------------------------------------------------------------------------------------- contractions, reductions
@@ -499,7 +473,7 @@ def _dot_general(em, eqn, a, b):
         for i in range(A.shape[1]):
             for j in range(B.shape[1]):
                 terms = [f"{em.el(a, int(p))} * {em.el(b, int(q))}" for p, q in zip(A[bi, i], B[bi, j])]
-                em.lines.append(f"{o.name}[{k}] = {' + '.join(terms) if terms else f'bc<{o.vec}>(0)'};")
+                em.set(o, k, " + ".join(terms) if terms else f"bc<{o.vec}>(0)")
                 k += 1
     return [o]
 
@@ -516,7 +490,7 @@ def _reduce(combine, init):
             e = terms[0] if terms else init(o)
             for t in terms[1:]:
                 e = combine(e, t, o)
-            em.lines.append(f"{o.name}[{k}] = {e};")
+            em.set(o, k, e)
         return [o]
 
     return r
@@ -629,6 +603,24 @@ def _threefry(em, eqn, *args):
 
 
 # ---------------------------------------------------------------------------------------------------- the walk
+def _eval(eqn, args) -> list[np.ndarray]:
+    """The equation applied to known arrays, now (also while an outer function is being traced)."""
+    with jax.ensure_compile_time_eval():
+        res = eqn.primitive.bind(*map(jnp.asarray, args), **eqn.params)
+    return [np.asarray(r) for r in (res if eqn.primitive.multiple_results else [res])]
+
+
+def _cse_key(eqn, vals):
+    """Equal equations on equal inputs give equal outputs (every rule is pure): the key of one (None: not
+    shared)."""
+    if eqn.primitive.name == "cond":
+        return None
+    params = tuple(sorted((k, repr(v)) for k, v in eqn.params.items()))
+    ins = tuple((tuple(v.elems), v.shape, v.dtype) if v.const is None else (v.shape, v.dtype,
+                np.asarray(v.const).tobytes()) for v in vals)  # fmt: skip
+    return (eqn.primitive.name, params, ins, tuple(str(o.aval) for o in eqn.outvars))
+
+
 def _foldable(eqn, vals) -> bool:
     if not all(v.const is not None for v in vals):
         return False
@@ -660,11 +652,24 @@ def emit_closed(em: Emitter, closed, args) -> list[Val]:
         vals = [read(x) for x in eqn.invars]
         name = eqn.primitive.name
         if _foldable(eqn, vals):
-            res = eqn.primitive.bind(*(jnp.asarray(v.const) for v in vals), **eqn.params)
-            res = res if eqn.primitive.multiple_results else [res]
+            res = _eval(eqn, [v.const for v in vals])
             outs = [Val(*_phys(var.aval), const=np.asarray(r)) for r, var in zip(res, eqn.outvars, strict=True)]
         elif name in RULES:
-            outs = RULES[name](em, eqn, *vals)
+            key = _cse_key(eqn, vals)
+            if key is not None and key in em.cse:
+                outs = em.cse[key]
+            else:
+                # loop-invariant code motion: an equation of values that do not change between steps goes before
+                # the loop (a cond too: its branches are all evaluated anyway)
+                prev = em.varying, em.lines
+                em.varying = any(v.varying for v in vals)
+                em.lines = em.body if em.varying else em.pre
+                try:
+                    outs = RULES[name](em, eqn, *vals)
+                finally:
+                    em.varying, em.lines = prev
+                if key is not None:
+                    em.cse[key] = outs
         elif _sub(eqn.params) is not None:
             outs = emit_closed(em, _sub(eqn.params), vals)
         else:

@@ -42,7 +42,10 @@ from afsmc_jax.runtime.compile_cache import cache_dir
 HERE = os.path.dirname(os.path.abspath(__file__))
 RUNTIME = os.path.join(HERE, "generated_rt.h")
 # lanes per vector: two AVX2 registers of float64 / float32 (the widths measured fastest here, docs/performance.md)
-LANES = {np.dtype(np.float64): 4, np.dtype(np.float32): 8}
+LANES = {
+    np.dtype(np.float64): int(os.environ.get("AFSMC_GEN_W64", 4)),
+    np.dtype(np.float32): int(os.environ.get("AFSMC_GEN_W32", 8)),
+}
 
 
 class _Leaf:
@@ -189,14 +192,17 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
     pf, pi, sf, si = sizes
     T = codegen.C_SCALAR[np.dtype(dtype).name]
     V = codegen.C_VEC[np.dtype(dtype).name]
+    arr = lambda name, n, dt, varying: codegen.Val(  # noqa: E731
+        (n,), dt, elems=[f"{name}[{k}]" for k in range(n)], varying=varying
+    )
     ins = [
-        codegen.Val((pf,), np.dtype(dtype).name, name="pf_v"),
-        codegen.Val((pi,), "int32", name="pi_v"),
-        codegen.Val((sf,), np.dtype(dtype).name, name="sf_v"),
-        codegen.Val((si,), "int32", name="si_v"),
+        arr("pf_v", pf, np.dtype(dtype).name, False),
+        arr("pi_v", pi, "int32", False),
+        arr("sf_v", sf, np.dtype(dtype).name, True),
+        arr("si_v", si, "int32", True),
     ]
     outs = codegen.emit_closed(em, fn_jaxpr, ins)
-    body = list(em.lines)
+    body = list(em.body)
     for o, dst, n in ((outs[0], "nf_v", sf), (outs[1], "ni_v", si)):
         for k in range(n):
             body.append(f"{dst}[{k}] = {em.el(o, k)};")
@@ -220,6 +226,7 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
         f"    for (int q = 0; q < {sf}; ++q) sf_v[q][l] = sf[q * N + c];",
         f"    for (int q = 0; q < {si}; ++q) si_v[q][l] = si[q * N + c];",
         "  }",
+        *("  " + ln for ln in em.pre),
         "  for (int64_t it = 0; it < K; ++it) {",
         f"    {V} nf_v[{max(sf, 1)}]; v_i32 ni_v[{max(si, 1)}];",
         *("    " + ln for ln in body),
@@ -319,7 +326,7 @@ def kernel(setup, sc, state, step_fn) -> Kernel | str:
     except codegen.Unsupported as e:
         _KERNELS[key] = f"the generator has no rule for {e}"
         return _KERNELS[key]
-    lib, why = build.library(name, path, ffi=True, opt="-O2")
+    lib, why = build.library(name, path, ffi=True, opt=os.environ.get("AFSMC_GEN_OPT", "-O2"))
     if lib is None:
         _KERNELS[key] = why
         return why
@@ -402,5 +409,5 @@ BACKEND = Backend(
     description=description,
     make_step=None,
     targets=(),
+    make_steps=make_steps,
 )
-BACKEND_STEPS = make_steps

@@ -65,14 +65,14 @@ template <class V>
 static inline v_b isnan_v(V x) {
   return as_b(x != x);
 }
-// lax.max / lax.min propagate NaN
+// lax.max / lax.min propagate NaN: a NaN in a is taken by the first test, one in b by the comparison's false
 template <class V>
 static inline V vmax(V a, V b) {
-  return sel(isnan_v(a), a, sel(isnan_v(b), b, a > b ? a : b));
+  return ((a > b) | (a != a)) ? a : b;
 }
 template <class V>
 static inline V vmin(V a, V b) {
-  return sel(isnan_v(a), a, sel(isnan_v(b), b, a < b ? a : b));
+  return ((a < b) | (a != a)) ? a : b;
 }
 template <class V>
 static inline V imax(V a, V b) {
@@ -179,66 +179,116 @@ static inline T erfinv_s(T x) {
 }
 AFSMC_LANEWISE1(verfinv, erfinv_s)
 
-#if !defined(AFSMC_GENERIC) && defined(__x86_64__) && defined(__GLIBC__) && \
-    ((AFSMC_W == 8 && defined(__AVX512F__)) || (AFSMC_W == 4 && defined(__AVX2__)))
+// glibc's vector math on x86-64: one call per native register of the lane vector (AVX-512: 8 float64 / 16 float32
+// lanes a register, AVX2: 4 / 8), where W is a multiple of that width.
+#if !defined(AFSMC_GENERIC) && defined(__x86_64__) && defined(__GLIBC__) && (defined(__AVX512F__) || defined(__AVX2__))
 #include <immintrin.h>
-#if AFSMC_W == 8
+#if defined(__AVX512F__)
+#define AFSMC_REG_BYTES 64
+#define AFSMC_MVEC_NAME "libmvec AVX-512"
+typedef __m512d afsmc_rd;
+typedef __m512 afsmc_rf;
 extern "C" __m512d _ZGVeN8v_exp(__m512d);
 extern "C" __m512d _ZGVeN8v_log(__m512d);
 extern "C" __m512d _ZGVeN8v_sin(__m512d);
 extern "C" __m512d _ZGVeN8v_cos(__m512d);
-static inline v_f64 vexp(v_f64 x) { return (v_f64)_ZGVeN8v_exp((__m512d)x); }
-static inline v_f64 vlog(v_f64 x) { return (v_f64)_ZGVeN8v_log((__m512d)x); }
-static inline v_f64 vsin(v_f64 x) { return (v_f64)_ZGVeN8v_sin((__m512d)x); }
-static inline v_f64 vcos(v_f64 x) { return (v_f64)_ZGVeN8v_cos((__m512d)x); }
-#define AFSMC_VMATH_F64 "libmvec AVX-512"
+extern "C" __m512 _ZGVeN16v_expf(__m512);
+extern "C" __m512 _ZGVeN16v_logf(__m512);
+extern "C" __m512 _ZGVeN16v_sinf(__m512);
+extern "C" __m512 _ZGVeN16v_cosf(__m512);
+#define AFSMC_D_EXP _ZGVeN8v_exp
+#define AFSMC_D_LOG _ZGVeN8v_log
+#define AFSMC_D_SIN _ZGVeN8v_sin
+#define AFSMC_D_COS _ZGVeN8v_cos
+#define AFSMC_F_EXP _ZGVeN16v_expf
+#define AFSMC_F_LOG _ZGVeN16v_logf
+#define AFSMC_F_SIN _ZGVeN16v_sinf
+#define AFSMC_F_COS _ZGVeN16v_cosf
 #else
+#define AFSMC_REG_BYTES 32
+#define AFSMC_MVEC_NAME "libmvec AVX2"
+typedef __m256d afsmc_rd;
+typedef __m256 afsmc_rf;
 extern "C" __m256d _ZGVdN4v_exp(__m256d);
 extern "C" __m256d _ZGVdN4v_log(__m256d);
 extern "C" __m256d _ZGVdN4v_sin(__m256d);
 extern "C" __m256d _ZGVdN4v_cos(__m256d);
-static inline v_f64 vexp(v_f64 x) { return (v_f64)_ZGVdN4v_exp((__m256d)x); }
-static inline v_f64 vlog(v_f64 x) { return (v_f64)_ZGVdN4v_log((__m256d)x); }
-static inline v_f64 vsin(v_f64 x) { return (v_f64)_ZGVdN4v_sin((__m256d)x); }
-static inline v_f64 vcos(v_f64 x) { return (v_f64)_ZGVdN4v_cos((__m256d)x); }
-#define AFSMC_VMATH_F64 "libmvec AVX2"
+extern "C" __m256 _ZGVdN8v_expf(__m256);
+extern "C" __m256 _ZGVdN8v_logf(__m256);
+extern "C" __m256 _ZGVdN8v_sinf(__m256);
+extern "C" __m256 _ZGVdN8v_cosf(__m256);
+#define AFSMC_D_EXP _ZGVdN4v_exp
+#define AFSMC_D_LOG _ZGVdN4v_log
+#define AFSMC_D_SIN _ZGVdN4v_sin
+#define AFSMC_D_COS _ZGVdN4v_cos
+#define AFSMC_F_EXP _ZGVdN8v_expf
+#define AFSMC_F_LOG _ZGVdN8v_logf
+#define AFSMC_F_SIN _ZGVdN8v_sinf
+#define AFSMC_F_COS _ZGVdN8v_cosf
 #endif
-#else
+#define AFSMC_BY_REGISTER(NAME, V, R, FN)                                   \
+  static inline V NAME(V x) {                                               \
+    V r;                                                                    \
+    for (size_t c = 0; c < sizeof(V) / sizeof(R); ++c) {                    \
+      R a;                                                                  \
+      std::memcpy(&a, (const char*)&x + c * sizeof(R), sizeof(R));          \
+      a = FN(a);                                                            \
+      std::memcpy((char*)&r + c * sizeof(R), &a, sizeof(R));                \
+    }                                                                       \
+    return r;                                                               \
+  }
+#if (8 * AFSMC_W) % AFSMC_REG_BYTES == 0
+AFSMC_BY_REGISTER(mvec_exp, v_f64, afsmc_rd, AFSMC_D_EXP)
+AFSMC_BY_REGISTER(vlog, v_f64, afsmc_rd, AFSMC_D_LOG)
+AFSMC_BY_REGISTER(vsin, v_f64, afsmc_rd, AFSMC_D_SIN)
+AFSMC_BY_REGISTER(vcos, v_f64, afsmc_rd, AFSMC_D_COS)
+#define AFSMC_VMATH_F64 AFSMC_MVEC_NAME
+#define AFSMC_MVEC_F64 1
+#endif
+#if (4 * AFSMC_W) % AFSMC_REG_BYTES == 0
+AFSMC_BY_REGISTER(mvec_exp, v_f32, afsmc_rf, AFSMC_F_EXP)
+AFSMC_BY_REGISTER(vlog, v_f32, afsmc_rf, AFSMC_F_LOG)
+AFSMC_BY_REGISTER(vsin, v_f32, afsmc_rf, AFSMC_F_SIN)
+AFSMC_BY_REGISTER(vcos, v_f32, afsmc_rf, AFSMC_F_COS)
+#define AFSMC_VMATH_F32 AFSMC_MVEC_NAME
+#define AFSMC_MVEC_F32 1
+#endif
+#endif
+#ifndef AFSMC_MVEC_F64
 static inline v_f64 vexp(v_f64 x) { return l_exp(x); }
 static inline v_f64 vlog(v_f64 x) { return l_log(x); }
 static inline v_f64 vsin(v_f64 x) { return l_sin(x); }
 static inline v_f64 vcos(v_f64 x) { return l_cos(x); }
 #define AFSMC_VMATH_F64 "the C library, lane by lane"
 #endif
-
-#if !defined(AFSMC_GENERIC) && defined(__x86_64__) && defined(__GLIBC__) && \
-    ((AFSMC_W == 16 && defined(__AVX512F__)) || (AFSMC_W == 8 && defined(__AVX2__)))
-#include <immintrin.h>
-#if AFSMC_W == 16
-extern "C" __m512 _ZGVeN16v_expf(__m512);
-extern "C" __m512 _ZGVeN16v_logf(__m512);
-extern "C" __m512 _ZGVeN16v_sinf(__m512);
-extern "C" __m512 _ZGVeN16v_cosf(__m512);
-static inline v_f32 vexp(v_f32 x) { return (v_f32)_ZGVeN16v_expf((__m512)x); }
-static inline v_f32 vlog(v_f32 x) { return (v_f32)_ZGVeN16v_logf((__m512)x); }
-static inline v_f32 vsin(v_f32 x) { return (v_f32)_ZGVeN16v_sinf((__m512)x); }
-static inline v_f32 vcos(v_f32 x) { return (v_f32)_ZGVeN16v_cosf((__m512)x); }
-#define AFSMC_VMATH_F32 "libmvec AVX-512"
-#else
-extern "C" __m256 _ZGVdN8v_expf(__m256);
-extern "C" __m256 _ZGVdN8v_logf(__m256);
-extern "C" __m256 _ZGVdN8v_sinf(__m256);
-extern "C" __m256 _ZGVdN8v_cosf(__m256);
-static inline v_f32 vexp(v_f32 x) { return (v_f32)_ZGVdN8v_expf((__m256)x); }
-static inline v_f32 vlog(v_f32 x) { return (v_f32)_ZGVdN8v_logf((__m256)x); }
-static inline v_f32 vsin(v_f32 x) { return (v_f32)_ZGVdN8v_sinf((__m256)x); }
-static inline v_f32 vcos(v_f32 x) { return (v_f32)_ZGVdN8v_cosf((__m256)x); }
-#define AFSMC_VMATH_F32 "libmvec AVX2"
-#endif
-#else
+#ifndef AFSMC_MVEC_F32
 static inline v_f32 vexp(v_f32 x) { return l_exp(x); }
 static inline v_f32 vlog(v_f32 x) { return l_log(x); }
 static inline v_f32 vsin(v_f32 x) { return l_sin(x); }
 static inline v_f32 vcos(v_f32 x) { return l_cos(x); }
 #define AFSMC_VMATH_F32 "the C library, lane by lane"
+#endif
+
+// libmvec's exp leaves its fast path for arguments whose result underflows, overflows or is NaN (Gaussian
+// memberships far from their centre: exp(-1e8)), and that path is slower than the C library lane by lane. The
+// vector call gets only arguments in its fast range; below `zero` the IEEE result is +0 (exp rounds to zero there);
+// the rare other lanes (a subnormal result, an overflow, NaN) are the C library's.
+template <class V>
+static inline V guarded_exp(V x, V (*vec)(V), lane_t<V> zero, lane_t<V> lo, lane_t<V> hi) {
+  auto z = x < zero;
+  auto bad = ((x < lo) & ~z) | (x > hi) | (x != x);
+  V r = vec((z | bad) ? bc<V>(0) : x);
+  r = z ? bc<V>(0) : r;
+  bool any = false;
+  for (int l = 0; l < AFSMC_W; ++l) any |= bad[l] != 0;
+  if (any)
+    for (int l = 0; l < AFSMC_W; ++l)
+      if (bad[l]) r[l] = std::exp(x[l]);
+  return r;
+}
+#ifdef AFSMC_MVEC_F64
+static inline v_f64 vexp(v_f64 x) { return guarded_exp<v_f64>(x, mvec_exp, -745.2, -708.0, 709.0); }
+#endif
+#ifdef AFSMC_MVEC_F32
+static inline v_f32 vexp(v_f32 x) { return guarded_exp<v_f32>(x, mvec_exp, -104.0f, -87.0f, 88.0f); }
 #endif
