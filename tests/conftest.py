@@ -8,6 +8,9 @@ import pytest
 # The command-line entry points use a persistent XLA cache (afsmc_jax/runtime/compile_cache.py); the tests keep it
 # in a directory of their own, shared by their subprocesses, not in the user's ~/.cache.
 os.environ.setdefault("AFSMC_CACHE_DIR", tempfile.mkdtemp(prefix="afsmc-test-xla-"))
+# sim.kernel = "auto" skips the generated kernel here (a C++ build of ~10 s per configuration, for runs of a few
+# steps); tests/test_generated.py runs it on every configuration by name (sim.kernel = "generated")
+os.environ.setdefault("AFSMC_GENERATED", "off")
 
 import afsmc_jax  # noqa: F401  (enables float64 before any array is built)
 from afsmc_jax.core.params import BoomParams, Estimate, Gains, as_dtype

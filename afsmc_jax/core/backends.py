@@ -17,6 +17,7 @@ in the same way, without a change here.
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 from importlib.metadata import entry_points
 from typing import Callable, NamedTuple
@@ -27,7 +28,12 @@ KERNELS = ("auto", "xla", "fused", "generated")
 GROUP = "afsmc_jax.backends"
 FUSED = "fused"
 GENERATED = "generated"
-AUTO = (FUSED, GENERATED)  # the order "auto" tries the native backends in (docs/performance.md measures why)
+# the order "auto" tries the native backends in: the generated kernel (every forward run it has rules for, as fast
+# as the fused step on the paper's loop: docs/performance.md), then the fused step (its own reverse mode)
+AUTO = (GENERATED, FUSED)
+# AFSMC_GENERATED=off: "auto" skips the generated kernel (it compiles C++ for each new configuration, ~10 s: worth it
+# for a sweep, not for a test suite of hundreds of configurations of a few steps each)
+SWITCH = "AFSMC_GENERATED"
 
 
 class Backend(NamedTuple):
@@ -40,8 +46,8 @@ class Backend(NamedTuple):
     step of one run, its constants computed once; ``xla_step`` is core's step of the same run, for derivatives;
     or make_steps(setup, sc, xla_steps) -> f(LoopState, n) -> LoopState: n whole steps of the loop (metrics, status
     and freeze included) in one call; ``xla_steps(sc, state, n)`` is core's n steps, for derivatives;
-    targets: the names of the custom calls its step emits (a run exported with it, :mod:`afsmc_jax.core.warm`, names
-    them; ``available()`` registers them in a process).
+    targets: the names of the custom calls its step emits, or a function giving them (a run exported with it,
+    :mod:`afsmc_jax.core.warm`, names them; ``available()`` or ``supports`` registers them in a process).
     """
 
     name: str
@@ -50,8 +56,11 @@ class Backend(NamedTuple):
     available: Callable
     description: Callable
     make_step: Callable | None
-    targets: tuple = ()
+    targets: tuple | Callable = ()
     make_steps: Callable | None = None
+
+    def target_names(self) -> tuple:
+        return tuple(self.targets() if callable(self.targets) else self.targets)
 
 
 class KernelFallbackWarning(UserWarning):
@@ -73,14 +82,22 @@ def native(name: str = FUSED) -> Backend | None:
     return plugins().get(name)
 
 
+def auto() -> tuple[str, ...]:
+    """The native backends "auto" tries, in order (:data:`AUTO`, less the generated kernel with ``AFSMC_GENERATED=off``)."""
+    off = os.environ.get(SWITCH, "").strip().lower() in ("off", "0", "false", "no")
+    return tuple(n for n in AUTO if not (off and n == GENERATED))
+
+
 def _names(setup) -> tuple[str, ...]:
-    return AUTO if setup.kernel == "auto" else (FUSED if setup.kernel == "xla" else setup.kernel,)
+    if setup.kernel == "auto":
+        return auto()
+    return (FUSED if setup.kernel == "xla" else setup.kernel,)
 
 
 def unsupported_setup(setup, name: str | None = None) -> str | None:
     """Why the native backend ``name`` (default: the one ``setup.kernel`` names, the fused step for "auto" and
     "xla") cannot run ``setup`` (static checks, then whether it can run here at all); None if it can."""
-    name = name or _names(setup)[0]
+    name = name or (_names(setup) + (FUSED,))[0]
     b = native(name)
     if b is None:
         return _not_installed(name)
@@ -93,7 +110,7 @@ def unsupported_setup(setup, name: str | None = None) -> str | None:
 def unsupported(setup, sc, name: str | None = None) -> str | None:
     """Why the native backend ``name`` (as :func:`unsupported_setup`) cannot run (setup, scenario) here, naming the
     setting; None if it can."""
-    name = name or _names(setup)[0]
+    name = name or (_names(setup) + (FUSED,))[0]
     b = native(name)
     if b is None:
         return _not_installed(name)

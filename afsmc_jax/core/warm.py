@@ -81,7 +81,7 @@ def _exported(setup: SimSetup, sc: Scenario, native):
     def run(*flat):
         return simulate(setup, jax.tree_util.tree_unflatten(treedef, flat))
 
-    checks = [export.DisabledSafetyCheck.custom_call(t) for t in (native.targets if native is not None else ())]
+    checks = [export.DisabledSafetyCheck.custom_call(t) for t in (native.target_names() if native is not None else ())]
     return export.export(jax.jit(run), disabled_checks=checks)(*leaves)
 
 

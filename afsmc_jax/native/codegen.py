@@ -50,7 +50,7 @@ C_SCALAR = {
     "uint16": "uint16_t",
     "int8": "int8_t",
     "uint8": "uint8_t",
-    "bool": "int32_t",
+    "bool": "int64_t",
 }
 
 
@@ -117,6 +117,8 @@ class Emitter:
         self._n = 0
         self._tables: dict = {}
         self.cse: dict = {}
+        self.rcp: dict = {}
+        self.reciprocals = False
 
     def name(self, prefix="v") -> str:
         self._n += 1
@@ -210,7 +212,6 @@ for _n, _e in {
     "add_any": lambda a, b, o: f"{a} + {b}",
     "sub": lambda a, b, o: f"{a} - {b}",
     "mul": lambda a, b, o: f"{a} * {b}",
-    "div": lambda a, b, o: f"{a} / {b}",
     "and": lambda a, b, o: f"{a} & {b}",
     "or": lambda a, b, o: f"{a} | {b}",
     "xor": lambda a, b, o: f"{a} ^ {b}",
@@ -219,6 +220,24 @@ for _n, _e in {
     "nextafter": lambda a, b, o: f"vnextafter({a}, {b})",
 }.items():
     RULES[_n] = _binary(_e)
+@rule("div")
+def _div(em, eqn, x, y):
+    """x / y; with ``Emitter.reciprocals`` a float divisor used more than once, or one that is the same in every step,
+    becomes one reciprocal and products (one rounding more: <= 1 ulp; float division is the slowest operation)."""
+    o = _out(em, eqn)
+    if not (em.reciprocals and o.dtype.startswith("float")) or y.const is not None:
+        return [em.elementwise(o, [x, y], lambda a, b: f"{a} / {b}")]
+
+    def rcp(b):
+        if b not in em.rcp:
+            r = em.name("r")
+            (em.pre if not y.varying else em.lines).append(f"{o.vec} {r} = bc<{o.vec}>(1) / {b};")
+            em.rcp[b] = r
+        return em.rcp[b]
+
+    return [em.elementwise(o, [x, y], lambda a, b: f"{a} * {rcp(b)}")]
+
+
 RULES["max"] = _binary(lambda a, b, o: f"vmax({a}, {b})", lambda a, b, o: f"imax({a}, {b})")
 RULES["min"] = _binary(lambda a, b, o: f"vmin({a}, {b})", lambda a, b, o: f"imin({a}, {b})")
 RULES["rem"] = _binary(lambda a, b, o: f"vfmod({a}, {b})", lambda a, b, o: f"{a} % {b}")

@@ -31,8 +31,13 @@ typedef int8_t v_i8 __attribute__((vector_size(AFSMC_W)));
 typedef uint8_t v_u8 __attribute__((vector_size(AFSMC_W)));
 typedef int16_t v_i16 __attribute__((vector_size(2 * AFSMC_W)));
 typedef uint16_t v_u16 __attribute__((vector_size(2 * AFSMC_W)));
-// bool: a lane mask, 0 or -1, 32 bits a lane (converted to the element size of the operands where it selects)
+// bool: a lane mask, 0 or -1, as wide a lane as the kernel's float (AFSMC_MASK_BYTES), so that comparing and
+// selecting floats needs no conversion (it is converted where it selects another width)
+#if AFSMC_MASK_BYTES == 8
+typedef int64_t v_b __attribute__((vector_size(8 * AFSMC_W)));
+#else
 typedef int32_t v_b __attribute__((vector_size(4 * AFSMC_W)));
+#endif
 
 template <class V>
 using lane_t = std::remove_reference_t<decltype(std::declval<V>()[0])>;
