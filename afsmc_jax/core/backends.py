@@ -83,7 +83,8 @@ def native(name: str = FUSED) -> Backend | None:
 
 
 def auto() -> tuple[str, ...]:
-    """The native backends "auto" tries, in order (:data:`AUTO`, less the generated kernel with ``AFSMC_GENERATED=off``)."""
+    """The native backends "auto" tries, in order: :data:`AUTO`, less the generated kernel with
+    ``AFSMC_GENERATED=off``."""
     off = os.environ.get(SWITCH, "").strip().lower() in ("off", "0", "false", "no")
     return tuple(n for n in AUTO if not (off and n == GENERATED))
 

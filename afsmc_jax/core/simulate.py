@@ -578,6 +578,12 @@ def step(setup: SimSetup, sc: Scenario, state: LoopState) -> LoopState:
     return _stepper(setup, sc).step(state)
 
 
+def steps(setup: SimSetup, sc: Scenario, state: LoopState, n: int) -> LoopState:
+    """``n`` steps from ``state``: :func:`step` scanned, or one call of a backend that runs whole chunks (the
+    generated kernel), with the same numbers as the scan of :func:`step` of that backend."""
+    return _stepper(setup, sc).steps(state, n)
+
+
 def solution(state: LoopState, traj: dict | None = None) -> Solution:
     """The :class:`Solution` of a loop that ended in ``state``; ``traj`` the recorded trajectory (None: none)."""
     traj = traj if traj is not None else dict.fromkeys(["t", "z", "zdot", "u", "s", "k", "theta_k", "platform"])

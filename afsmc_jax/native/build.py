@@ -39,6 +39,13 @@ def constants_header() -> str:
     return "#pragma once\n" + "".join(f"constexpr int {k} = {v};\n" for k, v in sorted(names.items()))
 
 
+def has_libmvec() -> bool:
+    """Whether glibc's vector math library is there to link (x86-64 Linux with glibc; not macOS, musl or ARM)."""
+    return (
+        platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64") and platform.libc_ver()[0] == "glibc"
+    )
+
+
 def compiler() -> str | None:
     return shutil.which(os.environ.get("CXX", "g++"))
 
@@ -72,12 +79,18 @@ def _dir() -> str:
 
 
 @functools.cache
-def library(name: str, source: str, openmp: bool = False, ffi: bool = False, opt: str = "-O3") -> tuple[ctypes.CDLL | None, str]:
+def library(
+    name: str, source: str, openmp: bool = False, ffi: bool = False, opt: str = "-O3"
+) -> tuple[ctypes.CDLL | None, str]:
     """(the loaded library, "") or (None, why not). ``source``: a path; it may include closed_loop.h."""
     cxx = compiler()
     if cxx is None:
         return None, "no C++ compiler ($CXX or g++) on PATH"
     flags = [opt if f == "-O3" else f for f in FLAGS] + (["-fopenmp"] if openmp else [])
+    generic = os.environ.get("AFSMC_NATIVE_GENERIC", "") not in ("", "0")
+    if generic:  # the portable path of the generated kernels' run-time: no vector math library (tested in CI)
+        flags.append("-DAFSMC_GENERIC")
+    libs = LIBS if (has_libmvec() and not generic) else tuple(x for x in LIBS if x != "-lmvec")
     includes = ["-I", HERE, "-I", os.path.dirname(os.path.abspath(source))]
     jaxlib_version = ""
     if ffi:
@@ -100,7 +113,7 @@ def library(name: str, source: str, openmp: bool = False, ffi: bool = False, opt
         with open(os.path.join(work, "afsmc_constants.h"), "w") as fh:
             fh.write(const)
         tmp = os.path.join(work, os.path.basename(so))
-        cmd = [cxx, *flags, *includes, "-I", work, source, "-o", tmp, *LIBS]
+        cmd = [cxx, *flags, *includes, "-I", work, source, "-o", tmp, *libs]
         t0 = time.perf_counter()
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

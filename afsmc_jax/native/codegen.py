@@ -166,7 +166,7 @@ class Emitter:
             else:
                 idx.append(np.broadcast_to(np.arange(a.size).reshape(a.shape), out.shape).reshape(-1))
         for k in range(out.size):
-            terms = [self.el(a, k if t is None else int(t[k])) for a, t in zip(args, idx)]
+            terms = [self.el(a, k if t is None else int(t[k])) for a, t in zip(args, idx, strict=False)]
             self.set(out, k, expr(*terms))
         return out
 
@@ -220,6 +220,8 @@ for _n, _e in {
     "nextafter": lambda a, b, o: f"vnextafter({a}, {b})",
 }.items():
     RULES[_n] = _binary(_e)
+
+
 @rule("div")
 def _div(em, eqn, x, y):
     """x / y; with ``Emitter.reciprocals`` a float divisor used more than once, or one that is the same in every step,
@@ -423,11 +425,11 @@ def _move(em, eqn, *args):
         j = np.searchsorted(starts, r, side="right") - 1
         shape, dtype = _phys(var.aval)
         if all(srcs[q].const is not None for q in set(j.tolist())):
-            vals = np.array([np.asarray(srcs[q].const).reshape(-1)[e - starts[q]] for q, e in zip(j, r)])
+            vals = np.array([np.asarray(srcs[q].const).reshape(-1)[e - starts[q]] for q, e in zip(j, r, strict=False)])
             outs.append(Val(shape, dtype, const=vals.reshape(shape).astype(dtype)))
             continue
         # the elements are the inputs' elements, renamed: no code
-        elems = [em.el(srcs[q], int(e - starts[q])) for q, e in zip(j, r)]
+        elems = [em.el(srcs[q], int(e - starts[q])) for q, e in zip(j, r, strict=False)]
         outs.append(Val(shape, dtype, elems=elems, varying=any(srcs[q].varying for q in set(j.tolist()))))
     return outs
 
@@ -491,7 +493,7 @@ def _dot_general(em, eqn, a, b):
     for bi in range(A.shape[0]):
         for i in range(A.shape[1]):
             for j in range(B.shape[1]):
-                terms = [f"{em.el(a, int(p))} * {em.el(b, int(q))}" for p, q in zip(A[bi, i], B[bi, j])]
+                terms = [f"{em.el(a, int(p))} * {em.el(b, int(q))}" for p, q in zip(A[bi, i], B[bi, j], strict=False)]
                 em.set(o, k, " + ".join(terms) if terms else f"bc<{o.vec}>(0)")
                 k += 1
     return [o]
@@ -549,13 +551,12 @@ def _cond(em, eqn, index, *ops):
     for n, var in enumerate(eqn.outvars):
         o = em.new(*_phys(var.aval))
         cases = [r[n] for r in results]
-        last = len(cases) - 1
 
         def expr(ik, *ck):
             if index.dtype == "bool":
                 return f"sel({ik}, {ck[1]}, {ck[0]})"
-            e = ck[last]
-            for j in range(last - 1, -1, -1):
+            e = ck[-1]
+            for j in range(len(ck) - 2, -1, -1):
                 e = f"sel(as_b({ik} <= {j}), {ck[j]}, {e})"  # an index out of range clamps, as XLA's
             return e
 

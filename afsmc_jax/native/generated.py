@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
-import functools
 import hashlib
 import os
 import tempfile
@@ -249,7 +248,7 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
         f"               ffi::ResultBuffer<ffi::{'F64' if T == 'double' else 'F32'}> of,",
         "               ffi::ResultBuffer<ffi::S32> oi, int64_t K) {",
         "  auto d = sf.dimensions();",
-        "  if (d.size() < 2) return ffi::Error::InvalidArgument(\"the state must be (..., n, N)\");",
+        '  if (d.size() < 2) return ffi::Error::InvalidArgument("the state must be (..., n, N)");',
         "  int64_t N = d[d.size() - 1], reps = 1;",
         "  for (size_t j = 0; j + 2 < d.size(); ++j) reps *= d[j];",
         "  for (int64_t r = 0; r < reps; ++r) {",
@@ -267,7 +266,7 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
         f".Arg<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Arg<ffi::Buffer<ffi::S32>>()"
         f".Ret<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Ret<ffi::Buffer<ffi::S32>>()"
         '.Attr<int64_t>("k"));',
-        'extern "C" const char* afsmc_generated_math() { return sizeof(' + T + ') == 8 ? AFSMC_VMATH_F64 : '
+        'extern "C" const char* afsmc_generated_math() { return sizeof(' + T + ") == 8 ? AFSMC_VMATH_F64 : "
         "AFSMC_VMATH_F32; }",
     ]
     return "\n".join(lines) + "\n"
