@@ -87,7 +87,8 @@ def _build(sets):
         return af.build_run(af.load_config(None, ["sim.t_final=0.2", *sets]))
 
 
-SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payload")
+# the non-slow set: the paper's loop in float64 and the realism set in float32 (4 builds with the tests below)
+SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payload", "smc_sat+4 modes")
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BUILDS else n for n in BUILDS])
@@ -102,7 +103,7 @@ def test_generated_kernel_equals_the_xla_loop(name):
 
 
 def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too():
-    setup, sc = _build(["controller.kind=smc_sat"])
+    setup, sc = _build([])
     su = dataclasses.replace(setup, kernel="generated", n_steps=25, save_every=5)
     st = S.init(su, sc)
     step = jax.jit(lambda x: S.step(su, sc, x))

@@ -431,5 +431,5 @@ def test_auto_falling_back_warns_once_naming_why_and_provenance_records_it(monke
         warnings.simplefilter("error")
         jax.eval_shape(lambda: run(dataclasses.replace(setup, n_steps=4), sc))  # the same reason: no second warning
         jax.eval_shape(lambda: run(dataclasses.replace(setup, kernel="xla", controller=ControllerSpec(kind="smc")), sc))
-    assert backends.fallbacks() == [backends.unsupported(setup, sc)]
+    assert backends.fallbacks() == [f"the fused step cannot run {backends.unsupported(setup, sc, backends.FUSED)}"]
     assert provenance.records()["kernel_fallbacks"] == backends.fallbacks()  # versions() holds records()

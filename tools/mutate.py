@@ -375,6 +375,39 @@ MUTANTS = [
         "a lane that fails in the step keeps none of stages 2-4 (a NaN times zero would spread through a shared gain)",
         ("tests/test_fused_adjoint.py",),
     ),
+    # the generator of the native kernels (issue 30): each mutant is a bug of the emitter, not of the physics
+    Mutant(
+        "gen_primitive_mapped_wrong",
+        "native/codegen.py",
+        """"sin": lambda a, o: f"vsin({a})",""",
+        """"sin": lambda a, o: f"vcos({a})",""",
+        "a primitive emitted as another (sin as cos)",
+        ("tests/test_generated.py",),
+    ),
+    Mutant(
+        "gen_operands_swapped",
+        "native/codegen.py",
+        """"sub": lambda a, b, o: f"{a} - {b}",""",
+        """"sub": lambda a, b, o: f"{b} - {a}",""",
+        "the operands of a non-commutative primitive swapped",
+        ("tests/test_generated.py",),
+    ),
+    Mutant(
+        "gen_lane_mask_dropped",
+        "native/codegen.py",
+        '''return f"sel({pk}, {ck[1]}, {ck[0]})"''',
+        """return ck[1]""",
+        "select_n's lane mask dropped (every lane takes the true case)",
+        ("tests/test_generated.py",),
+    ),
+    Mutant(
+        "gen_loop_bound_off_by_one",
+        "native/generated.py",
+        "for (int64_t it = 0; it < K; ++it)",
+        "for (int64_t it = 0; it <= K; ++it)",
+        "the kernel's loop of steps one step too long",
+        ("tests/test_generated.py",),
+    ),
 ]
 
 

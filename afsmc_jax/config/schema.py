@@ -439,8 +439,9 @@ KEYS: tuple[Key, ...] = (
         "sim.kernel",
         "auto",
         "-",
-        '"auto": the fused step (one native call per RK4 step, docs/performance.md) where it applies, else the XLA '
-        'loop; "xla": always the XLA loop; "fused": the fused step or an error naming why not',
+        '"auto": the fused step (the paper\'s loop) where it applies, else the generated kernel (the traced step as '
+        'C++, docs/performance.md), else the XLA loop; "xla": always the XLA loop; "fused", "generated": that one or '
+        "an error naming why not",
         "xla",
     ),
     Key(

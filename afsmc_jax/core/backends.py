@@ -28,9 +28,10 @@ KERNELS = ("auto", "xla", "fused", "generated")
 GROUP = "afsmc_jax.backends"
 FUSED = "fused"
 GENERATED = "generated"
-# the order "auto" tries the native backends in: the generated kernel (every forward run it has rules for, as fast
-# as the fused step on the paper's loop: docs/performance.md), then the fused step (its own reverse mode)
-AUTO = (GENERATED, FUSED)
+# the order "auto" tries the native backends in: the hand-written fused step where it runs (the paper's loop: built
+# once per machine, its own reverse mode, as fast as the generated kernel there: docs/performance.md), then the
+# generated kernel (every other forward run it has rules for)
+AUTO = (FUSED, GENERATED)
 # AFSMC_GENERATED=off: "auto" skips the generated kernel (it compiles C++ for each new configuration, ~10 s: worth it
 # for a sweep, not for a test suite of hundreds of configurations of a few steps each)
 SWITCH = "AFSMC_GENERATED"
