@@ -70,7 +70,7 @@ def bench_config(name, sets, B, n_steps, dtype, repeats, chunk=256) -> dict:
         sc = stable_batch(sc, B, jnp.dtype(dtype))
         sc = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), sc)  # simulate_batch: the batch leads
         devs = jax.devices()
-        fns[kernel] = lambda s=setup, c=sc: simulate_batch(s, c, chunk_size=chunk, devices=devs).status
+        fns[kernel] = lambda s=setup, c=sc, d=devs: simulate_batch(s, c, chunk_size=chunk, devices=d).status
     times = {k: [] for k in fns}
     first = {}
     with warnings.catch_warnings():
