@@ -143,46 +143,6 @@ static inline T sign_s(T x) {
 }
 AFSMC_LANEWISE1(vsign, sign_s)
 
-// erf_inv: a first guess (Giles, "Approximating the erfinv function", single precision) refined by two Newton
-// steps on erf in the lane's precision; +-1 -> +-inf, |x| > 1 -> NaN, as lax.erf_inv.
-template <class T>
-static inline T erfinv_s(T x) {
-  if (!(x > T(-1) && x < T(1))) {
-    if (x == T(1)) return std::numeric_limits<T>::infinity();
-    if (x == T(-1)) return -std::numeric_limits<T>::infinity();
-    return std::numeric_limits<T>::quiet_NaN();
-  }
-  double xd = x;
-  double w = -std::log((1.0 - xd) * (1.0 + xd)), p;
-  if (w < 5.0) {
-    w = w - 2.5;
-    p = 2.81022636e-08;
-    p = 3.43273939e-07 + p * w;
-    p = -3.5233877e-06 + p * w;
-    p = -4.39150654e-06 + p * w;
-    p = 0.00021858087 + p * w;
-    p = -0.00125372503 + p * w;
-    p = -0.00417768164 + p * w;
-    p = 0.246640727 + p * w;
-    p = 1.50140941 + p * w;
-  } else {
-    w = std::sqrt(w) - 3.0;
-    p = -0.000200214257;
-    p = 0.000100950558 + p * w;
-    p = 0.00134934322 + p * w;
-    p = -0.00367342844 + p * w;
-    p = 0.00573950773 + p * w;
-    p = -0.0076224613 + p * w;
-    p = 0.00943887047 + p * w;
-    p = 1.00167406 + p * w;
-    p = 2.83297682 + p * w;
-  }
-  double r = p * xd;
-  const double c = 0.88622692545275801364;  // sqrt(pi) / 2
-  for (int k = 0; k < 2; ++k) r -= (std::erf(r) - xd) * c * std::exp(r * r);
-  return T(r);
-}
-AFSMC_LANEWISE1(verfinv, erfinv_s)
 
 // glibc's vector math on x86-64: one call per native register of the lane vector (AVX-512: 8 float64 / 16 float32
 // lanes a register, AVX2: 4 / 8), where W is a multiple of that width.
@@ -297,3 +257,35 @@ static inline v_f64 vexp(v_f64 x) { return guarded_exp<v_f64>(x, mvec_exp, -745.
 #ifdef AFSMC_MVEC_F32
 static inline v_f32 vexp(v_f32 x) { return guarded_exp<v_f32>(x, mvec_exp, -104.0f, -87.0f, 88.0f); }
 #endif
+
+// erf_inv over lane vectors: Giles' single-precision approximation ("Approximating the erfinv function", GPU Computing
+// Gems 2011: a polynomial in w = -log(1 - x^2), vector log), the float32 result; in float64 one Newton step on erf
+// after it (the C library's erf lane by lane), which squares its ~1e-7 relative error. +-1 -> +-inf, |x| > 1 and NaN
+// -> NaN, as lax.erf_inv.
+template <class V>
+static inline V verfinv(V x) {
+  using T = lane_t<V>;
+  const V one = bc<V>(1);
+  const V w = -vlog((one - x) * (one + x));
+  const V a = w - bc<V>(2.5), b = vsqrt(w) - bc<V>(3);
+  V p = bc<V>(2.81022636e-08), q = bc<V>(-0.000200214257);
+  p = bc<V>(3.43273939e-07) + p * a, q = bc<V>(0.000100950558) + q * b;
+  p = bc<V>(-3.5233877e-06) + p * a, q = bc<V>(0.00134934322) + q * b;
+  p = bc<V>(-4.39150654e-06) + p * a, q = bc<V>(-0.00367342844) + q * b;
+  p = bc<V>(0.00021858087) + p * a, q = bc<V>(0.00573950773) + q * b;
+  p = bc<V>(-0.00125372503) + p * a, q = bc<V>(-0.0076224613) + q * b;
+  p = bc<V>(-0.00417768164) + p * a, q = bc<V>(0.00943887047) + q * b;
+  p = bc<V>(0.246640727) + p * a, q = bc<V>(1.00167406) + q * b;
+  p = bc<V>(1.50140941) + p * a, q = bc<V>(2.83297682) + q * b;
+  V r = (w < bc<V>(5) ? p : q) * x;
+  if (sizeof(T) == 8) {
+    V e;
+    for (int l = 0; l < AFSMC_W; ++l) e[l] = std::erf(r[l]);
+    r = r - (e - x) * bc<V>((T)0.88622692545275801364) * vexp(r * r);  // sqrt(pi) / 2
+  }
+  const V inf = bc<V>(std::numeric_limits<T>::infinity());
+  r = (x == one) ? inf : r;
+  r = (x == -one) ? -inf : r;
+  r = ((x > one) | (x < -one) | (x != x)) ? bc<V>(std::numeric_limits<T>::quiet_NaN()) : r;
+  return r;
+}
