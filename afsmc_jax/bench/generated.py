@@ -5,8 +5,8 @@ Every row runs the same batch (the bench's stable batch of the configuration: ev
 [0.9, 1.0]) through :func:`~afsmc_jax.core.batch.simulate_batch` on every host device (chunks of ``chunk``), metrics
 only. The kernels of one configuration are timed in alternating rounds (one call of each per round, ``repeats``
 rounds, the median per kernel), so drift of the machine's speed hits all of them alike. The hand-written whole-run
-SIMD peer (:mod:`afsmc_jax.bench.simd_peer`, the paper's loop only) runs on every core too: every ratio compares all
-cores of this machine for every system.
+SIMD peer (:mod:`afsmc_jax.bench.simd_peer`, the paper's loop only) runs the same batch on every core in the same
+rounds: every ratio compares all cores of this machine for every system, on the same samples.
 
 ``python -m afsmc_jax.bench.generated [--quick] [--out DIR]`` runs this part alone (``afsmc bench`` runs it too).
 """
@@ -53,6 +53,8 @@ def bench_config(name, sets, B, n_steps, dtype, repeats, chunk=256) -> dict:
     import jax
     import jax.numpy as jnp
 
+    from afsmc_jax.bench import simd_peer
+    from afsmc_jax.bench.peers import numpy_leaves
     from afsmc_jax.bench.workload import stable_batch
     from afsmc_jax.core import backends
     from afsmc_jax.core.batch import simulate_batch
@@ -71,6 +73,11 @@ def bench_config(name, sets, B, n_steps, dtype, repeats, chunk=256) -> dict:
         sc = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), sc)  # simulate_batch: the batch leads
         devs = jax.devices()
         fns[kernel] = lambda s=setup, c=sc, d=devs: simulate_batch(s, c, chunk_size=chunk, devices=d).status
+        if kernel == "xla" and not sets and simd_peer.available():  # the paper's loop: the hand-written peer too
+            leaves = numpy_leaves(sc)
+            fns["simd_peer"] = lambda lv=leaves, s=setup: simd_peer.simulate_simd(
+                *lv, dt=s.dt, n_steps=s.n_steps, dtype=np.dtype(dtype)
+            )["status"]
     times = {k: [] for k in fns}
     first = {}
     with warnings.catch_warnings():
@@ -100,6 +107,9 @@ def bench_config(name, sets, B, n_steps, dtype, repeats, chunk=256) -> dict:
         cannot_run=why,
         generated_vs_xla=rates["generated"] / rates["xla"] if "generated" in rates and "xla" in rates else None,
         generated_vs_fused=rates["generated"] / rates["fused"] if "generated" in rates and "fused" in rates else None,
+        generated_vs_simd_peer=(
+            rates["generated"] / rates["simd_peer"] if "generated" in rates and "simd_peer" in rates else None
+        ),
         build={k.target: k.timings for k in generated._KERNELS.values() if isinstance(k, generated.Kernel)},
     )
     return row
@@ -136,31 +146,34 @@ def bench_build(sets=(), runs: int = 2) -> dict:
 
 
 def bench_generated(B=4096, n_steps=1000, repeats=3, dtypes=(np.float32, np.float64), configs=CONFIGS) -> dict:
-    from afsmc_jax.bench import simd_peer
-
     rows = [bench_config(n, s, B, n_steps, dt, repeats) for n, s in configs.items() for dt in dtypes]
-    simd = [simd_peer.bench_simd(B, n_steps, dt, repeats) for dt in dtypes] if simd_peer.available() else None
-    build = {n: bench_build(configs[n]) for n in list(configs)[:2]}
-    return dict(rows=rows, simd=simd, build=build)
+    build = {n: bench_build(s) for n, s in configs.items()}
+    return dict(rows=rows, build=build)
 
 
 def table(res) -> str:
     """The markdown table of :func:`bench_generated`'s rows."""
-    simd = {r["dtype"]: r["all_threads"]["sample_steps_per_s"] for r in (res.get("simd") or [])}
     lines = [
-        "| configuration | dtype | XLA loop | fused (hand-written) | generated | generated / XLA | generated / fused "
-        "| generated / SIMD peer |",
-        "|---|---|---|---|---|---|---|---|",
+        "| configuration | dtype | XLA loop | fused (hand-written) | generated | SIMD peer (hand-written, whole run) | "
+        "generated / XLA | generated / fused | generated / SIMD peer |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     fmt = lambda x: f"{x:.3g}" if x is not None else "-"  # noqa: E731
     for r in res["rows"]:
         rt = r["sample_steps_per_s"]
-        peer = simd.get(r["dtype"]) if r["config"].startswith("paper") else None
         lines.append(
             f"| {r['config']} | {r['dtype']} | {fmt(rt.get('xla'))} | {fmt(rt.get('fused'))} | "
-            f"{fmt(rt.get('generated'))} | {fmt(r['generated_vs_xla'])} | {fmt(r['generated_vs_fused'])} | "
-            f"{fmt(rt['generated'] / peer if peer and 'generated' in rt else None)} |"
+            f"{fmt(rt.get('generated'))} | {fmt(rt.get('simd_peer'))} | {fmt(r['generated_vs_xla'])} | "
+            f"{fmt(r['generated_vs_fused'])} | {fmt(r['generated_vs_simd_peer'])} |"
         )
+    lines += ["", "| configuration | generate + compile, cold [s] | of which the C++ compiler [s] | warm [s] |",
+              "|---|---|---|---|"]  # fmt: skip
+    for name, b in res.get("build", {}).items():
+        if "error" in b:
+            lines.append(f"| {name} | {b['error']} | | |")
+            continue
+        warm = ", ".join(f"{w['kernel_s']:.2f}" for w in b["warm"])
+        lines.append(f"| {name} | {b['cold']['kernel_s']:.1f} | {b['cold']['timings']['compile_s']:.1f} | {warm} |")
     return "\n".join(lines) + "\n"
 
 
@@ -168,6 +181,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m afsmc_jax.bench.generated", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="results/bench/generated", help="output directory (default: %(default)s)")
     ap.add_argument("--quick", action="store_true", help="B = 512, 200 steps, one round: a smoke run")
+    ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), metavar="NAME",
+                    help="the configurations to measure (default: all)")  # fmt: skip
     args = ap.parse_args(argv)
     from afsmc_jax.runtime import fileio, hostdevices, provenance
 
@@ -176,7 +191,7 @@ def main(argv=None) -> int:
     hostdevices.use_all_cores()
 
     B, n, rep = (512, 200, 1) if args.quick else (4096, 1000, 3)
-    res = bench_generated(B, n, rep)
+    res = bench_generated(B, n, rep, configs={k: CONFIGS[k] for k in args.configs})
     res["command"] = " ".join(["python -m afsmc_jax.bench.generated", *(argv if argv is not None else sys.argv[1:])])
     res["versions"] = provenance.versions()
     with fileio.staging_dir(args.out) as tmp:

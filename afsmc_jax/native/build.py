@@ -86,7 +86,7 @@ def library(
     cxx = compiler()
     if cxx is None:
         return None, "no C++ compiler ($CXX or g++) on PATH"
-    flags = [opt if f == "-O3" else f for f in FLAGS] + (["-fopenmp"] if openmp else [])
+    flags = [g for f in FLAGS for g in (opt.split() if f == "-O3" else [f])] + (["-fopenmp"] if openmp else [])
     generic = os.environ.get("AFSMC_NATIVE_GENERIC", "") not in ("", "0")
     if generic:  # the portable path of the generated kernels' run-time: no vector math library (tested in CI)
         flags.append("-DAFSMC_GENERIC")

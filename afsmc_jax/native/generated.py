@@ -47,8 +47,9 @@ LANES = {
 }
 
 
-# -O2: the generated code is straight-line; -O3 compiled 10-20 % slower and ran no faster (docs/performance.md)
-OPT = "-O2"
+# -O2: the generated code is straight-line; -O3 compiled 10-20 % longer and ran no faster beyond the noise here;
+# -fno-math-errno and -fno-trapping-math change no result (IEEE arithmetic kept) and let sqrt be one instruction
+OPT = "-O2 -fno-math-errno -fno-trapping-math"
 
 
 class _Leaf:

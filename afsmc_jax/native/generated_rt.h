@@ -236,8 +236,9 @@ static inline v_f32 vcos(v_f32 x) { return l_cos(x); }
 
 // libmvec's exp leaves its fast path for arguments whose result underflows, overflows or is NaN (Gaussian
 // memberships far from their centre: exp(-1e8)), and that path is slower than the C library lane by lane. The
-// vector call gets only arguments in its fast range; below `zero` the IEEE result is +0 (exp rounds to zero there);
-// the rare other lanes (a subnormal result, an overflow, NaN) are the C library's.
+// vector call gets only arguments in its fast range; below `zero`, the log of the smallest normal number, the result
+// is +0 (a subnormal result is flushed, as XLA's CPU runtime flushes subnormals); the rare other lanes (the sliver
+// between `zero` and the fast range, an overflow, NaN) are the C library's.
 template <class V>
 static inline V guarded_exp(V x, V (*vec)(V), lane_t<V> zero, lane_t<V> lo, lane_t<V> hi) {
   auto z = x < zero;
@@ -252,10 +253,10 @@ static inline V guarded_exp(V x, V (*vec)(V), lane_t<V> zero, lane_t<V> lo, lane
   return r;
 }
 #ifdef AFSMC_MVEC_F64
-static inline v_f64 vexp(v_f64 x) { return guarded_exp<v_f64>(x, mvec_exp, -745.2, -708.0, 709.0); }
+static inline v_f64 vexp(v_f64 x) { return guarded_exp<v_f64>(x, mvec_exp, -708.3964185322641, -708.0, 709.0); }
 #endif
 #ifdef AFSMC_MVEC_F32
-static inline v_f32 vexp(v_f32 x) { return guarded_exp<v_f32>(x, mvec_exp, -104.0f, -87.0f, 88.0f); }
+static inline v_f32 vexp(v_f32 x) { return guarded_exp<v_f32>(x, mvec_exp, -87.33654475f, -87.0f, 88.0f); }
 #endif
 
 // erf_inv over lane vectors: Giles' single-precision approximation ("Approximating the erfinv function", GPU Computing
