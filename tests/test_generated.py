@@ -21,6 +21,7 @@ from afsmc_jax.core import backends
 from afsmc_jax.core import simulate as S
 from afsmc_jax.native import build, codegen, generated
 
+needs_cxx = pytest.mark.skipif(build.compiler() is None, reason="no C++ compiler: the kernel cannot be built here")
 B = 7  # samples: one full tile of 4 float64 lanes and a partial one (8 float32 lanes: one partial tile)
 N = 120
 
@@ -91,6 +92,7 @@ def _build(sets):
 SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payload", "smc_sat+4 modes")
 
 
+@needs_cxx
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BUILDS else n for n in BUILDS])
 def test_generated_kernel_equals_the_xla_loop(name):
     setup, sc = _build(BUILDS[name])
@@ -102,6 +104,7 @@ def test_generated_kernel_equals_the_xla_loop(name):
         assert np.any(np.asarray(a.status) != 0)  # ... and samples that diverge, on both
 
 
+@needs_cxx
 def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too():
     setup, sc = _build([])
     su = dataclasses.replace(setup, kernel="generated", n_steps=25, save_every=5)
@@ -119,6 +122,7 @@ def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too():
     np.testing.assert_allclose(np.asarray(sol.u), np.asarray(ref.u), rtol=1e-9, atol=1e-9)
 
 
+@needs_cxx
 @pytest.mark.slow  # 45 s: two reverse-mode compilations of the loop
 def test_derivatives_through_the_generated_kernel_are_the_xla_loops():
     """The gradient of a loss of every metric, diverging samples in the batch: the generated kernel's derivative rule
@@ -142,6 +146,7 @@ def test_derivatives_through_the_generated_kernel_are_the_xla_loops():
     np.testing.assert_allclose(np.asarray(g_g), np.asarray(g_x), rtol=1e-10, atol=0)
 
 
+@needs_cxx
 def test_the_primitive_rules_on_their_own():
     """Every rule the loop leans on, in one build, against JAX on the same inputs (broadcasting, contractions,
     reductions, data movement, selects, NaN in max and min, integer powers, cond, per-sample indexing, the PRNG)."""
@@ -241,6 +246,7 @@ def test_no_compiler_is_a_reason_and_auto_takes_the_xla_loop(monkeypatch):
         build.library.cache_clear()
 
 
+@needs_cxx
 def test_the_portable_build_without_vector_math_agrees(monkeypatch):
     """-DAFSMC_GENERIC (what a target without glibc's vector math builds): the C library lane by lane."""
     monkeypatch.setenv("AFSMC_NATIVE_GENERIC", "1")
@@ -269,6 +275,7 @@ def _key_cases():
     return list(cases.values())
 
 
+@needs_cxx
 @pytest.mark.slow
 @pytest.mark.parametrize("case", _key_cases(), ids=lambda c: c[0])
 def test_every_key_at_its_example_on_the_generated_kernel(case):
