@@ -94,18 +94,25 @@ SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payloa
 
 @needs_cxx
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BUILDS else n for n in BUILDS])
-def test_generated_kernel_equals_the_xla_loop(name):
+def test_generated_kernel_equals_the_xla_loop(name, monkeypatch):
+    if name == "paper":  # the portable build: no vector math library (what a target without glibc's builds)
+        monkeypatch.setenv("AFSMC_NATIVE_GENERIC", "1")
+        monkeypatch.setattr(generated, "_KERNELS", {})
     setup, sc = _build(BUILDS[name])
     sc = _batch(sc, spread=0.1 if name.startswith("paper") else 0.01)
     a, b = _run(setup, sc, "xla"), _run(setup, sc, "generated")
     assert_agree(a, b, 1e-9 if sc.z0.dtype == jnp.float64 else 1e-4)
+    if name == "paper":
+        assert [k.math for k in generated._KERNELS.values()] == ["the C library, lane by lane"]
     assert np.any(np.asarray(a.status) == 0)  # the batch has samples that run on ...
     if name.startswith("paper"):
         assert np.any(np.asarray(a.status) != 0)  # ... and samples that diverge, on both
 
 
 @needs_cxx
-def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too():
+def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too(monkeypatch):
+    monkeypatch.setenv("AFSMC_NATIVE_GENERIC", "1")  # the paper's portable build of the test above (one build)
+    monkeypatch.setattr(generated, "_KERNELS", {})
     setup, sc = _build([])
     su = dataclasses.replace(setup, kernel="generated", n_steps=25, save_every=5)
     st = S.init(su, sc)
@@ -148,8 +155,9 @@ def test_derivatives_through_the_generated_kernel_are_the_xla_loops():
 
 @needs_cxx
 def test_the_primitive_rules_on_their_own():
-    """Every rule the loop leans on, in one build, against JAX on the same inputs (broadcasting, contractions,
-    reductions, data movement, selects, NaN in max and min, integer powers, cond, per-sample indexing, the PRNG)."""
+    """Every rule the loop leans on, in one build (with glibc's vector math where the platform has it), against JAX
+    on the same inputs (broadcasting, contractions, reductions, data movement, selects, NaN in max and min, integer
+    powers, cond, per-sample indexing, the PRNG)."""
     fns = {
         "bcast_mul": lambda x, y: (x[:3, None] * y[None, :4]).reshape(-1),
         "matvec": lambda x, y: x[:9].reshape(3, 3) @ y[:3],
@@ -244,21 +252,6 @@ def test_no_compiler_is_a_reason_and_auto_takes_the_xla_loop(monkeypatch):
         assert any("no C++ compiler" in r for r in backends.fallbacks())
     finally:
         build.library.cache_clear()
-
-
-@needs_cxx
-def test_the_portable_build_without_vector_math_agrees(monkeypatch):
-    """-DAFSMC_GENERIC (what a target without glibc's vector math builds): the C library lane by lane."""
-    monkeypatch.setenv("AFSMC_NATIVE_GENERIC", "1")
-    monkeypatch.setattr(generated, "_KERNELS", {})
-    setup, sc = _build([])
-    sc = _batch(sc)
-    su = dataclasses.replace(setup, kernel="generated", n_steps=40, save_every=0)
-    k = generated.kernel(dataclasses.replace(su, kernel="xla"), sc, jax.eval_shape(lambda: S.init(su, sc)),
-                         lambda s, st: S.step(dataclasses.replace(su, kernel="xla"), s, st))  # fmt: skip
-    assert not isinstance(k, str), k
-    assert k.math == "the C library, lane by lane"
-    assert_agree(_run(setup, sc, "xla", 40), _run(setup, sc, "generated", 40), 1e-9)
 
 
 def _key_cases():
