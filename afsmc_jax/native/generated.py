@@ -297,6 +297,8 @@ def _per_sample(setup, sc, state, step_fn):
 
 
 _KERNELS: dict = {}
+
+
 # what a generated source depends on besides the jaxpr: the generator, this module and the run-time header
 def _read(path: str) -> str:
     with open(path) as fh:
