@@ -129,7 +129,9 @@ def fallbacks() -> list[str]:
 
 
 def chosen() -> dict[str, int]:
-    """The backends chosen in this process (the number of runs traced with each; "xla" for the XLA loop)."""
+    """What ``"auto"`` or a named native kernel chose in this process: the number of runs traced with each backend,
+    "xla" for a fallback to the XLA loop (a run that asks for ``sim.kernel = "xla"`` is not counted: the generated
+    kernel traces such runs of its own)."""
     return dict(_CHOSEN)
 
 
@@ -138,7 +140,6 @@ def choose(setup, sc) -> Backend | None:
     made: ``"fused"`` or ``"generated"`` that cannot run raises (naming why); ``"auto"`` takes the first of
     :data:`AUTO` that can run it, and falling back to the XLA loop warns once per reason."""
     if setup.kernel == "xla":
-        _CHOSEN["xla"] = _CHOSEN.get("xla", 0) + 1
         return None
     reasons = []
     for name in _names(setup):
