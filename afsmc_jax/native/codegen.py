@@ -369,10 +369,8 @@ def _bitcast(em, eqn, x):
     return [em.elementwise(o, [x], lambda a: f"({o.vec})({a})")]
 
 
-@rule("stop_gradient", "copy", "copy_p", "optimization_barrier", "reduce_precision")
+@rule("stop_gradient", "copy", "copy_p", "optimization_barrier")
 def _identity(em, eqn, *xs):
-    if eqn.primitive.name == "reduce_precision":
-        raise Unsupported("reduce_precision")
     return list(xs)
 
 
@@ -381,7 +379,6 @@ MOVES = (
     "broadcast_in_dim",
     "reshape",
     "squeeze",
-    "expand_dims",
     "transpose",
     "slice",
     "concatenate",
@@ -394,7 +391,6 @@ MOVES = (
     "dynamic_slice",
     "scatter",
     "dynamic_update_slice",
-    "select_and_gather_add",
 )
 # the operands that are data (moved); the others (indices) must be known when the code is generated
 _DATA = {"gather": (0,), "dynamic_slice": (0,), "scatter": (0, 2), "dynamic_update_slice": (0, 1)}

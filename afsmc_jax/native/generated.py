@@ -196,6 +196,7 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
     em.reciprocals = True
     pf, pi, sf, si = sizes
     T = codegen.C_SCALAR[np.dtype(dtype).name]
+    F = "F64" if T == "double" else "F32"  # the FFI's name of the float type
     V = codegen.C_VEC[np.dtype(dtype).name]
     arr = lambda name, n, dt, varying: codegen.Val(  # noqa: E731
         (n,), dt, elems=[f"{name}[{k}]" for k in range(n)], varying=varying
@@ -244,9 +245,9 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
         f"    for (int q = 0; q < {si}; ++q) oi[q * N + b + l] = si_v[q][l];",
         "  }",
         "}",
-        f"ffi::Error run(ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}> pf, ffi::Buffer<ffi::S32> pi,",
-        f"               ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}> sf, ffi::Buffer<ffi::S32> si,",
-        f"               ffi::ResultBuffer<ffi::{'F64' if T == 'double' else 'F32'}> of,",
+        f"ffi::Error run(ffi::Buffer<ffi::{F}> pf, ffi::Buffer<ffi::S32> pi,",
+        f"               ffi::Buffer<ffi::{F}> sf, ffi::Buffer<ffi::S32> si,",
+        f"               ffi::ResultBuffer<ffi::{F}> of,",
         "               ffi::ResultBuffer<ffi::S32> oi, int64_t K) {",
         "  auto d = sf.dimensions();",
         '  if (d.size() < 2) return ffi::Error::InvalidArgument("the state must be (..., n, N)");',
@@ -263,9 +264,9 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> str:
         "}",
         "}  // namespace",
         f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, run, ffi::Ffi::Bind()"
-        f".Arg<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Arg<ffi::Buffer<ffi::S32>>()"
-        f".Arg<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Arg<ffi::Buffer<ffi::S32>>()"
-        f".Ret<ffi::Buffer<ffi::{'F64' if T == 'double' else 'F32'}>>().Ret<ffi::Buffer<ffi::S32>>()"
+        f".Arg<ffi::Buffer<ffi::{F}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Arg<ffi::Buffer<ffi::{F}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Ret<ffi::Buffer<ffi::{F}>>().Ret<ffi::Buffer<ffi::S32>>()"
         '.Attr<int64_t>("k"));',
         'extern "C" const char* afsmc_generated_math() { return sizeof(' + T + ") == 8 ? AFSMC_VMATH_F64 : "
         "AFSMC_VMATH_F32; }",
