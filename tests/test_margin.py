@@ -8,6 +8,8 @@
   beta = max |B_2(z_d)| / (A lam) over the window;
 * two factors, a_B and A: the stability boundary a_B = 1 + A lam / k_max is crossed first at the corner (a_B high,
   A low), at k* = (0.1 + A0 lam / k_max) / (w_B + w_A lam / k_max);
+* two factors, a step force's height and start: the peak deflection over the metric window is largest for a step
+  that starts inside the window, so the margin is set by an interior point (brute force over the start);
 
 and refuses bad input before any compute, naming the key."""
 
@@ -129,6 +131,77 @@ def test_two_factors_the_margin_is_set_by_a_corner(tmp_path):
     assert abs(m["k_lo"] - k_star) <= 1e-3 * k_star and k_star <= m["k_hi"] <= k_star * (1 + 1e-3), (m, k_star)
     u = m["critical"]["unit"]
     assert u["estimate.a_B"] == pytest.approx(1.0) and u["gains.A"] == pytest.approx(-1.0)  # the corner
+
+
+INTERIOR = """
+[sweep]
+n = 4
+[controller]
+kind = "sta"
+[sim]
+t_final = 6.0
+transient = 4.0
+[disturbance]
+kind = "step"
+force = [0.0, 10000.0]
+t_on = 5.0
+[sample."disturbance.force[1]"]
+dist = "uniform"
+low = 0.0
+high = 20000.0
+[sample."disturbance.t_on"]
+dist = "uniform"
+low = 2.0
+high = 8.0
+[margin]
+samples = 16
+certificate = 50
+tolerance = 0.001
+"""
+
+
+@pytest.mark.slow  # ~50 s (the search, then ~100 plain runs of the brute force)
+def test_two_factors_the_margin_is_set_by_an_interior_point(tmp_path):
+    """A step force F at the platform (y) from t_on, against super-twisting control, whose integral state removes the
+    step's offset: the deflection q21 peaks after t_on and decays within ~0.5 s. The spec bounds peak |q21| over the
+    metric window [4, 6] s, so a step counts in full only if it starts within the window: an earlier one has decayed
+    by then, a later one never starts. The box's t_on range (5 +- 3 k) outgrows that plateau on both sides, so at
+    the margin every corner holds (t_on at an end) and only points with t_on inside violate: the margin is set by an
+    interior point of the k-box, which the search must find. The reference, without the margin code: plain forward
+    runs of the loop over a grid of t_on, F*(t_on) = the least F with peak |q21| = c (interpolated between two
+    forces), k* = (min F* - 10^4) / 10^4. Within the plateau peak |q21| varies by ~0.3 % (the ramp of the reference
+    and the step's alignment with the time grid); t_on has no gradient (a switch), so the search finds the plateau by
+    its uniform points and ascent starts, not its best point: the bracket lies within 1 % of the brute force."""
+    import afsmc_jax as af
+
+    c = 1.0e-3
+    rc, m, _ = _run(tmp_path, INTERIOR, f"max_q_q21 <= {c}")
+    assert rc == 0 and not m["nominal_violated"]
+    crit = m["critical"]
+    assert crit["unit"]["disturbance.force[1]"] == pytest.approx(1.0)  # F at its face
+    t_on = crit["point"]["disturbance.t_on"]
+    assert abs(crit["unit"]["disturbance.t_on"]) < 0.95 and 4.0 - 0.05 <= t_on <= 6.0  # t_on inside
+    assert crit["violates_fine"] == [f"max_q_q21 <= {c}"]
+
+    def peak(F, ton):
+        cfg = af.load_config(None, ['controller.kind="sta"', "sim.t_final=6.0", "sim.transient=4.0",
+                                    'disturbance.kind="step"', f"disturbance.force=[0.0, {F}]",
+                                    f"disturbance.t_on={ton}"])  # fmt: skip
+        return float(af.simulate(*af.build_run(cfg)).metrics.max_q[2])
+
+    tons = np.linspace(3.8, 6.1, 47)
+    fa, fb = 16000.0, 17200.0
+    qa, qb = np.array([peak(fa, t) for t in tons]), np.array([peak(fb, t) for t in tons])
+    f_star = fa + (c - qa) * (fb - fa) / np.maximum(qb - qa, 1e-30)
+    f_star = np.where(qb - qa > 1e-6 * c, f_star, np.inf)  # outside the plateau F hardly moves the peak
+    j = int(np.argmin(f_star))
+    k_star = (f_star[j] - 1.0e4) / 1.0e4
+    assert 4.0 - 0.05 <= tons[j] < 6.0 and 0.5 < k_star < 0.8, (tons[j], k_star)
+    assert abs(m["k_hi"] - k_star) <= 1e-2 * k_star and abs(m["k_lo"] - k_star) <= 1e-2 * k_star, (m, k_star)
+    # the corners of the k_hi-box hold: nothing at t_on = 5 - 3 k (decayed) or 5 + 3 k (after the run)
+    k = m["k_hi"]
+    for ton in (5.0 - 3.0 * k, 5.0 + 3.0 * k):
+        assert peak(1.0e4 * (1 + k), ton) < 0.9 * c
 
 
 @pytest.mark.parametrize(

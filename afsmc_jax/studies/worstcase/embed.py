@@ -55,7 +55,8 @@ def scenario_map(spec, box) -> tuple[Any, ScenarioMap]:
         if not _is_float(x):
             return x[:1], None
         # equal entries have no mask: an infinite leaf (theta_max = inf without the projection) gives inf - inf
-        mask = np.where(x[1:] == x[:1], 0.0, x[1:] - x[:1])
+        with np.errstate(invalid="ignore"):  # inf - inf, in the branch that np.where drops
+            mask = np.where(x[1:] == x[:1], 0.0, x[1:] - x[:1])
         if not np.all((mask == 0.0) | (mask == 1.0)):  # pragma: no cover - scenario_batch is an assignment
             raise AssertionError("scenario_batch is not an assignment of the sampled values")
         return x[:1], mask
