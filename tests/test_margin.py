@@ -107,6 +107,9 @@ def test_performance_margin_of_the_settled_offset(tmp_path):
     c, aB0, w = 0.0035, 0.7, 0.1
     text = _box(0.6, 0.8, "[sim]\ntransient = 9.0\n[margin]\nsamples = 8\ncertificate = 50\ntolerance = 0.0005\n"
                 "starts = 2\niterations = 2\n")  # fmt: skip
+    from afsmc_jax.studies.margin import search
+
+    before = search._vg_forward._cache_size() + search._vg_reverse._cache_size()  # other tests compile their own
     rc, m, _ = _run(tmp_path, text, f"max_e_theta2 <= {c}")
     B2 = max(abs(float(model.potential_forces(P, paper_reference(t)[0])[1])) for t in np.linspace(9.0, 10.0, 101))
     k_star = (c / (B2 / (A0 * LAM)) - (1 - aB0)) / w
@@ -116,9 +119,7 @@ def test_performance_margin_of_the_settled_offset(tmp_path):
     assert abs(m["k_hi"] - k_star) <= 5e-3 * k_star, (m["k_lo"], m["k_hi"], k_star)
     assert m["critical"]["point"]["estimate.a_B"] < aB0  # the low side: the larger offset
     assert m["budget"]["gradient_points"] > 0
-    from afsmc_jax.studies.margin import search
-
-    compiled = search._vg_forward._cache_size() + search._vg_reverse._cache_size()
+    compiled = search._vg_forward._cache_size() + search._vg_reverse._cache_size() - before
     assert compiled == 1, compiled  # one compiled gradient for every k
 
 
@@ -249,6 +250,7 @@ def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metri
     u = jnp.array([[0.3, 0.7], [0.8, 0.2]])
     h = 1e-6
     for vg in (search._vg_forward, search._vg_reverse):
+        before = vg._cache_size()  # other tests of the process compile their own
         for k in (0.5, 2.0):
             kj = jnp.asarray(k)
             J, _, g = vg(s.pb.setup, obj, s.kb, kj, u, s.pb.smap)
@@ -262,7 +264,7 @@ def test_the_ascents_gradient_in_the_k_box_is_the_finite_difference_of_its_metri
                 Jp = vg(s.pb.setup, obj, s.kb, kj, u + e, s.pb.smap)[0]
                 Jm = vg(s.pb.setup, obj, s.kb, kj, u - e, s.pb.smap)[0]
                 np.testing.assert_allclose(g[:, j], (Jp - Jm) / (2 * h), rtol=1e-4, atol=1e-12)
-        assert vg._cache_size() == 1
+        assert vg._cache_size() == before + 1
     # the ascent stage (margin.gradient on): points of the k-box whose metric is at least their starts'
     from afsmc_jax.studies.worstcase.ascent import lhs_starts
 

@@ -4,9 +4,10 @@ into place at the end, ``margin.json`` last):
 * ``margin.json``: k_lo, k_hi, whether the nominal point already violates, the critical point (the violating values
   of least radius, confirmed at dt and dt / dt_check), the certificate of k_lo, every k searched, the budget, the
   k-box rule, the resolved config and the versions;
-* ``probes.csv``: one row per k searched: its points, failures, and per specification the worst value found;
-* ``margin.png``: the worst value of each specification's metric found at each k against k, with its bound and
-  the bracket (the performance-degradation curve);
+* ``probes.csv``: one row per k searched: its points, failures, and per specification the worst value found in the
+  k-box (by the whole search: :func:`afsmc_jax.studies.margin.search.worst_within`);
+* ``margin.png``: that worst value of each specification's metric against k, with its bound and the bracket (the
+  performance-degradation curve, non-decreasing in k);
 * ``margin.md``: the verdict in words, every number read from margin.json.
 """
 
@@ -108,7 +109,8 @@ def plot(path: str, ms, m) -> None:
                 ax.axvline(kk, color="tab:green", lw=0.8, ls=ls)
         ax.set_xlabel("k (box scale; k = 1: the configured box)")
         ax.set_ylabel("growth_rate_q [1/s]" if c.metric == STABLE else c.metric)
-        ax.set_title(f"worst found of `{c.text}` (runs that did not fail)", fontsize=9)
+        ax.set_title(f"worst found in the k-box of `{c.text}` (every point run of radius <= k that did not fail)",
+                     fontsize=9)  # fmt: skip
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -240,9 +240,10 @@ def ascend_at(ms: MarginSpec, pb, obj: WorstObjective, kb: KBox, k: float, seed:
 @dataclasses.dataclass
 class Probe:
     """What the search at one k found. points: how many were run at dt; worst: per specification, the largest
-    value of its metric among the runs that did not fail (the degradation curve; nan if none); failed: runs that
-    failed; violation: the confirmed violating point of least radius (a dict) or None; unconfirmed: violations at
-    dt that held at dt / dt_check."""
+    value of its metric found in the k-box, among the runs that did not fail, over every point the whole search ran
+    whose radius is at most k, whichever k it was drawn at (the degradation curve; nan if none: see
+    :func:`worst_within`); failed: runs that failed; violation: the confirmed violating point of least radius (a
+    dict) or None; unconfirmed: violations at dt that held at dt / dt_check."""
 
     k: float
     kind: str  # "search" | "certificate" | "nominal"
@@ -252,6 +253,17 @@ class Probe:
     violation: dict | None
     unconfirmed: int
     wall_s: float
+
+
+def worst_within(radii: np.ndarray, values: np.ndarray, k: float) -> float:
+    """The largest finite value among the points of radius <= k (nan if there is none): the worst found in the
+    k-box. A point lies in every box of scale at least its radius, so over the points of a whole search this is
+    non-decreasing in k, as the true worst case is; the worst of one k's own points alone need not be (a larger k
+    draws other uniform points and ascent starts). The radius is compared with a relative slack of 1e-12 (a corner
+    of the k-box has radius k up to rounding)."""
+    radii, values = np.asarray(radii, np.float64), np.asarray(values, np.float64)
+    v = values[(radii <= k * (1 + 1e-12)) & np.isfinite(values)]
+    return float(v.max()) if v.size else math.nan
 
 
 class Search:
@@ -264,6 +276,7 @@ class Search:
         self.objectives = [ascent_objective(c, names) if ms.options["gradient"] else None for c in ms.conditions]
         self.gradients = 0
         self.probes: list[Probe] = []
+        self._seen: list[tuple[np.ndarray, dict]] = []  # per probe: its points' radii and metric values (nan: failed)
         self.rng = np.random.default_rng(ms.options["seed"])
 
     def _names(self):
@@ -277,12 +290,15 @@ class Search:
     def _record(self, k, kind, x, res, t0) -> Probe:
         x = np.asarray(x)
         viol = res["violated"].any(axis=0)
-        worst = {}
         ok = res["status_code"] == 0
+        seen = {}
         for cond in self.ms.conditions:
             v = stability_measure(res["columns"]) if cond.metric == STABLE else res["columns"][cond.metric]
-            v = np.where(ok, v, np.nan)
-            worst[cond.text] = float(np.nanmax(v)) if np.any(np.isfinite(v)) else math.nan
+            seen[cond.text] = np.where(ok, v, np.nan)
+        finite = np.all(np.isfinite(x), axis=1)
+        r_all = np.full(len(x), np.inf)
+        r_all[finite] = radius(self.kb, x[finite])
+        self._seen.append((r_all, seen))
         violation, unconfirmed = None, 0
         if viol.any():
             idx = np.nonzero(viol)[0]
@@ -310,9 +326,18 @@ class Search:
                     "values": self._values(res, i),
                     "values_fine": self._values(fine, j),
                 }
-        p = Probe(float(k), kind, len(x), worst, int((~ok).sum()), violation, unconfirmed, time.perf_counter() - t0)
+        p = Probe(float(k), kind, len(x), {}, int((~ok).sum()), violation, unconfirmed, time.perf_counter() - t0)
         self.probes.append(p)
+        self._update_worst()
         return p
+
+    def _update_worst(self) -> None:
+        """Every probe's worst values over every point run so far (a later k's points may lie in an earlier box)."""
+        r = np.concatenate([rs for rs, _ in self._seen])
+        for cond in self.ms.conditions:
+            v = np.concatenate([vs[cond.text] for _, vs in self._seen])
+            for p in self.probes:
+                p.worst[cond.text] = worst_within(r, v, p.k)
 
     def _values(self, res, i) -> dict:
         """The specifications' metrics of run i; None for a run that failed (its reductions stop at the failure,
@@ -353,6 +378,7 @@ class Search:
                 xa = ascend_at(self.ms, self.pb, obj, self.kb, k, self.ms.options["seed"] + i)
                 self.gradients += xa.shape[0] * (self.ms.options["iterations"] + 1)
                 self.probes.pop()
+                self._seen.pop()
                 x, res = np.concatenate([x, xa]), _merge(res, self.ev(xa))
                 p = self._record(k, "search", x, res, t0)
                 if p.violation is not None:
