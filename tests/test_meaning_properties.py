@@ -6,7 +6,12 @@
 * invariance: a sample's values depend on the seed, the target and its index only -- not on which other samples
   are drawn with it (the chunk, the worker, the order);
 * monotonicity: a corner of a larger k-box of ``afsmc margin`` is never nearer the centre than a corner of a smaller
-  one, and the radius of a point is the least k whose box holds it.
+  one, and the radius of a point is the least k whose box holds it; the margin's worst value never falls as the box
+  grows;
+* symmetry: the planar arm mirrored about the vertical through its base (theta_i -> pi - theta_i for both absolute
+  boom angles, q -> -q, the rates negated) is the same machine, gravity included. So a mirrored reference from the
+  mirrored start gives the mirrored motion (z -> c - z), the negated torques and the same error metrics, for every
+  controller and every model error.
 """
 
 from __future__ import annotations
@@ -154,3 +159,69 @@ gradient = false
         inside = r <= p.k * (1 + 1e-9)
         assert w == pytest.approx(vs[inside].max(), rel=1e-12), p.k  # the largest value in the k-box
     assert all(a <= b for a, b in zip(curve, curve[1:], strict=False)), curve
+
+
+MIRROR_C = np.array([np.pi, np.pi, 0.0, 0.0, 0.0, 0.0])
+
+
+def _mirrored(t):
+    from afsmc_jax.core.reference import paper_reference
+
+    zd, zdd, zddd = paper_reference(t)
+    return jnp.asarray(MIRROR_C, zd.dtype) - zd, -zdd, -zddd
+
+
+def _mirror_case(kind, a, dz):
+    import dataclasses
+
+    import afsmc_jax as af
+    from afsmc_jax.core import metrics
+
+    cfg = af.load_config(None, [f'controller.kind="{kind}"', "sim.t_final=0.5", "sim.save_every=5",
+                                'sim.kernel="xla"', f"controller.estimate={list(a)}"])  # fmt: skip
+    setup, sc = af.build_run(cfg)
+    sc = sc._replace(z0=sc.z0 + jnp.asarray(dz))
+    ref = af.simulate(setup, sc)
+    mir = af.simulate(
+        dataclasses.replace(setup, reference=_mirrored), sc._replace(z0=MIRROR_C - sc.z0, zdot0=-sc.zdot0)
+    )
+    assert int(ref.status) == int(mir.status)  # a_B past a_B* fails, mirrored or not
+    assert float(ref.t_fail) == float(mir.t_fail)
+    scale = np.max(np.abs(np.asarray(ref.z)), axis=0) + 1e-6
+    np.testing.assert_allclose((MIRROR_C - np.asarray(mir.z)) / scale, np.asarray(ref.z) / scale, rtol=0, atol=1e-10)
+    u_scale = np.max(np.abs(np.asarray(ref.u)))
+    np.testing.assert_allclose(-np.asarray(mir.u) / u_scale, np.asarray(ref.u) / u_scale, rtol=0, atol=1e-10)
+    got, want = metrics.summarize(mir, setup.dt), metrics.summarize(ref, setup.dt)
+    flat = lambda d: {k: v for k, v in d.items() if isinstance(v, float | int)} | {  # noqa: E731
+        f"{k}.{c}": x for k, v in d.items() if isinstance(v, dict) for c, x in v.items()}  # fmt: skip
+    got, want = flat(got), flat(want)
+    assert set(got) == set(want) and len(want) > 20
+    for key, w in want.items():
+        if key == "wall_s":
+            continue
+        assert got[key] == pytest.approx(w, rel=1e-8, abs=1e-12, nan_ok=True), key  # the error metrics: equal
+
+
+# a_B below a_B* = 1.0045 (past it the loop is unstable, and its growth amplifies rounding like any other difference)
+MODEL_ERROR = st.tuples(st.floats(0.6, 1.2), st.floats(0.4, 1.2), st.floats(0.6, 1.0))
+# start off the switching surface on every axis: on it exactly (an error of exactly 0, which a computed-torque law
+# with the exact model keeps at exactly 0), sgn(0) = 0 meets sgn(+-1e-17) of the mirrored rounding
+SIGN = st.sampled_from([-1.0, 1.0])
+ANGLE_OFFSET = st.builds(lambda m, sign: m * sign, st.floats(0.01, 0.1), SIGN)
+DEFL_OFFSET = st.builds(lambda m, sign: m * sign, st.floats(1e-4, 2e-3), SIGN)
+START = st.tuples(ANGLE_OFFSET, ANGLE_OFFSET, *(DEFL_OFFSET,) * 4)
+
+
+@settings(max_examples=3, deadline=None)
+@given(a=MODEL_ERROR, dz=START)
+def test_a_mirrored_reference_gives_mirrored_errors(a, dz):
+    """The paper's controller (fuzzy basis, adaptive gains: symmetric sets, so the adapted gains mirror too)."""
+    _mirror_case("afsmc", a, dz)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["smc", "smc_sat", "fsmc", "sta", "ntsm", "ctc", "pd"])
+@settings(max_examples=2, deadline=None)
+@given(a=MODEL_ERROR, dz=START)
+def test_a_mirrored_reference_gives_mirrored_errors_for_every_controller(kind, a, dz):
+    _mirror_case(kind, a, dz)

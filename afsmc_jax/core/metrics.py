@@ -86,7 +86,7 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     """The reductions after one step at time t [s] from state z with applied u and sliding variable s.
 
     use: the step counts (alive and t >= setup.transient); first: no step has been reduced yet."""
-    zd, _, _ = paper_reference(t)
+    zd, _, _ = (paper_reference if setup.reference is None else setup.reference)(t)
     zd = jnp.concatenate([zd[:2], jnp.zeros((z.shape[0] - 2,), zd.dtype)])  # q_d = 0 in every mode
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd

@@ -23,6 +23,7 @@ not the command.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -36,6 +37,11 @@ from afsmc_jax.core.params import BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
 from afsmc_jax.core.reference import paper_reference
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
+
+
+def reference_of(setup) -> Callable:
+    """The desired trajectory of a run: ``setup.reference``, or the paper's."""
+    return paper_reference if setup.reference is None else setup.reference
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +68,10 @@ class SimSetup:
     ``vjp``; the reverse-mode gradients of tune, minmax and worstcase set it): the fused step then carries its
     own adjoint kernel (:func:`afsmc_jax.native.fused.rk4_step_reverse`), which forward mode (``jvp``, ``jacfwd``)
     cannot differentiate; False (the default): the fused step's derivatives are the XLA step's, in either mode.
+    reference: the desired trajectory, a pure function t -> (z_d, zdot_d, zddot_d) of (6,) arrays (angles of both
+    booms, then the deflections' targets, which the controller and the metrics read as 0 beyond the rigid rows);
+    None: the paper's (:func:`afsmc_jax.core.reference.paper_reference`). The controller tracks it and every error
+    metric is measured against it. Not in the config (a function); the hand-written fused step runs the paper's.
     """
 
     plant_model: str = "consistent"
@@ -83,6 +93,7 @@ class SimSetup:
     realism: RealismSpec = RealismSpec()
     kernel: str = "auto"
     reverse: bool = False
+    reference: Callable | None = None
 
     def __post_init__(self):
         if self.kernel not in backends.KERNELS:
@@ -284,7 +295,7 @@ def _loop_pieces(setup: SimSetup, sc: Scenario) -> _Loop:
     opt = options_of(setup.realism, r, setup.control_every, jnp.asarray(setup.dt, sc.z0.dtype))
 
     def ctl(t, z, zdot, theta):
-        return control(ctrl, sc.gains, sc.estimate, sc.model, paper_reference, t, z, zdot, theta, copts)
+        return control(ctrl, sc.gains, sc.estimate, sc.model, reference_of(setup), t, z, zdot, theta, copts)
 
     def accel(t, z, zdot, u, state):
         F = opt.force(state, t, sc.plant, z)

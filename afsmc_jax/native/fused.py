@@ -90,6 +90,7 @@ def unsupported_setup(setup) -> str | None:
         (not c.adaptation, f"controller.adaptation = {list(c.adaptation)} (it has none of them)"),
         (c.modes == 2, f"controller.modes = {c.modes} (it has 2)"),
         (setup.realism == RealismSpec(), "a realism option (actuator, sensor, disturbance or payload) is on"),
+        (getattr(setup, "reference", None) is None, "a reference of the user's (it has the paper's only)"),
     )
     for ok, why in checks:
         if not ok:
