@@ -201,3 +201,54 @@ class StopAfter:
 
     def flush(self):
         pass
+
+
+# ---- afsmc margin's search on a synthetic metric (tests/test_margin.py, tests/test_meaning_properties.py)
+MARGIN_TWO_FACTORS = """
+[sweep]
+n = 4
+[sample."estimate.a_B"]
+dist = "uniform"
+low = 0.6
+high = 0.8
+[sample."estimate.a_D"]
+dist = "uniform"
+low = 0.8
+high = 1.0
+[margin]
+samples = 6
+certificate = 20
+tolerance = 0.01
+gradient = false
+"""
+
+
+def synthetic_margin(tmp_path, spec: str, metric, fine_metric=None):
+    """``find_margin`` over MARGIN_TWO_FACTORS (box centre (0.7, 0.9), half-ranges 0.1) with the forward runs
+    replaced by ``metric(x) -> (n,)`` of the points x (n, 2) (and ``fine_metric`` at dt / dt_check; default the
+    same), so that the whole search runs in a moment. The spec reads max_e_theta2. Returns (Margin, the points run
+    at dt, their values)."""
+    from afsmc_jax.studies.margin import load_margin, search
+
+    path = tmp_path / "synthetic.toml"
+    path.write_text(MARGIN_TWO_FACTORS)
+    ms = load_margin(str(path), specs=[spec])
+    bound = ms.conditions[0].bound
+    seen = []
+
+    def fake(self, x, fine=False):
+        x = np.asarray(x, np.float64)
+        v = (fine_metric or metric)(x) if fine else metric(x)
+        if not fine:
+            seen.append((x, v))
+        n = len(x)
+        return {"violated": (v > bound)[None], "status": ["ok"] * n, "status_code": np.zeros(n, np.int64),
+                "t_fail": np.full(n, np.inf), "columns": {"max_e_theta2": v}}  # fmt: skip
+
+    orig = search.Evaluator.__call__
+    search.Evaluator.__call__ = fake
+    try:
+        m = search.find_margin(ms, progress=None)
+    finally:
+        search.Evaluator.__call__ = orig
+    return m, np.concatenate([x for x, _ in seen]), np.concatenate([v for _, v in seen])

@@ -22,6 +22,7 @@ import os
 import jax
 import numpy as np
 import pytest
+from helpers import synthetic_margin
 
 from afsmc_jax.app import margin as cli
 from afsmc_jax.core import model
@@ -132,6 +133,18 @@ def test_two_factors_the_margin_is_set_by_a_corner(tmp_path):
     assert abs(m["k_lo"] - k_star) <= 1e-3 * k_star and k_star <= m["k_hi"] <= k_star * (1 + 1e-3), (m, k_star)
     u = m["critical"]["unit"]
     assert u["estimate.a_B"] == pytest.approx(1.0) and u["gains.A"] == pytest.approx(-1.0)  # the corner
+
+
+def test_a_violation_that_does_not_hold_at_dt_over_4_is_numerical_and_bounds_nothing(tmp_path):
+    """docs/margin.md: a violation counts only if it holds again at dt / dt_check. Synthetic metric (the forward runs
+    replaced): a_B itself at dt, a_B - 0.07 at dt / 4, against the bound 0.72, so points with 0.72 < a_B <= 0.79
+    violate at dt only (numerical) and the margin is set by a_B = 0.79: k* = (0.79 - 0.7) / 0.1 = 0.9 (the numerical
+    violations nearer the centre are counted, not taken)."""
+    m, xs, vs = synthetic_margin(tmp_path, "max_e_theta2 <= 0.72", lambda x: x[:, 0], lambda x: x[:, 0] - 0.07)
+    assert m.violation["point"]["estimate.a_B"] > 0.79 and m.violation["values_fine"]["max_e_theta2"] > 0.72
+    assert 0.9 <= m.k_hi <= 0.9 * (1 + 0.011) and 0.9 * (1 - 0.011) <= m.k_lo <= 0.9, (m.k_lo, m.k_hi)
+    assert sum(p.unconfirmed for p in m.probes) > 0  # the numerical ones were seen and counted
+    assert all(p.violation is None for p in m.probes if p.k < 0.9)
 
 
 INTERIOR = """

@@ -7,6 +7,7 @@ than the first, or compared the wrong times, would call it numerical."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from afsmc_jax.core import model
 from afsmc_jax.core.params import BoomParams
@@ -37,3 +38,49 @@ def test_a_lost_scheduler_says_how_many_chunks_are_kept_and_why():
     msg = str(eng._lost(OSError("connection refused"), 3))
     assert "3 chunk(s) of this run finished and are kept" in msg
     assert "OSError: connection refused" in msg and "tcp://127.0.0.1:1" in msg
+
+
+def test_a_scheduler_lost_mid_run_stops_with_the_chunks_that_finished(monkeypatch, tmp_path):
+    """The same, where it happens: the map over chunks yields two chunks, then the connection fails (a client and
+    its futures written down here: no cluster); the error counts the two and names the failure."""
+    import types
+
+    import distributed
+
+    from afsmc_jax.studies.sweep.engine import DaskEngine, EngineError
+
+    class Future:
+        def __init__(self, c):
+            self.c = c
+
+        def result(self):
+            return {"chunk": self.c}
+
+        def release(self):
+            pass
+
+    class Client:
+        status = "running"
+
+        def scatter(self, spec, **kw):
+            return spec
+
+        def submit(self, fn, spec, lo, hi, *args, key):
+            return Future(lo)
+
+    def as_completed(futures):
+        fs = list(futures)
+        yield fs[0]
+        yield fs[1]
+        raise OSError("connection closed by the scheduler")
+
+    monkeypatch.setattr(distributed, "as_completed", as_completed)
+    eng = DaskEngine(client=Client())
+    got = []
+    with pytest.raises(EngineError) as err:
+        for c, data in eng.map(types.SimpleNamespace(raw={"n": 8}), [(0, 0, 2), (1, 2, 4), (2, 4, 6), (3, 6, 8)], 2, 2):
+            got.append((c, data["chunk"]))
+    assert got == [(0, 0), (1, 2)]
+    msg = str(err.value)
+    assert "2 chunk(s) of this run finished and are kept" in msg, msg
+    assert "the Dask scheduler is gone (OSError: connection closed by the scheduler)" in msg, msg

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import synthetic_margin
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -104,53 +105,14 @@ def test_the_k_boxes_are_nested_and_a_points_radius_is_its_least_box(k1, k2, u):
 
 def test_the_margins_degradation_curve_never_falls_as_the_box_grows(tmp_path):
     """A larger box never has a smaller worst case. The search's curve (docs/margin.md) is the worst value among
-    every point it ran of radius <= k; checked against the points themselves, recorded here, with their radii
-    computed by hand (max_j |x_j - c_j| / h_j), on a synthetic metric with an interior bump (the forward runs
-    replaced, so the whole bisection runs in a moment)."""
-    from afsmc_jax.studies.margin import load_margin, search
-
-    text = """
-[sweep]
-n = 4
-[sample."estimate.a_B"]
-dist = "uniform"
-low = 0.6
-high = 0.8
-[sample."estimate.a_D"]
-dist = "uniform"
-low = 0.8
-high = 1.0
-[margin]
-samples = 6
-certificate = 20
-tolerance = 0.01
-gradient = false
-"""
-    path = tmp_path / "m.toml"
-    path.write_text(text)
-    ms = load_margin(str(path), specs=["max_e_theta2 <= 0.5"])
-    seen = []
+    every point it ran of radius <= k; checked against the points themselves, with their radii computed by hand
+    (max_j |x_j - c_j| / h_j), on a synthetic metric with an interior bump (the forward runs replaced, so the whole
+    bisection runs in a moment)."""
 
     def metric(x):  # a bump at (0.78, 0.93): worst inside the box, not at a corner
         return np.exp(-((x[:, 0] - 0.78) ** 2 + (x[:, 1] - 0.93) ** 2) / 0.05**2)
 
-    def fake(self, x, fine=False):
-        x = np.asarray(x, np.float64)
-        v = metric(x)
-        if not fine:
-            seen.append((x, v))
-        n = len(x)
-        return {"violated": (v > 0.5)[None], "status": ["ok"] * n, "status_code": np.zeros(n, np.int64),
-                "t_fail": np.full(n, np.inf), "columns": {"max_e_theta2": v}}  # fmt: skip
-
-    orig = search.Evaluator.__call__
-    search.Evaluator.__call__ = fake
-    try:
-        m = search.find_margin(ms, progress=None)
-    finally:
-        search.Evaluator.__call__ = orig
-    xs = np.concatenate([x for x, _ in seen])
-    vs = np.concatenate([v for _, v in seen])
+    m, xs, vs = synthetic_margin(tmp_path, "max_e_theta2 <= 0.5", metric)
     r = np.max(np.abs(xs - [0.7, 0.9]) / [0.1, 0.1], axis=1)
     ps = sorted(m.probes, key=lambda p: p.k)
     assert len(ps) >= 6 and m.k_hi is not None
