@@ -223,32 +223,47 @@ gradient = false
 """
 
 
-def synthetic_margin(tmp_path, spec: str, metric, fine_metric=None):
-    """``find_margin`` over MARGIN_TWO_FACTORS (box centre (0.7, 0.9), half-ranges 0.1) with the forward runs
-    replaced by ``metric(x) -> (n,)`` of the points x (n, 2) (and ``fine_metric`` at dt / dt_check; default the
-    same), so that the whole search runs in a moment. The spec reads max_e_theta2. Returns (Margin, the points run
-    at dt, their values)."""
+def synthetic_margin(tmp_path, spec: str, metric, fine_metric=None, loss=None, table: str = MARGIN_TWO_FACTORS):
+    """``find_margin`` over ``table`` (default MARGIN_TWO_FACTORS: box centre (0.7, 0.9), half-ranges 0.1) with the
+    simulations replaced, so that the whole search runs in a moment: the forward runs' metric columns are
+    ``metric(x) -> {column: (n,)}`` of the points x (n, 2) (``"__status"`` optional, 0 by default; ``fine_metric``
+    at dt / dt_check, default the same), and for the ascent (``margin.gradient``), the loop's objective J is
+    ``loss(x)`` (jnp, differentiable) of the physical points. What the search makes of them -- padding, violations,
+    verdicts, radii, the ascent over the k-box, the bisection -- is the package's own. Returns (Margin, the points run
+    at dt, their columns)."""
+    import jax.numpy as jnp
+
     from afsmc_jax.studies.margin import load_margin, search
 
     path = tmp_path / "synthetic.toml"
-    path.write_text(MARGIN_TWO_FACTORS)
+    path.write_text(table)
     ms = load_margin(str(path), specs=[spec])
-    bound = ms.conditions[0].bound
     seen = []
 
-    def fake(self, x, fine=False):
-        x = np.asarray(x, np.float64)
-        v = (fine_metric or metric)(x) if fine else metric(x)
+    def fake_run(self, xb, fine):
+        cols = {k: np.asarray(v, np.float64) for k, v in ((fine_metric or metric) if fine else metric)(xb).items()}
         if not fine:
-            seen.append((x, v))
-        n = len(x)
-        return {"violated": (v > bound)[None], "status": ["ok"] * n, "status_code": np.zeros(n, np.int64),
-                "t_fail": np.full(n, np.inf), "columns": {"max_e_theta2": v}}  # fmt: skip
+            seen.append((np.asarray(xb), cols))
+        cols.setdefault("__status", np.zeros(len(xb)))
+        cols["__t_fail"] = np.where(cols["__status"] != 0, 1.0, np.inf)
+        return cols
 
-    orig = search.Evaluator.__call__
-    search.Evaluator.__call__ = fake
+    def fake_loop(setup, sc):  # the ascent's run: the scenario itself, read by fake_evaluate
+        return sc
+
+    def fake_evaluate(obj, sc, dt, t_end):
+        x = jnp.stack([sc.estimate.a_B, sc.estimate.a_D], axis=-1)
+        J = loss(x)
+        return {"J": J, "ok": jnp.ones(J.shape, bool)}
+
+    saved = search.Evaluator._run, search.run, search.evaluate
+    search.Evaluator._run = fake_run
+    if loss is not None:
+        search.run, search.evaluate = fake_loop, fake_evaluate
     try:
         m = search.find_margin(ms, progress=None)
     finally:
-        search.Evaluator.__call__ = orig
-    return m, np.concatenate([x for x, _ in seen]), np.concatenate([v for _, v in seen])
+        search.Evaluator._run, search.run, search.evaluate = saved
+    xs = np.concatenate([x for x, _ in seen])
+    cols = {k: np.concatenate([c[k] for _, c in seen]) for k in seen[0][1]}
+    return m, xs, cols

@@ -22,7 +22,7 @@ import os
 import jax
 import numpy as np
 import pytest
-from helpers import synthetic_margin
+from helpers import MARGIN_TWO_FACTORS, synthetic_margin
 
 from afsmc_jax.app import margin as cli
 from afsmc_jax.core import model
@@ -140,11 +140,70 @@ def test_a_violation_that_does_not_hold_at_dt_over_4_is_numerical_and_bounds_not
     replaced): a_B itself at dt, a_B - 0.07 at dt / 4, against the bound 0.72, so points with 0.72 < a_B <= 0.79
     violate at dt only (numerical) and the margin is set by a_B = 0.79: k* = (0.79 - 0.7) / 0.1 = 0.9 (the numerical
     violations nearer the centre are counted, not taken)."""
-    m, xs, vs = synthetic_margin(tmp_path, "max_e_theta2 <= 0.72", lambda x: x[:, 0], lambda x: x[:, 0] - 0.07)
+    m, _, _ = synthetic_margin(
+        tmp_path,
+        "max_e_theta2 <= 0.72",
+        lambda x: {"max_e_theta2": x[:, 0]},
+        lambda x: {"max_e_theta2": x[:, 0] - 0.07},
+    )
     assert m.violation["point"]["estimate.a_B"] > 0.79 and m.violation["values_fine"]["max_e_theta2"] > 0.72
     assert 0.9 <= m.k_hi <= 0.9 * (1 + 0.011) and 0.9 * (1 - 0.011) <= m.k_lo <= 0.9, (m.k_lo, m.k_hi)
     assert sum(p.unconfirmed for p in m.probes) > 0  # the numerical ones were seen and counted
     assert all(p.violation is None for p in m.probes if p.k < 0.9)
+
+
+def test_the_stable_spec_reads_the_sweeps_verdicts(tmp_path):
+    """ "stable" is the sweep's verdicts (docs/margin.md): synthetic columns (the runs replaced) growing at 1 1/s
+    with a deflection of 1e-3 m where a_B > 0.79, decaying elsewhere, settled everywhere: k* = 0.9, and the critical
+    point violates "stable" by growth."""
+
+    def cols(x):
+        grow = x[:, 0] > 0.79
+        n = len(x)
+        return {"growth_rate_q": np.where(grow, 1.0, -1.0), **{f"max_q_end_{q}": np.full(n, 1e-3) for q in
+                ("q11", "q12", "q21", "q22")}, "t_reach_theta1": np.zeros(n), "t_reach_theta2": np.zeros(n)}  # fmt: skip
+
+    m, _, _ = synthetic_margin(tmp_path, "stable", cols)
+    assert 0.9 <= m.k_hi <= 0.9 * 1.011 and m.violation["point"]["estimate.a_B"] > 0.79
+    assert m.violation["violates"] == ["stable"] and m.violation["status"] == "ok"  # a verdict, not a failure
+
+
+def test_the_certificate_is_uniform_points_of_the_k_lo_box(tmp_path):
+    """The certificate (docs/margin.md): N independent uniform points of the k_lo-box, none violating. Checked on the
+    points run: N of them, every one inside the k_lo-box, and filling it (each coordinate's range near +-k_lo h)."""
+    m, xs, _ = synthetic_margin(tmp_path, "max_e_theta2 <= 0.72", lambda x: {"max_e_theta2": x[:, 0]})
+    n = m.certificate["samples"]
+    cert = xs[-n:]  # the last points the search ran
+    k = m.certificate["k"]
+    y = (cert - [0.7, 0.9]) / [0.1, 0.1]
+    assert np.all(np.abs(y) <= k * (1 + 1e-12))
+    assert np.all(y.max(axis=0) > 0.8 * k) and np.all(y.min(axis=0) < -0.8 * k), (y.min(axis=0), y.max(axis=0), k)
+    assert m.certificate["k"] == m.k_lo and n == 20
+
+
+def test_the_ascent_finds_a_violation_the_corners_and_uniform_points_miss(tmp_path):
+    """margin.gradient: at each k, projected gradient ascent of the metric over the k-box. A smooth bump J = exp(-r^2
+    / 0.1^2) about (0.78, 0.93) against the bound 0.95 (the simulations replaced by J of the points): its violating
+    disc (radius 0.1 sqrt(ln(1 / 0.95)) = 0.0226) first meets the k-box on the face a_B = 0.7 + 0.1 k at a_D = 0.93,
+    an interior point of the face, at k* = (0.08 - 0.0226) / 0.1 = 0.574. No corner comes near it and uniform points
+    hit its sliver rarely: the ascent must climb to it."""
+    import jax.numpy as jnp
+
+    def J(x):
+        return jnp.exp(-((x[..., 0] - 0.78) ** 2 + (x[..., 1] - 0.93) ** 2) / 0.1**2)
+
+    def cols(x):
+        return {"max_e_theta2": np.asarray(J(jnp.asarray(x)))}
+
+    k_star = (0.08 - 0.1 * np.sqrt(np.log(1 / 0.95))) / 0.1
+    table = MARGIN_TWO_FACTORS.replace("gradient = false", "gradient = true\nstarts = 4\niterations = 30")
+    m, _, _ = synthetic_margin(tmp_path, "max_e_theta2 <= 0.95", cols, loss=J, table=table)
+    assert k_star <= m.k_hi <= k_star * 1.03, (m.k_hi, k_star)
+    assert m.violation["unit"]["estimate.a_B"] == pytest.approx(1.0, abs=1e-6)  # on the face
+    assert abs(m.violation["unit"]["estimate.a_D"]) < 0.8  # inside it
+    assert m.budget["gradient_points"] > 0
+    m_off, _, _ = synthetic_margin(tmp_path, "max_e_theta2 <= 0.95", cols)  # the same search without the ascent
+    assert m_off.k_hi is None or m_off.k_hi > m.k_hi * 1.05, (m_off.k_hi, m.k_hi)  # here: none found up to k_max
 
 
 INTERIOR = """

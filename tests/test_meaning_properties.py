@@ -112,7 +112,8 @@ def test_the_margins_degradation_curve_never_falls_as_the_box_grows(tmp_path):
     def metric(x):  # a bump at (0.78, 0.93): worst inside the box, not at a corner
         return np.exp(-((x[:, 0] - 0.78) ** 2 + (x[:, 1] - 0.93) ** 2) / 0.05**2)
 
-    m, xs, vs = synthetic_margin(tmp_path, "max_e_theta2 <= 0.5", metric)
+    m, xs, cols = synthetic_margin(tmp_path, "max_e_theta2 <= 0.5", lambda x: {"max_e_theta2": metric(x)})
+    vs = cols["max_e_theta2"]
     r = np.max(np.abs(xs - [0.7, 0.9]) / [0.1, 0.1], axis=1)
     ps = sorted(m.probes, key=lambda p: p.k)
     assert len(ps) >= 6 and m.k_hi is not None
