@@ -160,8 +160,9 @@ def test_the_stable_spec_reads_the_sweeps_verdicts(tmp_path):
     def cols(x):
         grow = x[:, 0] > 0.79
         n = len(x)
-        return {"growth_rate_q": np.where(grow, 1.0, -1.0), **{f"max_q_end_{q}": np.full(n, 1e-3) for q in
-                ("q11", "q12", "q21", "q22")}, "t_reach_theta1": np.zeros(n), "t_reach_theta2": np.zeros(n)}  # fmt: skip
+        q_end = {f"max_q_end_{q}": np.full(n, 1e-3) for q in ("q11", "q12", "q21", "q22")}
+        return {"growth_rate_q": np.where(grow, 1.0, -1.0), **q_end, "t_reach_theta1": np.zeros(n),
+                "t_reach_theta2": np.zeros(n)}  # fmt: skip
 
     m, _, _ = synthetic_margin(tmp_path, "stable", cols)
     assert 0.9 <= m.k_hi <= 0.9 * 1.011 and m.violation["point"]["estimate.a_B"] > 0.79

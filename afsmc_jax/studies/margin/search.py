@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from afsmc_jax.core import gradients
 from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.core.simulate import run
@@ -191,28 +192,19 @@ def _loss(setup, obj, kb, k, u, smap):
     return ev["J"], ev
 
 
+def _at(setup, u, obj, kb, k, smap):
+    return _loss(setup, obj, kb, k, u, smap)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _vg_forward(setup, obj, kb, k, u, smap):
-    S, d = u.shape
-    basis = jnp.broadcast_to(jnp.eye(d, dtype=u.dtype)[:, None, :], (d, S, d))
-
-    def push(t):
-        J, dJ, ev = jax.jvp(lambda v: _loss(setup, obj, kb, k, v, smap), (u,), (t,), has_aux=True)
-        return J, ev, dJ
-
-    J, ev, dJ = jax.vmap(push, out_axes=(None, None, 0))(basis)
-    return J, ev, dJ.T
+    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, obj, kb, k, smap, mode="forward")
+    return J, ev, g
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _vg_reverse(setup, obj, kb, k, u, smap):
-    setup = dataclasses.replace(setup, reverse=True)
-
-    def total(v):
-        J, ev = _loss(setup, obj, kb, k, v, smap)
-        return jnp.sum(J), (J, ev)
-
-    (_, (J, ev)), g = jax.value_and_grad(total, has_aux=True)(u)
+    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, obj, kb, k, smap, mode="reverse")
     return J, ev, g
 
 

@@ -22,7 +22,6 @@ each point also evaluated at the other gains.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import Any, NamedTuple
 
@@ -30,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from afsmc_jax.core import gradients
 from afsmc_jax.core import simulate as loop
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.studies import objective as objmod
@@ -65,29 +65,14 @@ def _per_sample(setup, space: ParamSpace, obj, box: Box, raw, u, smap, scales):
     return L, ok
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _value_and_grad_forward(setup, space, obj, box, raw, u, smap, scales):
-    S, d = u.shape
-    basis = jnp.broadcast_to(jnp.eye(d, dtype=u.dtype)[:, None, :], (d, S, d))
-
-    def push(t):
-        f = lambda v: _per_sample(setup, space, obj, box, raw, v, smap, scales)  # noqa: E731
-        L, dL, ok = jax.jvp(f, (u,), (t,), has_aux=True)
-        return L, ok, dL
-
-    L, ok, dL = jax.vmap(push, out_axes=(None, None, 0))(basis)
-    return L, ok, dL.T
+def _at(setup, u, space, obj, box, raw, smap, scales):
+    return _per_sample(setup, space, obj, box, raw, u, smap, scales)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _value_and_grad_reverse(setup, space, obj, box, raw, u, smap, scales):
-    setup = dataclasses.replace(setup, reverse=True)  # the fused step's own adjoint where it runs
-
-    def total(v):
-        L, ok = _per_sample(setup, space, obj, box, raw, v, smap, scales)
-        return jnp.sum(L), (L, ok)
-
-    (_, (L, ok)), g = jax.value_and_grad(total, has_aux=True)(u)
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _value_and_grad(setup, space, obj, box, mode, raw, u, smap, scales):
+    """(L (S,), ok (S,), dL/du (S, d)) in ``mode`` (core/gradients)."""
+    (L, ok), g = gradients.per_sample_value_and_grad(_at, setup, u, space, obj, box, raw, smap, scales, mode=mode)
     return L, ok, g
 
 
@@ -109,10 +94,10 @@ def search(ts, mm: MinMax, raw: dict, scales, points: int | None = None, progres
     k = o["points"] if points is None else points
     setup, space, obj = ts.setup, ts.space, ts.objective
     # as afsmc worstcase's mode "auto": forward mode costs a tangent per dimension, reverse mode about a constant
-    vg = _value_and_grad_forward if mm.box.size <= loop.forward_max_tangents(setup) else _value_and_grad_reverse
+    mode = gradients.resolve("auto", setup, mm.box.size)
 
     def f(u):
-        L, ok, g = vg(setup, space, obj, mm.box, raw, jnp.asarray(u, jnp.float64), mm.smap, scales)
+        L, ok, g = _value_and_grad(setup, space, obj, mm.box, mode, raw, jnp.asarray(u, jnp.float64), mm.smap, scales)
         return L, {"ok": ok}, g
 
     u0 = lhs_starts(o["seed"], mm.box.names, o["starts"])
@@ -139,8 +124,8 @@ def join(a, b):
 
 def loss_at(ts, mm: MinMax, raw: dict, scales, u) -> tuple[np.ndarray, np.ndarray]:
     """(L, ok) at unit-cube points u (k, d) with the gains of raw (forward only)."""
-    L, ok, _ = _value_and_grad_forward(
-        ts.setup, ts.space, ts.objective, mm.box, raw, jnp.asarray(u, jnp.float64), mm.smap, scales
+    L, ok, _ = _value_and_grad(
+        ts.setup, ts.space, ts.objective, mm.box, "forward", raw, jnp.asarray(u, jnp.float64), mm.smap, scales
     )
     return np.asarray(L), np.asarray(ok)
 

@@ -24,8 +24,9 @@ import jax.numpy as jnp
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
+from afsmc_jax.core import gradients
 from afsmc_jax.core.controllers import BUILTIN, GAIN_BOUNDS, resolve
-from afsmc_jax.core.simulate import SimSetup, checkpoint_for, forward_max_tangents
+from afsmc_jax.core.simulate import SimSetup, checkpoint_for
 from afsmc_jax.studies import objective as objmod
 from afsmc_jax.studies.objective import Objective, Scales
 from afsmc_jax.studies.sampling import nominal, parse_sweep
@@ -373,10 +374,8 @@ def parse_tune(data: dict, sets: list[str] | None = None) -> TuneSpec:
 
     setup, sc0 = nominal(train)
     raw0 = init_raw(space, sc0.gains)  # checks the starting gains against the bounds
-    if opts["mode"] == "auto":
-        # forward mode costs a tangent per raw scalar, reverse mode about a constant (simulate.forward_max_tangents)
-        n_raw = sum(int(jnp.size(v)) for v in raw0.values())
-        opts["mode"] = "forward" if n_raw <= forward_max_tangents(setup, sc0) else "reverse"
+    # "auto": forward mode costs a tangent per raw scalar, reverse mode about a constant (core/gradients.resolve)
+    opts["mode"] = gradients.resolve(opts["mode"], setup, sum(int(jnp.size(v)) for v in raw0.values()), sc0)
     if opts["mode"] == "reverse" and opts["checkpoint"] != "off":
         # auto: every step rematerialised if the training batch's stored steps fit, else sqrt(n) nested blocks
         ck = checkpoint_for(setup, sc0, samples=opts["train"]) if opts["checkpoint"] == "auto" else opts["checkpoint"]

@@ -17,7 +17,6 @@ iterations without improvement.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import sys
@@ -30,6 +29,7 @@ import numpy as np
 import optax
 
 from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core import gradients
 from afsmc_jax.core import simulate as loop
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import SimSetup
@@ -65,24 +65,22 @@ def evaluate(setup, space, obj, raw, sc, scales):
     return loss_fn(setup, space, obj, raw, sc, scales)
 
 
+def _loss_of_raw(setup, raw, space, obj, sc, scales):
+    return loss_fn(setup, space, obj, raw, sc, scales)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_reverse(setup, space, obj, raw, sc, scales):
-    """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan (the fused step's own adjoint
-    where the fused step runs: ``SimSetup.reverse``)."""
-    setup = dataclasses.replace(setup, reverse=True)
-    (v, aux), g = jax.value_and_grad(loss_fn, argnums=3, has_aux=True)(setup, space, obj, raw, sc, scales)
+    """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan (core/gradients: the fused step's
+    own adjoint where the fused step runs)."""
+    (v, aux), g = gradients.value_and_grad(_loss_of_raw, setup, raw, space, obj, sc, scales, mode="reverse")
     return v, aux, g
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_forward(setup, space, obj, raw, sc, scales):
-    """(loss, Aux, d loss / d raw) by forward mode (jacfwd: one tangent per raw scalar)."""
-
-    def f(r):
-        v, aux = loss_fn(setup, space, obj, r, sc, scales)
-        return v, (v, aux)
-
-    g, (v, aux) = jax.jacfwd(f, has_aux=True)(raw)
+    """(loss, Aux, d loss / d raw) by forward mode (core/gradients: one tangent per raw scalar)."""
+    (v, aux), g = gradients.value_and_grad(_loss_of_raw, setup, raw, space, obj, sc, scales, mode="forward")
     return v, aux, g
 
 

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core import gradients
 from afsmc_jax.core.batch import simulate_batch_last, to_batch_first, to_batch_last
 from afsmc_jax.core.metrics import metric_columns
 from afsmc_jax.core.simulate import SimSetup, checkpoint_for, run
@@ -123,31 +124,23 @@ def _loss(setup, box, obj, u, smap, gains):
     return ev["J"], ev
 
 
+def _at(setup, u, box, obj, smap, gains):
+    return _loss(setup, box, obj, u, smap, gains)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_forward(setup, box, obj, u, smap, gains=None):
-    """(J (S,), evaluation, dJ/du (S, d)) by forward mode: d jvps, one per box dimension, in one vmap."""
-    S, d = u.shape
-    basis = jnp.broadcast_to(jnp.eye(d, dtype=u.dtype)[:, None, :], (d, S, d))
-
-    def push(t):
-        J, dJ, ev = jax.jvp(lambda v: _loss(setup, box, obj, v, smap, gains), (u,), (t,), has_aux=True)
-        return J, ev, dJ
-
-    J, ev, dJ = jax.vmap(push, out_axes=(None, None, 0))(basis)
-    return J, ev, dJ.T
+    """(J (S,), evaluation, dJ/du (S, d)) by forward mode (core/gradients: d jvps, one per box dimension, in one
+    vmap)."""
+    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, box, obj, smap, gains, mode="forward")
+    return J, ev, g
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_reverse(setup, box, obj, u, smap, gains=None):
-    """(J (S,), evaluation, dJ/du (S, d)) by reverse mode through the (checkpointed) scan (the fused step's own
-    adjoint where the fused step runs: ``SimSetup.reverse``)."""
-    setup = dataclasses.replace(setup, reverse=True)
-
-    def total(v):
-        J, ev = _loss(setup, box, obj, v, smap, gains)
-        return jnp.sum(J), (J, ev)
-
-    (_, (J, ev)), g = jax.value_and_grad(total, has_aux=True)(u)
+    """(J (S,), evaluation, dJ/du (S, d)) by reverse mode through the (checkpointed) scan (core/gradients: the fused
+    step's own adjoint where the fused step runs)."""
+    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, box, obj, smap, gains, mode="reverse")
     return J, ev, g
 
 

@@ -43,7 +43,7 @@ from typing import Any
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError, check_keys, enum, integer, number
-from afsmc_jax.core.simulate import forward_max_tangents
+from afsmc_jax.core import gradients
 from afsmc_jax.studies.sampling import nominal, parse_sweep
 from afsmc_jax.studies.worstcase.ascent import OPTIMIZERS, SCHEDULES
 from afsmc_jax.studies.worstcase.box import Box, box_of
@@ -179,7 +179,8 @@ def parse_worstcase(data: dict, sets: list[str] | None = None) -> WorstCaseSpec:
     box = box_of(spec, opts["coverage"])
     mode = opts["mode"]
     if mode == "auto":  # forward mode costs a tangent per dimension, reverse mode about a constant
-        mode = "forward" if box.size <= forward_max_tangents(*nominal(spec)) else "reverse"
+        setup0, sc0 = nominal(spec)
+        mode = gradients.resolve(mode, setup0, box.size, sc0)
     names = tuple(opts["objective"])
     sc = opts["scales"]
     objective = WorstObjective(
