@@ -52,6 +52,7 @@ MODULES = {
     "studies/sensitivity/analysis.py": ("tests/test_sensitivity.py", "tests/test_meaning_sensitivity.py"),
     "studies/sweep/engine.py": ("tests/test_sweep.py", "tests/test_meaning_classifier.py"),
     "studies/margin/search.py": ("tests/test_margin.py", "tests/test_meaning_properties.py"),
+    "core/gradients.py": ("tests/test_gradients.py",),
 }
 OPERATORS = ("swap", "slice", "axis", "operand")
 SIMPLE = (ast.Name, ast.Attribute, ast.Subscript)
