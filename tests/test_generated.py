@@ -79,6 +79,7 @@ BUILDS = {
         "disturbance.kind=wind", "disturbance.wind_std=[100.0, 50.0]", "sim.x64=false",
     ],
     "ntsm + joints only + payload": ["controller.kind=ntsm", 'controller.actuated="joints"', "plant.payload_step=20.0"],
+    "a user's controller (docs/controllers.md's SMC-PI)": ['controller.kind="afsmc_jax.examples.smc_pi:factory"'],
 }  # fmt: skip
 
 
@@ -89,7 +90,8 @@ def _build(sets):
 
 
 # the non-slow set: the paper's loop in float64 and the realism set in float32 (4 builds with the tests below)
-SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payload", "smc_sat+4 modes")
+SLOW_BUILDS = ("paper + heun", "euler (dt 0.1 ms)", "ntsm + joints only + payload", "smc_sat+4 modes",
+               "a user's controller (docs/controllers.md's SMC-PI)")  # fmt: skip
 
 
 @needs_cxx
