@@ -98,6 +98,7 @@ def bench_config(name, sets, B, n_steps, dtype, repeats, chunk=256) -> dict:
         dtype=np.dtype(dtype).name,
         B=B,
         n_steps=n_steps,
+        repeats=repeats,
         chunk=chunk,
         devices=len(jax.devices()),
         sample_steps_per_s=rates,

@@ -36,6 +36,7 @@ import numpy as np
 from afsmc_jax.bench import diffrax_peer, numba_peer, simd_peer
 from afsmc_jax.bench.checks import check_dt_accuracy, check_f32_vs_f64, check_sharding_bit_identical, machine
 from afsmc_jax.bench.cli import DEFAULT_OUT, check_args
+from afsmc_jax.bench.generated import bench_generated
 from afsmc_jax.bench.kinds import bench_kinds
 from afsmc_jax.bench.levers import bench_levers, profile_by_scope
 from afsmc_jax.bench.modes import bench_modes
@@ -200,6 +201,16 @@ def run(ap: argparse.ArgumentParser, args, argv=None) -> int:
         "  kinds   "
         + ", ".join(f"{r['kind']} ({r['backend']}): {r['sample_steps_per_s']:.3g}" for r in res["kinds"])
         + " sample-steps/s"
+    )
+    B, n, rounds = (512, 200, 1) if args.quick else (4096, 1000, args.repeats)
+    res["generated"] = bench_generated(B, n, rounds)
+    say(
+        "  generated "
+        + ", ".join(
+            f"{r['config']} {r['dtype']}: x{r['generated_vs_xla']:.3g} of the XLA loop"
+            for r in res["generated"]["rows"]
+            if r["generated_vs_xla"] is not None
+        )
     )
     res["profile"] = profile_by_scope(args.lever_batch, 50)
     say(f"  profile {res['profile']}")

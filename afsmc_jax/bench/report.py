@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 from afsmc_jax.bench.diffrax_peer import text as diffrax_text
+from afsmc_jax.bench.generated import table as generated_table
 from afsmc_jax.bench.grad_memory import text as gradients_text
 from afsmc_jax.bench.modes import text as modes_text
 from afsmc_jax.bench.numba_peer import text as numba_text
@@ -168,7 +169,8 @@ def _kinds_text(res) -> str:
     head = (
         f"Each kind at its default gains, `sim.kernel` as shown, {rows[0]['dtype']}, one device, one chunk of "
         f"{rows[0]['B']} samples (own a_B in [0.9, 1.0]), {rows[0]['n_steps']} steps; the backend that ran it "
-        "(`auto`: the fused step covers the AFSMC only, every other kind falls back to the XLA loop):\n\n"
+        "(`auto`: the hand-written fused step for the AFSMC, the generated kernel for every other kind where a C++ "
+        "compiler is found, else the XLA loop):\n\n"
         "| kind | sim.kernel | backend | sample-steps/s | vs the AFSMC on the XLA loop | compile [s] |\n"
         "|---|---|---|---|---|---|\n"
     )
@@ -176,6 +178,20 @@ def _kinds_text(res) -> str:
         f"| {r['kind']} | {r['kernel']} | {r['backend']} | {r['sample_steps_per_s']:.3g} | "
         f"{r['vs_afsmc_xla']:.2f} | {r['compile_s']:.1f} |"
         for r in rows
+    )
+
+
+def _generated_text(res) -> str:
+    g = res.get("generated")
+    if not g:
+        return "Not measured in this run."
+    r0 = g["rows"][0]
+    return (
+        f"`sim.kernel` per configuration, B = {r0['B']}, {r0['n_steps']} steps, chunks on every host device, "
+        f"median of {r0['repeats']} alternating rounds (all cores for every system; the whole-run SIMD peer on the "
+        "same batch in the same rounds, the paper's loop only), then the time to generate and compile each "
+        "configuration's kernel in a fresh process, cold (empty cache) and warm (bench/generated.py):\n\n"
+        + generated_table(g)
     )
 
 
@@ -254,6 +270,7 @@ def write_outputs(res, out):
         for d in ("float32", "float64")
         if any(r["dtype"] == d for r in big)
     }
+    span = f"{min(r['B'] for r in big)}-{max(r['B'] for r in big)}" if big else "of 1024 and more (none in this run)"
     m = res["machine"]
     no_accelerator = (
         "No accelerator was lent to the session that ran this benchmark, so there are no GPU figures. "
@@ -291,8 +308,8 @@ per {res["scipy"]["t_final"]} s).
 
 {diffrax_text(res, q)}
 
-Throughput over batch sizes 1024-65536, worst as a fraction of best: \
-{", ".join(f"{k} {q('batch_flatness.' + k, v, '.2f')}" for k, v in flat.items())}.
+Throughput over batch sizes {span}, worst as a fraction of best: \
+{", ".join(f"{k} {q('batch_flatness.' + k, v, '.2f')}" for k, v in flat.items()) or "not measured"}.
 
 ## Gradients
 
@@ -326,6 +343,10 @@ the line below.
 ## Every controller kind
 
 {_kinds_text(res)}
+
+## The generated kernel
+
+{_generated_text(res)}
 
 ## Start-up of `afsmc simulate`
 
