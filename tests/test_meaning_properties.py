@@ -28,6 +28,7 @@ from hypothesis import strategies as st
 
 from afsmc_jax.core import model
 from afsmc_jax.core.params import BoomParams, as_dtype
+from afsmc_jax.core.simulate import SimSetup
 from afsmc_jax.studies import sampling
 
 jax.config.update("jax_enable_x64", True)
@@ -180,6 +181,17 @@ START = st.tuples(ANGLE_OFFSET, ANGLE_OFFSET, *(DEFL_OFFSET,) * 4)
 def test_a_mirrored_reference_gives_mirrored_errors(a, dz):
     """The paper's controller (fuzzy basis, adaptive gains: symmetric sets, so the adapted gains mirror too)."""
     _mirror_case("afsmc", a, dz)
+
+
+def test_the_hand_written_fused_step_refuses_a_users_reference_by_name():
+    import dataclasses
+
+    from afsmc_jax.core import backends
+
+    setup = SimSetup(kernel="xla")
+    assert backends.unsupported_setup(setup, backends.FUSED) is None  # the paper's loop: it runs
+    why = backends.unsupported_setup(dataclasses.replace(setup, reference=_mirrored), backends.FUSED)
+    assert why is not None and "reference" in why, why
 
 
 @pytest.mark.slow
