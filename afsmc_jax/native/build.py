@@ -80,9 +80,11 @@ def _dir() -> str:
 
 @functools.cache
 def library(
-    name: str, source: str, openmp: bool = False, ffi: bool = False, opt: str = "-O3"
+    name: str, source: str, openmp: bool = False, ffi: bool = False, opt: str = "-O3", extra: tuple = ()
 ) -> tuple[ctypes.CDLL | None, str]:
-    """(the loaded library, "") or (None, why not). ``source``: a path; it may include closed_loop.h."""
+    """(the loaded library, "") or (None, why not). ``source``: a path; it may include closed_loop.h. ``extra``:
+    more source paths of the same library: every source is then compiled on its own, all at once (one process each,
+    so that a second core compiles one while the first compiles another), and the objects linked."""
     cxx = compiler()
     if cxx is None:
         return None, "no C++ compiler ($CXX or g++) on PATH"
@@ -101,7 +103,7 @@ def library(
         jaxlib_version = jaxlib.__version__
     const = constants_header()
     texts = [const]
-    for p in (source, os.path.join(HERE, "closed_loop.h"), os.path.join(HERE, "adjoint.h")):
+    for p in (source, *extra, os.path.join(HERE, "closed_loop.h"), os.path.join(HERE, "adjoint.h")):
         with open(p) as fh:
             texts.append(fh.read())
     key = "\0".join([*texts, " ".join(flags), _compiler_version(cxx), jaxlib_version, _cpu()])
@@ -113,15 +115,17 @@ def library(
         with open(os.path.join(work, "afsmc_constants.h"), "w") as fh:
             fh.write(const)
         tmp = os.path.join(work, os.path.basename(so))
-        cmd = [cxx, *flags, *includes, "-I", work, source, "-o", tmp, *libs]
         t0 = time.perf_counter()
-        try:
-            res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        except (OSError, subprocess.TimeoutExpired) as e:
-            return None, f"compiling {os.path.basename(source)} failed: {e}"
-        if res.returncode != 0:
-            err = [ln for ln in res.stderr.splitlines() if "error" in ln] or res.stderr.splitlines() or ["?"]
-            return None, f"compiling {os.path.basename(source)} failed: {err[0]}"
+        if extra:
+            objs = [os.path.join(work, f"part{i}.o") for i in range(1 + len(extra))]
+            steps = [[[cxx, *flags, *includes, "-I", work, "-c", src, "-o", o] for src, o in
+                      zip((source, *extra), objs, strict=True)], [[cxx, *flags, *objs, "-o", tmp, *libs]]]  # fmt: skip
+        else:
+            steps = [[[cxx, *flags, *includes, "-I", work, source, "-o", tmp, *libs]]]
+        for cmds in steps:  # the compilations at once, then the link
+            why = _run_all(cmds, source)
+            if why is not None:
+                return None, why
         build_s = time.perf_counter() - t0
         try:
             os.replace(tmp, so)
@@ -133,6 +137,27 @@ def library(
         return ctypes.CDLL(so), ""
     except OSError as e:
         return None, f"loading {so} failed: {e}"
+
+
+def _run_all(cmds: list, source: str) -> str | None:
+    """Run the commands at once; None, or why the first that failed did."""
+    try:
+        procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    except OSError as e:
+        return f"compiling {os.path.basename(source)} failed: {e}"
+    why = None
+    for p in procs:
+        try:
+            _, err = p.communicate(timeout=600)
+        except subprocess.TimeoutExpired as e:
+            p.kill()
+            p.communicate()
+            why = why or f"compiling {os.path.basename(source)} failed: {e}"
+            continue
+        if p.returncode != 0 and why is None:
+            lines = [ln for ln in err.splitlines() if "error" in ln] or err.splitlines() or ["?"]
+            why = f"compiling {os.path.basename(source)} failed: {lines[0]}"
+    return why
 
 
 _BUILD_S: dict[str, float] = {}
