@@ -18,7 +18,7 @@ from afsmc_jax.core import model
 from afsmc_jax.core.filters import highpass_coefficients
 from afsmc_jax.core.nmode import coords
 from afsmc_jax.core.params import BoomParams
-from afsmc_jax.core.reference import paper_reference
+from afsmc_jax.core.reference import reference_of
 from afsmc_jax.core.solution import STATUS_NAMES, Metrics, Solution
 
 COORDS = ("theta1", "theta2", "q11", "q12", "q21", "q22")  # the paper's 2 modes per beam: coords(2)
@@ -86,7 +86,7 @@ def update(setup, m: Metrics, use, first, p: BoomParams, t, z, u, s) -> Metrics:
     """The reductions after one step at time t [s] from state z with applied u and sliding variable s.
 
     use: the step counts (alive and t >= setup.transient); first: no step has been reduced yet."""
-    zd, _, _ = (paper_reference if setup.reference is None else setup.reference)(t)
+    zd, _, _ = reference_of(setup)(t)
     zd = jnp.concatenate([zd[:2], jnp.zeros((z.shape[0] - 2,), zd.dtype)])  # q_d = 0 in every mode
     zd = zd.reshape(zd.shape + (1,) * (z.ndim - 1))
     e = z - zd

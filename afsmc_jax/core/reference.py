@@ -9,6 +9,12 @@ import jax
 import jax.numpy as jnp
 
 
+def reference_of(setup):
+    """The desired trajectory of a run (a function t -> (z_d, zdot_d, zddot_d)): ``setup.reference``, or the
+    paper's (``SimSetup.reference = None``)."""
+    return paper_reference if setup.reference is None else setup.reference
+
+
 def paper_reference(t: jax.Array):
     """(z_d, zdot_d, zddot_d), each (6,), at time t [s]."""
     one = jnp.ones_like(t)

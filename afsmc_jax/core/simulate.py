@@ -35,13 +35,8 @@ from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, p
 from afsmc_jax.core.options import Context, Option, options_of
 from afsmc_jax.core.params import BoomParams, Estimate, Gains
 from afsmc_jax.core.realism import Realism, RealismSpec
-from afsmc_jax.core.reference import paper_reference
+from afsmc_jax.core.reference import reference_of
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
-
-
-def reference_of(setup) -> Callable:
-    """The desired trajectory of a run: ``setup.reference``, or the paper's."""
-    return paper_reference if setup.reference is None else setup.reference
 
 
 @dataclasses.dataclass(frozen=True)

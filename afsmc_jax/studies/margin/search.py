@@ -192,19 +192,19 @@ def _loss(setup, obj, kb, k, u, smap):
     return ev["J"], ev
 
 
-def _at(setup, u, obj, kb, k, smap):
-    return _loss(setup, obj, kb, k, u, smap)
-
-
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _vg_forward(setup, obj, kb, k, u, smap):
-    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, obj, kb, k, smap, mode="forward")
+    (J, ev), g = gradients.per_sample_value_and_grad(
+        lambda s, v: _loss(s, obj, kb, k, v, smap), setup, u, mode="forward"
+    )
     return J, ev, g
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _vg_reverse(setup, obj, kb, k, u, smap):
-    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, obj, kb, k, smap, mode="reverse")
+    (J, ev), g = gradients.per_sample_value_and_grad(
+        lambda s, v: _loss(s, obj, kb, k, v, smap), setup, u, mode="reverse"
+    )
     return J, ev, g
 
 

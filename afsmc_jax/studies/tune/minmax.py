@@ -65,14 +65,11 @@ def _per_sample(setup, space: ParamSpace, obj, box: Box, raw, u, smap, scales):
     return L, ok
 
 
-def _at(setup, u, space, obj, box, raw, smap, scales):
-    return _per_sample(setup, space, obj, box, raw, u, smap, scales)
-
-
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
 def _value_and_grad(setup, space, obj, box, mode, raw, u, smap, scales):
     """(L (S,), ok (S,), dL/du (S, d)) in ``mode`` (core/gradients)."""
-    (L, ok), g = gradients.per_sample_value_and_grad(_at, setup, u, space, obj, box, raw, smap, scales, mode=mode)
+    f = lambda s, v: _per_sample(s, space, obj, box, raw, v, smap, scales)  # noqa: E731
+    (L, ok), g = gradients.per_sample_value_and_grad(f, setup, u, mode=mode)
     return L, ok, g
 
 

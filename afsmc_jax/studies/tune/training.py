@@ -65,22 +65,22 @@ def evaluate(setup, space, obj, raw, sc, scales):
     return loss_fn(setup, space, obj, raw, sc, scales)
 
 
-def _loss_of_raw(setup, raw, space, obj, sc, scales):
-    return loss_fn(setup, space, obj, raw, sc, scales)
-
-
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_reverse(setup, space, obj, raw, sc, scales):
     """(loss, Aux, d loss / d raw) by reverse mode through the (checkpointed) scan (core/gradients: the fused step's
     own adjoint where the fused step runs)."""
-    (v, aux), g = gradients.value_and_grad(_loss_of_raw, setup, raw, space, obj, sc, scales, mode="reverse")
+    (v, aux), g = gradients.value_and_grad(
+        lambda s, r: loss_fn(s, space, obj, r, sc, scales), setup, raw, mode="reverse"
+    )
     return v, aux, g
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_forward(setup, space, obj, raw, sc, scales):
     """(loss, Aux, d loss / d raw) by forward mode (core/gradients: one tangent per raw scalar)."""
-    (v, aux), g = gradients.value_and_grad(_loss_of_raw, setup, raw, space, obj, sc, scales, mode="forward")
+    (v, aux), g = gradients.value_and_grad(
+        lambda s, r: loss_fn(s, space, obj, r, sc, scales), setup, raw, mode="forward"
+    )
     return v, aux, g
 
 

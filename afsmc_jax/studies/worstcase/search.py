@@ -124,15 +124,13 @@ def _loss(setup, box, obj, u, smap, gains):
     return ev["J"], ev
 
 
-def _at(setup, u, box, obj, smap, gains):
-    return _loss(setup, box, obj, u, smap, gains)
-
-
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def value_and_grad_forward(setup, box, obj, u, smap, gains=None):
     """(J (S,), evaluation, dJ/du (S, d)) by forward mode (core/gradients: d jvps, one per box dimension, in one
     vmap)."""
-    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, box, obj, smap, gains, mode="forward")
+    (J, ev), g = gradients.per_sample_value_and_grad(
+        lambda s, v: _loss(s, box, obj, v, smap, gains), setup, u, mode="forward"
+    )
     return J, ev, g
 
 
@@ -140,7 +138,9 @@ def value_and_grad_forward(setup, box, obj, u, smap, gains=None):
 def value_and_grad_reverse(setup, box, obj, u, smap, gains=None):
     """(J (S,), evaluation, dJ/du (S, d)) by reverse mode through the (checkpointed) scan (core/gradients: the fused
     step's own adjoint where the fused step runs)."""
-    (J, ev), g = gradients.per_sample_value_and_grad(_at, setup, u, box, obj, smap, gains, mode="reverse")
+    (J, ev), g = gradients.per_sample_value_and_grad(
+        lambda s, v: _loss(s, box, obj, v, smap, gains), setup, u, mode="reverse"
+    )
     return J, ev, g
 
 
