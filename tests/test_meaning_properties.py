@@ -192,6 +192,8 @@ def test_the_hand_written_fused_step_refuses_a_users_reference_by_name():
     assert backends.unsupported_setup(setup, backends.FUSED) is None  # the paper's loop: it runs
     why = backends.unsupported_setup(dataclasses.replace(setup, reference=_mirrored), backends.FUSED)
     assert why is not None and "reference" in why, why
+    with pytest.raises(ValueError, match="SimSetup.reference must be a function"):
+        SimSetup(reference=[0.0, 1.0])  # bad input: refused before any compute
 
 
 @pytest.mark.slow

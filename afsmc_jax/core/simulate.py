@@ -99,6 +99,11 @@ class SimSetup:
                 raise ValueError(
                     f'sim.kernel = "{self.kernel}" cannot run this configuration: {why}; use "auto" or "xla"'
                 )
+        if self.reference is not None and not callable(self.reference):
+            raise ValueError(
+                "SimSetup.reference must be a function t -> (z_d, zdot_d, zddot_d) or None, got "
+                f"{type(self.reference).__name__}"
+            )
         if self.realism.delay > 0 and self.control_every == 0:
             raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
         if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()

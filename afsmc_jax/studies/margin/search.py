@@ -296,7 +296,7 @@ class Search:
             idx = np.nonzero(viol)[0]
             idx = idx[np.all(np.isfinite(x[idx]), axis=1)]  # only points of the box bound k* (never a nan)
         if viol.any() and idx.size:
-            r = radius(self.kb, x[idx])
+            r = r_all[idx]  # idx holds finite points only, as r_all's radii
             order = idx[np.argsort(r, kind="stable")][: self.ev.batch]
             fine = self.ev(x[order], fine=True)
             held = fine["violated"].any(axis=0)
@@ -305,7 +305,7 @@ class Search:
                 j = int(np.nonzero(held)[0][0])
                 i = int(order[j])
                 violation = {
-                    "radius": float(radius(self.kb, x[i : i + 1])[0]),
+                    "radius": float(r_all[i]),
                     "point": {n: float(v) for n, v in zip(self.ms.box.names, x[i], strict=True)},
                     "unit": {n: float(v) for n, v in zip(self.ms.box.names, self._unit(x[i]), strict=True)},
                     "violates": [c.text for c, b in zip(self.ms.conditions, res["violated"][:, i], strict=True) if b],
