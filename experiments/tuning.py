@@ -2,14 +2,17 @@
 
 Starts from the paper's gains (lam = 100, A = 5e4, widths = pi/24), tunes lam and A (per group: angles | modes)
 and one shared membership width with ``afsmc tune`` for the widened uncertainty of the robustness experiment
-(a_D ~ U[0.7, 1.1], a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.0]; ``configs/tune/robust.toml``), then
+(a_D ~ U[0.7, 1.1], a_C ~ U[0.5, 1.1], a_B ~ U[0.4, 1.05]) in a loop with the costs of high gain (actuator lag and
+torque limits, 1 kHz sampled control on a delayed measurement, sensor noise; ``configs/tune/realistic.toml``;
+``configs/tune/robust.toml`` is the same problem in the idealised loop), then
 
-* compares starting and tuned gains on held-out samples (never used for gradients) at dt and dt/4;
+* compares starting and tuned gains on held-out samples (never used for gradients) at dt and dt/4, over the whole
+  run and over the steady window;
 * maps the training loss on a grid of lam and A factors around the paper's gains and around the tuned ones,
   to show the gradient stopped in a real minimum and not on a ridge;
 * writes ``REPORT.md``, ``landscape.png``, ``landscape.json``, the config and versions beside the run.
 
-Run: ``python experiments/tuning.py [--out results/tuning] [--config configs/tune/robust.toml] [--quick]``.
+Run: ``python experiments/tuning.py [--out results/tuning] [--config configs/tune/realistic.toml] [--quick]``.
 ``--quick``: 3 samples x 0.05 s, 2 iterations, 3x3 grid -- a smoke test of the pipeline, not a result.
 """
 
@@ -35,7 +38,7 @@ QUICK_SETS = [
     'sweep.classify="none"',
 ]
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "robust.toml")
+DEFAULT_CONFIG = os.path.join(HERE, "..", "configs", "tune", "realistic.toml")
 
 
 # One measurement per subprocess, so that ru_maxrss (a high-water mark) belongs to that case alone.
@@ -266,6 +269,38 @@ def _pinned_text(rows) -> str:
     )
 
 
+def loop_text(base: dict) -> str:
+    """The loop the gains are tuned in, in words, from the config's own tables (actuator, sensor, sampling)."""
+    act, sen, sim = base.get("actuator", {}), base.get("sensor", {}), base.get("sim", {})
+    parts = []
+    if act.get("kind") == "lag":
+        lim = [f"|u{i + 1}| <= {u:g}" for i, u in enumerate(np.atleast_1d(act.get("u_max", 0.0)).tolist()) if u]
+        parts.append(
+            f"first-order actuator lag tau = {1e3 * act['tau']:g} ms"
+            + (f", limits {', '.join(lim)} (N m | N; 0 in the config: none)" if lim else "")
+            + (f", rate limit {act['rate_max']:g}" if act.get("rate_max") else "")
+        )
+    if sim.get("control_period", 0.0) > 0:
+        parts.append(
+            f"the controller sampled every {1e3 * sim['control_period']:g} ms (zero-order hold)"
+            + (f" on a measurement {sen['delay']} sample(s) old" if sen.get("delay") else "")
+        )
+    nz, nzd = (np.atleast_1d(sen.get(k, 0.0)) for k in ("noise_z", "noise_zdot"))
+    if np.any(nz) or np.any(nzd):
+        parts.append(
+            f"white measurement noise (std {', '.join(f'{x:g}' for x in nz)} on z, "
+            f"{', '.join(f'{x:g}' for x in nzd)} on zdot; seed {sen.get('seed', 0)}, the same draw at every iteration)"
+        )
+    if not parts:
+        return "The loop is the paper's idealised one (continuous control, ideal actuators and sensors)."
+    return (
+        "The loop has the costs a real one puts on high gain: "
+        + "; ".join(parts)
+        + " (docs/realism.md). So large gains buy tracking at the price of noise amplified into u, saturation and "
+        "the phase lag of the actuator and the sampling, which the objective sees."
+    )
+
+
 def bounds_rows(rows) -> str:
     return "\n".join(
         f"| {r['name']} | {r['low']:g} | {r['high']:g} | {r['value']:.6g} | {r['position']:.6f} | "
@@ -280,6 +315,14 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
     from afsmc_jax.studies import tune
 
     init, best = tune.columns(ts.space, res.raw_init), tune.columns(ts.space, res.raw_best)
+    ideal = loop_text(ts.train.base).startswith("The loop is the paper's idealised")
+    ideal_in = "In the paper's idealised loop " if ideal else ""
+    ideal_note = (
+        ""
+        if ideal
+        else ", a prediction for the idealised loop; the lag and the sampling move the boundary of this one, and the "
+        "failures below are measured"
+    )
     gains_rows = "\n".join(
         f"| {k} | {_fmt(init[k], 6)} | {_fmt(best[k], 6)} | {_fmt(best[k] / init[k], 3)} |" for k in init
     )
@@ -331,6 +374,28 @@ def write_report(out, ts, res, comp, maps, timings, quick, config_path, conv, sh
         f"RMS e_theta2 x{_fmt(rt.get('rms_e_theta2'), 3)}, RMS u2 x{_fmt(rt.get('rms_u_theta2'), 3)}, "
         f"TV(u2) x{_fmt(rt.get('tv_u_per_s_theta2'), 3)}, at the effort and chattering weights "
         f"{o['weights']['effort']:g} and {o['weights']['chattering']:g}."
+    )
+    ph = comp.get("phases", {})
+    phase_rows = "\n".join(
+        f"| {k.replace('_', ' ')} | {v['window_s'][0]:g}-{v['window_s'][1]:g} s | {_fmt(v['before_median'])} | "
+        f"{_fmt(v['after_median'])} | {_fmt(v['ratio'], 3)} |"
+        for k, v in ph.items()
+        if isinstance(v, dict)
+    )
+    phase_text = (
+        "Which number measures what: the RMS columns of the table above are over the whole run, "
+        f"0-{ts.setup.n_steps * ts.setup.dt:g} s, so they mix the reaching phase (how fast the initial error is "
+        "removed) with steady tracking"
+        + (
+            ", and max_platform_norm, equal for both gain sets, is the initial error. "
+            if ch.get("max_platform_norm", {}).get("ratio") == 1.0
+            else ". "
+        )
+        + "Split at sim.steady_start, from the objective's own terms (RMS of the platform error norm [m] and of the "
+        f"two angle errors' norm [rad]; medians over the {ph.get('n_both_ok')} held-out samples that survived both "
+        "gain sets):\n\n| error | window | paper gains | tuned | ratio |\n|---|---|---|---|---|\n" + phase_rows
+        if phase_rows
+        else ""
     )
     conv_text = (
         f"Iterates 0 to {conv['last_iteration']} of a budget of {conv['budget']} iterations ({o['iterations']} "
@@ -404,7 +469,7 @@ Uncertainty: {
         ", ".join(f"{p.target} ~ {p.dist}[{p.args.get('low', '')}, {p.args.get('high', '')}]" for p in ts.train.params)
     } (the controller's model-error factors, widened around the paper's
 (0.9, 0.8, 0.7)); nominal plant, paper initial state, AFSMC, RK4, dt = {ts.setup.dt:g} s, t_final =
-{ts.setup.n_steps * ts.setup.dt:g} s. Tuned: {
+{ts.setup.n_steps * ts.setup.dt:g} s. {loop_text(ts.train.base)} Tuned: {
         ", ".join(f"{p.name} ({p.share}, bounds [{p.low:g}, {p.high:g}])" for p in ts.space.params)
     }.
 
@@ -428,16 +493,14 @@ separately: with sim.steady_start = {ts.setup.steady_start:g} s the platform and
 part (t < {ts.setup.steady_start:g} s; weights platform {o["weights"]["platform"]:g}, angles {o["weights"]["angles"]:g})
 and a steady part (t >= {ts.setup.steady_start:g} s; weights platform_steady {o["weights"]["platform_steady"]:g},
 angles_steady {o["weights"]["angles_steady"]:g}), each normalised at the paper's gains (at the paper's gains s
-decays from the start at ~A / D_22 = {
-        _reaching_rate(
-            ts, init
-        ):.3g} 1/s, D_22 the plant's at z0). The a_B range crosses the stability boundary a_B* = 1 + A lam /
-k_max ({
-        shift.get("paper", {}).get(
-            "predicted", float("nan")
-        ):.4f} at the paper's gains), so failure rates can change. A sample that fails costs the penalty, which is
-constant in the gains: the gradient does not see a failure, only the growing deflection of samples near the boundary
-(through the vibration term), and the validation loss does, through early stopping.
+decays from the start at ~A / D_22 = {_reaching_rate(ts, init):.3g} 1/s, D_22 the plant's at z0). {
+        ideal_in
+    }The a_B range crosses the stability boundary a_B* = 1 + A lam /
+k_max ({shift.get("paper", {}).get("predicted", float("nan")):.4f} at the paper's gains{
+        ideal_note
+    }), so failure rates can change. A sample that fails costs the
+penalty, which is constant in the gains: the gradient does not see a failure, only the growing deflection of samples
+near the boundary (through the vibration term), and the validation loss does, through early stopping.
 
 ## Result
 
@@ -474,6 +537,8 @@ medians) (95 % Wilson on the failure rate: before
 {change_rows}
 
 {trade_text}
+
+{phase_text}
 
 Simulator check: the held-out comparison rerun at dt/{comp["dt_check_factor"]} changes the tuned gains' medians by
 at most

@@ -489,3 +489,39 @@ def test_heldout_toml_reruns_the_same_sweep_realism_options_included(tmp_path):
     assert back.base == spec.base
     assert back.base["sensor"]["noise_z"] == 1.0e-5 and back.base["actuator"]["kind"] == "lag"
     assert config_hash(back) == config_hash(spec)
+
+
+def test_the_heldout_phases_are_rms_errors_of_each_window_over_samples_that_survived_both():
+    """The held-out comparison's reaching / steady split: the square root of the objective's mean-square terms, and
+    medians over the samples that survived both gain sets only (a sample failed under either is out of both)."""
+    from afsmc_jax.studies.tune.report import phase_change, phase_errors
+    from afsmc_jax.studies.tune.training import Aux
+
+    def aux(platform, angles, platform_s, angles_s, ok):
+        z = np.zeros(len(ok))
+        terms = om.SampleTerms(
+            platform=np.asarray(platform),
+            angles=np.asarray(angles),
+            effort=np.zeros((6, len(ok))),
+            chattering=np.zeros((6, len(ok))),
+            vibration=z,
+            platform_steady=np.asarray(platform_s),
+            angles_steady=np.asarray(angles_s),
+        )
+        return Aux(z, terms, np.asarray(ok), z)
+
+    before = phase_errors(aux([4.0, 9.0, 16.0], [1.0, 4.0, 9.0], [0.25, 1.0, 4.0], [1e-4, 4e-4, 9e-4], [1, 1, 1]), True)
+    after = phase_errors(aux([1.0, 4.0, 1e6], [1.0, 1.0, 1.0], [0.01, 0.04, 0.09], [1e-6, 1e-6, 1e-6], [1, 1, 0]), True)
+    np.testing.assert_allclose(before["platform_reaching"], [2.0, 3.0, 4.0])
+    assert np.isnan(after["platform_reaching"][2])  # failed: no error of its own
+    setup = dataclasses.replace(cfgmod.build_run(cfgmod.load_config(None, ["sim.steady_start=2.5"]))[0], n_steps=4000)
+    ch = phase_change({"before": before, "after": after}, setup)
+    assert ch["n_both_ok"] == 2  # the third sample failed after tuning: out of both medians
+    assert ch["platform_reaching"]["before_median"] == pytest.approx(2.5)  # median of 2, 3 (not 2, 3, 4)
+    assert ch["platform_reaching"]["after_median"] == pytest.approx(1.5)
+    assert ch["angles_steady"]["before_median"] == pytest.approx(0.015)
+    assert ch["platform_steady"]["ratio"] == pytest.approx(0.15 / 0.75)
+    assert ch["platform_steady"]["window_s"] == [2.5, 4.0] and ch["angles_reaching"]["window_s"] == [0.0, 2.5]
+    # without the split the terms are the whole run's
+    whole = phase_errors(aux([4.0], [1.0], [0.0], [0.0], [1]), False)
+    assert set(whole) == {"platform_whole", "angles_whole"}

@@ -210,7 +210,7 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
         tables[label] = r.table
     # the objective itself on the held-out samples (same scales as training)
     held = batch(ts.heldout, np.arange(ts.options["heldout"]))
-    obj = {}
+    obj, phases = {}, {}
     for label, raw in (("before", res.raw_init), ("after", res.raw_best)):
         v, aux = evaluate(ts.setup, ts.space, ts.objective, raw, held, res.scales)
         obj[label] = {
@@ -218,6 +218,7 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
             "per_sample_median": float(np.median(np.asarray(aux.per_sample))),
             "n_failed": int(np.sum(~np.asarray(aux.ok))),
         }
+        phases[label] = phase_errors(aux, ts.objective.split)
 
     def med(label, m):
         return runs[label]["metrics_over_ok_samples"].get(m, {}).get("p50")
@@ -244,6 +245,9 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
         "runs": runs,
         "objective": obj,
         "change": change,
+        # RMS platform and angle errors of the reaching phase and of the steady window, from the objective's own
+        # terms (medians over the samples that survived both gain sets): which number measures what
+        "phases": phase_change(phases, ts.setup),
         "failure_rate": {"before": runs["before"]["failure_rate"], "after": runs["after"]["failure_rate"]},
         "dt_check": dt_check,
         "max_rel_diff_dt_check_after": max(
@@ -256,6 +260,39 @@ def heldout_comparison(ts: TuneSpec, res: TuneResult, ctrl_after: dict, out: str
         ),
     }
     return comp, tables
+
+
+def phase_errors(aux, split: bool) -> dict:
+    """{name: (B,) RMS error}, nan where the sample failed: the platform error norm [m] and the two boom angles'
+    error norm [rad], over the reaching phase (t < sim.steady_start) and the steady window (t >= it) where the
+    objective splits them, over the whole run where it does not."""
+    ok = np.asarray(aux.ok)
+    t = aux.terms
+    names = (
+        {"platform_reaching": t.platform, "angles_reaching": t.angles}
+        if split
+        else {"platform_whole": t.platform, "angles_whole": t.angles}
+    )
+    if split:
+        names.update(platform_steady=t.platform_steady, angles_steady=t.angles_steady)
+    return {k: np.where(ok, np.sqrt(np.asarray(v, np.float64)), np.nan) for k, v in names.items()}
+
+
+def phase_change(phases: dict, setup) -> dict:
+    """Before / after medians of :func:`phase_errors` over the samples that survived both, with their windows."""
+    both = np.all([np.isfinite(v) for p in phases.values() for v in p.values()], axis=0)
+    t0, t_end, ts = setup.transient, setup.n_steps * setup.dt, setup.steady_start
+    window = {"reaching": [t0, ts], "steady": [ts, t_end], "whole": [t0, t_end]}
+    out = {"n_both_ok": int(np.sum(both))}
+    for k in phases["before"]:
+        b, a = (float(np.median(phases[lab][k][both])) if np.any(both) else None for lab in ("before", "after"))
+        out[k] = {
+            "window_s": window[k.split("_")[1]],
+            "before_median": b,
+            "after_median": a,
+            "ratio": a / b if b and a is not None else None,
+        }
+    return out
 
 
 def plot_comparison(path: str, tables: dict, comp: dict) -> None:
