@@ -216,7 +216,27 @@ def cross(results: dict) -> dict:
         p, t = results["afsmc_paper"], results["afsmc_tuned"]
         out["tuned_at_paper_worst"] = float(wc.evaluate_points(t["_pb"], p["_res"].x[:1])["J_true"][0])
         out["paper_at_tuned_worst"] = float(wc.evaluate_points(p["_pb"], t["_res"].x[:1])["J_true"][0])
+        out["ratios_tuned_over_paper"] = tuned_ratios(results, out)
     return out
+
+
+def tuned_ratios(results: dict, crossed: dict) -> dict:
+    """The tuned / paper ratios the findings print, in the data beside them (worstcase.json "cross")."""
+    p, t = results["afsmc_paper"], results["afsmc_tuned"]
+    pw, tw = p["search"]["worst"][0]["J"], t["search"]["worst"][0]["J"]
+    r = {
+        "mc_median": t["mc"]["median"] / p["mc"]["median"],
+        "mc_mean": t["mc"]["mean"] / p["mc"]["mean"],
+        "worst": tw / pw,
+        "mc_p99": t["mc"]["p99"] / p["mc"]["p99"],
+        "tuned_at_paper_worst": crossed["tuned_at_paper_worst"] / pw,
+        "tuned_worst_over_paper_there": tw / crossed["paper_at_tuned_worst"],
+        "paper_worst_over_median": pw / p["mc"]["median"],
+        "tuned_worst_over_median": tw / t["mc"]["median"],
+    }
+    if "afsmc_paper_late" in results:
+        r["worst_over_paper_late"] = tw / results["afsmc_paper_late"]["search"]["worst"][0]["J"]
+    return r
 
 
 def plot_worst_vs_sims(path, results):
@@ -427,18 +447,17 @@ def findings(results, crossed) -> list[str]:
         + late_sentence(results)
     )
     if "afsmc_paper" in results and "afsmc_tuned" in results:
-        p, t = results["afsmc_paper"], results["afsmc_tuned"]
-        pw, tw = p["search"]["worst"][0]["J"], t["search"]["worst"][0]["J"]
+        r = crossed.get("ratios_tuned_over_paper") or tuned_ratios(results, crossed)
         out.append(
-            f"* **Tuned gains.** Monte-Carlo median tuned / paper = {t['mc']['median'] / p['mc']['median']:.3f}, "
-            f"mean {t['mc']['mean'] / p['mc']['mean']:.3f}; worst case tuned / paper = {tw / pw:.3f} "
-            f"({'smaller' if tw < pw else 'larger'} at the worst point); at the paper gains' worst point the tuned "
-            f"gains give {crossed['tuned_at_paper_worst'] / pw:.3f} times the paper gains' error."
+            f"* **Tuned gains.** Monte-Carlo median tuned / paper = {r['mc_median']:.3f}, "
+            f"mean {r['mc_mean']:.3f}; worst case tuned / paper = {r['worst']:.3f} "
+            f"({'smaller' if r['worst'] < 1 else 'larger'} at the worst point); at the paper gains' worst point the "
+            f"tuned gains give {r['tuned_at_paper_worst']:.3f} times the paper gains' error."
             + (
                 " Much of that is the paper gains' slow reaching, which the window 2.5-3 s still sees; the steady "
                 f"offset alone, each gain set after its own reaching phase: tuned / paper = "
-                f"{tw / results['afsmc_paper_late']['search']['worst'][0]['J']:.3f} at the worst point."
-                if "afsmc_paper_late" in results
+                f"{r['worst_over_paper_late']:.3f} at the worst point."
+                if "worst_over_paper_late" in r
                 else ""
             )
         )
@@ -588,21 +607,21 @@ def report_md(results, crossed, args, tuned, total_s) -> str:
     if "afsmc_tuned" in results:
         p, t = results["afsmc_paper"], results["afsmc_tuned"]
         pw, tw = p["search"]["worst"][0]["J"], t["search"]["worst"][0]["J"]
+        r = crossed.get("ratios_tuned_over_paper") or tuned_ratios(results, crossed)
         lines += [
             "| | paper gains | tuned gains | tuned / paper |",
             "|---|---|---|---|",
             f"| Monte Carlo median [mrad] | {p['mc']['median'] * 1e3:.4f} | {t['mc']['median'] * 1e3:.4f} | "
-            f"{t['mc']['median'] / p['mc']['median']:.3f} |",
+            f"{r['mc_median']:.3f} |",
             f"| Monte Carlo mean [mrad] | {p['mc']['mean'] * 1e3:.4f} | {t['mc']['mean'] * 1e3:.4f} | "
-            f"{t['mc']['mean'] / p['mc']['mean']:.3f} |",
-            f"| Monte Carlo p99 [mrad] | {p['mc']['p99'] * 1e3:.4f} | {t['mc']['p99'] * 1e3:.4f} | "
-            f"{t['mc']['p99'] / p['mc']['p99']:.3f} |",
-            f"| worst case (search) [mrad] | {pw * 1e3:.4f} | {tw * 1e3:.4f} | {tw / pw:.3f} |",
-            f"| worst / median | {pw / p['mc']['median']:.2f} | {tw / t['mc']['median']:.2f} | |",
+            f"{r['mc_mean']:.3f} |",
+            f"| Monte Carlo p99 [mrad] | {p['mc']['p99'] * 1e3:.4f} | {t['mc']['p99'] * 1e3:.4f} | {r['mc_p99']:.3f} |",
+            f"| worst case (search) [mrad] | {pw * 1e3:.4f} | {tw * 1e3:.4f} | {r['worst']:.3f} |",
+            f"| worst / median | {r['paper_worst_over_median']:.2f} | {r['tuned_worst_over_median']:.2f} | |",
             f"| at the paper gains' worst point [mrad] | {pw * 1e3:.4f} | {crossed['tuned_at_paper_worst'] * 1e3:.4f} "
-            f"| {crossed['tuned_at_paper_worst'] / pw:.3f} |",
+            f"| {r['tuned_at_paper_worst']:.3f} |",
             f"| at the tuned gains' worst point [mrad] | {crossed['paper_at_tuned_worst'] * 1e3:.4f} | "
-            f"{tw * 1e3:.4f} | {tw / crossed['paper_at_tuned_worst']:.3f} |",
+            f"{tw * 1e3:.4f} | {r['tuned_worst_over_paper_there']:.3f} |",
             *late_row(results),
             "",
             "The tuned gains come from experiments/tuning.py (its config and report: results/tuning/config.toml, "

@@ -16,10 +16,12 @@ import report_numbers as rn  # noqa: E402
 
 RESULTS = os.path.join(ROOT, "results")
 
-# Numbers of the committed reports that their data do not hold, per section: none since the rerun of every section
-# at one commit (a1fa305), whose generators record the numbers they derive (quoted.json). A section listed here
-# would be a known exception, named with its numbers; a new unsupported number fails the test.
-KNOWN: dict[str, set[str]] = {}
+# Numbers of the committed reports that their data do not hold, per section; a new unsupported number fails the test.
+# worstcase (rerun at d3611b3): the tuned / paper ratio of the Monte-Carlo means (1.203), printed in its sentence and
+# its table but written to no data file (at a1fa305 the printed value happened to be a number of the data). The
+# generator now writes every ratio it prints to worstcase.json ("cross" / "ratios_tuned_over_paper"); the entry goes
+# with the next rerun of that section.
+KNOWN: dict[str, set[str]] = {"worstcase": {"1.203"}}
 
 
 def _section(tmp_path, report: str, data: dict) -> str:
