@@ -7,7 +7,9 @@ uniform; k = 1 is that box, scaled about its centre as docs/margin.md states) wi
 bracketed on its own:
 
 * **stability**: ``stable`` (no failure, no growth, settled: the sweep's verdicts);
-* **performance**: ``max_e_theta2 <= 0.01`` rad over the config's settled window (t >= sim.transient = 3.5 s).
+* **performance**: ``max_e_theta2 <= 0.01`` rad over 3.5-5 s of a 5 s run (``WINDOW``: a tracking requirement once
+  the reaching phase is over; the AFSMC's error is still drifting to its offset there, ~2e-3 rad nominal, so the
+  spec bounds the tracking after reaching, not the settled offset of the robustness sweeps' 10-12 s window).
 
 At the controllers' defaults (the paper's gains for the paper's family), and, where ``--tuned`` holds the tuned
 gains of experiments/controllers.py (``<kind>/tune/start_x*/tuned.toml``, the start it kept, named in its
@@ -30,7 +32,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 BOX = os.path.join(HERE, "..", "configs", "sweeps", "paper_uncertainty.toml")
 KINDS = ("afsmc", "smc", "smc_sat", "fsmc", "sta", "ntsm", "ctc", "pd")
 SPECS = {"stability": "stable", "performance": "max_e_theta2 <= 0.01"}
-SETS = ["sim.x64=true", "margin.tolerance=0.01", "margin.samples=64", "margin.certificate=1000"]
+WINDOW = ["sim.t_final=5.0", "sim.transient=3.5"]  # the box's config runs 12 s (its settled window: 10-12 s)
+SETS = [*WINDOW, "sim.x64=true", "margin.tolerance=0.01", "margin.samples=64", "margin.certificate=1000"]
 QUICK = ["sim.t_final=0.2", "sim.transient=0.1", "margin.samples=4", "margin.certificate=8", "margin.tolerance=0.2",
          "margin.iterations=1", "margin.starts=2", "margin.k_max=2.0"]  # fmt: skip
 

@@ -235,6 +235,92 @@ def run_case(sets: list[str], t_final: float):
     return cfg, setup, (sol, whole), wall
 
 
+FINE = 4  # each case is rerun at dt / FINE (metrics only): a result that holds only at dt = 1 ms is flagged
+
+
+def fine_check(sets: list[str], t_final: float, dt0: float, t_after: float) -> dict:
+    """Status, time of failure and late RMS errors of the case at dt / FINE (from its config with only sim.dt
+    changed: the control period, the delay in samples and every other option as they were; metrics only): the
+    integration error's part in the 1 ms result."""
+    import dataclasses
+
+    from afsmc_jax.config import build_run, load_config
+    from afsmc_jax.core.metrics import summarize
+    from afsmc_jax.core.simulate import simulate
+
+    dt = dt0 / FINE
+    setup, sc = build_run(load_config(None, [f"sim.t_final={t_final}", *sets, f"sim.dt={dt}"]))
+    m = summarize(simulate(dataclasses.replace(setup, save_every=0), sc), dt, t_after)
+    return {
+        "dt": dt,
+        "status": m["status"],
+        "t_fail": m["t_fail"],
+        "rms_e_theta1_late": m["rms_e"]["theta1"],
+        "rms_e_theta2_late": m["rms_e"]["theta2"],
+    }
+
+
+def fine_batch(sets: list[str], variants: list, t_final: float, dt0: float, t_after: float) -> list[dict]:
+    """The ablation batch of ``sets`` rerun at dt / FINE (metrics only): per variant, its status, time of failure and
+    late RMS e_theta2."""
+    from afsmc_jax.core.metrics import metric_arrays
+    from afsmc_jax.core.solution import STATUS_NAMES
+
+    fine = [*sets, f"sim.dt={dt0 / FINE}"]
+    _, setup, _, sol, _ = run_batch(fine, variants, t_final, save_every=100, transient=t_after)
+    m = metric_arrays(sol.metrics, setup.dt, setup.transient)
+    st, tf = np.asarray(sol.status), np.asarray(sol.t_fail, np.float64)
+    return [
+        {
+            "status": STATUS_NAMES[int(st[j])],
+            "t_fail": float(tf[j]) if np.isfinite(tf[j]) else None,
+            "rms_e_theta2_late": float(m["rms_e"][j, 1]),
+        }
+        for j in range(len(variants))
+    ]
+
+
+def sweep_fine_words(sweeps: dict) -> str:
+    """The sentence on each sweep's dt / FINE rerun of its first samples, from the data."""
+    parts = []
+    for label, v in sweeps.items():
+        f = v.get("fine") if isinstance(v, dict) else None
+        if not f:
+            continue
+        lo, hi = f["lost_fraction_wilson95"] or (float("nan"), float("nan"))
+        parts.append(
+            f"{label}: of its first {f['n']} samples, {f['ok_at_dt_failed_fine']} of the {f['ok_at_dt']} ok at "
+            f"dt = 1 ms fail at dt = {f['dt'] * 1e3:g} ms ({100 * lo:.3g}-{100 * hi:.3g} %, Wilson 95 %), "
+            f"{f['failed_at_dt_ok_fine']} failed at 1 ms hold there"
+        )
+    if not parts:
+        return ""
+    return (
+        f"**At a finer step** (the first samples of each sweep rerun at dt / {FINE}, the same draws, every other "
+        "setting as it was; `sweep_*_fine/`): " + "; ".join(parts) + ". Where samples ok at 1 ms fail at the finer "
+        "step, the sweep's failure rate at 1 ms understates the loop's."
+    )
+
+
+def fine_words(results: dict) -> str:
+    """The sentence on the dt / FINE reruns: which cases change status, from the data."""
+    changed = [k for k, r in results.items() if "fine" in r and r["fine"]["status"] != r["status"]]
+    if not changed:
+        return (
+            f"Every row has the same status at dt / {FINE} as at dt = 1 ms (columns 'at dt/{FINE}'): no status "
+            "of this table rests on the integration error."
+        )
+    parts = []
+    for k in changed:
+        f = results[k]["fine"]
+        when = f" at t = {f['t_fail']:.3g} s" if f["t_fail"] is not None else ""
+        parts.append(f"{k} ({results[k]['status']} at 1 ms, {f['status']}{when} at dt/{FINE})")
+    return (
+        f"Changed status at dt / {FINE}: " + "; ".join(parts) + ". Such a case's 1 ms result rests on the "
+        "integration error (docs/realism.md: a delayed sampled loop stable only at the coarse step), not on the loop."
+    )
+
+
 def case_metrics(sols, dt: float, t_after: float) -> dict:
     """The case's numbers, all from the scan's reductions over every step: late = over t >= t_after (the run's
     sim.transient), peak_q = over the whole run (the metrics-only pass)."""
@@ -283,6 +369,40 @@ def ab_boundary(a_b: np.ndarray, failed: np.ndarray, width: float = 0.02) -> dic
     }
 
 
+FINE_N = 256  # the first FINE_N samples of each sweep are rerun at dt / FINE
+
+
+def _ok(tab) -> np.ndarray:
+    st = np.asarray(tab["status"])
+    return st == "ok" if st.dtype.kind in "USO" else st == 0
+
+
+def fine_sweep(spec, path: str, sets: list[str], ok: np.ndarray, out: str, name: str, quick: bool, progress) -> dict:
+    """The first FINE_N samples of a sweep (the same draws: they depend on (seed, name, index) only) rerun at
+    dt / FINE, everything else as it was: how many of those ok at dt fail at the finer step, and the reverse."""
+    import shutil
+
+    from afsmc_jax.studies import sampling, sweep
+
+    n = min(8 if quick else FINE_N, spec.n)
+    dt = float(spec.base["sim"]["dt"]) / FINE
+    extra = [f"sweep.n={n}", f"sweep.chunk_size={n}", f"sim.dt={dt}", "sweep.classify=none"]
+    fspec = sampling.load_sweep(path, [*sets, *extra])
+    fdir = os.path.join(out, "sweep_" + name.split("_")[1] + "_fine")
+    r = sweep.run_sweep(fspec, fdir, fresh=True, progress=progress)
+    shutil.rmtree(os.path.join(r.out, sweep.CHUNKS), ignore_errors=True)
+    fok, cok = _ok(r.table), ok[:n]
+    lost = int(np.sum(cok & ~fok))
+    return {
+        "n": n,
+        "dt": dt,
+        "ok_at_dt": int(cok.sum()),
+        "ok_at_dt_failed_fine": lost,
+        "failed_at_dt_ok_fine": int(np.sum(~cok & fok)),
+        "lost_fraction_wilson95": list(sweep.wilson_interval(lost, int(cok.sum()))) if cok.any() else None,
+    }
+
+
 def run_sweeps(out: str, quick: bool, progress) -> dict:
     import shutil
 
@@ -298,11 +418,13 @@ def run_sweeps(out: str, quick: bool, progress) -> dict:
         wall = time.perf_counter() - t0
         shutil.rmtree(os.path.join(r.out, sweep.CHUNKS), ignore_errors=True)  # samples.csv holds every result
         tab, summ = r.table, r.summary
-        ok = np.asarray(tab["status"]) == "ok" if tab["status"].dtype.kind in "US" else np.asarray(tab["status"]) == 0
+        ok = _ok(tab)
         q = np.max(np.stack([tab[f"max_q_{c}"] for c in ("q11", "q12", "q21", "q22")]), axis=0)
         med = lambda x, ok=ok: float(np.median(x[ok])) if ok.any() else float("nan")  # noqa: E731
         p95 = lambda x, ok=ok: float(np.percentile(x[ok], 95)) if ok.any() else float("nan")  # noqa: E731
+        fine = fine_sweep(spec, os.path.join(root, f"{name}.toml"), sets, ok, out, name, quick, progress)
         res[label] = {
+            "fine": fine,
             "config": f"configs/sweeps/{name}.toml",
             "out": os.path.relpath(r.out, out),
             "n": summ["n"],
@@ -376,9 +498,11 @@ def main(argv: list[str] | None = None) -> int:
     os.makedirs(args.out, exist_ok=True)
     configs, results, trajs, wall = {}, {}, {}, {}
     for label, name in CASES.items():
-        cfg, setup, sol, w = run_case([*realism.as_sets(name), f"sim.transient={t_after}"], t_final)
+        sets = [*realism.as_sets(name), f"sim.transient={t_after}"]
+        cfg, setup, sol, w = run_case(sets, t_final)
         configs[label], wall[label] = cfg, w
         results[label] = case_metrics(sol, setup.dt, t_after)
+        results[label]["fine"] = fine_check(sets, t_final, setup.dt, t_after)
         trajs[label] = (np.asarray(sol[0].t), np.asarray(sol[0].z), np.asarray(sol[0].u))
         print(f"{label}: {results[label]['status']}, peak q {results[label]['peak_q']:.3g} m, {w:.1f} s", flush=True)
 
@@ -390,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg, setup, batch, sol, w = run_batch(_sets(merged), variants, t_abl, save_every=1, transient=t_after)
         configs["ablation: " + group], wall["ablation: " + group] = cfg, w
         ablation[group] = {v[0]: batch_metrics(setup, batch, sol, j) for j, v in enumerate(variants)}
+        for v, fine in zip(variants, fine_batch(_sets(merged), variants, t_abl, setup.dt, t_after), strict=True):
+            ablation[group][v[0]]["fine"] = fine
         print(f"ablation {group}: {w:.1f} s", flush=True)
 
     # drift of the adaptive law
@@ -663,12 +789,16 @@ def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift
         "peak_q is over the whole run, the scan's reductions (max_platform_err, tv_u2, hf_frac_u2, max_u1) over t >= "
         f"{t_after} s (`sim.transient`).",
         "",
-        "| case | " + " | ".join(c for c, _ in cols) + " |",
-        "|---|" + "---|" * len(cols),
+        "| case | " + " | ".join(c for c, _ in cols) + f" | status at dt/{FINE} | rms_e_theta2_late at dt/{FINE} |",
+        "|---|" + "---|" * (len(cols) + 2),
     ]
     for label, r in results.items():
-        L.append(f"| {label} | " + " | ".join(f.format(r[c]) for c, f in cols) + " |")
+        fine = r.get("fine")
+        extra = f" | {fine['status']} | {fine['rms_e_theta2_late']:.3g}" if fine else " | - | -"
+        L.append(f"| {label} | " + " | ".join(f.format(r[c]) for c, f in cols) + extra + " |")
     L += [
+        "",
+        fine_words(results),
         "",
         "![cases](cases.png)",
         "",
@@ -680,17 +810,21 @@ def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift
         "limit; f_q11 = dominant frequency of q11 over the late window (the first mode of beam 1 is ~73 Hz).",
         "",
         "| setting | variant | status | rms e_theta1 | rms e_theta2 | peak q late | residual q | max u2 | sat u2 | "
-        "f_q11 [Hz] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"f_q11 [Hz] | status at dt/{FINE} | rms e_theta2 at dt/{FINE} |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for group, vs in ablation.items():
         for v, m in vs.items():
+            fine = m.get("fine") or {"status": "-", "rms_e_theta2_late": None}
             L.append(
                 f"| {group} | {v} | {m['status']} | {_f(m['rms_e_theta1_late'])} | {_f(m['rms_e_theta2_late'])} | "
                 f"{_f(m['peak_q_late'])} | {_f(m['residual_q_last1s'])} | {_f(m['max_u2_late'])} | "
-                f"{_f(m['sat_frac_u2'], '{:.2f}')} | {_f(m.get('f_q11_Hz'), '{:.0f}')} |"
+                f"{_f(m['sat_frac_u2'], '{:.2f}')} | {_f(m.get('f_q11_Hz'), '{:.0f}')} | {fine['status']} | "
+                f"{_f(fine['rms_e_theta2_late'])} |"
             )
     L += [
+        "",
+        fine_words({f"{g}: {v}": m for g, vs in ablation.items() for v, m in vs.items()}),
         "",
         "ANALYSIS_ABLATION",
         "",
@@ -759,6 +893,8 @@ def write_report(args, results, ablation, drift, sweeps, t_final, t_abl, t_drift
         f"Same samples: ok in both {c['ok_both']}, failed in both {c['fail_both']}, failed only in the idealised "
         "setting "
         f"{c['fail_only_paper']}, failed only with joint-only actuation {c['fail_only_joints']}.",
+        "",
+        sweep_fine_words(sweeps),
         "",
         "ANALYSIS_SWEEP",
         "",

@@ -1,7 +1,8 @@
 """Robustness of the paper's AFSMC (and SMC-sign, SMC-sat on the same samples) -> results/robustness/.
 
-Monte-Carlo sweeps (configs/sweeps/*.toml, common random numbers across controllers), each simulated for 5 s with
-the metrics over 3.5-5 s (steady tracking, after the reaching phase):
+Monte-Carlo sweeps (configs/sweeps/*.toml, common random numbers across controllers), each simulated for 12 s with
+the metrics over 10-12 s (steady tracking: the AFSMC's error drifts to its offset for ~5-8 s after the reaching
+phase, and the report gives the fraction of samples settled over the window):
 
 (a) ``paper_uncertainty`` (10,000 samples): the model error (a_D, a_C, a_B) = (0.9, 0.8, 0.7) widened to ranges
     around it, a_B up to 1.1 (over-cancelled elastic forces);
@@ -10,12 +11,12 @@ the metrics over 3.5-5 s (steady tracking, after the reaching phase):
 
 the reaching phase of the first 512 samples of each (same samples: the draws depend on (seed, name, index) only)
 rerun for 4 s with the metrics from t = 0, for ``t_reach`` (the reduction of t_reach starts at sim.transient
-like every metric, so it cannot come from the 3.5 s-transient runs) -> ``reaching/<scenario>/<controller>/``;
+like every metric, so it cannot come from the 10 s-transient runs) -> ``reaching/<scenario>/<controller>/``;
 plus 2-D grid maps (a_B x a_D for the three controllers; a_B x EI2, a_B x A, m x A for the AFSMC; 4 s, metrics
 from t = 0, right panel: reaching time) compared with the linearised prediction (net modal stiffness
 k - a_B k_hat + A lam < 0 -> unstable; docs/sweep.md).
 
-Run: ``python experiments/robustness.py`` (6-10 min on 2 shared CPU cores, 370 s last time; resumable: rerun the same
+Run: ``python experiments/robustness.py`` (~15 min on 2 CPU cores; resumable: rerun the same
 command after an interruption and finished chunks are kept; ``--fresh`` starts over). ``--quick`` (200 samples,
 0.6 s, coarse maps -> build/robustness_quick) checks that everything runs. Importable: ``main(argv)``.
 """
@@ -47,10 +48,11 @@ REACH_METRIC = "t_reach_theta2"
 REACH = dict(n=512, t_final=4.0, chunk=256)
 QUICK = dict(n=200, t_final=0.6, transient=0.3, chunk=64, grid=(8, 4), reach_n=64)
 # The checks the report quotes, measured by this script at every run (measure_checks; in report_data.json):
-# float32 vs float64 at the nominal point of each controller, metrics over 3.5-5 s of a 5 s run;
+# float32 vs float64 at the nominal point of each controller, metrics over the sweeps' window;
 PRECISION_KINDS = ("afsmc", "smc", "smc_sat")
-# e_theta2 of the nominal AFSMC at these times of one 8 s run (metrics from t = 0), for these cases:
-SETTLING_TIMES = (3.5, 5.0, 8.0)
+# e_theta2 of the nominal AFSMC at the window's start, its end and SETTLING_AFTER s after it, in one run (metrics
+# from t = 0), for these cases:
+SETTLING_AFTER = 4.0
 SETTLING_CASES = {
     "nominal": [],
     "m = 300 kg (plant and model)": ["plant.m=300.0"],
@@ -58,15 +60,15 @@ SETTLING_CASES = {
 }
 
 
-def measure_checks(quick: bool) -> dict:
-    """{"precision": {kind: {"max_e": (f64, f32), "tv": (f64, f32)}}, "settling": {case: (e at each time)}}."""
+def measure_checks(quick: bool, tr: float, tf: float) -> dict:
+    """{"precision": {kind: {"max_e": (f64, f32), "tv": (f64, f32)}}, "settling": {case: (e at each time)}}, over the
+    sweeps' metric window tr-tf."""
     import jax
 
     import afsmc_jax as af
     from afsmc_jax.core.metrics import metric_columns
     from afsmc_jax.core.reference import paper_reference
 
-    tf, tr = (0.6, 0.3) if quick else (5.0, 3.5)
     precision = {}
     for kind in PRECISION_KINDS:
         got = {}
@@ -83,7 +85,7 @@ def measure_checks(quick: bool) -> dict:
             cols = metric_columns(met, setup.dt, setup.transient)
             got[x64] = (float(cols["max_e_theta2"][0]), float(cols["tv_u_per_s_theta2"][0]))
         precision[kind] = {"max_e": (got[True][0], got[False][0]), "tv": (got[True][1], got[False][1])}
-    times = (0.3, 0.45, 0.6) if quick else SETTLING_TIMES
+    times = (tr, tf, tf + (0.15 if quick else SETTLING_AFTER))
     settling = {}
     for case, sets in SETTLING_CASES.items():
         setup, sc = af.build_run(af.load_config(None, [*sets, f"sim.t_final={times[-1]}", "sim.save_every=10"]))
@@ -409,6 +411,24 @@ def settled_line(results: dict, name: str, tr: float, tf: float) -> str | None:
     )
 
 
+def _settling_verdict(chk: dict) -> str:
+    """The sentence on the settling runs: whether e_theta2 at the window's start and end is within the settle test's
+    drift (SETTLE_DRIFT) of its value SETTLING_AFTER s later, for every case."""
+    from afsmc_jax.core.solution import SETTLE_DRIFT
+
+    off = {k: max(abs(v[0] / v[2] - 1), abs(v[1] / v[2] - 1)) for k, v in chk.items()}
+    worst = max(off, key=off.get)
+    if off[worst] <= SETTLE_DRIFT:
+        return (
+            f"In every case the window's error is within {100 * SETTLE_DRIFT:g} % of the later value: over the window "
+            "the AFSMC tracks at its settled offset."
+        )
+    return (
+        f"For {worst} the window's error is {100 * off[worst]:.0f} % off the later value (more than "
+        f"{100 * SETTLE_DRIFT:g} %): there the AFSMC's errors in this window are those of a loop still settling."
+    )
+
+
 def reach_stats(results: dict, name: str, kind: str) -> dict:
     r = results[("reach:" + name, kind)]
     t = r["res"].table
@@ -479,7 +499,8 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
     comparison_plots(results, out)
     aB_star = _boundary_aB()
     phys = _nominal_physics()
-    checks = measure_checks(quick)
+    s0 = results[("paper_uncertainty", "afsmc")]["spec"]
+    checks = measure_checks(quick, s0.base["sim"]["transient"], s0.base["sim"]["t_final"])
     data: dict = {
         "wall_time_s": wall,
         "quick": quick,
@@ -487,7 +508,6 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
         "nominal_physics": phys,
         "checks": checks,
     }
-    s0 = results[("paper_uncertainty", "afsmc")]["spec"]
     sim = s0.base["sim"]
     rsim = results[("reach:paper_uncertainty", "afsmc")]["spec"].base["sim"]
     tr, tf = sim["transient"], sim["t_final"]
@@ -530,12 +550,16 @@ def write_report(results: dict, out: str, quick: bool, wall: float) -> None:
             f"{k}: {v[0]:.3g}, {v[1]:.3g}, {v[2]:.3g} rad at {ts_[0]:g}, {ts_[1]:g}, {ts_[2]:g} s"
             for k, v in chk.items()
         )
-        + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At {ts_[1]:g} s its |e_theta2| is "
-        + ", ".join(f"{100 * abs(v[1] / v[2]):.0f} % ({k})" for k, v in chk.items())
-        + f" of the {ts_[2]:g} s value, furthest off for {min(chk, key=lambda k: abs(chk[k][1] / chk[k][2]))}: the "
-        "AFSMC's errors in this report's steady window are those of a loop still settling, not its settled offset "
-        "(experiments/sensitivity.py reads a later window). The sweeps' settle test counts, per sample, the runs "
-        "whose s has not stayed in its layer over the last residual window (summary.json: n_unsettled).\n"
+        + f"; predicted nominal offset -{phys['offset_afsmc']:.3g} rad). At the window's start ({ts_[0]:g} s) its "
+        "|e_theta2| is "
+        + ", ".join(f"{100 * abs(v[0] / v[2]):.0f} % ({k})" for k, v in chk.items())
+        + f" of the {ts_[2]:g} s value, at its end ({ts_[1]:g} s) "
+        + ", ".join(f"{100 * abs(v[1] / v[2]):.0f} %" for v in chk.values())
+        + ". "
+        + _settling_verdict(chk)
+        + " Each sweep gives below the fraction of its samples settled over the window (the per-sample test); the "
+        "sweeps' settle test also counts, per sample, the runs whose s has not stayed in its layer over the last "
+        "residual window (summary.json: n_unsettled).\n"
     )
     rel = max(abs(v["max_e"][1] / v["max_e"][0] - 1) for v in pc.values())
     L.append(

@@ -11,8 +11,9 @@ controller model both: the stiffness error of the controller is a_B alone); the 
 
 Each controller runs one Saltelli design (``sweep.design = "sobol"``, N rows, N (d + 2) samples, the same samples
 for both: common random numbers) twice through the sweep machinery (``afsmc_jax.studies.sweep.run_sweep``, chunked
-and resumable, in --work): PHASES["steady"] (8 s runs, the metrics over their last second, where the AFSMC's slow
-drift to its offset has settled: steady tracking max|e_theta2|, residual deflection max|q11|, total variation of u2,
+and resumable, in --work): PHASES["steady"] (12 s runs, the metrics over their last second, where the AFSMC's slow
+drift to its offset has settled (the report gives the fraction of samples that did, per the sweeps' settle
+test): steady tracking max|e_theta2|, residual deflection max|q11|, total variation of u2,
 failure), and 1 s with the metrics from t = 0 (the peak deflection max|q11| of the reaching phase). Failures
 (status != ok) come from the steady runs.
 The analysis (``afsmc_jax.studies.sensitivity``) runs on the combined arrays; indices at N' = 16 .. N come from the
@@ -50,17 +51,20 @@ FACTORS = {
     "gains.gamma": {"dist": "log-uniform", "low": 0.1, "high": 10.0},
     "initial.z0[1]": {"dist": "uniform", "low": 0.35, "high": 0.7},
 }
+# steady: 12 s runs, metrics over the last second. The AFSMC's error drifts to its offset (1 - a_B) B_2 / (A lam)
+# after the reaching phase; a window inside the drift ranks the factors by its rate (A / (a_D D_22)), not by the
+# offset (symmetric in A and lam). Over 7-8 s 74.7-77 % of the AFSMC's samples were settled (results/sensitivity at
+# d3611b3); at the slow corner of the box (a_D 1.1, m 200 kg, A 3.5e4, gamma 0.1) the error's drift between the
+# halves of a 1 s window is 0.15 over 9-10 s and 0.036 over 11-12 s (the settle test allows 0.1).
+PHASES = {"steady": dict(t_final=12.0, transient=11.0), "peak": dict(t_final=1.0, transient=0.0)}
+_W = f"{PHASES['steady']['transient']:g}-{PHASES['steady']['t_final']:g} s"  # the steady window, for the labels
 # the outputs: name -> (phase, metric column, what it is)
 OUTPUTS = {
-    "max_e_theta2": ("steady", "max_e_theta2", "steady max|e_theta2| over 7-8 s [rad]"),
+    "max_e_theta2": ("steady", "max_e_theta2", f"steady max|e_theta2| over {_W} [rad]"),
     "peak_q11": ("peak", "max_q_q11", "peak |q11| over 0-1 s (reaching phase) [m]"),
-    "residual_q11": ("steady", "max_q_end_q11", "residual max|q11| over 7-8 s [m]"),
-    "tv_u2": ("steady", "tv_u_per_s_theta2", "total variation of u2 over 7-8 s, per s [N m/s]"),
+    "residual_q11": ("steady", "max_q_end_q11", f"residual max|q11| over {_W} [m]"),
+    "tv_u2": ("steady", "tv_u_per_s_theta2", f"total variation of u2 over {_W}, per s [N m/s]"),
 }
-# steady: 8 s runs, metrics over the last second. The AFSMC's error drifts to its offset (1 - a_B) B_2 / (A lam)
-# after the reaching phase, and the robustness report measured it still at 68-93 % of its 8 s value at 5 s: a window
-# of 3.5-5 s ranks the factors by the drift's rate (A / (a_D D_22)), not by the offset (symmetric in A and lam).
-PHASES = {"steady": dict(t_final=8.0, transient=7.0), "peak": dict(t_final=1.0, transient=0.0)}
 # drivers of the steady error that the offset predicts (results/paper/REPORT.md, results/robustness/REPORT.md):
 # AFSMC (1 - a_B) B_2 / (A lam); SMC-sat (1 - a_B) B_2 / ((A + K / phi) lam), where K / phi = 1.9e5 outweighs
 # A = 3.5e4-6.5e4 (the denominator moves by +-6 % over A's range against +-30 % over lam's): A is not expected there

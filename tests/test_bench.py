@@ -23,6 +23,7 @@ def test_profile_attributes_the_loop_to_its_named_parts():
     assert kernels.get("rest", 0) < 0.5 * pr["kernels_per_step"], kernels
 
 
+@pytest.mark.slow  # ~15 s: a bench table (the bench itself runs it)
 def test_modes_table_solves_agree_and_the_loop_runs_at_each_n():
     from afsmc_jax.bench.modes import bench_loop, bench_solve, text
 
@@ -89,6 +90,7 @@ def test_gradient_crossover_is_fitted_from_the_forward_rows():
     assert crossover(rows[-1:]) is None  # no forward rows: no fit
 
 
+@pytest.mark.slow  # ~16 s: a bench table (the bench itself runs it)
 def test_every_kind_runs_and_its_row_names_the_backend():
     """The kinds table: each kind with sim.kernel = "auto" says which backend ran it (the fused step covers the AFSMC
     only, core/backends.py), the last row is the AFSMC on the XLA loop, and every rate is against that one."""

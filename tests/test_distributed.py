@@ -187,6 +187,7 @@ def _wait_for(path, proc, seconds=120):
     return os.path.exists(path)
 
 
+@pytest.mark.slow  # ~12 s; a killed worker and a lost scheduler run by default
 def test_client_killed_then_the_same_command_resumes(ref, tmp_path, env):
     """`afsmc sweep --workers 1` killed (client, its scheduler and its worker: the whole process group) after its
     first chunk; rerunning the command (here without Dask) keeps the finished chunks and ends with the same results."""

@@ -105,7 +105,7 @@ def sweep_toml(tmp_path_factory):
 
 
 @pytest.mark.parametrize("keys", CASES, ids=["+".join(k.name for k in c) for c in CASES])
-def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(keys, sweep_toml, tmp_path, capsys):
+def test_key_runs_in_simulate_and_the_step_size_estimate(keys, tmp_path, capsys):
     sets = _sets(keys)
     cfg = load_config(None, sets)
     dt_stable = stable_dt_estimate(*build_run(cfg))
@@ -121,6 +121,19 @@ def test_key_runs_in_simulate_sweep_and_the_step_size_estimate(keys, sweep_toml,
     traj = np.load(out / "trajectory.npz")
     assert np.all(np.isfinite(traj["z"])) and np.all(np.isfinite(traj["u"]))
 
+
+# the group of the most keys runs by default, the others (~5 s each: a batched program of its own) in the slow tier
+_WIDEST = max(CASES, key=len)
+
+
+@pytest.mark.parametrize(
+    "keys",
+    [c if c is _WIDEST else pytest.param(c, marks=pytest.mark.slow) for c in CASES],
+    ids=["+".join(k.name for k in c) for c in CASES],
+)
+def test_key_runs_in_a_sweep(keys, sweep_toml, tmp_path):
+    sets = _sets(keys)
+    cfg = load_config(None, sets)
     sw = tmp_path / "sweep"
     assert sweep_cli.main(["--config", sweep_toml, *_argv(sets), "--out", str(sw), "--quiet"]) == 0
     with open(sw / "summary.json") as fh:

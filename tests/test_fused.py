@@ -123,6 +123,7 @@ def _loss(kernel, lam, A):
     return jnp.sum(jnp.where(sol.status == 0, jnp.sum(sol.metrics.sum_e2, axis=0), 0.0))
 
 
+@pytest.mark.slow  # ~29 s; the fused step's derivatives are the XLA step's jvp by construction (adjoint: by default)
 def test_derivatives_are_those_of_the_xla_loop():
     sc = to_batch_last(workload(6, jnp.float64))
     lam, A = sc.gains.lam, sc.gains.A

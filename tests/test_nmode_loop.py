@@ -50,6 +50,7 @@ def test_a_controller_of_all_the_modes_acts_on_every_axis():
     assert np.all(np.abs(sol.u).max(axis=0) > 0)
 
 
+@pytest.mark.slow  # ~18 s; the n-mode loop in a batch runs by default in the tests beside it
 def test_batch_equals_loop_with_three_modes():
     setup, sc = af.build_run(af.load_config(None, [*SHORT, "plant.modes=3"]))
     setup = dataclasses.replace(setup, save_every=0)

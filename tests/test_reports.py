@@ -110,3 +110,33 @@ def test_the_robustness_report_states_the_settled_fraction_from_the_summaries():
     assert line.count("90 of 100 [") == len(rob.KINDS) and "82.6" in line and "94.5" in line
     results[("s", rob.KINDS[0])]["res"].summary = {}
     assert rob.settled_line(results, "s", 5.0, 8.0) is None
+
+
+def test_the_robustness_settling_sentence_judges_the_window_by_the_settle_tests_drift():
+    """e_theta2 at the window's start and end against its value SETTLING_AFTER s later: within SETTLE_DRIFT (0.1)
+    for every case reads 'settled offset'; one case 15 % off names that case as still settling."""
+    rob = _experiment("robustness")
+    settled = {"nominal": (-2.08e-3, -2.09e-3, -2.05e-3), "a_D = 1.2": (-2.0e-3, -2.1e-3, -2.0e-3)}
+    assert "within 10 % of the later value" in rob._settling_verdict(settled)
+    drifting = {**settled, "m = 300 kg": (-1.7e-3, -2.0e-3, -2.0e-3)}
+    words = rob._settling_verdict(drifting)
+    assert words.startswith("For m = 300 kg the window's error is 15 % off") and "still settling" in words
+
+
+def test_the_realism_finer_step_sentences_name_the_rows_that_change_status():
+    """A row ok at 1 ms that fails at dt / 4 is named with its time of failure; none changed reads so; a sweep's
+    rerun of its first samples gives the counts and the Wilson interval of those lost."""
+    real = _experiment("realism")
+    rows = {
+        "paper": {"status": "ok", "fine": {"status": "ok", "t_fail": None}},
+        "delayed": {"status": "ok", "fine": {"status": "bound exceeded", "t_fail": 0.0777}},
+    }
+    words = real.fine_words(rows)
+    assert words.startswith("Changed status at dt / 4: delayed (ok at 1 ms, bound exceeded at t = 0.0777 s")
+    assert "paper" not in words
+    assert real.fine_words({"paper": rows["paper"]}).startswith("Every row has the same status at dt / 4")
+    fine = {"n": 256, "dt": 2.5e-4, "ok_at_dt": 200, "ok_at_dt_failed_fine": 50, "failed_at_dt_ok_fine": 3,
+            "lost_fraction_wilson95": [0.195, 0.313]}  # fmt: skip
+    s = real.sweep_fine_words({"joints": {"fine": fine}, "_common": {"ok_both": 1}})
+    assert "joints: of its first 256 samples, 50 of the 200 ok at dt = 1 ms fail at dt = 0.25 ms (19.5-31.3 %" in s
+    assert "3 failed at 1 ms hold there" in s

@@ -39,6 +39,7 @@ def test_convergence_order_closed_loop(method, order):
     assert np.all(slopes > order - 0.5), slopes
 
 
+@pytest.mark.slow  # ~16 s: op by op without jit
 def test_jit_equals_no_jit():
     sc = make_scenario()
     setup = SimSetup(n_steps=6, save_every=3)  # op by op without jit: ~3 s a step here
@@ -357,7 +358,7 @@ def test_the_loops_defaults_are_the_configs():
         assert fields[k] == DEFAULTS["sim"][k], k
 
 
-@pytest.mark.parametrize("checkpoint", [7, 10])
+@pytest.mark.parametrize("checkpoint", [7, pytest.param(10, marks=pytest.mark.slow)])  # 7: with a tail
 def test_nested_checkpointing_runs_every_step_with_or_without_a_tail(checkpoint):
     # 70 steps in blocks of 7 or 10 leave no tail, 23 steps a tail of 2 or 3: the same run as without checkpoints
     for n_steps in (70, 23):
