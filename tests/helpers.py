@@ -7,12 +7,13 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.bench.workload import workload
 from afsmc_jax.core.controllers import ControllerSpec
-from afsmc_jax.core.simulate import SimSetup
+from afsmc_jax.core.simulate import SimSetup, run
 from afsmc_jax.studies import sampling
 from afsmc_jax.studies.sensitivity import SensitivityData
 
@@ -267,3 +268,42 @@ def synthetic_margin(tmp_path, spec: str, metric, fine_metric=None, loss=None, t
     xs = np.concatenate([x for x, _ in seen])
     cols = {k: np.concatenate([c[k] for _, c in seen]) for k in seen[0][1]}
     return m, xs, cols
+
+
+# ---- the adjoints' tests (tests/test_fused_adjoint.py, tests/test_generated_adjoint.py)
+
+
+def adjoint_loss(setup, sc):
+    """Every metric of the samples that held, each with a weight of its own (a fixed draw) and scaled to O(1)."""
+    sol = run(setup, sc)
+    ok = sol.status == 0
+    total = 0.0
+    rng = np.random.default_rng(0)
+    for name in sol.metrics._fields:
+        m = getattr(sol.metrics, name)
+        if not jnp.issubdtype(m.dtype, jnp.floating):
+            continue
+        m = jnp.where(jnp.isfinite(m), m, 0.0)
+        w = float(rng.uniform(0.5, 1.5))
+        per = jnp.sum(m.reshape((-1,) + ok.shape), axis=0)
+        total = total + w * jnp.sum(jnp.where(ok, per, 0.0)) / (1.0 + jnp.max(jnp.abs(jax.lax.stop_gradient(per))))
+    return total
+
+
+def leaves(g):
+    return [(jax.tree_util.keystr(p), np.asarray(a)) for p, a in jax.tree_util.tree_leaves_with_path(g)]
+
+
+def assert_leaves_close(got, ref, tol):
+    for (name, a), (_, b) in zip(leaves(got), leaves(ref), strict=True):
+        assert np.all(np.isfinite(a)), name
+        scale = max(float(np.max(np.abs(b))), 1e-300)
+        assert float(np.max(np.abs(a - b))) <= tol * scale, (name, float(np.max(np.abs(a - b))) / scale)
+
+
+def poisoned(sc):
+    """Lane 0 with lam = 1e200: its first RK4 step overflows (s ~ lam e) from a finite state, so it fails as
+    non-finite in that step, with inf and NaN in the stages after the first."""
+    lam = np.array(sc.gains.lam)
+    lam[0] = 1e200
+    return sc._replace(gains=dataclasses.replace(sc.gains, lam=jnp.asarray(lam)))

@@ -25,6 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import adjoint_loss as _loss
+from helpers import assert_leaves_close as _assert_close
+from helpers import leaves as _leaves
+from helpers import poisoned as _poisoned
 from helpers import varied
 
 from afsmc_jax.bench.workload import DT
@@ -40,23 +44,6 @@ SETUP = SimSetup(dt=DT, n_steps=N, save_every=0, transient=0.005, steady_start=0
 # (a run of 30 steps: every window of the metrics lies inside it, the growth fit and its mean-square windows too)
 
 
-def _loss(setup, sc):
-    """Every metric of the samples that held, each with a weight of its own (a fixed draw) and scaled to O(1)."""
-    sol = run(setup, sc)
-    ok = sol.status == 0
-    total = 0.0
-    rng = np.random.default_rng(0)
-    for name in sol.metrics._fields:
-        m = getattr(sol.metrics, name)
-        if not jnp.issubdtype(m.dtype, jnp.floating):
-            continue
-        m = jnp.where(jnp.isfinite(m), m, 0.0)
-        w = float(rng.uniform(0.5, 1.5))
-        per = jnp.sum(m.reshape((-1,) + ok.shape), axis=0)
-        total = total + w * jnp.sum(jnp.where(ok, per, 0.0)) / (1.0 + jnp.max(jnp.abs(jax.lax.stop_gradient(per))))
-    return total
-
-
 def _grads(setup, sc):
     return {
         k: jax.jit(jax.grad(lambda s, st=st: _loss(st, s)))(sc)
@@ -65,25 +52,6 @@ def _grads(setup, sc):
             ("adjoint", dataclasses.replace(setup, kernel="fused", reverse=True)),
         )
     }
-
-
-def _leaves(g):
-    return [(jax.tree_util.keystr(p), np.asarray(a)) for p, a in jax.tree_util.tree_leaves_with_path(g)]
-
-
-def _assert_close(got, ref, tol):
-    for (name, a), (_, b) in zip(_leaves(got), _leaves(ref), strict=True):
-        assert np.all(np.isfinite(a)), name
-        scale = max(float(np.max(np.abs(b))), 1e-300)
-        assert float(np.max(np.abs(a - b))) <= tol * scale, (name, float(np.max(np.abs(a - b))) / scale)
-
-
-def _poisoned(sc):
-    """Lane 0 with lam = 1e200: its first RK4 step overflows (s ~ lam e) from a finite state, so it fails as
-    non-finite in that step, with inf and NaN in the stages after the first."""
-    lam = np.array(sc.gains.lam)
-    lam[0] = 1e200
-    return sc._replace(gains=dataclasses.replace(sc.gains, lam=jnp.asarray(lam)))
 
 
 @pytest.mark.parametrize(

@@ -450,6 +450,7 @@ class _Stepper(NamedTuple):
     step: object
     output: object
     steps: object
+    whole: bool = False  # steps() is one call of a backend that differentiates (and checkpoints) it itself
 
 
 def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
@@ -572,7 +573,7 @@ def _stepper(setup: SimSetup, sc: Scenario) -> _Stepper:
             return chunk(st, n)
         return jax.lax.scan(lambda c, _: (step(c), None), st, None, length=n, unroll=setup.unroll)[0]
 
-    return _Stepper(init_state, step, output, steps)
+    return _Stepper(init_state, step, output, steps, whole=chunk is not None)
 
 
 def init(setup: SimSetup, sc: Scenario) -> LoopState:
@@ -621,7 +622,7 @@ def run(setup: SimSetup, sc: Scenario) -> Solution:
     carry = loop.init()
 
     if setup.save_every == 0:
-        if setup.checkpoint == 0:
+        if setup.checkpoint == 0 or loop.whole:
             return solution(loop.steps(carry, setup.n_steps))
         return solution(_scan_metrics_only(setup, loop.step, carry))
     n_blocks, n_tail = divmod(setup.n_steps, setup.save_every)

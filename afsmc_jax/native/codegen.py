@@ -108,7 +108,8 @@ class Emitter:
     is a variable of its own (the compiler keeps them in registers where it can); only an array indexed per sample
     (a delay buffer) is a C array."""
 
-    def __init__(self):
+    def __init__(self, tag: str = ""):
+        self.tag = tag  # in every name: the emitters of one source (a step and its VJP) never share a name
         self.body: list[str] = []
         self.pre: list[str] = []
         self.lines = self.body  # where the rule being emitted writes
@@ -122,7 +123,7 @@ class Emitter:
 
     def name(self, prefix="v") -> str:
         self._n += 1
-        return f"{prefix}{self._n}"
+        return f"{prefix}{self.tag}{self._n}"
 
     def new(self, shape, dtype) -> Val:
         """A value whose elements the rule then sets (:meth:`set`), each once."""
@@ -209,7 +210,6 @@ def _binary(expr_f, expr_i=None):
 
 for _n, _e in {
     "add": lambda a, b, o: f"{a} + {b}",
-    "add_any": lambda a, b, o: f"{a} + {b}",
     "sub": lambda a, b, o: f"{a} - {b}",
     "mul": lambda a, b, o: f"{a} * {b}",
     "and": lambda a, b, o: f"{a} & {b}",
@@ -220,6 +220,30 @@ for _n, _e in {
     "nextafter": lambda a, b, o: f"vnextafter({a}, {b})",
 }.items():
     RULES[_n] = _binary(_e)
+
+
+@rule("add_any")
+def _add_any(em, eqn, x, y):
+    """x + y, the sum of two cotangents of a transposed jaxpr (a VJP); an element that is a constant zero on one
+    side is the other side's element, no operation (XLA's algebraic simplifier does the same, A + 0 => A). Half of
+    the lines of a step's VJP are such sums: the transposes of slices and pads fill zeros."""
+    o = _out(em, eqn)
+    if x.size != o.size or y.size != o.size:
+        return [em.elementwise(o, [x, y], lambda a, b: f"{a} + {b}")]
+
+    def zero(v, k):  # a constant zero, or an element that is the literal zero (a pad's fill, moved in)
+        if v.const is not None:
+            return np.asarray(v.const).reshape(-1)[k] == 0
+        return v.elems[k] == f"bc<{v.vec}>({_lit(0, v.dtype)})"
+
+    for k in range(o.size):
+        if zero(y, k):
+            o.elems[k] = em.el(x, k)
+        elif zero(x, k):
+            o.elems[k] = em.el(y, k)
+        else:
+            em.set(o, k, f"{em.el(x, k)} + {em.el(y, k)}")
+    return [o]
 
 
 @rule("div")

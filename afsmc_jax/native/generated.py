@@ -33,6 +33,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jcore
 
 from afsmc_jax.core.backends import Backend
 from afsmc_jax.native import build, codegen
@@ -50,6 +51,9 @@ LANES = {
 # -O2: the generated code is straight-line; -O3 compiled 10-20 % longer and ran no faster beyond the noise here;
 # -fno-math-errno and -fno-trapping-math change no result (IEEE arithmetic kept) and let sqrt be one instruction
 OPT = "-O2 -fno-math-errno -fno-trapping-math"
+# the step's VJP is one function of ~13k lines: one region for the register allocator builds it in ~20 s instead of
+# ~32 s here (-O1 took 155 s); it changes no operation
+ADJOINT_OPT = OPT + " -fira-region=one"
 
 
 class _Leaf:
@@ -181,37 +185,74 @@ class Kernel:
         self.st_layout, self.st_tree, self.sizes, self.dtype = st_layout, st_tree, sizes, dtype
         self.source, self.timings = source, timings
 
-    def __call__(self, sc, state, k: int, batch: tuple):
+    def pack(self, sc, state, batch: tuple):
+        """(PF, PI, SF, SI): the scenario's and the state's packed buffers."""
         pf, pi, sf, si = self.sizes
-        PF, PI = _pack_batched(sc, self.sc_layout, pf, pi, batch, self.dtype)
-        SF, SI = _pack_batched(state, self.st_layout, sf, si, batch, self.dtype)
+        return (
+            *_pack_batched(sc, self.sc_layout, pf, pi, batch, self.dtype),
+            *_pack_batched(state, self.st_layout, sf, si, batch, self.dtype),
+        )
+
+    def unpack(self, SF, SI, batch: tuple):  # noqa: N803
+        return _unpack_batched(SF, SI, self.st_layout, self.st_tree, batch)
+
+    def raw(self, PF, PI, SF, SI, k: int):  # noqa: N803
+        """(SF, SI) after k steps from the packed buffers (one call)."""
         sd = lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype)  # noqa: E731
         call = jax.ffi.ffi_call(self.target, (sd(SF), sd(SI)), vmap_method="broadcast_all")
-        OF, OI = call(PF, PI, SF, SI, k=np.int64(k))
-        return _unpack_batched(OF, OI, self.st_layout, self.st_tree, batch)
+        return call(PF, PI, SF, SI, k=np.int64(k))
+
+    def __call__(self, sc, state, k: int, batch: tuple):
+        return self.unpack(*self.raw(*self.pack(sc, state, batch), k), batch)
+
+
+class Adjoint:
+    """The generated reverse mode of a :class:`Kernel`: ``raw(PF, PI, SF, SI, CT, ACC, k) -> (ACC', CT')``, the
+    cotangents after k steps back from the state (SF, SI) k steps before the cotangent CT of the float state: the
+    kernel steps forward k steps recording each step's state, then applies the VJP of the step (JAX's transpose,
+    traced and emitted like the step) from the last to the first, adding each step's cotangent of the scenario's
+    floats to ACC (the order of the XLA loop's transpose) and carrying the state's."""
+
+    def __init__(self, target, sizes):
+        self.target, self.sizes = target, sizes
+
+    def raw(self, PF, PI, SF, SI, CT, ACC, k: int):  # noqa: N803
+        sd = lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype)  # noqa: E731
+        call = jax.ffi.ffi_call(self.target, (sd(PF), sd(SF)), vmap_method="broadcast_all")
+        return call(PF, PI, SF, SI, CT, ACC, k=np.int64(k))
+
+
+def _arr(name: str, n: int, dtype: str, varying: bool):
+    """The generator's value of a C array ``name`` of n lane vectors (an input of the emitted jaxpr)."""
+    return codegen.Val((n,), dtype, elems=[f"{name}[{k}]" for k in range(n)], varying=varying)
+
+
+def _emit(fn_jaxpr, ins, outs_to, tag: str = ""):
+    """The Emitter of ``fn_jaxpr`` applied to ``ins``; its body ends by storing output j into the C array
+    ``outs_to[j]``."""
+    em = codegen.Emitter(tag)
+    em.reciprocals = True
+    outs = codegen.emit_closed(em, fn_jaxpr, ins)
+    for o, dst in zip(outs, outs_to, strict=True):
+        for k in range(o.size):
+            em.body.append(f"{dst}[{k}] = {em.el(o, k)};")
+    return em
+
+
+def _step_ins(sizes, dtype, sf_name="sf_v", si_name="si_v"):
+    pf, pi, sf, si = sizes
+    f = np.dtype(dtype).name
+    return [_arr("pf_v", pf, f, False), _arr("pi_v", pi, "int32", False), _arr(sf_name, sf, f, True),
+            _arr(si_name, si, "int32", True)]  # fmt: skip
 
 
 def _source(fn_jaxpr, sizes, dtype, name: str) -> tuple[str, str]:
-    em = codegen.Emitter()
-    em.reciprocals = True
     pf, pi, sf, si = sizes
     T = codegen.C_SCALAR[np.dtype(dtype).name]
     F = "F64" if T == "double" else "F32"  # the FFI's name of the float type
     V = codegen.C_VEC[np.dtype(dtype).name]
-    arr = lambda name, n, dt, varying: codegen.Val(  # noqa: E731
-        (n,), dt, elems=[f"{name}[{k}]" for k in range(n)], varying=varying
-    )
-    ins = [
-        arr("pf_v", pf, np.dtype(dtype).name, False),
-        arr("pi_v", pi, "int32", False),
-        arr("sf_v", sf, np.dtype(dtype).name, True),
-        arr("si_v", si, "int32", True),
-    ]
-    outs = codegen.emit_closed(em, fn_jaxpr, ins)
+    em = _emit(fn_jaxpr, _step_ins(sizes, dtype), ("nf_v", "ni_v"))
     body = list(em.body)
-    for o, dst, n in ((outs[0], "nf_v", sf), (outs[1], "ni_v", si)):
-        for k in range(n):
-            body.append(f"{dst}[{k}] = {em.el(o, k)};")
     w = LANES[np.dtype(dtype)]
     rt_hash = hashlib.sha256(_read(RUNTIME).encode()).hexdigest()[:16]
     tile = f"{name}_tile"
@@ -361,8 +402,171 @@ def kernel(setup, sc, state, step_fn) -> Kernel | str:
     timings = dict(trace_s=t1 - t0, emit_s=t2 - t1, compile_s=build.build_seconds(name))
     k = Kernel(name, sc_l, sc_t, st_l, st_t, sizes, dtype, path, timings)
     k.math = lib.afsmc_generated_math().decode()
+    k.jaxpr = closed
     _KERNELS[key] = k
     return k
+
+
+def _write(texts, paths) -> None:
+    for text, dst in zip(texts, paths, strict=True):
+        if os.path.exists(dst):
+            continue
+        tmp = dst + f".{os.getpid()}.tmp"
+        with open(tmp, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, dst)
+
+
+def _vjp_jaxpr(closed, sizes, dtype):
+    """The jaxpr of (PF, PI, SF, SI, CT) -> (CT_PF, CT_SF): JAX's VJP of one step of one sample (its float state
+    out) at (PF, SF), the integer buffers held; no derivative is written here."""
+    pf, pi, sf, si = sizes
+    step = jcore.jaxpr_as_fun(closed)
+
+    def vjp(PF, PI, SF, SI, CT):  # noqa: N803
+        _, back = jax.vjp(lambda a, b: step(a, PI, b, SI)[0], PF, SF)
+        return back(CT)
+
+    sds = lambda n, d: jax.ShapeDtypeStruct((n,), d)  # noqa: E731
+    return jax.make_jaxpr(vjp)(sds(pf, dtype), sds(pi, jnp.int32), sds(sf, dtype), sds(si, jnp.int32), sds(sf, dtype))
+
+
+def _source_adjoint(closed, vclosed, sizes, dtype, name: str) -> tuple[str, str, str]:
+    """(the driver: K steps forward recording each state, then K steps back; the VJP of one step; the FFI handler)."""
+    pf, pi, sf, si = sizes
+    T = codegen.C_SCALAR[np.dtype(dtype).name]
+    F = "F64" if T == "double" else "F32"
+    V = codegen.C_VEC[np.dtype(dtype).name]
+    fname = np.dtype(dtype).name
+    w = LANES[np.dtype(dtype)]
+    rt_hash = hashlib.sha256(_read(RUNTIME).encode()).hexdigest()[:16]
+    head = [f"#define AFSMC_W {w}", f"#define AFSMC_MASK_BYTES {np.dtype(dtype).itemsize}", '#include "generated_rt.h"']
+    fwd = _emit(closed, _step_ins(sizes, dtype), ("nf_v", "ni_v"), tag="f")
+    back = _emit(vclosed, [*_step_ins(sizes, dtype, "xf", "xi"), _arr("ct_v", sf, fname, True)], ("gp", "gs"), "b")
+    bstep = f"{name}_bstep"
+    bsig = (f"void {bstep}(const {V}* pf_v, const v_i32* pi_v, const {V}* xf, const v_i32* xi, const {V}* ct_v, "
+            f"{V}* gp, {V}* gs)")  # fmt: skip
+    tile = f"{name}_tile"
+    signature = (f"void {tile}(const {T}* pf, const int32_t* pi, const {T}* sf, const int32_t* si, const {T}* ct, "
+                 f"const {T}* acc, {T}* opf, {T}* osf, int64_t N, int64_t b, int nl, int64_t K)")  # fmt: skip
+    driver = [
+        f"// generated by afsmc_jax/native/generated.py: the reverse mode of K steps of one sample; runtime {rt_hash}",
+        *head,
+        "#include <vector>",
+        "namespace {",
+        *fwd.statics,
+        "}  // namespace",
+        f'extern "C" {bsig};',
+        f'extern "C" {signature} {{',
+        f"  {V} pf_v[{max(pf, 1)}]; v_i32 pi_v[{max(pi, 1)}]; {V} sf_v[{max(sf, 1)}]; v_i32 si_v[{max(si, 1)}];",
+        f"  {V} ct_v[{max(sf, 1)}]; {V} acc_v[{max(pf, 1)}];",
+        "  for (int l = 0; l < AFSMC_W; ++l) {",
+        "    int64_t c = b + (l < nl ? l : nl - 1);",
+        f"    for (int q = 0; q < {pf}; ++q) {{ pf_v[q][l] = pf[q * N + c]; acc_v[q][l] = acc[q * N + c]; }}",
+        f"    for (int q = 0; q < {pi}; ++q) pi_v[q][l] = pi[q * N + c];",
+        f"    for (int q = 0; q < {sf}; ++q) {{ sf_v[q][l] = sf[q * N + c]; ct_v[q][l] = ct[q * N + c]; }}",
+        f"    for (int q = 0; q < {si}; ++q) si_v[q][l] = si[q * N + c];",
+        "  }",
+        f"  std::vector<{V}> hf((size_t)K * {max(sf, 1)}); std::vector<v_i32> hi((size_t)K * {max(si, 1)});",
+        "  {",
+        *("    " + ln for ln in fwd.pre),
+        "    for (int64_t it = 0; it < K; ++it) {",
+        f"      for (int q = 0; q < {sf}; ++q) hf[it * {sf} + q] = sf_v[q];",
+        f"      for (int q = 0; q < {si}; ++q) hi[it * {si} + q] = si_v[q];",
+        f"      {V} nf_v[{max(sf, 1)}]; v_i32 ni_v[{max(si, 1)}];",
+        *("      " + ln for ln in fwd.body),
+        f"      for (int q = 0; q < {sf}; ++q) sf_v[q] = nf_v[q];",
+        f"      for (int q = 0; q < {si}; ++q) si_v[q] = ni_v[q];",
+        "    }",
+        "  }",
+        "  for (int64_t it = K - 1; it >= 0; --it) {",
+        f"    {V} gp[{max(pf, 1)}]; {V} gs[{max(sf, 1)}];",
+        f"    {bstep}(pf_v, pi_v, hf.data() + it * {sf}, hi.data() + it * {si}, ct_v, gp, gs);",
+        f"    for (int q = 0; q < {pf}; ++q) acc_v[q] += gp[q];",
+        f"    for (int q = 0; q < {sf}; ++q) ct_v[q] = gs[q];",
+        "  }",
+        "  for (int l = 0; l < nl; ++l) {",
+        f"    for (int q = 0; q < {pf}; ++q) opf[q * N + b + l] = acc_v[q][l];",
+        f"    for (int q = 0; q < {sf}; ++q) osf[q * N + b + l] = ct_v[q][l];",
+        "  }",
+        "}",
+    ]
+    vjp_lines = [
+        f"// generated by afsmc_jax/native/codegen.py from JAX's VJP of one step of one sample; runtime {rt_hash}",
+        *head,
+        "namespace {",
+        *back.statics,
+        "}  // namespace",
+        f'extern "C" {bsig} {{',
+        *("  " + ln for ln in back.pre),
+        *("  " + ln for ln in back.body),
+        "}",
+    ]
+    ffi_lines = [
+        f"// generated by afsmc_jax/native/generated.py: the XLA FFI handler of {name}",
+        "#include <cstdint>",
+        '#include "xla/ffi/api/ffi.h"',
+        "namespace ffi = xla::ffi;",
+        f'extern "C" {signature};',
+        "namespace {",
+        "constexpr int64_t AFSMC_W = " + str(w) + ";",
+        f"ffi::Error run(ffi::Buffer<ffi::{F}> pf, ffi::Buffer<ffi::S32> pi, ffi::Buffer<ffi::{F}> sf,",
+        f"               ffi::Buffer<ffi::S32> si, ffi::Buffer<ffi::{F}> ct, ffi::Buffer<ffi::{F}> acc,",
+        f"               ffi::ResultBuffer<ffi::{F}> opf, ffi::ResultBuffer<ffi::{F}> osf, int64_t K) {{",
+        "  auto d = sf.dimensions();",
+        '  if (d.size() < 2) return ffi::Error::InvalidArgument("the state must be (..., n, N)");',
+        "  int64_t N = d[d.size() - 1], reps = 1;",
+        "  for (size_t j = 0; j + 2 < d.size(); ++j) reps *= d[j];",
+        "  for (int64_t r = 0; r < reps; ++r) {",
+        f"    const {T}* a = pf.typed_data() + r * {pf} * N; const int32_t* bb = pi.typed_data() + r * {pi} * N;",
+        f"    const {T}* c = sf.typed_data() + r * {sf} * N; const int32_t* e = si.typed_data() + r * {si} * N;",
+        f"    const {T}* g = ct.typed_data() + r * {sf} * N; const {T}* h = acc.typed_data() + r * {pf} * N;",
+        f"    {T}* o = opf->typed_data() + r * {pf} * N; {T}* oo = osf->typed_data() + r * {sf} * N;",
+        f"    for (int64_t b = 0; b < N; b += AFSMC_W) {tile}(a, bb, c, e, g, h, o, oo, N, b, (int)(N - b < AFSMC_W ? "
+        "N - b : AFSMC_W), K);",
+        "  }",
+        "  return ffi::Error::Success();",
+        "}",
+        "}  // namespace",
+        f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, run, ffi::Ffi::Bind()"
+        f".Arg<ffi::Buffer<ffi::{F}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Arg<ffi::Buffer<ffi::{F}>>().Arg<ffi::Buffer<ffi::S32>>()"
+        f".Arg<ffi::Buffer<ffi::{F}>>().Arg<ffi::Buffer<ffi::{F}>>()"
+        f".Ret<ffi::Buffer<ffi::{F}>>().Ret<ffi::Buffer<ffi::{F}>>()"
+        '.Attr<int64_t>("k"));',
+    ]
+    return tuple("\n".join(x) + "\n" for x in (driver, vjp_lines, ffi_lines))
+
+
+_ADJOINTS: dict = {}
+
+
+def adjoint(k: Kernel) -> Adjoint | str:
+    """The generated reverse mode of kernel ``k`` (built once per process, cached like the kernel); or the reason
+    it cannot be built."""
+    if k.target in _ADJOINTS:
+        return _ADJOINTS[k.target]
+    t0 = time.perf_counter()
+    try:
+        vclosed = _vjp_jaxpr(k.jaxpr, k.sizes, k.dtype)
+        name = k.target.replace("afsmc_gen_", "afsmc_genvjp_")
+        path = _source_path(name)
+        paths = (path, path[: -len(".cpp")] + "_vjp.cpp", path[: -len(".cpp")] + "_ffi.cpp")
+        if not all(os.path.exists(x) for x in paths):
+            _write(_source_adjoint(k.jaxpr, vclosed, k.sizes, k.dtype, name), paths)
+    except codegen.Unsupported as e:
+        _ADJOINTS[k.target] = f"the generator has no rule for {e} (in the step's VJP)"
+        return _ADJOINTS[k.target]
+    t1 = time.perf_counter()
+    lib, why = build.library(name, path, ffi=True, opt=os.environ.get("AFSMC_GEN_OPT", ADJOINT_OPT), extra=paths[1:])
+    if lib is None:
+        _ADJOINTS[k.target] = why
+        return why
+    jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+    a = Adjoint(name, k.sizes)
+    a.timings = dict(trace_emit_s=t1 - t0, compile_s=build.build_seconds(name))
+    _ADJOINTS[k.target] = a
+    return a
 
 
 def _source_path(name: str) -> str:
@@ -373,8 +577,11 @@ def _source_path(name: str) -> str:
 
 
 def supports_setup(setup) -> str | None:
-    if setup.checkpoint > 0 or setup.reverse:
-        return "a checkpointed or reverse-mode run (the generated kernel has no reverse mode of its own yet)"
+    if setup.checkpoint > 0 and not setup.reverse:
+        return (
+            "a checkpointed run that is not reverse-mode (the generated kernel checkpoints its own reverse mode: "
+            "set SimSetup.reverse)"
+        )
     return None
 
 
@@ -389,7 +596,12 @@ def unsupported(setup, sc) -> str | None:
     xs = dataclasses.replace(setup, kernel="xla")
     state = jax.eval_shape(lambda: simulate.init(xs, sc))
     k = kernel(xs, sc, state, lambda s, st: simulate.step(xs, s, st))
-    return k if isinstance(k, str) else None
+    if isinstance(k, str):
+        return k
+    if setup.reverse:
+        a = adjoint(k)
+        return a if isinstance(a, str) else None
+    return None
 
 
 def available() -> bool:
@@ -402,8 +614,48 @@ def description() -> str:
     return "generated from the traced step: 4 float64 / 8 float32 lanes"
 
 
+def block_of(setup, n: int) -> int:
+    """The steps between the stored states of a reverse-mode run of n steps: ``setup.checkpoint`` where it is a
+    block shorter than the run, else round(sqrt(n)) (memory O(sqrt(n)) states, one more forward pass)."""
+    if 0 < setup.checkpoint < n:
+        return setup.checkpoint
+    return max(1, round(float(np.sqrt(n))))
+
+
+def _reverse(k: Kernel, adj: Adjoint, n: int, block: int):
+    """(PF, PI, SF, SI) -> (SF, SI) after n steps, one kernel call; its VJP: the forward pass stores the state
+    every ``block`` steps, the backward pass runs the generated adjoint over each block from the last."""
+    nb, tail = divmod(n, block)
+
+    @jax.custom_vjp
+    def run(PF, PI, SF, SI):  # noqa: N803
+        return k.raw(PF, PI, SF, SI, n)
+
+    def fwd(PF, PI, SF, SI):  # noqa: N803
+        end, starts = jax.lax.scan(lambda c, _: (k.raw(PF, PI, *c, block), c), (SF, SI), None, length=nb)
+        last = end
+        if tail:
+            end = k.raw(PF, PI, *end, tail)
+        return end, (PF, PI, starts, last)
+
+    def bwd(res, cts):
+        PF, PI, starts, last = res  # noqa: N806
+        acc, ct = jnp.zeros_like(PF), cts[0]
+        if tail:
+            acc, ct = adj.raw(PF, PI, *last, ct, acc, tail)
+        (acc, ct), _ = jax.lax.scan(
+            lambda c, st: (adj.raw(PF, PI, *st, c[1], c[0], block), None), (acc, ct), starts, reverse=True
+        )
+        return acc, None, ct, None
+
+    run.defvjp(fwd, bwd)
+    return run
+
+
 def make_steps(setup, sc, xla_steps):
-    """f(state, n) -> state after n steps by the generated kernel (one call); derivatives: ``xla_steps``'s jvp."""
+    """f(state, n) -> state after n steps by the generated kernel (one call). Derivatives: ``xla_steps``'s jvp
+    (forward mode, and reverse mode by JAX's transpose of it); with ``setup.reverse`` the generated adjoint
+    (reverse mode only, :func:`_reverse`)."""
     xs = dataclasses.replace(setup, kernel="xla")
     from afsmc_jax.core import simulate  # deferred: as in unsupported
 
@@ -413,6 +665,11 @@ def make_steps(setup, sc, xla_steps):
         k = kernel(xs, sc, state, lambda s, st: simulate.step(xs, s, st))
         if isinstance(k, str):
             raise RuntimeError(f"the generated kernel cannot run: {k}")
+        if setup.reverse:
+            adj = adjoint(k)
+            if isinstance(adj, str):
+                raise RuntimeError(f"the generated adjoint cannot run: {adj}")
+            return k.unpack(*_reverse(k, adj, n, block_of(setup, n))(*k.pack(sc, state, batch)), batch)
 
         @jax.custom_jvp
         def native(sc_, st):
