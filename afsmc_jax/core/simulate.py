@@ -206,15 +206,18 @@ FORWARD_MAX_TANGENTS = 4
 
 
 def forward_max_tangents(setup: SimSetup, sc: Scenario | None = None) -> int:
-    """The most parameters for which a mode "auto" (tune, worstcase, min-max) takes forward mode: 0 where the fused
-    step runs (its reverse mode is its own adjoint kernel, 5.7 forward runs at 64 x 2000, while forward mode goes
-    through the XLA step's derivatives, 17 forward runs for one tangent: afsmc bench); else
-    :data:`FORWARD_MAX_TANGENTS`. Without ``sc`` the scenario's checks (modes, dtype) are not made."""
+    """The most parameters for which a mode "auto" (tune, worstcase, min-max) takes forward mode: 0 where a native
+    backend with a reverse mode of its own runs the configuration -- the fused step (its adjoint kernel, 5.7 forward
+    runs at 64 x 2000, while forward mode goes through the XLA step's derivatives, 17 forward runs for one tangent:
+    afsmc bench) or the generated kernel (its generated adjoint: 4.8 of its forward runs at 64 x 2000, 4.6 at
+    256 x 10,000, float64, the paper's loop; forward mode through the XLA step's jvp); else
+    :data:`FORWARD_MAX_TANGENTS`. Without ``sc`` the scenario's checks (modes, dtype, the build) are not made."""
     if setup.kernel != "xla":
-        f = backends.FUSED
-        why = backends.unsupported(setup, sc, f) if sc is not None else backends.unsupported_setup(setup, f)
-        if why is None and setup.kernel != backends.GENERATED:
-            return 0
+        rev = dataclasses.replace(setup, reverse=True)
+        for name in backends.auto() if setup.kernel == "auto" else (setup.kernel,):
+            why = backends.unsupported(rev, sc, name) if sc is not None else backends.unsupported_setup(rev, name)
+            if why is None:
+                return 0
     return FORWARD_MAX_TANGENTS
 
 
