@@ -96,7 +96,8 @@ def test_the_robustness_report_states_the_settled_fraction_from_the_summaries():
     from the sweeps' steady_window; none where a sweep has no ok sample or predates the measurement."""
     from types import SimpleNamespace
 
-    rob = _experiment("robustness")
+    from afsmc_jax.studies.robustness import report as rob
+
     sw = {
         "drift": 0.1,
         "e_floor_rad": 1e-6,
@@ -115,7 +116,8 @@ def test_the_robustness_report_states_the_settled_fraction_from_the_summaries():
 def test_the_robustness_settling_sentence_judges_the_window_by_the_settle_tests_drift():
     """e_theta2 at the window's start and end against its value SETTLING_AFTER s later: within SETTLE_DRIFT (0.1)
     for every case reads 'settled offset'; one case 15 % off names that case as still settling."""
-    rob = _experiment("robustness")
+    from afsmc_jax.studies.robustness import report as rob
+
     settled = {"nominal": (-2.08e-3, -2.09e-3, -2.05e-3), "a_D = 1.2": (-2.0e-3, -2.1e-3, -2.0e-3)}
     assert "within 10 % of the later value" in rob._settling_verdict(settled)
     drifting = {**settled, "m = 300 kg": (-1.7e-3, -2.0e-3, -2.0e-3)}
@@ -126,7 +128,8 @@ def test_the_robustness_settling_sentence_judges_the_window_by_the_settle_tests_
 def test_the_realism_finer_step_sentences_name_the_rows_that_change_status():
     """A row ok at 1 ms that fails at dt / 4 is named with its time of failure; none changed reads so; a sweep's
     rerun of its first samples gives the counts and the Wilson interval of those lost."""
-    real = _experiment("realism")
+    from afsmc_jax.studies.realism import report as real
+
     rows = {
         "paper": {"status": "ok", "fine": {"status": "ok", "t_fail": None}},
         "delayed": {"status": "ok", "fine": {"status": "bound exceeded", "t_fail": 0.0777}},

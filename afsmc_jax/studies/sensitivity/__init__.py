@@ -10,6 +10,7 @@ this package analyses their results with SALib, in the order data flows:
 * :mod:`~afsmc_jax.studies.sensitivity.load`: a finished sweep directory -> :class:`SensitivityData`;
 * :mod:`~afsmc_jax.studies.sensitivity.plots`, :mod:`~afsmc_jax.studies.sensitivity.outputs`: the bar chart, the
   convergence plot, ``sensitivity.json`` / ``.csv`` (:func:`analyze_sweep`: load, analyse, write).
+* :mod:`~afsmc_jax.studies.sensitivity.report`: the summary and REPORT.md of ``experiments/sensitivity.py``.
 
 See ``docs/sensitivity.md``.
 """
