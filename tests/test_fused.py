@@ -80,6 +80,7 @@ def test_matches_with_every_constantvaried():
     _assert_matches(got, ref)
 
 
+@pytest.mark.slow  # ~10 s; float64 against the XLA loop runs by default
 def test_float32_tracks_float64_as_the_xla_loop_does():
     ref64, _ = _pair(jnp.float64)
     ref, got = _pair(jnp.float32)
@@ -106,6 +107,7 @@ def _same(a, b):
         np.testing.assert_allclose(p, q, rtol=1e-15, atol=4 * eps * scale)
 
 
+@pytest.mark.slow  # ~23 s; each lane computes alone (the generated kernel's lanes: by default)
 def test_lanes_are_independent_of_chunks_batches_and_vmap():
     setup = dataclasses.replace(SETUP, kernel="fused", n_steps=80)
     sc = workload(B, jnp.float64)

@@ -65,6 +65,7 @@ def test_transient_delays_the_metrics():
         assert rel(nb[k], ref[k]) <= 1e-9, k
 
 
+@pytest.mark.slow  # ~15 s (its own Numba build); float64 by default
 def test_float32_computes_in_float32_and_tracks_the_twin(f32, f64):
     nb, ref = f32
     for k, v in nb.items():

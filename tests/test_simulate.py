@@ -386,7 +386,11 @@ def _assert_same_solution(ref, mine, rtol=0.0):
             np.testing.assert_allclose(b, a, rtol=rtol, atol=0, err_msg=jax.tree_util.keystr(path))
 
 
-@pytest.mark.parametrize("setup", _LOOP_SETUPS, ids=["xla", "sampled_smc_sat", "auto"])
+@pytest.mark.parametrize(
+    "setup",
+    [_LOOP_SETUPS[0], pytest.param(_LOOP_SETUPS[1], marks=pytest.mark.slow), _LOOP_SETUPS[2]],  # sampled: ~8 s
+    ids=["xla", "sampled_smc_sat", "auto"],
+)
 def test_a_loop_of_the_public_step_is_run(setup):
     """A loop written by hand over the public ``init`` / ``step`` is ``run``: the state is named, the step is the
     loop's own (not a copy of it), and ``solution`` of the last state is run's Solution.

@@ -204,6 +204,7 @@ share = "shared"
 """
 
 
+@pytest.mark.slow  # ~17 s; in a sweep and in a batch by default
 def test_a_user_controllers_own_gains_are_tuned(tmp_path):
     """afsmc tune moves the fields of a user's gains pytree within its Controller.bounds: the gradient through its
     law against central differences, the tuned gains written to controller.gains, which a config run then takes."""
