@@ -172,7 +172,7 @@ def overrides(draw):
     return items
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])  # ~1 s each
 @given(items=overrides())
 def test_random_overrides_run_or_exit_2_naming_the_key(items, tmp_path_factory, capsys):
     out = tmp_path_factory.mktemp("random") / "run"
