@@ -10,7 +10,8 @@ The public API, in the order data flows (see docs/architecture.md)::
 * parameters: :class:`BoomParams` (plant), :class:`Gains` (designer / tuner), :class:`Estimate` (model error);
 * a controller: :class:`Controller` (init and control, pure functions; docs/controllers.md), its
   :class:`ControlOutput`, the :class:`Model` of its estimates, and :class:`ControllerSpec` (kind, model, options);
-* a run: :class:`SimSetup` (static) and :class:`Scenario` (arrays); :func:`run` is the loop itself, un-jitted,
+* a run: :class:`SimSetup` (static; in parts: :class:`System`, :class:`Solver`, :class:`SaveAt`, :class:`Bounds`,
+  :class:`Adjoint`) and :class:`Scenario` (arrays); :func:`run` is the loop itself, un-jitted,
   for composing under your own ``jit`` / ``grad`` / ``vmap``; :func:`simulate` is it jitted;
   :func:`simulate_batch_last` runs a batch laid out batch-last (:func:`to_batch_last`), the compiled unit of
   :func:`simulate_batch`;
@@ -53,6 +54,7 @@ _EXPORTS = {
     **dict.fromkeys(
         ["LoopState", "Scenario", "SimSetup", "init", "run", "simulate", "solution", "step"], "afsmc_jax.core.simulate"
     ),
+    **dict.fromkeys(["Adjoint", "Bounds", "SaveAt", "Solver", "System"], "afsmc_jax.core.setup"),
     **dict.fromkeys(
         [
             "FAILURE_KINDS",

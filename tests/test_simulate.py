@@ -345,17 +345,21 @@ def test_every_deflection_counts_towards_the_bound(kernel):
 
 
 def test_the_loops_defaults_are_the_configs():
-    # SimSetup built in Python and a config that sets nothing run the same loop: every [sim] key that is a SimSetup
-    # field has one default
+    # SimSetup built in Python and a config that sets nothing run the same loop: every [sim] key that is a field of a
+    # part of SimSetup has one default, and the two in seconds are the parts' step counts times dt
     import dataclasses
 
     from afsmc_jax.config.schema import DEFAULTS
+    from afsmc_jax.core.setup import PARTS
 
-    fields = {f.name: f.default for f in dataclasses.fields(SimSetup) if f.default is not dataclasses.MISSING}
+    setup = SimSetup()
+    fields = {f.name: getattr(setup, f.name) for cls in PARTS.values() for f in dataclasses.fields(cls)}
     shared = sorted(set(fields) & set(DEFAULTS["sim"]))
-    assert {"dt", "max_deflection", "max_rate", "method", "kernel", "residual_window"} <= set(shared), shared
+    assert {"dt", "max_deflection", "max_rate", "method", "kernel", "residual_window", "transient"} <= set(shared)
     for k in shared:
         assert fields[k] == DEFAULTS["sim"][k], k
+    assert DEFAULTS["sim"]["t_final"] == pytest.approx(setup.n_steps * setup.dt)
+    assert DEFAULTS["sim"]["control_period"] == setup.control_every * setup.dt
 
 
 @pytest.mark.parametrize("checkpoint", [7, pytest.param(10, marks=pytest.mark.slow)])  # 7: with a tail

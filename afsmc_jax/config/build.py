@@ -18,7 +18,8 @@ from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
 from afsmc_jax.core.disturbance import DisturbanceParams
 from afsmc_jax.core.realism import Realism, RealismSpec, as_arrays
 from afsmc_jax.core.sensors import SensorParams
-from afsmc_jax.core.simulate import Scenario, SimSetup
+from afsmc_jax.core.setup import Bounds, SaveAt, SimSetup, Solver, System
+from afsmc_jax.core.simulate import Scenario
 
 
 def build_run(cfg: dict):
@@ -65,26 +66,31 @@ def build_run(cfg: dict):
     )
     try:
         setup = SimSetup(
-            plant_model=p["model"],
-            controller=ControllerSpec(
-                kind=c["kind"],
-                model=c["model"],
-                actuated=c["actuated"],
-                adaptation=tuple(c["adaptation"]),
-                modes=c["modes"],
+            system=System(
+                plant_model=p["model"],
+                controller=ControllerSpec(
+                    kind=c["kind"],
+                    model=c["model"],
+                    actuated=c["actuated"],
+                    adaptation=tuple(c["adaptation"]),
+                    modes=c["modes"],
+                ),
+                realism=spec,
             ),
-            realism=spec,
-            method=s["method"],
-            dt=s["dt"],
-            n_steps=round(s["t_final"] / s["dt"]),
-            save_every=s["save_every"],
-            control_every=round(s["control_period"] / s["dt"]),
-            max_deflection=s["max_deflection"],
-            max_rate=s["max_rate"],
-            transient=s["transient"],
-            residual_window=s["residual_window"],
-            reach_tol=s["reach_tol"],
-            steady_start=s["steady_start"],
+            solver=Solver(
+                method=s["method"],
+                dt=s["dt"],
+                n_steps=round(s["t_final"] / s["dt"]),
+                control_every=round(s["control_period"] / s["dt"]),
+            ),  # the kernel is set below, once the scenario has been checked with it
+            save=SaveAt(
+                save_every=s["save_every"],
+                transient=s["transient"],
+                residual_window=s["residual_window"],
+                reach_tol=s["reach_tol"],
+                steady_start=s["steady_start"],
+            ),
+            bounds=Bounds(max_deflection=s["max_deflection"], max_rate=s["max_rate"]),
         )
     except ValueError as exc:  # already checked above; kept so that any slip still names its key
         raise as_config_error(str(exc).split(".", 1)[0], exc) from None

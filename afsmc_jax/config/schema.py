@@ -25,6 +25,7 @@ from typing import Any, Callable
 from afsmc_jax.config.checks import ConfigError, did_you_mean
 from afsmc_jax.core.controllers import BUILTIN, resolve
 from afsmc_jax.core.params import N_DOF, BoomParams, Estimate, Gains
+from afsmc_jax.core.setup import Bounds, SaveAt, Solver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +71,9 @@ def _field_defaults(fn_or_cls) -> dict:
 _PLANT = _field_defaults(BoomParams)
 _ESTIMATE = _field_defaults(Estimate)
 _GAINS = _field_defaults(Gains.create)
+# the loop's defaults live once, in the parts of core/setup.py's SimSetup (t_final and control_period are theirs
+# in seconds: n_steps * dt and control_every * dt)
+_SIM = {k: v for part in (Solver, SaveAt, Bounds) for k, v in _field_defaults(part).items()}
 
 
 def _lag(c):
@@ -430,14 +434,20 @@ KEYS: tuple[Key, ...] = (
         paper=False,
     ),
     # [sim]
-    Key("sim.dt", 1.0e-3, "s", "integration step", 5.0e-4),
-    Key("sim.t_final", 10.0, "s", "simulated time (the paper's plots span 10 s); n_steps = round(t_final / dt)", 0.02),
-    Key("sim.save_every", 10, "steps", "keep every k-th step in trajectory.npz (integer >= 1)", 3),
-    Key("sim.method", "rk4", "-", 'fixed-step integrator: "euler", "heun" or "rk4"', "heun"),
+    Key("sim.dt", _SIM["dt"], "s", "integration step", 5.0e-4),
+    Key(
+        "sim.t_final",
+        _SIM["n_steps"] * _SIM["dt"],
+        "s",
+        "simulated time (the paper's plots span 10 s); n_steps = round(t_final / dt)",
+        0.02,
+    ),
+    Key("sim.save_every", _SIM["save_every"], "steps", "keep every k-th step in trajectory.npz (integer >= 1)", 3),
+    Key("sim.method", _SIM["method"], "-", 'fixed-step integrator: "euler", "heun" or "rk4"', "heun"),
     Key("sim.x64", True, "-", "float64 (true) or float32 (false) arithmetic", False),
     Key(
         "sim.kernel",
-        "auto",
+        _SIM["kernel"],
         "-",
         '"auto": the fused step (the paper\'s loop) where it applies, else the generated kernel (the traced step as '
         'C++, docs/performance.md), else the XLA loop; "xla": always the XLA loop; "fused", "generated": that one or '
@@ -446,17 +456,17 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "sim.control_period",
-        0.0,
+        _SIM["control_every"] * _SIM["dt"],
         "s",
         "0: continuous controller (as in Simulink); else a multiple of dt, zero-order hold",
         2.0e-3,
     ),
-    Key("sim.max_deflection", 1.0, "m", "a run counts as diverged once any |q| exceeds this", 0.5),
-    Key("sim.max_rate", 1.0e3, "rad/s | m/s", "... or any |zdot| exceeds this", 500.0),
-    Key("sim.transient", 0.0, "s", "metrics ignore t < transient", 0.001),
+    Key("sim.max_deflection", _SIM["max_deflection"], "m", "a run counts as diverged once any |q| exceeds this", 0.5),
+    Key("sim.max_rate", _SIM["max_rate"], "rad/s | m/s", "... or any |zdot| exceeds this", 500.0),
+    Key("sim.transient", _SIM["transient"], "s", "metrics ignore t < transient", 0.001),
     Key(
         "sim.residual_window",
-        1.0,
+        _SIM["residual_window"],
         "s",
         "the last part of the run over which max_q_end is taken and the growth of |q| is fitted (growth_rate_q; "
         "growth_rate_ms sets its mean square against the window before)",
@@ -464,7 +474,7 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "sim.reach_tol",
-        0.5,
+        _SIM["reach_tol"],
         "unit of s",
         "the band |s_i| <= reach_tol that a converged run stays in (t_reach: when s entered it for good); a run "
         "that is ok but leaves it within the last sim.residual_window is 'unsettled' (a limit cycle, a persistent "
@@ -473,7 +483,7 @@ KEYS: tuple[Key, ...] = (
     ),
     Key(
         "sim.steady_start",
-        0.0,
+        _SIM["steady_start"],
         "s",
         "start of the steady window of the tuning objective's *_steady terms (0: none; else >= sim.transient and "
         "< sim.t_final; the reaching-phase terms then cover sim.transient to it)",

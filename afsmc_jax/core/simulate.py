@@ -23,7 +23,6 @@ not the command.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -31,103 +30,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from afsmc_jax.core import backends, dynamics, integrators, metrics, model, nmode
-from afsmc_jax.core.controllers import ControllerSpec, ControlOutput, control, project_theta
+from afsmc_jax.core.controllers import ControlOutput, control, project_theta
 from afsmc_jax.core.options import Context, Option, options_of
 from afsmc_jax.core.params import BoomParams, Estimate, Gains
-from afsmc_jax.core.realism import Realism, RealismSpec
+from afsmc_jax.core.realism import Realism
 from afsmc_jax.core.reference import reference_of
+from afsmc_jax.core.setup import SimSetup
 from afsmc_jax.core.solution import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, Solution
-
-
-@dataclasses.dataclass(frozen=True)
-class SimSetup:
-    """Static description of a run (hashable; part of the compiled function's identity).
-
-    dt [s]; n_steps; save_every: record every k-th step (0: keep no trajectory, metrics only);
-    control_every: 0 = controller inside the right-hand side (continuous, as in Simulink), m >= 1 = sampled
-    every m steps with zero-order hold (theta_k then updated by Euler at the sample instants);
-    max_deflection [m], max_rate [rad/s or m/s]: bounds beyond which a run counts as diverged;
-    transient [s]: metrics ignore t < transient; unroll: scan unroll factor;
-    realism: static choices of the options beyond the paper (:class:`~afsmc_jax.core.realism.RealismSpec`);
-    steady_start [s]: the start of the steady window of ``Metrics.*_steady`` (0: none, the sums stay zero);
-    residual_window [s]: ``max_q_end`` is the peak |deflection| over the last residual_window of the run;
-    chatter_cutoff [Hz]: ``sum_hp2`` is the power of u above it (2nd-order Butterworth high-pass, in the scan);
-    reach_tol [units of s]: ``t_reach`` is the time after which |s_i| <= reach_tol holds to the end;
-    checkpoint: 0, or a block length k for reverse-mode gradients when save_every == 0. k < n_steps: the scan is
-    nested (blocks of k steps), each block and each step inside it is rematerialised (``jax.checkpoint``), so the
-    backward pass stores n_steps / k block carries plus k step carries instead of every RK4 stage of every
-    step -- memory O((n/k + k) * state) for two extra forward passes of compute; k ~ sqrt(n_steps). k >= n_steps:
-    every step is rematerialised and the inputs of all n_steps steps are stored (memory O(n * state), one extra
-    forward pass): the fastest gradient where it fits (:func:`checkpoint_for` chooses).
-    kernel: ``sim.kernel`` (native/fused.py); reverse: the run is differentiated in reverse mode only (``grad``,
-    ``vjp``; the reverse-mode gradients of tune, minmax and worstcase set it): the fused step then carries its
-    own adjoint kernel (:func:`afsmc_jax.native.fused.rk4_step_reverse`), which forward mode (``jvp``, ``jacfwd``)
-    cannot differentiate; False (the default): the fused step's derivatives are the XLA step's, in either mode.
-    reference: the desired trajectory, a pure function t -> (z_d, zdot_d, zddot_d) of (6,) arrays (angles of both
-    booms, then the deflections' targets, which the controller and the metrics read as 0 beyond the rigid rows);
-    None: the paper's (:func:`afsmc_jax.core.reference.paper_reference`). The controller tracks it and every error
-    metric is measured against it. Not in the config (a function); the hand-written fused step runs the paper's.
-    """
-
-    plant_model: str = "consistent"
-    controller: ControllerSpec = ControllerSpec()
-    method: str = "rk4"
-    dt: float = 1.0e-3
-    n_steps: int = 10_000
-    save_every: int = 10
-    control_every: int = 0
-    max_deflection: float = 1.0
-    max_rate: float = 1.0e3
-    transient: float = 0.0
-    unroll: int = 1
-    checkpoint: int = 0
-    residual_window: float = 1.0
-    steady_start: float = 0.0
-    chatter_cutoff: float = 20.0
-    reach_tol: float = 0.5
-    realism: RealismSpec = RealismSpec()
-    kernel: str = "auto"
-    reverse: bool = False
-    reference: Callable | None = None
-
-    def __post_init__(self):
-        if self.kernel not in backends.KERNELS:
-            raise ValueError(f"sim.kernel must be one of {backends.KERNELS}, got {self.kernel!r}")
-        if self.kernel in (backends.FUSED, backends.GENERATED):
-            why = backends.unsupported_setup(self)
-            if why is not None:
-                raise ValueError(
-                    f'sim.kernel = "{self.kernel}" cannot run this configuration: {why}; use "auto" or "xla"'
-                )
-        if self.reference is not None and not callable(self.reference):
-            raise ValueError(
-                "SimSetup.reference must be a function t -> (z_d, zdot_d, zddot_d) or None, got "
-                f"{type(self.reference).__name__}"
-            )
-        if self.realism.delay > 0 and self.control_every == 0:
-            raise ValueError("sensor.delay needs a sampled controller (sim.control_period > 0)")
-        if self.plant_model not in model.VARIANTS:  # the number of modes is the state's: checked in run()
-            raise ValueError(f"plant.model must be one of {model.VARIANTS}, got {self.plant_model!r}")
-        if self.method not in integrators.METHODS and self.method not in integrators.SPLIT:
-            raise ValueError(f"sim.method must be one of {sorted(integrators.METHODS)}, got {self.method!r}")
-        if not (self.dt > 0):
-            raise ValueError(f"sim.dt must be > 0, got {self.dt}")
-        if self.n_steps < 1:
-            raise ValueError(f"sim.t_final must give at least one step, got n_steps={self.n_steps}")
-        if self.save_every < 0:
-            raise ValueError(f"sim.save_every must be >= 0, got {self.save_every}")
-        if self.control_every < 0:
-            raise ValueError(f"sim.control_period must be >= 0, got {self.control_every} steps")
-        if not (self.residual_window > 0):
-            raise ValueError(f"sim.residual_window must be > 0, got {self.residual_window}")
-        if not (0 < self.chatter_cutoff < 0.5 / self.dt):
-            raise ValueError(
-                f"sim.chatter_cutoff must be in (0, 1 / (2 dt)) = (0, {0.5 / self.dt:g}) Hz, got {self.chatter_cutoff}"
-            )
-        if not (self.steady_start >= 0):
-            raise ValueError(f"sim.steady_start must be >= 0, got {self.steady_start}")
-        if not (self.reach_tol > 0):
-            raise ValueError(f"sim.reach_tol must be > 0, got {self.reach_tol}")
 
 
 class Scenario(NamedTuple):
