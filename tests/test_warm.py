@@ -1,4 +1,4 @@
-"""The warm start of one run (afsmc_jax.core.warm): an exported run and a kept step-size estimate give exactly the
+"""The warm start of one run (afsmc_jax.core.warm): a kept compiled run and a kept step-size estimate give exactly the
 numbers of a run traced afresh; the key follows every static choice and the shapes (and the values, for the
 estimate); a file that does not load is rebuilt; nothing is kept with the cache off or for a setup that cannot be
 keyed across processes."""
@@ -37,13 +37,13 @@ def cache(tmp_path, monkeypatch):
     return tmp_path / "cache" / warm.SUBDIR
 
 
-def test_the_exported_run_is_the_run_and_a_second_call_traces_nothing(cache, monkeypatch):
+def test_the_kept_run_is_the_run_and_a_second_call_traces_nothing(cache, monkeypatch):
     setup, sc = _run()
     ref = af.simulate(setup, sc)
-    first = warm.simulate_warm(setup, sc)  # exports, keeps, calls
+    first = warm.simulate_warm(setup, sc)  # compiles, keeps, calls
     _same(first, ref)
-    assert [p.suffix for p in cache.iterdir()] == [".run"]
-    monkeypatch.setattr(warm, "_exported", lambda *a: pytest.fail("exported again"))
+    assert [p.suffix for p in cache.iterdir()] == [".exe"]
+    monkeypatch.setattr(warm, "_compiled", lambda *a: pytest.fail("compiled again"))
     _same(warm.simulate_warm(setup, sc), ref)  # deserialised: bit for bit the same
     # another scenario of the same shapes (values do not enter the program): the same file, its own numbers
     other = sc._replace(estimate=dataclasses.replace(sc.estimate, a_B=sc.estimate.a_B * 0.9))
@@ -67,14 +67,14 @@ def test_a_file_that_does_not_load_is_rebuilt_and_the_cache_off_keeps_nothing(ca
     setup, sc = _run()
     ref = af.simulate(setup, sc)
     cache.mkdir(parents=True)
-    bad = cache / f"{warm.key(setup, sc)}.run"
-    bad.write_bytes(b"not an exported run")
+    bad = cache / f"{warm.key(setup, sc)}.exe"
+    bad.write_bytes(b"not a kept run")
     _same(warm.simulate_warm(setup, sc), ref)
-    assert bad.read_bytes() != b"not an exported run"
-    monkeypatch.setattr(warm, "_exported", lambda *a: pytest.fail("exported with the cache off"))
+    assert bad.read_bytes() != b"not a kept run"
+    monkeypatch.setattr(warm, "_compiled", lambda *a: pytest.fail("compiled with the cache off"))
     for p in cache.iterdir():
         p.unlink()
-    monkeypatch.setenv("AFSMC_WARM", "off")  # the XLA cache alone (the bench's baseline): nothing exported or kept
+    monkeypatch.setenv("AFSMC_WARM", "off")  # the XLA cache alone (the bench's baseline): nothing compiled or kept
     _same(warm.simulate_warm(setup, sc), ref)
     assert not list(cache.iterdir())
     monkeypatch.delenv("AFSMC_WARM")
@@ -95,7 +95,7 @@ def test_the_kept_estimate_is_the_estimate_by_the_values(cache, monkeypatch):
 
 def test_a_fallback_is_recorded_on_a_warm_run_too(cache):
     """The backend is chosen as for any run: the reason the fused step cannot run smc_sat is in the process's
-    record (versions.json) after an exported run as after a traced one."""
+    record (versions.json) after a kept run as after a traced one."""
     setup, sc = _run("controller.kind=smc_sat")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", backends.KernelFallbackWarning)  # warned once per process: maybe before

@@ -92,6 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == NO_CACHE:
         argv = argv[1:]
@@ -111,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if rc is None else int(rc)
     args = _parser().parse_args(argv)
     if args.command == "simulate":
-        return _simulate(args)
+        rc = _simulate(args)
+        if command_line:  # the process ends here: skip the interpreter's teardown of JAX (~0.4 s of a warm run)
+            _exit_now(rc)
+        return rc
     if args.command == "config":
         # deferred: loaded once the arguments parse, so --help and usage errors answer without JAX
         from afsmc_jax.config.schema import paper_toml
@@ -119,6 +123,15 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(paper_toml())
         return 0
     raise AssertionError(args.command)  # pragma: no cover - argparse rejects anything else
+
+
+def _exit_now(rc: int) -> None:
+    """End the process with ``rc`` at once, once its output is flushed. Only after ``afsmc simulate`` from the command
+    line: its files are written and fsync'ed, JAX's compilation cache and the warm start write synchronously, and it
+    starts no thread or worker whose exit handlers would be skipped."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 def _finite_or_none(x) -> float | None:

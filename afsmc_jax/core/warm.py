@@ -1,19 +1,24 @@
 """Warm starts of one run (``afsmc simulate``): what a second identical command would trace again, kept on disk.
 
-A run of (setup, scenario) is traced to a jaxpr and lowered before XLA sees it, and JAX's persistent compilation
-cache (:mod:`afsmc_jax.runtime.compile_cache`) skips only the XLA part. Here the run itself is exported
-(``jax.export``: the lowered program, its input and output structure) under a key of everything that defines the
-program, and a later process with the same key deserialises and calls it, tracing nothing; the step-size estimate
-of the linearised loop, which depends on the scenario's values too, is kept beside it by a key that includes them.
+A run of (setup, scenario) is traced to a jaxpr, lowered and compiled before it runs, and JAX's persistent
+compilation cache (:mod:`afsmc_jax.runtime.compile_cache`) skips only the XLA part. Here the compiled run itself is
+kept (``jax.experimental.serialize_executable``: the executable and its input and output structure) under a key of
+everything that defines the program and the machine code, and a later process with the same key loads and calls it,
+tracing and lowering nothing (0.1 s where calling a ``jax.export``-ed run lowered it again, ~1 s here); the step-size
+estimate of the linearised loop, which depends on the scenario's values too, is kept beside it by a key that
+includes them.
 
 The key: the setup's repr (every static choice: model, controller, options, method, dt, steps, what is recorded,
 the backend), the scenario's structure, shapes and dtypes, the package's source hash
-(:func:`afsmc_jax.runtime.provenance.source_hash`), the jax version and the platform. A file that does not load
-(another format, truncated) is rebuilt. Nothing is kept where the cache is switched off (``AFSMC_CACHE_DIR=off``,
-``afsmc --no-cache``) or the warm start alone is (``AFSMC_WARM=off``), or where the setup's repr holds an object
-address (a user's controller defined in a session: no two processes would share the key). The backend is chosen as
-for any run (:func:`afsmc_jax.core.backends.choose`): its fallback warning and provenance record stay, and a native
-backend's custom calls are registered before the exported run is called.
+(:func:`afsmc_jax.runtime.provenance.source_hash`), the jax version, the platform, its version, the devices, the
+CPU (its model and feature flags: a cache directory shared by machines of other CPUs keys apart) and ``XLA_FLAGS``.
+A file that does not load (another format, truncated, another machine) is rebuilt, and a run whose executable cannot
+be serialised runs as a plain jitted run, keeping nothing. Nothing is kept where the cache is switched off
+(``AFSMC_CACHE_DIR=off``, ``afsmc --no-cache``) or the warm start alone is (``AFSMC_WARM=off``), or where the setup's
+repr holds an object address (a user's controller defined in a session: no two processes would share the key).
+The files are pickles, loaded only from the user's own cache directory (as JAX's own cache does, it trusts it). The
+backend is chosen as for any run (:func:`afsmc_jax.core.backends.choose`): its fallback warning and provenance record
+stay, and a native backend's custom calls are registered before the kept run is loaded.
 """
 
 from __future__ import annotations
@@ -22,25 +27,23 @@ import functools
 import hashlib
 import json
 import os
+import pickle
+import platform
 import re
 
 import jax
 import numpy as np
-from jax import export
+from jax.experimental import serialize_executable
 
 from afsmc_jax.core import backends
 from afsmc_jax.core.simulate import Scenario, SimSetup, simulate
-from afsmc_jax.core.solution import Metrics, Solution
+from afsmc_jax.core.solution import Solution
 from afsmc_jax.core.stability import stable_dt_estimate
 from afsmc_jax.runtime import compile_cache, fileio, provenance
 
 SUBDIR = "warm"
-FORMAT = 1
+FORMAT = 2  # 1: a jax.export-ed run (.run); 2: the compiled executable (.exe)
 _ADDRESS = re.compile(r" at 0x[0-9a-f]+")
-
-# the output structure a deserialised run rebuilds (registered once per process)
-export.register_namedtuple_serialization(Solution, serialized_name="afsmc_jax.Solution")
-export.register_namedtuple_serialization(Metrics, serialized_name="afsmc_jax.Metrics")
 
 
 def _dir() -> str | None:
@@ -57,6 +60,21 @@ def _code() -> str:
     return provenance.source_hash()
 
 
+@functools.cache
+def _machine() -> str:
+    """What the machine code depends on: platform, its version, the devices, the CPU and XLA_FLAGS."""
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = "".join(sorted({ln for ln in fh if ln.startswith(("model name", "flags", "Features"))}))
+    except OSError:
+        cpu = platform.processor()
+    devices = jax.devices()
+    return "\0".join(
+        (platform.machine(), devices[0].client.platform_version, str(devices), cpu, os.environ.get("XLA_FLAGS", ""))
+    )
+
+
 def key(setup: SimSetup, sc: Scenario, values: bool = False) -> str | None:
     """The warm-start key of a run (``values``: the scenario's values too, for what depends on them); None where
     the setup cannot be keyed across processes (an object address in its repr)."""
@@ -65,7 +83,7 @@ def key(setup: SimSetup, sc: Scenario, values: bool = False) -> str | None:
         return None
     leaves, treedef = jax.tree_util.tree_flatten(sc)
     h = hashlib.sha256()
-    for part in (FORMAT, text, str(treedef), jax.__version__, jax.default_backend(), _code()):
+    for part in (FORMAT, text, str(treedef), jax.__version__, jax.default_backend(), _machine(), _code()):
         h.update(str(part).encode() + b"\0")
     for x in leaves:
         a = np.asarray(x)
@@ -75,18 +93,26 @@ def key(setup: SimSetup, sc: Scenario, values: bool = False) -> str | None:
     return h.hexdigest()
 
 
-def _exported(setup: SimSetup, sc: Scenario, native):
+def _compiled(setup: SimSetup, sc: Scenario):
+    """The run of (setup, sc) compiled for flat leaves of the scenario (a jax.stages.Compiled)."""
     leaves, treedef = jax.tree_util.tree_flatten(sc)
 
     def run(*flat):
         return simulate(setup, jax.tree_util.tree_unflatten(treedef, flat))
 
-    checks = [export.DisabledSafetyCheck.custom_call(t) for t in (native.target_names() if native is not None else ())]
-    return export.export(jax.jit(run), disabled_checks=checks)(*leaves)
+    return jax.jit(run).lower(*leaves).compile()
+
+
+def _load(path: str):
+    with open(path, "rb") as fh:
+        fmt, blob, in_tree, out_tree = pickle.load(fh)
+    if fmt != FORMAT:
+        raise ValueError(f"format {fmt}")
+    return serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
 
 
 def simulate_warm(setup: SimSetup, sc: Scenario) -> Solution:
-    """:func:`afsmc_jax.core.simulate.simulate` of (setup, sc), from the exported run of an earlier process where
+    """:func:`afsmc_jax.core.simulate.simulate` of (setup, sc), from the compiled run of an earlier process where
     one was kept (see the module doc); the same numbers either way."""
     d, k = _dir(), key(setup, sc)
     if d is None or k is None:
@@ -94,23 +120,26 @@ def simulate_warm(setup: SimSetup, sc: Scenario) -> Solution:
     native = backends.choose(setup, sc)  # the fallback warning and record, as for any run
     if native is not None:
         native.available()  # registers its custom calls in this process
-    path = os.path.join(d, f"{k}.run")
-    exp = None
+    path = os.path.join(d, f"{k}.exe")
+    run = None
     if os.path.isfile(path):
         try:
-            with open(path, "rb") as fh:
-                exp = export.deserialize(bytearray(fh.read()))
-        except Exception:  # noqa: BLE001 - a file of another format or a truncated one: rebuilt below
-            exp = None
-    if exp is None:
-        exp = _exported(setup, sc, native)
+            run = _load(path)
+        except Exception:  # noqa: BLE001 - a file of another format, a truncated one, another machine's: rebuilt
+            run = None
+    if run is None:
+        run = _compiled(setup, sc)
         try:
-            os.makedirs(d, exist_ok=True)
-            blob = bytes(exp.serialize())
-            fileio.atomic_write(path, lambda fh: fh.write(blob))
-        except OSError:  # a read-only cache: the run goes on without keeping it
-            pass
-    return exp.call(*jax.tree_util.tree_leaves(sc))
+            blob = pickle.dumps((FORMAT, *serialize_executable.serialize(run)))
+        except Exception:  # noqa: BLE001 - an executable that does not serialise: run it, keep nothing
+            blob = None
+        if blob is not None:
+            try:
+                os.makedirs(d, exist_ok=True)
+                fileio.atomic_write(path, lambda fh: fh.write(blob))
+            except OSError:  # a read-only cache: the run goes on without keeping it
+                pass
+    return run(*jax.tree_util.tree_leaves(sc))
 
 
 def stable_dt_warm(setup: SimSetup, sc: Scenario) -> float:
