@@ -24,6 +24,11 @@ def test_every_field_is_in_exactly_one_part_and_reads_through_by_its_name():
     for name, part in PART_OF.items():
         assert getattr(setup, name) == getattr(getattr(setup, part), name), name
     assert (setup.dt, setup.n_steps, setup.method, setup.checkpoint, setup.max_rate) == (5e-4, 37, "heun", 6, 500.0)
+    # on the class, a name is its part's default, as on a plain dataclass (studies/modes/report.py read one so)
+    for name, part in PART_OF.items():
+        assert getattr(SimSetup, name) == getattr(getattr(SimSetup(), part), name), name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setup.dt = 1.0
 
 
 def test_fields_by_name_and_parts_build_the_same_hashable_setup():

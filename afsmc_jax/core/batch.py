@@ -7,6 +7,7 @@ on the trailing axes of every leaf, which is the layout XLA vectorises best on a
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -102,8 +103,6 @@ def simulate_batch(setup: SimSetup, sc: Scenario, chunk_size: int | None = None,
     else:
         # One host thread per device, each running its own chunks in order (chunk k on device k mod D): the CPU
         # client executes a call on the dispatching thread, so only separate threads make the devices overlap.
-        from concurrent.futures import ThreadPoolExecutor
-
         def run_device(k):
             return [run_chunk(j, devs[k]) for j in range(k, n_chunks, len(devs))]
 

@@ -195,10 +195,23 @@ class SimSetup:
             )
 
 
-def _field(part: str, name: str) -> property:
-    return property(lambda self: getattr(getattr(self, part), name), doc=f"``{part}.{name}``")
+class _Field:
+    """A field of a part by its own name: ``setup.dt`` is ``setup.solver.dt``; on the class, ``SimSetup.dt`` is the
+    default (as on a plain dataclass)."""
+
+    def __init__(self, part: str, name: str):
+        self.part, self.name = part, name
+        self.__doc__ = f"``{part}.{name}``"
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return getattr(PARTS[self.part], self.name)
+        return getattr(getattr(obj, self.part), self.name)
+
+    def __set__(self, obj, value):
+        raise dataclasses.FrozenInstanceError(f"cannot assign to field {self.name!r}")
 
 
 for _name, _part in PART_OF.items():  # setup.dt is setup.solver.dt, and so on for every field of every part
-    setattr(SimSetup, _name, _field(_part, _name))
+    setattr(SimSetup, _name, _Field(_part, _name))
 del _name, _part

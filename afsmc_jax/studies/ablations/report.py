@@ -10,6 +10,8 @@ import json
 
 import numpy as np
 
+from afsmc_jax.core.solution import STATUS_NAMES
+from afsmc_jax.runtime.quoted import Quoted
 from afsmc_jax.runtime.report import figure, num, table
 from afsmc_jax.studies.ablations import LEVEL, LIMITS, N_BOOT, NAMES, TERMS
 
@@ -35,8 +37,6 @@ def write_report(res: dict, q=None) -> str:
     """The report from results.json alone; the numbers it derives for its sentences go through ``q`` (a Quoted,
     written as quoted.json beside the report)."""
     fz, nz, lm, sd = res["fuzzy"], res["noise"], res["limit"], res["seeds"]
-    from afsmc_jax.core.solution import STATUS_NAMES
-    from afsmc_jax.runtime.quoted import Quoted
 
     q = Quoted() if q is None else q
 

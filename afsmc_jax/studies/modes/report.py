@@ -5,6 +5,8 @@ each with the numbers that decide it. The numbers a sentence derives go through 
 
 from __future__ import annotations
 
+from afsmc_jax.core.setup import SaveAt
+from afsmc_jax.runtime.quoted import Quoted
 from afsmc_jax.runtime.report import num, table
 
 ACCURATE = 1e-2  # a step "holds" if the run holds and every error against the reference is within this
@@ -29,9 +31,6 @@ def _pair(x, spec: str) -> str:
 
 def write_report(d: dict, q=None) -> str:
     """The report from results.json; the numbers it derives go through ``q`` (a Quoted: quoted.json beside it)."""
-    from afsmc_jax.core.simulate import SimSetup
-    from afsmc_jax.runtime.quoted import Quoted
-
     q = Quoted() if q is None else q
     a = d["args"]
     big = max(r["n"] for r in d["scenario"])
@@ -59,7 +58,7 @@ def write_report(d: dict, q=None) -> str:
         "plant (the modes above 2 uncontrolled).",
     ]
     header = ["n", "dt [ms]", "status", "RMS platform error [m]", "RMS e_θ2 [rad]", "peak midspan w1, w2 [mm]"]
-    header += ["final w1, w2 [mm]", f"u2 power above {q('chatter_cutoff_hz', SimSetup.chatter_cutoff, 'g')} Hz"]
+    header += ["final w1, w2 [mm]", f"u2 power above {q('chatter_cutoff_hz', SaveAt.chatter_cutoff, 'g')} Hz"]
     rows = [
         [r["n"], f"{1e3 * r['dt']:.3g}", _status(r), f"{r['rms_platform_norm']:.4g}", f"{r['rms_e_theta2']:.4g}"]
         + [_pair(r["peak_midspan"], ".4g"), _pair(r["final_midspan"], ".3g"), f"{r['hf_frac_u2']:.3g}"]
@@ -127,8 +126,6 @@ def write_report(d: dict, q=None) -> str:
 
 def _conclusions(d: dict, q) -> list[str]:
     """Each conclusion of the paper or of the project, with the numbers above that decide it (from results.json)."""
-    from afsmc_jax.core.simulate import SimSetup
-
     sc = {r["n"]: r for r in d["scenario"]}
     big = max(sc)
     ref = sc[big]
@@ -154,7 +151,7 @@ def _conclusions(d: dict, q) -> list[str]:
         span = f"{min(hf):.2g}" if f"{min(hf):.2g}" == f"{max(hf):.2g}" else f"{min(hf):.2g} to {max(hf):.2g}"
         out.append(
             f"- **No chattering (the paper's claim for the AFSMC): holds.** u2's power above "
-            f"{q('chatter_cutoff_hz', SimSetup.chatter_cutoff, 'g')} Hz is {span} of its "
+            f"{q('chatter_cutoff_hz', SaveAt.chatter_cutoff, 'g')} Hz is {span} of its "
             f"total for every n = {min(sc)} .. {big}: the stiffer modes added do not bring the switching back."
         )
     if len(own) > 1:

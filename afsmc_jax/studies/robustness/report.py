@@ -10,9 +10,14 @@ from __future__ import annotations
 import json
 import os
 
+import jax.numpy as jnp
 import numpy as np
 
+from afsmc_jax.core.model import mass_matrix, modal_stiffness, potential_forces
+from afsmc_jax.core.params import BoomParams
+from afsmc_jax.core.solution import SETTLE_DRIFT
 from afsmc_jax.runtime.fileio import atomic_write, json_safe
+from afsmc_jax.runtime.provenance import versions
 from afsmc_jax.runtime.report import figure, num, pct, table
 from afsmc_jax.studies.robustness import KINDS, LABELS, MAPS, METRIC, REACH_METRIC, SCENARIOS
 
@@ -69,19 +74,12 @@ def _driver(corr: dict) -> str | None:
 
 def _boundary_aB() -> float:
     """The linearised a_B boundary 1 + A lam / max_j k_j of the nominal model at the paper's gains."""
-    from afsmc_jax.core.model import modal_stiffness
-    from afsmc_jax.core.params import BoomParams
-
     k = np.asarray(modal_stiffness(BoomParams()))
     return float(1 + 5e4 * 100 / k.max())
 
 
 def _nominal_physics() -> dict:
     """Reaching rate and steady offsets of the nominal loop from the model (no simulation)."""
-    import jax.numpy as jnp
-
-    from afsmc_jax.core.model import mass_matrix, potential_forces
-    from afsmc_jax.core.params import BoomParams
 
     p = BoomParams()
     D22 = float(np.asarray(mass_matrix(p, jnp.array([2 * np.pi / 3, 0.52, 0, 0, 0, 0.0])))[1, 1])
@@ -257,8 +255,6 @@ def settled_line(results: dict, name: str, tr: float, tf: float) -> str | None:
 def _settling_verdict(chk: dict) -> str:
     """The sentence on the settling runs: whether e_theta2 at the window's start and end is within the settle test's
     drift (SETTLE_DRIFT) of its value SETTLING_AFTER s later, for every case."""
-    from afsmc_jax.core.solution import SETTLE_DRIFT
-
     off = {k: max(abs(v[0] / v[2] - 1), abs(v[1] / v[2] - 1)) for k, v in chk.items()}
     worst = max(off, key=off.get)
     if off[worst] <= SETTLE_DRIFT:
@@ -350,8 +346,6 @@ def write_report(results: dict, checks: dict, out: str, quick: bool, wall: float
     resolved config), versions.json and report_data.json (every number the report quotes) in ``out``, from the
     sweeps' ``results`` ({(group, kind): {spec, res, sets, config, rel, wall}}), the ``checks`` the script measured
     (:func:`measure_checks` of the script: precision and settling) and the run's ``wall`` time."""
-    from afsmc_jax.runtime.provenance import versions
-
     comparison_plots(results, out)
     aB_star = _boundary_aB()
     phys = _nominal_physics()

@@ -35,7 +35,9 @@ import numpy as np
 
 from afsmc_jax import config as cfgmod
 from afsmc_jax.config.checks import ConfigError
+from afsmc_jax.core import model, simulate
 from afsmc_jax.core.controllers import resolve
+from afsmc_jax.core.params import BoomParams
 from afsmc_jax.runtime import fileio, provenance
 from afsmc_jax.runtime.checkpoint import EVERY_S, Checkpoint, CheckpointError
 from afsmc_jax.runtime.report import figure, num
@@ -453,11 +455,6 @@ def plot_landscape(path: str, maps: dict) -> None:
 
 def _reaching_rate(ts, init: dict) -> float:
     """A / D_22 [1/s] at the initial state: the rate at which s of theta2 decays in the reaching phase."""
-    import jax.numpy as jnp
-
-    from afsmc_jax.core import model
-    from afsmc_jax.core.params import BoomParams
-
     z0 = jnp.asarray(ts.train.base["initial"]["z0"], jnp.float64)
     D22 = float(model.mass_matrix(BoomParams(), z0)[1, 1])
     A = init.get("A_angles", init.get("A"))
@@ -519,8 +516,6 @@ def bounds_rows(rows) -> str:
 def experiment_report(ts, res, comp, maps, timings, quick, config_path, conv, shift) -> str:
     """REPORT.md of experiments/tuning.py: the tuning run (``res``, ``comp``: :func:`run`'s), the loss landscapes
     ``maps``, the convergence record ``conv`` and the a_B boundary at both gain sets ``shift``."""
-    from afsmc_jax.core import simulate
-
     init, best = columns(ts.space, res.raw_init), columns(ts.space, res.raw_best)
     ideal = loop_text(ts.train.base).startswith("The loop is the paper's idealised")
     ideal_in = "In the paper's idealised loop " if ideal else ""
