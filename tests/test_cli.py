@@ -218,21 +218,14 @@ def test_unknown_controller_kind_names_a_close_match(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_the_command_line_simulate_exits_with_its_code_and_its_output_flushed(tmp_path):
-    """From the command line (``main()`` without argv) ``afsmc simulate`` ends the process at once after its files
-    are written (cli._exit_now): its exit code, its stdout and stderr (pipes, block-buffered) and its files are all
-    there, for a run and for a config error."""
+def test_a_config_error_on_the_command_line_exits_2_with_its_message_flushed(tmp_path):
+    """From the command line (``main()`` without argv) ``afsmc simulate`` ends the process at once (cli._exit_now):
+    the exit code and stderr (a pipe, block-buffered) are there, and nothing is written (a run's exit:
+    tests/test_warm.py)."""
     import subprocess
     import sys
 
     argv = [sys.executable, "-c", "import sys; from afsmc_jax.app.cli import main; sys.exit(main())", "simulate"]
-    ok = subprocess.run(
-        [*argv, "--set", "sim.t_final=0.05", "--set", "sim.kernel=xla", "--out", str(tmp_path / "run")],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert ok.returncode == 0, ok.stderr
-    assert "status=ok" in ok.stdout and ok.stdout.endswith("\n")
-    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "ok"
     bad = subprocess.run([*argv, "--set", "plant.m1=-1", "--out", str(tmp_path / "bad")], capture_output=True,
                          text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "plant.m1" in bad.stderr and not (tmp_path / "bad").exists()

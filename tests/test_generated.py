@@ -131,6 +131,59 @@ def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too(mon
     np.testing.assert_allclose(np.asarray(sol.u), np.asarray(ref.u), rtol=1e-9, atol=1e-9)
 
 
+def test_a_step_is_cut_into_pieces_that_pass_on_what_later_pieces_read():
+    """generated._pieces on a body of the emitter's line shapes: a later piece reads a value of the loop's preamble
+    as P->x and one of an earlier piece as L->x (stored there at that piece's end), its own values as they are; no
+    cut falls between a declaration and the lane loop that fills it."""
+    pre = ["v_f64 v1_0 = pf_v[0] * pf_v[1];", "v_f64 a2[2] = {pf_v[0], pf_v[1]};"]
+    body = [
+        "v_f64 v3_0 = sf_v[0] * v1_0;",
+        "v_f64 v4_0;",
+        "v_f64 v4_1;",
+        "for (int l = 0; l < AFSMC_W; ++l) { v4_0[l] = a2[0][l]; v4_1[l] = a2[1][l]; }",
+        "v_f64 v5_0 = v3_0 + v4_1;",
+        "v_f64 v6_0 = v5_0 * v1_0;",
+        "v_f64 v7_0 = v6_0 - v3_0;",
+        "nf_v[0] = v7_0 + a2[1];",
+    ]
+    for first in (0, 2, 6):  # wherever the even cut falls: never inside the declarations + lane loop (lines 1..3)
+        assert all(c not in (1, 2, 3) for c in generated._cuts(body, 2, first))
+    piece0, fill_p, structs, calls, pieces = generated._pieces(pre, body, "k", "v_f64", 2)
+    (c,) = generated._cuts(body, 2, len(pre))
+    assert (
+        piece0[:c] == body[:c]
+        and len(pieces) == 1
+        and calls == ["k_piece1(pf_v, pi_v, sf_v, si_v, nf_v, ni_v, &P, &L);"]
+    )
+    later = pieces[0][1]
+    text = "\n".join(later)
+    for name in ("v1_0", "a2"):  # the preamble's values, read through P
+        assert f"P->{name}" in text and any(name in ln for ln in fill_p) and any(name in ln for ln in structs)
+    crossing = {nm for ln in body[:c] for nm in generated._NAME.findall(ln)} & {
+        nm for ln in body[c:] for nm in generated._NAME.findall(ln)} - {"v1_0", "a2"}  # fmt: skip
+    assert crossing and all(f"L->{nm}" in text and f"L.{nm} = {nm};" in piece0 for nm in crossing)
+    assert not any(f"L->{nm}" in text for nm in generated._decls(body[c:]))  # its own values stay local
+    assert generated._pieces(pre, body, "k", "v_f64", 1)[0] == body  # one piece: the body unchanged
+
+
+@needs_cxx
+@pytest.mark.slow  # two builds; by default the paper's kernel above runs in pieces (2 on 2 cores) against the XLA loop
+def test_a_kernel_in_pieces_is_the_kernel_in_one_bit_for_bit(monkeypatch):
+    """The same step compiled as one function and cut into three (three sources compiled at once): the same
+    operations in the same order, so every leaf of the state is equal bit for bit."""
+    setup, sc = _build(["controller.kind=smc_sat", "sim.method=euler"])
+    sc = _batch(sc, spread=0.05)
+    out = {}
+    for n in (1, 3):
+        monkeypatch.setenv("AFSMC_GEN_PIECES", str(n))
+        monkeypatch.setattr(generated, "_KERNELS", {})
+        out[n] = _run(setup, sc, "generated")
+        (k,) = [k for k in generated._KERNELS.values() if isinstance(k, generated.Kernel)]
+        assert open(k.source[: -len(".cpp")] + ".pieces").read().strip() == str(n)
+    for (name, x), (_, y) in zip(_leaves(out[1]), _leaves(out[3]), strict=True):
+        np.testing.assert_array_equal(x, y, err_msg=name)
+
+
 @needs_cxx
 @pytest.mark.slow  # 45 s: two reverse-mode compilations of the loop
 def test_derivatives_through_the_generated_kernel_are_the_xla_loops():

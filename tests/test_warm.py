@@ -115,3 +115,30 @@ def test_the_bench_reports_both_start_ups_from_its_data():
     assert "| with the warm start (core/warm.py) | 11.1 s | 1.85 s (1.85, 1.86) |" in text
     assert "| XLA cache only | 12 s | 2.59 s (2.56, 2.62) |" in text
     assert _startup_text({}) == "Not measured in this run."
+
+
+@pytest.mark.slow  # three processes, four compiles (~35 s); the kept run itself: test_the_kept_run_is_the_run_...
+def test_a_run_read_from_jaxs_cache_is_kept_whole_and_a_new_process_runs_it(tmp_path):
+    """Three ``afsmc simulate`` processes on one cache directory: the first compiles and keeps the run; with the
+    kept run deleted, the second finds the program in JAX's persistent cache, whose executable does not serialise
+    whole (its copy fails: "Function ... not found"), so it compiles afresh and keeps that; the third loads the kept
+    run. Each exits 0 with its output flushed (the command line ends the process at once: cli._exit_now), and all
+    three give the same metrics."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    env = dict(os.environ, AFSMC_CACHE_DIR=str(tmp_path / "cache"))
+    argv = [sys.executable, "-c", "import sys; from afsmc_jax.app.cli import main; sys.exit(main())", "simulate",
+            "--set", "sim.t_final=0.05", "--set", "sim.kernel=xla", "--out", str(tmp_path / "run")]  # fmt: skip
+    metrics = []
+    for k in range(3):
+        if k == 1:
+            shutil.rmtree(tmp_path / "cache" / warm.SUBDIR)
+        p = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        assert "status=ok" in p.stdout and p.stdout.endswith("\n")
+        assert [q.suffix for q in (tmp_path / "cache" / warm.SUBDIR).glob("*.exe")] == [".exe"]
+        metrics.append(json.loads((tmp_path / "run" / "summary.json").read_text())["metrics"])
+    assert metrics[0] == metrics[1] == metrics[2]

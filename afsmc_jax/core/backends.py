@@ -69,9 +69,16 @@ class KernelFallbackWarning(UserWarning):
 
 
 @functools.cache
-def plugins() -> dict[str, Backend]:
-    """The installed backends by name (the entry points of :data:`GROUP`), loaded once per process."""
-    return {ep.name: ep.load() for ep in entry_points(group=GROUP)}
+def plugins() -> dict:
+    """The installed backends' entry points by name (of :data:`GROUP`), found once per process; each is loaded on
+    first use (:func:`native`: a run of the paper's loop never imports the generator)."""
+    return {ep.name: ep for ep in entry_points(group=GROUP)}
+
+
+@functools.cache
+def _load(name: str) -> Backend | None:
+    ep = plugins().get(name)
+    return None if ep is None else ep.load()
 
 
 def _not_installed(name: str = FUSED) -> str:
@@ -80,7 +87,7 @@ def _not_installed(name: str = FUSED) -> str:
 
 def native(name: str = FUSED) -> Backend | None:
     """The installed backend ``name`` (default: the fused step), or None if none is installed."""
-    return plugins().get(name)
+    return _load(name)
 
 
 def auto() -> tuple[str, ...]:

@@ -12,10 +12,13 @@ The key: the setup's repr (every static choice: model, controller, options, meth
 the backend), the scenario's structure, shapes and dtypes, the package's source hash
 (:func:`afsmc_jax.runtime.provenance.source_hash`), the jax version, the platform, its version, the devices, the
 CPU (its model and feature flags: a cache directory shared by machines of other CPUs keys apart) and ``XLA_FLAGS``.
-A file that does not load (another format, truncated, another machine) is rebuilt, and a run whose executable cannot
-be serialised runs as a plain jitted run, keeping nothing. Nothing is kept where the cache is switched off
-(``AFSMC_CACHE_DIR=off``, ``afsmc --no-cache``) or the warm start alone is (``AFSMC_WARM=off``), or where the setup's
-repr holds an object address (a user's controller defined in a session: no two processes would share the key).
+A file that does not load or run (another format, truncated, another machine) is rebuilt. A run is kept only once
+its copy, loaded back, has run (it computes that call's result): JAX's persistent cache hands back executables that
+do not serialise whole, so where the copy of one fails the run is compiled afresh once, as a program of its own (a
+constant output of a random value); a run whose copy still fails runs as a plain jitted run, keeping nothing.
+Nothing is kept where the cache is switched off (``AFSMC_CACHE_DIR=off``, ``afsmc --no-cache``) or the warm start
+alone is (``AFSMC_WARM=off``), or where the setup's repr holds an object address (a user's controller defined in a
+session: no two processes would share the key).
 The files are pickles, loaded only from the user's own cache directory (as JAX's own cache does, it trusts it). The
 backend is chosen as for any run (:func:`afsmc_jax.core.backends.choose`): its fallback warning and provenance record
 stay, and a native backend's custom calls are registered before the kept run is loaded.
@@ -23,6 +26,7 @@ stay, and a native backend's custom calls are registered before the kept run is 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -30,8 +34,10 @@ import os
 import pickle
 import platform
 import re
+import uuid
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.experimental import serialize_executable
 
@@ -42,7 +48,7 @@ from afsmc_jax.core.stability import stable_dt_estimate
 from afsmc_jax.runtime import compile_cache, fileio, provenance
 
 SUBDIR = "warm"
-FORMAT = 2  # 1: a jax.export-ed run (.run); 2: the compiled executable (.exe)
+FORMAT = 3  # 1: a jax.export-ed run (.run); 2: the compiled executable (.exe); 3: of (solution, tag)
 _ADDRESS = re.compile(r" at 0x[0-9a-f]+")
 
 
@@ -93,53 +99,64 @@ def key(setup: SimSetup, sc: Scenario, values: bool = False) -> str | None:
     return h.hexdigest()
 
 
-def _compiled(setup: SimSetup, sc: Scenario):
-    """The run of (setup, sc) compiled for flat leaves of the scenario (a jax.stages.Compiled)."""
+def _compiled(setup: SimSetup, sc: Scenario, fresh: bool = False):
+    """The run of (setup, sc) compiled for flat leaves of the scenario (a jax.stages.Compiled of (solution, tag)).
+    ``fresh``: compiled by XLA now, not read from JAX's persistent cache (an executable read from that cache does not
+    serialise whole: its copy fails to run, "Function ... not found"): the tag, a constant output, is then a random
+    number, so the program is one that no earlier compile wrote to the cache."""
     leaves, treedef = jax.tree_util.tree_flatten(sc)
+    tag = uuid.uuid4().int % 2**31 if fresh else 0
 
     def run(*flat):
-        return simulate(setup, jax.tree_util.tree_unflatten(treedef, flat))
+        return simulate(setup, jax.tree_util.tree_unflatten(treedef, flat)), jnp.int32(tag)
 
     return jax.jit(run).lower(*leaves).compile()
 
 
-def _load(path: str):
-    with open(path, "rb") as fh:
-        fmt, blob, in_tree, out_tree = pickle.load(fh)
+def _from_blob(blob: bytes):
+    fmt, exe, in_tree, out_tree = pickle.loads(blob)
     if fmt != FORMAT:
         raise ValueError(f"format {fmt}")
-    return serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+    return serialize_executable.deserialize_and_load(exe, in_tree, out_tree)
+
+
+def _call(run, leaves) -> Solution:
+    """The run's solution, waited for: an executable that cannot run raises here, not later."""
+    return jax.block_until_ready(run(*leaves)[0])
 
 
 def simulate_warm(setup: SimSetup, sc: Scenario) -> Solution:
     """:func:`afsmc_jax.core.simulate.simulate` of (setup, sc), from the compiled run of an earlier process where
-    one was kept (see the module doc); the same numbers either way."""
+    one was kept (see the module doc); the same numbers either way. A run is kept only once its kept copy has run:
+    the copy, loaded back, computes this call's solution."""
     d, k = _dir(), key(setup, sc)
     if d is None or k is None:
         return simulate(setup, sc)
     native = backends.choose(setup, sc)  # the fallback warning and record, as for any run
     if native is not None:
         native.available()  # registers its custom calls in this process
+    leaves = jax.tree_util.tree_leaves(sc)
     path = os.path.join(d, f"{k}.exe")
-    run = None
     if os.path.isfile(path):
         try:
-            run = _load(path)
-        except Exception:  # noqa: BLE001 - a file of another format, a truncated one, another machine's: rebuilt
-            run = None
-    if run is None:
-        run = _compiled(setup, sc)
+            with open(path, "rb") as fh:
+                return _call(_from_blob(fh.read()), leaves)
+        except Exception:  # noqa: BLE001 - another format, a truncated file, another machine's, one that fails to run
+            with contextlib.suppress(OSError):
+                os.remove(path)
+    compiled = None
+    for fresh in (False, True):  # from JAX's cache if it has the program; afresh if that copy does not run
+        compiled = _compiled(setup, sc, fresh)
         try:
-            blob = pickle.dumps((FORMAT, *serialize_executable.serialize(run)))
-        except Exception:  # noqa: BLE001 - an executable that does not serialise: run it, keep nothing
-            blob = None
-        if blob is not None:
-            try:
-                os.makedirs(d, exist_ok=True)
-                fileio.atomic_write(path, lambda fh: fh.write(blob))
-            except OSError:  # a read-only cache: the run goes on without keeping it
-                pass
-    return run(*jax.tree_util.tree_leaves(sc))
+            blob = pickle.dumps((FORMAT, *serialize_executable.serialize(compiled)))
+            out = _call(_from_blob(blob), leaves)
+        except Exception:  # noqa: BLE001 - an executable that does not serialise, or whose copy does not run
+            continue
+        with contextlib.suppress(OSError):  # a read-only cache: the run goes on without keeping it
+            os.makedirs(d, exist_ok=True)
+            fileio.atomic_write(path, lambda fh, b=blob: fh.write(b))
+        return out
+    return _call(compiled, leaves)  # kept nothing
 
 
 def stable_dt_warm(setup: SimSetup, sc: Scenario) -> float:

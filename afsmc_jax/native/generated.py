@@ -27,6 +27,7 @@ import ctypes
 import dataclasses
 import hashlib
 import os
+import re
 import tempfile
 import time
 
@@ -282,26 +283,137 @@ def _ffi_source(name: str, tile: str, signature: str, w: int, ins, outs) -> list
     ]
 
 
-def _source(fn_jaxpr, sizes, dtype, name: str) -> tuple[str, str]:
+# a step of more lines than this is split into pieces, one source each, compiled at once (one core each): the C++
+# compiler's time grows with the function it optimises, and a second core compiles the second half
+PIECE_LINES = int(os.environ.get("AFSMC_GEN_PIECE_LINES", 2000))
+_NAME = re.compile(r"\b[var][fb]?\d+(?:_\d+)?\b")  # the emitter's value names (codegen.Emitter.name)
+_DECL = re.compile(r"^(v_\w+) ([var][fb]?\d+(?:_\d+)?)(?:\[(\d+)\])?(?: = |;)")
+
+
+def n_pieces(lines: int) -> int:
+    """The number of pieces of a step of ``lines`` lines: one per PIECE_LINES, at most one per core, at least 1
+    (``AFSMC_GEN_PIECES`` sets it)."""
+    if os.environ.get("AFSMC_GEN_PIECES"):
+        return max(1, int(os.environ["AFSMC_GEN_PIECES"]))
+    return max(1, min(os.cpu_count() or 1, round(lines / PIECE_LINES)))
+
+
+def _decls(lines) -> dict:
+    """{name: (C type, array length or None, line index)} of the values ``lines`` declare."""
+    out = {}
+    for i, ln in enumerate(lines):
+        m = _DECL.match(ln)
+        if m:
+            out[m.group(2)] = (m.group(1), m.group(3), i)
+    return out
+
+
+def _cuts(body, n: int, first: int) -> list[int]:
+    """n - 1 line indices that cut ``body`` into n pieces of about equal length (the first also holds ``first``
+    lines before the loop), each where the fewest values live across it (within +-10 % of the even cut), never
+    inside a rule's group of lines (a declared value and the lane loop that fills it)."""
+    if n <= 1:
+        return []
+    decl = _decls(body)
+    last = {}
+    for i, ln in enumerate(body):
+        for nm in _NAME.findall(ln):
+            if nm in decl:
+                last[nm] = i
+    live = np.zeros(len(body) + 1, dtype=np.int64)  # live[c]: values declared before c and used at or after c
+    for nm, (_, _, d) in decl.items():
+        if last.get(nm, d) > d:
+            live[d + 1] += 1
+            live[last[nm] + 1] -= 1
+    live = np.cumsum(live)
+    # a cut goes before an initialised declaration: never between a declaration and the lane loop that fills it
+    ok = [c for c in range(1, len(body)) if _DECL.match(body[c]) and " = " in body[c]]
+    if not ok:
+        return []
+    total = len(body) + first
+    cuts = []
+    for j in range(1, n):
+        target = j * total / n - first
+        lo, hi = target - 0.1 * total / n, target + 0.1 * total / n
+        cand = [c for c in ok if lo <= c <= hi and (not cuts or c > cuts[-1])] or [
+            min(ok, key=lambda c: abs(c - target))
+        ]
+        cuts.append(int(min(cand, key=lambda c: (live[c], abs(c - target)))))
+    return sorted(set(cuts))
+
+
+def _pieces(pre, body, name: str, V: str, n: int):
+    """The step's ``body`` cut into n pieces: (piece 0's lines, inline in the tile function after ``pre``; the
+    lines that fill the structs P (values before the loop that later pieces read) and L (values a piece declares
+    that a later piece reads); the struct definitions; the calls of pieces 1..n-1 in the loop; their functions'
+    sources). A later piece reads such a value as P->x or L->x; piece j stores its own into L at its end. The
+    operations are the same, in the same order: only where a value lives changes."""
+    cuts = _cuts(body, n, len(pre))
+    if not cuts:
+        return body, [], [], [], []
+    parts = [body[a:b] for a, b in zip([0, *cuts], [*cuts, len(body)], strict=True)]
+    pre_decl = _decls(pre)
+    owner = {}  # name -> the piece that declares it
+    decl = {}
+    for j, part in enumerate(parts):
+        for nm, d in _decls(part).items():
+            owner[nm], decl[nm] = j, d
+    used_later: dict[str, set] = {}
+    for j, part in enumerate(parts):
+        for ln in part:
+            for nm in _NAME.findall(ln):
+                if (nm in owner and owner[nm] < j) or (nm in pre_decl and j > 0):
+                    used_later.setdefault(nm, set()).add(j)
+    p_names = sorted((nm for nm in used_later if nm in pre_decl), key=lambda x: pre_decl[x][2])
+    l_names = sorted((nm for nm in used_later if nm in owner), key=lambda x: (owner[x], decl[x][2]))
+
+    def member(nm, d):
+        return f"  {d[0]} {nm}{'' if d[1] is None else f'[{d[1]}]'};"
+
+    def store(nm, d, dst):
+        if d[1] is None:
+            return f"{dst}{nm} = {nm};"
+        return f"for (int q = 0; q < {d[1]}; ++q) {dst}{nm}[q] = {nm}[q];"
+
+    structs = [f"struct {name}_P {{", *(member(nm, pre_decl[nm]) for nm in p_names), "  char pad_;", "};",
+               f"struct {name}_L {{", *(member(nm, decl[nm]) for nm in l_names), "  char pad_;", "};"]  # fmt: skip
+    fill_p = [store(nm, pre_decl[nm], "P.") for nm in p_names]
+    sig = (f"void {name}_piece{{j}}(const {V}* pf_v, const v_i32* pi_v, const {V}* sf_v, const v_i32* si_v, {V}* nf_v,"
+           f" v_i32* ni_v, const {name}_P* P, {name}_L* L)")  # fmt: skip
+    ref = {**{nm: f"P->{nm}" for nm in p_names}}
+    piece0 = list(parts[0]) + [store(nm, decl[nm], "L.") for nm in l_names if owner[nm] == 0]
+    calls, sources = [], []
+    for j in range(1, len(parts)):
+        refs = {**ref, **{nm: f"L->{nm}" for nm in l_names if owner[nm] < j}}
+        sub = lambda m, refs=refs: refs.get(m.group(0), m.group(0))  # noqa: E731
+        lines = [_NAME.sub(sub, ln) for ln in parts[j]]
+        lines += [store(nm, decl[nm], "L->") for nm in l_names if owner[nm] == j]
+        calls.append(f"{name}_piece{j}(pf_v, pi_v, sf_v, si_v, nf_v, ni_v, &P, &L);")
+        sources.append((sig.format(j=j), lines))
+    return piece0, fill_p, structs, calls, sources
+
+
+def _source(fn_jaxpr, sizes, dtype, name: str, n: int | None = None) -> tuple[str, ...]:
+    """(the tile function with the step's first piece, the FFI handler, the sources of pieces 2..n); n None: by the
+    step's length (:func:`n_pieces`)."""
     pf, pi, sf, si = sizes
     T = codegen.C_SCALAR[np.dtype(dtype).name]
     F = "F64" if T == "double" else "F32"  # the FFI's name of the float type
     V = codegen.C_VEC[np.dtype(dtype).name]
     em = _emit(fn_jaxpr, _step_ins(sizes, dtype), ("nf_v", "ni_v"))
-    body = list(em.body)
+    n = n_pieces(len(em.body) + len(em.pre)) if n is None else n
+    piece0, fill_p, structs, calls, pieces = _pieces(em.pre, list(em.body), name, V, n)
     w = LANES[np.dtype(dtype)]
     rt_hash = hashlib.sha256(_read(RUNTIME).encode()).hexdigest()[:16]
+    head = [f"#define AFSMC_W {w}", f"#define AFSMC_MASK_BYTES {np.dtype(dtype).itemsize}", '#include "generated_rt.h"',
+            "namespace {", *em.statics, "}  // namespace", *structs]  # fmt: skip
     tile = f"{name}_tile"
     signature = (f"void {tile}(const {T}* pf, const int32_t* pi, const {T}* sf, const int32_t* si, {T}* of, "
                  "int32_t* oi, int64_t N, int64_t b, int nl, int64_t K)")  # fmt: skip
     lines = [
         f"// generated by afsmc_jax/native/codegen.py from the jaxpr of one step of one sample; runtime {rt_hash}",
-        f"#define AFSMC_W {w}",
-        f"#define AFSMC_MASK_BYTES {np.dtype(dtype).itemsize}",
-        '#include "generated_rt.h"',
-        "namespace {",
-        *em.statics,
-        "}  // namespace",
+        *head,
+        *(f'extern "C" {sig};' for sig, _ in pieces),
         f'extern "C" {signature} {{',
         f"  {V} pf_v[{max(pf, 1)}]; v_i32 pi_v[{max(pi, 1)}]; {V} sf_v[{max(sf, 1)}]; v_i32 si_v[{max(si, 1)}];",
         "  for (int l = 0; l < AFSMC_W; ++l) {",
@@ -312,9 +424,11 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> tuple[str, str]:
         f"    for (int q = 0; q < {si}; ++q) si_v[q][l] = si[q * N + c];",
         "  }",
         *("  " + ln for ln in em.pre),
+        *([f"  {name}_P P; {name}_L L;", *("  " + ln for ln in fill_p)] if pieces else []),
         "  for (int64_t it = 0; it < K; ++it) {",
         f"    {V} nf_v[{max(sf, 1)}]; v_i32 ni_v[{max(si, 1)}];",
-        *("    " + ln for ln in body),
+        *("    " + ln for ln in piece0),
+        *("    " + ln for ln in calls),
         f"    for (int q = 0; q < {sf}; ++q) sf_v[q] = nf_v[q];",
         f"    for (int q = 0; q < {si}; ++q) si_v[q] = ni_v[q];",
         "  }",
@@ -326,12 +440,17 @@ def _source(fn_jaxpr, sizes, dtype, name: str) -> tuple[str, str]:
         'extern "C" const char* afsmc_generated_math() { return sizeof(' + T + ") == 8 ? AFSMC_VMATH_F64 : "
         "AFSMC_VMATH_F32; }",
     ]
+    piece_texts = [
+        "\n".join([f"// generated by afsmc_jax/native/codegen.py: piece {k + 2} of the step of {name}", *head,
+                   f'extern "C" {sig} {{', *("  " + ln for ln in body), "}"]) + "\n"
+        for k, (sig, body) in enumerate(pieces)
+    ]  # fmt: skip
     # the FFI's handler in a source of its own: its header alone takes ~2.5 s to compile, in parallel with the step
     ffi_lines = _ffi_source(
         name, tile, signature, w, [("pf", T, F, pf), ("pi", "int32_t", "S32", pi), ("sf", T, F, sf),
         ("si", "int32_t", "S32", si)], [("of", T, F, sf), ("oi", "int32_t", "S32", si)]
     )  # fmt: skip
-    return "\n".join(lines) + "\n", "\n".join(ffi_lines) + "\n"
+    return ("\n".join(lines) + "\n", "\n".join(ffi_lines) + "\n", *piece_texts)
 
 
 def _per_sample(setup, sc, state, step_fn):
@@ -386,22 +505,24 @@ def kernel(setup, sc, state, step_fn) -> Kernel | str:
         closed, (sc_l, sc_t, st_l, st_t), sizes = _per_sample(setup, sc, state, step_fn)
         text = str(closed) + "".join(np.asarray(c).tobytes().hex() if not codegen._key_dtype(getattr(c, "dtype",
             np.float64)) else np.asarray(jax.random.key_data(c)).tobytes().hex() for c in closed.consts)  # fmt: skip
-        tag = hashlib.sha256((text + _GENERATOR + str(LANES[dtype]) + str(dtype)).encode()).hexdigest()[:20]
+        pieces = f"{os.environ.get('AFSMC_GEN_PIECES', '')}/{PIECE_LINES}"  # a piece count set by hand: its own
+        tag = hashlib.sha256((text + _GENERATOR + str(LANES[dtype]) + str(dtype) + pieces).encode()).hexdigest()[:20]
         name = f"afsmc_gen_{tag}"
         path = _source_path(name)
         t1 = time.perf_counter()
-        ffi_path = path[: -len(".cpp")] + "_ffi.cpp"
-        if not (os.path.exists(path) and os.path.exists(ffi_path)):
-            for text, dst in zip(_source(closed, sizes, dtype, name), (path, ffi_path), strict=True):
-                tmp = dst + f".{os.getpid()}.tmp"
-                with open(tmp, "w") as fh:
-                    fh.write(text)
-                os.replace(tmp, dst)
+        paths = _kept_sources(path)
+        if paths is None:
+            texts = _source(closed, sizes, dtype, name)
+            paths = _source_paths(path, len(texts) - 1)
+            _write(texts, paths, replace=True)  # a set of one generation (a piece count of its own)
+            _write(
+                [f"{len(texts) - 1}\n"], [path[: -len(".cpp")] + ".pieces"], replace=True
+            )  # last: the sources are in
         t2 = time.perf_counter()
     except codegen.Unsupported as e:
         _KERNELS[key] = f"the generator has no rule for {e}"
         return _KERNELS[key]
-    lib, why = build.library(name, path, ffi=True, opt=os.environ.get("AFSMC_GEN_OPT", OPT), extra=(ffi_path,))
+    lib, why = build.library(name, path, ffi=True, opt=os.environ.get("AFSMC_GEN_OPT", OPT), extra=paths[1:])
     if lib is None:
         _KERNELS[key] = why
         return why
@@ -415,9 +536,25 @@ def kernel(setup, sc, state, step_fn) -> Kernel | str:
     return k
 
 
-def _write(texts, paths) -> None:
+def _source_paths(path: str, n: int) -> tuple[str, ...]:
+    """The sources of a kernel of n pieces: the tile function (``path``), the FFI handler, pieces 2..n."""
+    stem = path[: -len(".cpp")]
+    return (path, stem + "_ffi.cpp", *(f"{stem}_piece{k}.cpp" for k in range(2, n + 1)))
+
+
+def _kept_sources(path: str) -> tuple[str, ...] | None:
+    """The sources an earlier process generated for this kernel (its ``.pieces`` file names how many), or None."""
+    try:
+        with open(path[: -len(".cpp")] + ".pieces") as fh:
+            paths = _source_paths(path, int(fh.read()))
+    except (OSError, ValueError):
+        return None
+    return paths if all(os.path.exists(q) for q in paths) else None
+
+
+def _write(texts, paths, replace: bool = False) -> None:
     for text, dst in zip(texts, paths, strict=True):
-        if os.path.exists(dst):
+        if os.path.exists(dst) and not replace:
             continue
         tmp = dst + f".{os.getpid()}.tmp"
         with open(tmp, "w") as fh:
