@@ -131,6 +131,34 @@ def test_a_python_loop_of_step_equals_run_bit_for_bit_and_the_trajectory_too(mon
     np.testing.assert_allclose(np.asarray(sol.u), np.asarray(ref.u), rtol=1e-9, atol=1e-9)
 
 
+def test_the_numpy_moves_of_element_numbers_are_jaxs():
+    """codegen._moved_numpy (reshape, broadcast_in_dim, squeeze, transpose, slice, concatenate, rev, stack, unstack,
+    split) moves element
+    numbers exactly as JAX's primitive does (codegen._eval), for each equation of a function that uses them all."""
+
+    def f(a, b):
+        c = jnp.concatenate([a.reshape(2, 6), b[None, :6]], axis=0)  # reshape, slice, broadcast/reshape, concatenate
+        d = jnp.transpose(jnp.broadcast_to(c[:, None, :], (3, 2, 6)), (2, 0, 1))[::-1]  # broadcast_in_dim, rev
+        e, g = jnp.split(c, [2], axis=0)  # split
+        h = jax.lax.stack([a[0], a[1]], axis=1)  # stack (lax's primitive), unstack below
+        return jnp.squeeze(d[1:5:2, :, :1], axis=2), jax.lax.rev(c, (1,))[:, 1:6:2], e, g, h, jax.lax.unstack(h, 1)
+
+    jaxpr = jax.make_jaxpr(f)(jnp.zeros((3, 4), jnp.int32), jnp.zeros(8, jnp.int32)).jaxpr
+    seen = set()
+    for eqn in jaxpr.eqns:
+        ids = [np.arange(int(np.prod(v.aval.shape)), dtype=np.int32).reshape(v.aval.shape) + 100 * k
+               for k, v in enumerate(eqn.invars)]  # fmt: skip
+        fast = codegen._moved_numpy(eqn, ids)
+        if fast is None:
+            continue
+        seen.add(eqn.primitive.name)
+        for x, y in zip(fast, codegen._eval(eqn, ids), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=str(eqn))
+    want = {"reshape", "broadcast_in_dim", "squeeze", "transpose", "slice", "concatenate", "rev", "stack", "unstack",
+            "split"}  # fmt: skip
+    assert seen >= want, seen
+
+
 def test_a_step_is_cut_into_pieces_that_pass_on_what_later_pieces_read():
     """generated._pieces on a body of the emitter's line shapes: a later piece reads a value of the loop's preamble
     as P->x and one of an earlier piece as L->x (stored there at that piece's end), its own values as they are; no

@@ -79,7 +79,7 @@ class Val:
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape, dtype=int))
+        return math.prod(self.shape)
 
     @property
     def vec(self) -> str:
@@ -420,6 +420,43 @@ MOVES = (
 _DATA = {"gather": (0,), "dynamic_slice": (0,), "scatter": (0, 2), "dynamic_update_slice": (0, 1)}
 
 
+def _moved_numpy(eqn, ids):
+    """The common moves of element numbers in NumPy (exact: integers moved, nothing computed), or None: JAX's own
+    primitive then moves them (:func:`_eval`, an XLA compile per new shape, ~10 ms: most of the emitter's time)."""
+    name, p, x = eqn.primitive.name, eqn.params, ids[0]
+    if name == "reshape" and p.get("dimensions") is None:
+        return [x.reshape(p["new_sizes"])]
+    if name == "broadcast_in_dim" and not p.get("sharding"):
+        shape = [1] * len(p["shape"])
+        for i, d in enumerate(p["broadcast_dimensions"]):
+            shape[d] = x.shape[i]
+        return [np.broadcast_to(x.reshape(shape), p["shape"])]
+    if name == "squeeze":
+        return [np.squeeze(x, axis=tuple(p["dimensions"]))]
+    if name == "transpose":
+        return [np.transpose(x, p["permutation"])]
+    if name == "slice":
+        strides = p.get("strides") or (1,) * x.ndim
+        idx = tuple(slice(a, b, c) for a, b, c in zip(p["start_indices"], p["limit_indices"], strides, strict=True))
+        return [x[idx]]
+    if name == "concatenate":
+        return [np.concatenate(ids, axis=p["dimension"])]
+    if name == "rev":
+        return [np.flip(x, axis=tuple(p["dimensions"]))]
+    if name == "stack":
+        return [np.stack(ids, axis=p["axis"])]
+    if name == "unstack":
+        return list(np.moveaxis(x, p["axis"], 0))
+    if name == "split":
+        return np.split(x, np.cumsum(p["sizes"])[:-1], axis=p["axis"])
+    return None
+
+
+def _moved(eqn, ids) -> list[np.ndarray]:
+    out = _moved_numpy(eqn, ids)
+    return _eval(eqn, ids) if out is None else [np.ascontiguousarray(r) for r in out]
+
+
 def _move(em, eqn, *args):
     name = eqn.primitive.name
     data = _DATA.get(name, tuple(range(len(args))))
@@ -436,7 +473,7 @@ def _move(em, eqn, *args):
             base += a.size
         else:
             ids.append(np.asarray(a.const))
-    res = _eval(eqn, ids)
+    res = _moved(eqn, ids)
     srcs = [a for i, a in enumerate(args) if i in data]
     starts = np.cumsum([0] + [a.size for a in srcs])
     outs = []
