@@ -380,7 +380,7 @@ def _pieces(pre, body, name: str, V: str, n: int):
     fill_p = [store(nm, pre_decl[nm], "P.") for nm in p_names]
     sig = (f"void {name}_piece{{j}}(const {V}* pf_v, const v_i32* pi_v, const {V}* sf_v, const v_i32* si_v, {V}* nf_v,"
            f" v_i32* ni_v, const {name}_P* P, {name}_L* L)")  # fmt: skip
-    ref = {**{nm: f"P->{nm}" for nm in p_names}}
+    ref = {nm: f"P->{nm}" for nm in p_names}
     piece0 = list(parts[0]) + [store(nm, decl[nm], "L.") for nm in l_names if owner[nm] == 0]
     calls, sources = [], []
     for j in range(1, len(parts)):
