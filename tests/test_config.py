@@ -269,6 +269,23 @@ def test_build_run_float32():
     assert leaves and all(leaf.dtype == jnp.float32 for leaf in leaves)
 
 
+@pytest.mark.parametrize("x64", [True, False])
+def test_build_run_scenario_is_the_configs_values_cast_leaf_by_leaf(x64):
+    # build_run casts on the host and puts the tree on the device at once: the arrays params.as_dtype gives
+    cfg = load_config(None, [f"sim.x64={str(x64).lower()}", "plant.m=123.25", "sensor.noise_z=1e-4"])
+    _, sc = build_run(cfg)
+    dtype = jnp.float64 if x64 else jnp.float32
+    base = sc._replace(realism=None)
+    got = jax.tree_util.tree_leaves_with_path(base)
+    want = jax.tree_util.tree_leaves(params.as_dtype(base, dtype))
+    assert len(got) == len(want) > 30
+    for (path, a), b in zip(got, want, strict=True):
+        name = jax.tree_util.keystr(path)
+        assert isinstance(a, jax.Array) and a.dtype == dtype and not a.weak_type, name
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert np.asarray(sc.plant.m) == np.asarray(123.25, dtype) and sc.realism is not None
+
+
 def test_build_run_maps_sim_keys():
     cfg = load_config(
         None,

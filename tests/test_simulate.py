@@ -442,3 +442,25 @@ def test_auto_falling_back_warns_once_naming_why_and_provenance_records_it(monke
         jax.eval_shape(lambda: run(dataclasses.replace(setup, kernel="xla", controller=ControllerSpec(kind="smc")), sc))
     assert backends.fallbacks() == [f"the fused step cannot run {backends.unsupported(setup, sc, backends.FUSED)}"]
     assert provenance.records()["kernel_fallbacks"] == backends.fallbacks()  # versions() holds records()
+
+
+def test_provenance_describes_a_backend_no_run_loaded_without_importing_it(monkeypatch):
+    """versions() of a process whose runs never loaded the generated kernel says so, and does not import it for
+    the record (the paper's warm ``afsmc simulate`` runs the fused step); a loaded backend gives its own
+    description, an unknown name says it is not installed."""
+    from afsmc_jax.core import backends
+    from afsmc_jax.runtime import provenance
+
+    monkeypatch.setattr(backends, "_LOADED", set())
+    load = backends.native
+
+    def native(name=backends.FUSED):
+        assert name != backends.GENERATED, "the generated backend was loaded for the record"
+        return load(name)
+
+    monkeypatch.setattr(backends, "native", native)
+    assert provenance.records()["generated_kernel"] == ("not loaded: no run of this process used the generated backend")
+    assert backends._description("no-such-backend") == backends._not_installed("no-such-backend")
+    b = backends.native(backends.FUSED)  # cached by _load: loaded before this test, so recorded again by hand
+    backends._LOADED.add(backends.FUSED)
+    assert provenance.records()["fused_kernel"] == b.description()

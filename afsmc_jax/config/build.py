@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -12,7 +13,7 @@ from afsmc_jax.config.checks import ConfigError
 from afsmc_jax.config.files import defaults, overlay
 from afsmc_jax.config.schema import DEFAULTS
 from afsmc_jax.config.validate import Validated, as_config_error, validate
-from afsmc_jax.core import backends, params
+from afsmc_jax.core import backends
 from afsmc_jax.core.actuators import ActuatorParams
 from afsmc_jax.core.controllers import ControllerOptions, ControllerSpec
 from afsmc_jax.core.disturbance import DisturbanceParams
@@ -104,7 +105,9 @@ def build_run(cfg: dict):
         z0=np.asarray(i["z0"]),
         zdot0=np.asarray(i["zdot0"]),
     )
-    scenario = params.as_dtype(scenario, dtype)
+    # cast on the host and put on the device in one call: each jnp.asarray of a leaf is a dispatch of its own
+    # (41 of them were 0.14 s of a warm `afsmc simulate`); the same values and dtypes as params.as_dtype
+    scenario = jax.device_put(jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype), scenario))
     # None when every option is off, so the Scenario of the paper's config is exactly what it always was
     scenario = scenario._replace(realism=None if _all_off(cfg) else as_arrays(realism, dtype))
     if s["kernel"] in (backends.FUSED, backends.GENERATED):  # checked here, with the scenario, so that it fails

@@ -75,10 +75,17 @@ def plugins() -> dict:
     return {ep.name: ep for ep in entry_points(group=GROUP)}
 
 
+_LOADED: set[str] = set()  # the backends loaded in this process
+
+
 @functools.cache
 def _load(name: str) -> Backend | None:
     ep = plugins().get(name)
-    return None if ep is None else ep.load()
+    if ep is None:
+        return None
+    backend = ep.load()
+    _LOADED.add(name)
+    return backend
 
 
 def _not_installed(name: str = FUSED) -> str:
@@ -171,8 +178,13 @@ def choose(setup, sc) -> Backend | None:
 
 
 def _description(name: str = FUSED) -> str:
-    b = native(name)
-    return b.description() if b is not None else _not_installed(name)
+    """What backend ``name`` runs, for provenance; one that no run of this process loaded is not imported for it
+    (the generator's import was 0.1 s of a warm ``afsmc simulate`` of the paper, which runs the fused step)."""
+    if name not in plugins():
+        return _not_installed(name)
+    if name not in _LOADED:
+        return f"not loaded: no run of this process used the {name} backend"
+    return native(name).description()
 
 
 provenance.register("fused_kernel", _description)
