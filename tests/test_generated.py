@@ -361,3 +361,11 @@ def test_every_key_at_its_example_on_the_generated_kernel(case):
     n = min(setup.n_steps, 60)
     assert_agree(_run(setup, sc, "xla", n), _run(setup, sc, "generated", n), 1e-9 if sc.z0.dtype == jnp.float64
                  else 1e-4)  # fmt: skip
+
+
+def test_the_description_names_the_lanes_the_kernel_is_built_with(monkeypatch):
+    if not generated.available():
+        pytest.skip(generated.description())
+    monkeypatch.setitem(generated.LANES, np.dtype(np.float64), 2)
+    monkeypatch.setitem(generated.LANES, np.dtype(np.float32), 16)
+    assert generated.description().endswith(": 2 float64 / 16 float32 lanes")

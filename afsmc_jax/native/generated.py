@@ -727,7 +727,8 @@ def available() -> bool:
 def description() -> str:
     if not available():
         return "not available: no C++ compiler ($CXX or g++) on PATH"
-    return "generated from the traced step: 4 float64 / 8 float32 lanes"
+    w64, w32 = LANES[np.dtype(np.float64)], LANES[np.dtype(np.float32)]
+    return f"generated from the traced step: {w64} float64 / {w32} float32 lanes"
 
 
 def block_of(setup, n: int) -> int:
