@@ -192,6 +192,11 @@ def test_a_step_is_cut_into_pieces_that_pass_on_what_later_pieces_read():
     assert crossing and all(f"L->{nm}" in text and f"L.{nm} = {nm};" in piece0 for nm in crossing)
     assert not any(f"L->{nm}" in text for nm in generated._decls(body[c:]))  # its own values stay local
     assert generated._pieces(pre, body, "k", "v_f64", 1)[0] == body  # one piece: the body unchanged
+    # the VJP's pieces take its own buffers: the same cut, called with them
+    params = "const v_f64* pf_v, const v_f64* sf_v, v_f64* nf_v"
+    vjp = generated._pieces(pre, body, "k", "v_f64", 2, params, "pf_v, sf_v, nf_v")
+    assert vjp[3] == ["k_piece1(pf_v, sf_v, nf_v, &P, &L);"] and vjp[4][0][1] == later
+    assert vjp[4][0][0] == f"void k_piece1({params}, const k_P* P, k_L* L)"
 
 
 @needs_cxx

@@ -342,12 +342,13 @@ def _cuts(body, n: int, first: int) -> list[int]:
     return sorted(set(cuts))
 
 
-def _pieces(pre, body, name: str, V: str, n: int):
+def _pieces(pre, body, name: str, V: str, n: int, params: str | None = None, args: str | None = None):
     """The step's ``body`` cut into n pieces: (piece 0's lines, inline in the tile function after ``pre``; the
     lines that fill the structs P (values before the loop that later pieces read) and L (values a piece declares
     that a later piece reads); the struct definitions; the calls of pieces 1..n-1 in the loop; their functions'
     sources). A later piece reads such a value as P->x or L->x; piece j stores its own into L at its end. The
-    operations are the same, in the same order: only where a value lives changes."""
+    operations are the same, in the same order: only where a value lives changes. ``params`` and ``args``: the
+    buffers a piece takes and the names it is called with (default: the step's, pf_v .. ni_v)."""
     cuts = _cuts(body, n, len(pre))
     if not cuts:
         return body, [], [], [], []
@@ -378,8 +379,11 @@ def _pieces(pre, body, name: str, V: str, n: int):
     structs = [f"struct {name}_P {{", *(member(nm, pre_decl[nm]) for nm in p_names), "  char pad_;", "};",
                f"struct {name}_L {{", *(member(nm, decl[nm]) for nm in l_names), "  char pad_;", "};"]  # fmt: skip
     fill_p = [store(nm, pre_decl[nm], "P.") for nm in p_names]
-    sig = (f"void {name}_piece{{j}}(const {V}* pf_v, const v_i32* pi_v, const {V}* sf_v, const v_i32* si_v, {V}* nf_v,"
-           f" v_i32* ni_v, const {name}_P* P, {name}_L* L)")  # fmt: skip
+    if params is None:
+        params = (f"const {V}* pf_v, const v_i32* pi_v, const {V}* sf_v, const v_i32* si_v, {V}* nf_v, "
+                  "v_i32* ni_v")  # fmt: skip
+        args = "pf_v, pi_v, sf_v, si_v, nf_v, ni_v"
+    sig = f"void {name}_piece{{j}}({params}, const {name}_P* P, {name}_L* L)"
     ref = {nm: f"P->{nm}" for nm in p_names}
     piece0 = list(parts[0]) + [store(nm, decl[nm], "L.") for nm in l_names if owner[nm] == 0]
     calls, sources = [], []
@@ -388,7 +392,7 @@ def _pieces(pre, body, name: str, V: str, n: int):
         sub = lambda m, refs=refs: refs.get(m.group(0), m.group(0))  # noqa: E731
         lines = [_NAME.sub(sub, ln) for ln in parts[j]]
         lines += [store(nm, decl[nm], "L->") for nm in l_names if owner[nm] == j]
-        calls.append(f"{name}_piece{j}(pf_v, pi_v, sf_v, si_v, nf_v, ni_v, &P, &L);")
+        calls.append(f"{name}_piece{j}({args}, &P, &L);")
         sources.append((sig.format(j=j), lines))
     return piece0, fill_p, structs, calls, sources
 
@@ -542,11 +546,19 @@ def _source_paths(path: str, n: int) -> tuple[str, ...]:
     return (path, stem + "_ffi.cpp", *(f"{stem}_piece{k}.cpp" for k in range(2, n + 1)))
 
 
-def _kept_sources(path: str) -> tuple[str, ...] | None:
-    """The sources an earlier process generated for this kernel (its ``.pieces`` file names how many), or None."""
+def _adjoint_paths(path: str, n: int) -> tuple[str, ...]:
+    """The sources of a reverse mode whose VJP is in n pieces: the driver (``path``), the VJP, the FFI handler, the
+    VJP's pieces 2..n."""
+    stem = path[: -len(".cpp")]
+    return (path, stem + "_vjp.cpp", stem + "_ffi.cpp", *(f"{stem}_vjp{k}.cpp" for k in range(2, n + 1)))
+
+
+def _kept_sources(path: str, paths_of=None) -> tuple[str, ...] | None:
+    """The sources an earlier process generated for this kernel (its ``.pieces`` file names how many; ``paths_of``
+    gives their paths, default :func:`_source_paths`), or None."""
     try:
         with open(path[: -len(".cpp")] + ".pieces") as fh:
-            paths = _source_paths(path, int(fh.read()))
+            paths = (paths_of or _source_paths)(path, int(fh.read()))
     except (OSError, ValueError):
         return None
     return paths if all(os.path.exists(q) for q in paths) else None
@@ -576,8 +588,9 @@ def _vjp_jaxpr(closed, sizes, dtype):
     return jax.make_jaxpr(vjp)(sds(pf, dtype), sds(pi, jnp.int32), sds(sf, dtype), sds(si, jnp.int32), sds(sf, dtype))
 
 
-def _source_adjoint(closed, vclosed, sizes, dtype, name: str) -> tuple[str, str, str]:
-    """(the driver: K steps forward recording each state, then K steps back; the VJP of one step; the FFI handler)."""
+def _source_adjoint(closed, vclosed, sizes, dtype, name: str) -> tuple[str, ...]:
+    """(the driver: K steps forward recording each state, then K steps back; the VJP of one step, with its first
+    piece; the FFI handler; the VJP's pieces 2..n)."""
     pf, pi, sf, si = sizes
     T = codegen.C_SCALAR[np.dtype(dtype).name]
     F = "F64" if T == "double" else "F32"
@@ -589,8 +602,14 @@ def _source_adjoint(closed, vclosed, sizes, dtype, name: str) -> tuple[str, str,
     fwd = _emit(closed, _step_ins(sizes, dtype), ("nf_v", "ni_v"), tag="f")
     back = _emit(vclosed, [*_step_ins(sizes, dtype, "xf", "xi"), _arr("ct_v", sf, fname, True)], ("gp", "gs"), "b")
     bstep = f"{name}_bstep"
-    bsig = (f"void {bstep}(const {V}* pf_v, const v_i32* pi_v, const {V}* xf, const v_i32* xi, const {V}* ct_v, "
-            f"{V}* gp, {V}* gs)")  # fmt: skip
+    bparams = f"const {V}* pf_v, const v_i32* pi_v, const {V}* xf, const v_i32* xi, const {V}* ct_v, {V}* gp, {V}* gs"
+    bsig = f"void {bstep}({bparams})"
+    # the VJP of a step is ~13k lines: cut into pieces as the step is, compiled at once
+    n = n_pieces(len(back.pre) + len(back.body))
+    piece0, fill_p, structs, calls, pieces = _pieces(
+        back.pre, list(back.body), bstep, V, n, bparams, "pf_v, pi_v, xf, xi, ct_v, gp, gs"
+    )
+    bhead = [*head, "namespace {", *back.statics, "}  // namespace", *structs]
     tile = f"{name}_tile"
     signature = (f"void {tile}(const {T}* pf, const int32_t* pi, const {T}* sf, const int32_t* si, const {T}* ct, "
                  f"const {T}* acc, {T}* opf, {T}* osf, int64_t N, int64_t b, int nl, int64_t K)")  # fmt: skip
@@ -638,20 +657,25 @@ def _source_adjoint(closed, vclosed, sizes, dtype, name: str) -> tuple[str, str,
     ]
     vjp_lines = [
         f"// generated by afsmc_jax/native/codegen.py from JAX's VJP of one step of one sample; runtime {rt_hash}",
-        *head,
-        "namespace {",
-        *back.statics,
-        "}  // namespace",
+        *bhead,
+        *(f'extern "C" {sig};' for sig, _ in pieces),
         f'extern "C" {bsig} {{',
         *("  " + ln for ln in back.pre),
-        *("  " + ln for ln in back.body),
+        *([f"  {bstep}_P P; {bstep}_L L;", *("  " + ln for ln in fill_p)] if pieces else []),
+        *("  " + ln for ln in piece0),
+        *("  " + ln for ln in calls),
         "}",
     ]
+    piece_texts = [
+        "\n".join([f"// generated by afsmc_jax/native/codegen.py: piece {k + 2} of the VJP of {name}", *bhead,
+                   f'extern "C" {sig} {{', *("  " + ln for ln in body), "}"]) + "\n"
+        for k, (sig, body) in enumerate(pieces)
+    ]  # fmt: skip
     ffi_lines = _ffi_source(
         name, tile, signature, w, [("pf", T, F, pf), ("pi", "int32_t", "S32", pi), ("sf", T, F, sf),
         ("si", "int32_t", "S32", si), ("ct", T, F, sf), ("acc", T, F, pf)], [("opf", T, F, pf), ("osf", T, F, sf)]
     )  # fmt: skip
-    return tuple("\n".join(x) + "\n" for x in (driver, vjp_lines, ffi_lines))
+    return (*("\n".join(x) + "\n" for x in (driver, vjp_lines, ffi_lines)), *piece_texts)
 
 
 _ADJOINTS: dict = {}
@@ -667,9 +691,12 @@ def adjoint(k: Kernel) -> Adjoint | str:
         vclosed = _vjp_jaxpr(k.jaxpr, k.sizes, k.dtype)
         name = k.target.replace("afsmc_gen_", "afsmc_genvjp_")
         path = _source_path(name)
-        paths = (path, path[: -len(".cpp")] + "_vjp.cpp", path[: -len(".cpp")] + "_ffi.cpp")
-        if not all(os.path.exists(x) for x in paths):
-            _write(_source_adjoint(k.jaxpr, vclosed, k.sizes, k.dtype, name), paths)
+        paths = _kept_sources(path, _adjoint_paths)
+        if paths is None:
+            texts = _source_adjoint(k.jaxpr, vclosed, k.sizes, k.dtype, name)
+            paths = _adjoint_paths(path, len(texts) - 2)
+            _write(texts, paths, replace=True)
+            _write([f"{len(texts) - 2}\n"], [path[: -len(".cpp")] + ".pieces"], replace=True)  # last
     except codegen.Unsupported as e:
         _ADJOINTS[k.target] = f"the generator has no rule for {e} (in the step's VJP)"
         return _ADJOINTS[k.target]
