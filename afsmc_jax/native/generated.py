@@ -52,8 +52,8 @@ LANES = {
 # -O2: the generated code is straight-line; -O3 compiled 10-20 % longer and ran no faster beyond the noise here;
 # -fno-math-errno and -fno-trapping-math change no result (IEEE arithmetic kept) and let sqrt be one instruction
 OPT = "-O2 -fno-math-errno -fno-trapping-math"
-# the step's VJP is one function of ~13k lines: one region for the register allocator builds it in ~20 s instead of
-# ~32 s here (-O1 took 155 s); it changes no operation
+# the step's VJP, ~13k lines (now cut into pieces: _source_adjoint): one region for the register allocator built it
+# whole in ~20 s instead of ~32 s here (-O1 took 155 s); it changes no operation
 ADJOINT_OPT = OPT + " -fira-region=one"
 
 
