@@ -307,3 +307,25 @@ def poisoned(sc):
     lam = np.array(sc.gains.lam)
     lam[0] = 1e200
     return sc._replace(gains=dataclasses.replace(sc.gains, lam=jnp.asarray(lam)))
+
+
+def assert_projection_close(loss, sc, grad, tol, seed=0):
+    """``grad`` (a gradient of ``loss`` at ``sc``, leaf by leaf) against forward mode: for one random tangent v
+    (normal entries, lane 0 zero, each leaf scaled by 1 / its largest |grad| so that every leaf weighs alike),
+    <grad, v> equals jvp(loss)(sc; v) to ``tol`` relative to sum |grad_i v_i|. One jvp instead of a reverse pass
+    (cheaper to compile); any wrong component moves the projection, as v is random."""
+    rng = np.random.default_rng(seed)
+    flat, tree = jax.tree_util.tree_flatten(sc)
+    g = [np.asarray(a) for a in jax.tree_util.tree_leaves(grad)]
+    floor = 1e-12 * max(float(np.max(np.abs(a), initial=0.0)) for a in g)
+    v = []
+    for a, ga in zip(flat, g, strict=True):
+        r = rng.standard_normal(np.shape(a))
+        r[..., 0] = 0.0  # the failed lane: its tangent would carry the NaN of its diverged stages
+        v.append(jnp.asarray(r / max(float(np.max(np.abs(ga), initial=0.0)), floor), dtype=jnp.asarray(a).dtype))
+    tangent = jax.tree_util.tree_unflatten(tree, v)
+    forward = float(jax.jit(lambda s, t: jax.jvp(loss, (s,), (t,))[1])(sc, tangent))
+    terms = [ga * np.asarray(va) for ga, va in zip(g, v, strict=True)]
+    got = float(sum(np.sum(t) for t in terms))
+    scale = float(sum(np.sum(np.abs(t)) for t in terms))
+    assert np.isfinite(forward) and abs(got - forward) <= tol * scale, (got, forward, abs(got - forward) / scale)

@@ -1,8 +1,8 @@
 """``afsmc explore``: one offline page per study directory, opened in a real browser (Chromium from the system's
 packages, driven by Playwright) with the network blocked: no console errors, every view rendered, a selection in one
 view changes what another shows, and the provenance panel holds the study's commit. Pages of the committed results
-(tuning, worst case, sensitivity, the paper run) and of small studies made here (a sweep, an unfinished sweep, a
-margin). Without a browser the browser tests skip, naming the install step; CI installs one (.ci/run)."""
+(tuning, worst case, sensitivity, the paper run, a margin) and of small studies made here (a sweep, an unfinished
+sweep). Without a browser the browser tests skip, naming the install step; CI installs one (.ci/run)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,10 @@ COMMITTED = {
     "worstcase": os.path.join(RESULTS, "worstcase", "afsmc_paper"),
     "sensitivity": os.path.join(RESULTS, "sensitivity", "afsmc"),
     "paper": os.path.join(RESULTS, "paper"),
+    "margin": os.path.join(RESULTS, "margin", "afsmc", "defaults", "performance"),
 }
+with open(os.path.join(COMMITTED["margin"], "margin.json")) as _fh:
+    MARGIN_SPECS = json.load(_fh)["specs"]
 SWEEP = """
 [sim]
 t_final = 0.2
@@ -48,7 +51,6 @@ high = 1.1
 
 @pytest.fixture(scope="module")
 def studies(tmp_path_factory):
-    from afsmc_jax.app import margin as margin_cli
     from afsmc_jax.studies import sampling, sweep
 
     root = tmp_path_factory.mktemp("studies")
@@ -61,11 +63,7 @@ def studies(tmp_path_factory):
         (part / f).unlink()
     chunks = sorted((part / "chunks").iterdir())
     chunks[1].unlink()  # chunk 1 of 3 never finished
-    mcfg = root / "margin.toml"
-    mcfg.write_text(SWEEP + "[margin]\nsamples = 4\ncertificate = 8\ngradient = false\nk_max = 2.0\ntolerance = 0.2\n")
-    assert margin_cli.main(["--config", str(mcfg), "--spec", "max_e_theta2 <= 10", "--out", str(root / "margin"),
-                            "--quiet"]) == 0  # fmt: skip
-    dirs = {"sweep": str(root / "sweep"), "unfinished": str(part), "margin": str(root / "margin"), **COMMITTED}
+    dirs = {"sweep": str(root / "sweep"), "unfinished": str(part), **COMMITTED}
     pages = {k: explore.write_page(d, str(root / f"{k}.html")) for k, d in dirs.items()}
     return dirs, pages
 
@@ -163,7 +161,7 @@ VIEWS_JS = """() => { let n = 0; const walk = v => { n += 1; for (const c of (v.
 EXPECT = {  # named models each page must hold
     "sweep": ["scatter", "histogram", "table", "vs_estimate.a_B", "vs_estimate.a_D", "counts", "trajectory_1"],
     "unfinished": ["scatter", "histogram", "table", "counts"],
-    "margin": ["verdict", "curve_max_e_theta2 <= 10"],
+    "margin": ["verdict"] + [f"curve_{spec}" for spec in MARGIN_SPECS],
     "tune": ["loss", "gains"],
     "worstcase": ["ascent", "paths", "worst_table"],
     "sensitivity": ["idx_max_e_theta2_S1", "idx_max_e_theta2_ST", "conv_max_e_theta2"],

@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 from helpers import adjoint_loss as _loss
 from helpers import assert_leaves_close as _assert_close
+from helpers import assert_projection_close as _assert_projection_close
 from helpers import leaves as _leaves
 from helpers import poisoned as _poisoned
 from helpers import varied
@@ -54,9 +55,26 @@ def _grads(setup, sc):
     }
 
 
-@pytest.mark.parametrize(
-    "checkpoint", [N, pytest.param(0, marks=pytest.mark.slow), pytest.param(7, marks=pytest.mark.slow)]
-)
+def test_gradient_projected_on_a_random_tangent_equals_the_xla_loops_forward_mode():
+    """The default tier's check of the adjoint (the leaf-by-leaf comparison with reverse mode through the XLA loop,
+    below, compiles ~3x longer): <adjoint gradient, v> against the XLA loop's jvp along v, one random tangent."""
+    sc = to_batch_last(_poisoned(varied(B=10)))
+    setup = dataclasses.replace(SETUP, checkpoint=N)
+    sol = run(dataclasses.replace(setup, kernel="fused"), sc)
+    status = np.asarray(sol.status)
+    assert status[0] == STATUS_NONFINITE and float(sol.t_fail[0]) == pytest.approx(DT)
+    assert (status[1:] != 0).any() and (status == 0).sum() >= 3
+    rev = dataclasses.replace(setup, kernel="fused", reverse=True)
+    g = jax.jit(jax.grad(lambda s: _loss(rev, s)))(sc)
+    for name, a in _leaves(g):  # the failed lane: exactly 0, no inf or NaN of its stages
+        assert np.all(a[..., 0] == 0), name
+    nonzero = [name for name, a in _leaves(g) if np.any(a[..., 1:] != 0)]
+    assert any("gains" in n for n in nonzero) and any("plant" in n for n in nonzero), nonzero
+    _assert_projection_close(lambda s: _loss(dataclasses.replace(setup, kernel="xla"), s), sc, g, 1e-12)
+
+
+# ~55 s of compilation (reverse mode through the XLA loop) at each checkpointing: the projection above runs by default
+@pytest.mark.parametrize("checkpoint", [pytest.param(c, marks=pytest.mark.slow) for c in (N, 0, 7)])
 def test_gradient_equals_the_xla_loops(checkpoint):
     sc = to_batch_last(_poisoned(varied(B=10)))
     setup = dataclasses.replace(SETUP, checkpoint=checkpoint)
