@@ -88,6 +88,10 @@ def test_gradient_crossover_is_fitted_from_the_forward_rows():
     assert abs(c["a"] - 1.0) < 1e-9 and abs(c["b"] - 2.0) < 1e-9 and abs(c["p_equal"] - 4.0) < 1e-9
     assert "equal at p = 4.0" in text({"gradients": rows})
     assert crossover(rows[-1:]) is None  # no forward rows: no fit
+    cheap = rows[:3] + [row("reverse", 2.5)]  # reverse mode below forward mode's one tangent (3): no crossing at p >= 1
+    assert abs(crossover(cheap)["p_equal"] - 0.75) < 1e-9
+    words = text({"gradients": cheap})
+    assert "equal at p" not in words and "the cheaper at every p >= 1 (the lines cross at p = 0.8)" in words
 
 
 @pytest.mark.slow  # ~16 s: a bench table (the bench itself runs it)

@@ -151,9 +151,15 @@ def text(res) -> str:
     )
     sizes = sorted({(r["B"], r["n_steps"]) for r in rows})
     cross = [(s, crossover([r for r in rows if (r["B"], r["n_steps"]) == s])) for s in sizes]
+
+    def verdict(c):  # where the two lines cross; below one tangent, reverse mode is the cheaper for every p
+        if c["p_equal"] >= 1:
+            return f"equal at p = {c['p_equal']:.1f}"
+        return f"reverse mode is the cheaper at every p >= 1 (the lines cross at p = {c['p_equal']:.1f})"
+
     cross_txt = "; ".join(
         f"At {s[0]} x {s[1]}, forward mode costs {c['a']:.2g} + {c['b']:.2g} p forward runs for p tangents and "
-        f"reverse mode {c['reverse']:.2g}: equal at p = {c['p_equal']:.1f}"
+        f"reverse mode {c['reverse']:.2g}: {verdict(c)}"
         for s, c in cross
         if c is not None
     )
