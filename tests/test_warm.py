@@ -115,6 +115,50 @@ def test_the_bench_reports_both_start_ups_from_its_data():
     assert "| with the warm start (core/warm.py) | 11.1 s | 1.85 s (1.85, 1.86) |" in text
     assert "| XLA cache only | 12 s | 2.59 s (2.56, 2.62) |" in text
     assert _startup_text({}) == "Not measured in this run."
+    assert "environment" not in text  # an older record: where it ran is not known
+    mine = _startup_text({"startup": {**st, "xla_flags": ""}})
+    assert "warm start), in the user's environment (no XLA_FLAGS), not the bench's own host device per core:" in mine
+
+
+def test_the_bench_times_the_start_up_in_the_users_environment_not_its_own_device_count():
+    """use_all_cores (the bench, sweep and tune set one host device per core) adds the device count to XLA_FLAGS;
+    user_environment, which the bench's start-up rows run ``afsmc simulate`` in, is the environment without it:
+    unset where the user set nothing, the user's flags where they set some."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import os, json; from afsmc_jax.runtime import hostdevices as h; h.use_all_cores(); "
+            "print(json.dumps([os.environ.get('XLA_FLAGS'), h.user_environment().get('XLA_FLAGS')]))")  # fmt: skip
+    for user, expect in ((None, None), ("--xla_cpu_use_thunk_runtime=true", "--xla_cpu_use_thunk_runtime=true")):
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "AFSMC_DEVICES")}
+        if user is not None:
+            env["XLA_FLAGS"] = user
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        inside, theirs = json.loads(out.stdout)
+        assert "--xla_force_host_platform_device_count=" in inside and theirs == expect
+
+
+def test_with_several_host_devices_the_run_is_kept_and_loads(tmp_path):
+    """``afsmc simulate`` where XLA_FLAGS asks for two host devices (as the sweep and the bench set for themselves, or
+    a user for every command): the run is kept -- only once its copy, loaded back, has run -- and a second process
+    loads it and gives the same metrics. (The copy was once loaded for both devices and refused its one-device
+    arguments, so nothing was kept and every run compiled twice.)"""
+    import json
+    import subprocess
+    import sys
+
+    env = dict(os.environ, AFSMC_CACHE_DIR=str(tmp_path / "cache"),
+               XLA_FLAGS="--xla_force_host_platform_device_count=2")  # fmt: skip
+    argv = [sys.executable, "-c", "import sys; from afsmc_jax.app.cli import main; sys.exit(main())", "simulate",
+            "--set", "sim.t_final=0.05", "--set", "sim.kernel=xla", "--out", str(tmp_path / "run")]  # fmt: skip
+    metrics = []
+    for _ in range(2):
+        p = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        assert len(list((tmp_path / "cache" / warm.SUBDIR).glob("*.exe"))) == 1
+        metrics.append(json.loads((tmp_path / "run" / "summary.json").read_text())["metrics"])
+    assert metrics[0] == metrics[1]
 
 
 @pytest.mark.slow  # three processes, four compiles (~35 s); the kept run itself: test_the_kept_run_is_the_run_...

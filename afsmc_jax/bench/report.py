@@ -204,9 +204,13 @@ def _startup_text(res) -> str:
         f"({', '.join(f'{t:.3g}' for t in st[k]['warm_s'])}) |"
         for k, label in (("warm_start", "with the warm start (core/warm.py)"), ("xla_cache_only", "XLA cache only"))
     ]
+    where = ""  # a run recorded before the bench gave the processes the user's environment: nothing said
+    if "xla_flags" in st:
+        flags = f"XLA_FLAGS `{st['xla_flags']}`" if st["xla_flags"] else "no XLA_FLAGS"
+        where = f", in the user's environment ({flags}), not the bench's own host device per core"
     return (
         f"`{st['command']}`, each run a fresh process, an empty cache directory first, then {st['repeats']} more on "
-        "it (AFSMC_WARM=off: the XLA cache alone, what the project had before the warm start):\n\n"
+        f"it (AFSMC_WARM=off: the XLA cache alone, what the project had before the warm start){where}:\n\n"
         "| | cold | warm, median (each) |\n|---|---|---|\n" + "\n".join(rows)
     )
 

@@ -1,7 +1,9 @@
 """The start-up of ``afsmc simulate`` (the paper's run), cold and warm, with and without the warm start
 (:mod:`afsmc_jax.core.warm`), measured in one bench run: each command a fresh process of this Python, on an empty
 cache directory of its own first, then ``repeats`` more on the same directory. The warm start is switched off by
-``AFSMC_WARM=off`` (the XLA cache alone, what the project had before it)."""
+``AFSMC_WARM=off`` (the XLA cache alone, what the project had before it). The processes get the user's environment,
+not the bench's one host device per core (:func:`afsmc_jax.runtime.hostdevices.user_environment`): what a user's
+``afsmc simulate`` runs on."""
 
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import tempfile
 import time
 
 import numpy as np
+
+from afsmc_jax.runtime import hostdevices
 
 
 def _times(env: dict, out: str, runs: int, sets: tuple) -> list[float]:
@@ -27,10 +31,12 @@ def _times(env: dict, out: str, runs: int, sets: tuple) -> list[float]:
 
 def bench_startup(repeats: int = 3, sets: tuple = ()) -> dict:
     """{mode: {"cold_s", "warm_s" (list), "warm_median_s"}} for mode "warm start" and "XLA cache only"."""
-    res = {"command": "afsmc simulate " + " ".join(f"--set {s}" for s in sets) + " --out DIR", "repeats": repeats}
+    base = hostdevices.user_environment()
+    res = {"command": "afsmc simulate " + " ".join(f"--set {s}" for s in sets) + " --out DIR", "repeats": repeats,
+           "xla_flags": base.get("XLA_FLAGS", "")}  # fmt: skip
     for mode, extra in (("warm_start", {}), ("xla_cache_only", {"AFSMC_WARM": "off"})):
         with tempfile.TemporaryDirectory(prefix="afsmc-startup-") as d:
-            env = dict(os.environ, AFSMC_CACHE_DIR=os.path.join(d, "cache"), **extra)
+            env = dict(base, AFSMC_CACHE_DIR=os.path.join(d, "cache"), **extra)
             t = _times(env, os.path.join(d, "run"), 1 + repeats, sets)
         res[mode] = {"cold_s": t[0], "warm_s": t[1:], "warm_median_s": float(np.median(t[1:]))}
     return res

@@ -114,10 +114,14 @@ def _compiled(setup: SimSetup, sc: Scenario, fresh: bool = False):
 
 
 def _from_blob(blob: bytes):
+    """The kept run, loaded onto the default device, where :func:`_compiled` put it: left to itself,
+    ``deserialize_and_load`` loads it for every device of the backend, and with several host devices
+    (``--xla_force_host_platform_device_count``) the loaded copy then refuses its one-device arguments ("Expected
+    args ... to have 2 shards"), so nothing was ever kept and each run compiled twice."""
     fmt, exe, in_tree, out_tree = pickle.loads(blob)
     if fmt != FORMAT:
         raise ValueError(f"format {fmt}")
-    return serialize_executable.deserialize_and_load(exe, in_tree, out_tree)
+    return serialize_executable.deserialize_and_load(exe, in_tree, out_tree, execution_devices=jax.devices()[:1])
 
 
 def _call(run, leaves) -> Solution:

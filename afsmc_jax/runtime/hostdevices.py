@@ -13,6 +13,7 @@ import os
 import sys
 
 FLAG = "--xla_force_host_platform_device_count"
+_BEFORE: list[str | None] = []  # XLA_FLAGS as it was before use_all_cores added the device count (once it did)
 
 
 def use_all_cores() -> int | None:
@@ -28,5 +29,18 @@ def use_all_cores() -> int | None:
         except (ImportError, AttributeError):  # private API moved: only set the flag (harmless once started)
             pass
     n = int(os.environ.get("AFSMC_DEVICES", 0)) or (os.cpu_count() or 1)
+    _BEFORE[:] = [os.environ.get("XLA_FLAGS")]
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {FLAG}={n}").strip()
     return n
+
+
+def user_environment() -> dict[str, str]:
+    """This process's environment as the user gave it: without the device count :func:`use_all_cores` added (a
+    child process that measures a command, e.g. the bench's start-up of ``afsmc simulate``, runs what a user runs)."""
+    env = dict(os.environ)
+    if _BEFORE:
+        if _BEFORE[0] is None:
+            env.pop("XLA_FLAGS", None)
+        else:
+            env["XLA_FLAGS"] = _BEFORE[0]
+    return env
