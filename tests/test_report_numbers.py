@@ -21,7 +21,7 @@ RESULTS = os.path.join(ROOT, "results")
 # its table but written to no data file (at a1fa305 the printed value happened to be a number of the data). The
 # generator now writes every ratio it prints to worstcase.json ("cross" / "ratios_tuned_over_paper"); the entry goes
 # with the next rerun of that section.
-KNOWN: dict[str, set[str]] = {"worstcase": {"1.203"}}
+KNOWN: dict[str, set[str]] = {}
 
 
 def _section(tmp_path, report: str, data: dict) -> str:
