@@ -8,6 +8,7 @@ import json
 import os
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -60,6 +61,20 @@ def test_unit_prefixes_and_signs(tmp_path):
         {"a": 0.0076099, "b": 0.002841, "c": 4.22e10, "d": 35012.0, "e": -0.0020899},
     )
     assert rn.unsupported(sec) == []
+
+
+def test_the_fast_reading_of_a_csv_finds_the_numbers_of_the_cell_by_cell_reading(tmp_path):
+    # quoted thousands, a Unicode minus, booleans, empty cells, text, numbers in the header, exponents, integers
+    good = tmp_path / "good.csv"
+    good.write_text(
+        'name,0.25,ok,x,n\na,"1,234.5",True,\u22120.125,3\nb,,False,1e-07,12345678901234567\nc,2.5,True,nan,7\n'
+    )
+    ragged = tmp_path / "ragged.csv"
+    ragged.write_text("a,b\n1.5,2.5,3.5\n4.5\n")
+    for path in (good, ragged):
+        fast, slow = np.asarray(rn._csv_numbers(str(path))), np.asarray(rn._csv_numbers_slow(str(path)))
+        assert np.array_equal(np.unique(fast[np.isfinite(fast)]), np.unique(slow[np.isfinite(slow)])), path.name
+    assert {0.25, 1234.5, -0.125, 1e-07, 3.0, 7.0, 2.5} <= set(rn._csv_numbers(str(good)))
 
 
 @pytest.mark.parametrize("section", rn.sections(RESULTS))

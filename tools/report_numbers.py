@@ -24,8 +24,10 @@ import json
 import os
 import re
 import sys
+import warnings
 
 import numpy as np
+import pandas as pd
 
 NUMBER = re.compile(r"(?<![\w.])[-+\u2212]?\d+(?:,\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.]*\d)")
 SCALES = (1.0, 1e-2, 1e2, 1e-3, 1e3, 1e-6, 1e6, 1e-9, 1e9)
@@ -57,6 +59,35 @@ def _walk(obj, out: list) -> None:
             out.extend(v for v in map(_parse, NUMBER.findall(x)) if v is not None)
 
 
+def _csv_numbers(path: str) -> list:
+    """The numbers of a CSV file's cells, each read as :func:`_parse` reads it (the header too). A column pandas
+    reads as numbers is taken as they are (its C parser: ~3x faster than float() per cell on the
+    sweeps' tables); every other column, and a file pandas cannot read, cell by cell."""
+    with open(path, newline="") as fh:
+        header = next(csv.reader(fh), [])
+    try:
+        with warnings.catch_warnings():  # a row longer than the header: pandas would drop cells with a warning
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            df = pd.read_csv(path, header=None, skiprows=1, names=list(range(len(header))), index_col=False,
+                             keep_default_na=False, na_values=[""])  # fmt: skip
+    except (pd.errors.ParserError, pd.errors.ParserWarning, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError):
+        return _csv_numbers_slow(path)
+    out = [v for v in map(_parse, header) if v is not None]
+    for name in df.columns:
+        col = df[name]
+        if col.dtype.kind in "iuf":
+            out.extend(col.to_numpy(np.float64)[col.notna().to_numpy()].tolist())
+        elif col.dtype.kind == "O":
+            out.extend(v for v in map(_parse, col.dropna().astype(str)) if v is not None)
+    return out
+
+
+def _csv_numbers_slow(path: str) -> list:
+    """The numbers of a CSV file, cell by cell (csv.reader, :func:`_parse`)."""
+    with open(path, newline="") as fh:
+        return [v for row in csv.reader(fh) for v in map(_parse, row) if v is not None]
+
+
 def data_numbers(section_dir: str) -> np.ndarray:
     """Sorted unique numbers of every JSON and CSV file under a section (values, keys, numbers inside strings)."""
     vals: list[float] = []
@@ -70,9 +101,7 @@ def data_numbers(section_dir: str) -> np.ndarray:
             except (OSError, ValueError):
                 continue
         elif path.endswith(".csv") and os.path.getsize(path) <= MAX_CSV_BYTES:
-            with open(path, newline="") as fh:
-                for row in csv.reader(fh):
-                    vals.extend(v for v in map(_parse, row) if v is not None)
+            vals.extend(_csv_numbers(path))
     arr = np.asarray(vals, np.float64)
     return np.unique(arr[np.isfinite(arr)])
 
