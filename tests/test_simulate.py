@@ -22,7 +22,8 @@ def _final(setup, sc):
     return np.concatenate([np.asarray(z), np.asarray(zd), np.asarray(th).ravel()])
 
 
-@pytest.mark.parametrize("method, order", [("rk4", 4), ("heun", 2)])
+# Heun's order on the plant alone is tests/test_convergence_order.py's (default tier); its closed loop here: slow
+@pytest.mark.parametrize("method, order", [("rk4", 4), pytest.param("heun", 2, marks=pytest.mark.slow)])
 def test_convergence_order_closed_loop(method, order):
     """Error against a fine run falls as dt^order on the paper's closed loop (AFSMC, smooth)."""
     sc = make_scenario()
@@ -160,7 +161,8 @@ def test_float32_matches_float64():
     np.testing.assert_allclose(rms32[:2], rms64[:2], rtol=1e-2)
 
 
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+# float32 against float64 at the default step is test_float32_matches_float64's (default tier); float32 here: slow
+@pytest.mark.parametrize("dtype", [jnp.float64, pytest.param(jnp.float32, marks=pytest.mark.slow)])
 def test_default_dt_agrees_with_a_tenth_of_it(dtype):
     """The accuracy the speed rests on: RK4 at the default dt = 1 ms against dt = 0.1 ms, paper scenario, 1-3 s.
 
@@ -362,15 +364,19 @@ def test_the_loops_defaults_are_the_configs():
     assert DEFAULTS["sim"]["control_period"] == setup.control_every * setup.dt
 
 
-@pytest.mark.parametrize("checkpoint", [7, pytest.param(10, marks=pytest.mark.slow)])  # 7: with a tail
-def test_nested_checkpointing_runs_every_step_with_or_without_a_tail(checkpoint):
-    # 70 steps in blocks of 7 or 10 leave no tail, 23 steps a tail of 2 or 3: the same run as without checkpoints
-    for n_steps in (70, 23):
-        setup = SimSetup(dt=1e-3, n_steps=n_steps, save_every=0, kernel="xla")
-        plain = simulate(setup, make_scenario())
-        nested = simulate(dataclasses.replace(setup, checkpoint=checkpoint), make_scenario())
-        assert float(nested.metrics.n) == n_steps
-        np.testing.assert_allclose(nested.final[0], plain.final[0], rtol=1e-12, atol=1e-15)
+# 70 steps in blocks of 7 or 10 leave no tail, 23 steps a tail of 2 or 3; by default the case with a tail (two
+# compilations, ~13 s), the rest slow
+@pytest.mark.parametrize(
+    "checkpoint, n_steps",
+    [(7, 23), *(pytest.param(c, n, marks=pytest.mark.slow) for c, n in ((7, 70), (10, 70), (10, 23)))],
+)
+def test_nested_checkpointing_runs_every_step_with_or_without_a_tail(checkpoint, n_steps):
+    # the same run as without checkpoints
+    setup = SimSetup(dt=1e-3, n_steps=n_steps, save_every=0, kernel="xla")
+    plain = simulate(setup, make_scenario())
+    nested = simulate(dataclasses.replace(setup, checkpoint=checkpoint), make_scenario())
+    assert float(nested.metrics.n) == n_steps
+    np.testing.assert_allclose(nested.final[0], plain.final[0], rtol=1e-12, atol=1e-15)
 
 
 _LOOP_SETUPS = [
