@@ -245,8 +245,10 @@ static inline V guarded_exp(V x, V (*vec)(V), lane_t<V> zero, lane_t<V> lo, lane
   auto bad = ((x < lo) & ~z) | (x > hi) | (x != x);
   V r = vec((z | bad) ? bc<V>(0) : x);
   r = z ? bc<V>(0) : r;
-  bool any = false;
-  for (int l = 0; l < AFSMC_W; ++l) any |= bad[l] != 0;
+  // any lane bad: the mask's words OR-ed (a vector test), not a loop over its lanes
+  uint64_t words[sizeof(bad) / 8], any = 0;
+  std::memcpy(words, &bad, sizeof(bad));
+  for (size_t j = 0; j < sizeof(bad) / 8; ++j) any |= words[j];
   if (any)
     for (int l = 0; l < AFSMC_W; ++l)
       if (bad[l]) r[l] = std::exp(x[l]);
