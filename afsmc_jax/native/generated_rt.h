@@ -245,7 +245,9 @@ static inline V guarded_exp(V x, V (*vec)(V), lane_t<V> zero, lane_t<V> lo, lane
   auto bad = ((x < lo) & ~z) | (x > hi) | (x != x);
   V r = vec((z | bad) ? bc<V>(0) : x);
   r = z ? bc<V>(0) : r;
-  // any lane bad: the mask's words OR-ed (a vector test), not a loop over its lanes
+  // any lane bad: the mask's words OR-ed (a vector test), not a loop over its lanes; the vector math path has whole
+  // registers of lanes (>= 32 bytes), so the mask is whole 64-bit words
+  static_assert(sizeof(bad) >= 8 && sizeof(bad) % 8 == 0, "a lane mask of whole 64-bit words");
   uint64_t words[sizeof(bad) / 8], any = 0;
   std::memcpy(words, &bad, sizeof(bad));
   for (size_t j = 0; j < sizeof(bad) / 8; ++j) any |= words[j];
