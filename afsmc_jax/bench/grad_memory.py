@@ -30,6 +30,7 @@ import numpy as np
 from afsmc_jax.bench.workload import DT, workload
 from afsmc_jax.core.batch import to_batch_last
 from afsmc_jax.core.simulate import FORWARD_MAX_TANGENTS, SimSetup, checkpoint_for, run, step_state_bytes
+from afsmc_jax.runtime.quoted import Quoted
 
 
 def buffers_mb(compiled) -> float | None:
@@ -132,7 +133,9 @@ def crossover(rows) -> dict | None:
     return dict(a=float(a), b=float(b), reverse=R, p_equal=float((R - a) / b) if b > 0 else float("inf"))
 
 
-def text(res) -> str:
+def text(res, q=None) -> str:
+    """The bench report's section; ``q`` (a runtime.quoted.Quoted) records the numbers it derives (the fit)."""
+    q = q or Quoted()
     rows = res.get("gradients") or []
     if not rows:
         return "(gradients not measured)"
@@ -153,16 +156,21 @@ def text(res) -> str:
     cross = [(s, crossover([r for r in rows if (r["B"], r["n_steps"]) == s])) for s in sizes]
 
     def verdict(c):  # where the two lines cross; below one tangent, reverse mode is the cheaper for every p
+        k = f"gradient_crossover.{c['size']}.p_equal"
         if c["p_equal"] >= 1:
-            return f"equal at p = {c['p_equal']:.1f}"
-        return f"reverse mode is the cheaper at every p >= 1 (the lines cross at p = {c['p_equal']:.1f})"
+            return f"equal at p = {q(k, c['p_equal'], '.1f')}"
+        return f"reverse mode is the cheaper at every p >= 1 (the lines cross at p = {q(k, c['p_equal'], '.1f')})"
 
-    cross_txt = "; ".join(
-        f"At {s[0]} x {s[1]}, forward mode costs {c['a']:.2g} + {c['b']:.2g} p forward runs for p tangents and "
-        f"reverse mode {c['reverse']:.2g}: {verdict(c)}"
-        for s, c in cross
-        if c is not None
-    )
+    def fit(s, c):
+        k = f"gradient_crossover.{s[0]}x{s[1]}."
+        c = dict(c, size=f"{s[0]}x{s[1]}")
+        a, b, rev = q(k + "a", c["a"], ".2g"), q(k + "b", c["b"], ".2g"), q(k + "reverse", c["reverse"], ".2g")
+        return (
+            f"At {s[0]} x {s[1]}, forward mode costs {a} + {b} p forward runs for p tangents and reverse mode {rev}: "
+            f"{verdict(c)}"
+        )
+
+    cross_txt = "; ".join(fit(s, c) for s, c in cross if c is not None)
     return (
         "Float64, the loss is the batch mean of the summed squared tracking error of the samples that held; reverse "
         "mode differentiates every sample's own lam and A (12 B parameters), forward mode p common factors on rows of "

@@ -24,6 +24,7 @@ from afsmc_jax.core import nmode
 from afsmc_jax.core.batch import simulate_batch_last
 from afsmc_jax.core.params import BoomParams, as_dtype
 from afsmc_jax.core.stability import stable_dt_estimate
+from afsmc_jax.runtime.quoted import Quoted
 
 MODES = (1, 2, 3, 4, 6, 8)
 
@@ -100,8 +101,10 @@ def bench_modes(B: int = 1024, n_steps: int = 300, modes=MODES, dtype=jnp.float3
     )
 
 
-def text(res) -> str:
-    """The bench report's section (empty when not measured)."""
+def text(res, q=None) -> str:
+    """The bench report's section (empty when not measured); ``q`` (a runtime.quoted.Quoted) records the ratios it
+    derives."""
+    q = q or Quoted()
     m = res.get("modes")
     if not m:
         return ""
@@ -109,7 +112,8 @@ def text(res) -> str:
     base = next((r for r in lp if r["n"] == 2), lp[0])
     rows = "\n".join(
         f"| {r['n']} | {r['dof']} | {1e3 * r['dt']:.3g} | {r['sample_steps_per_s']:.3g} | "
-        f"{r['sample_steps_per_s'] / base['sample_steps_per_s']:.2f} | {r['simulated_s_per_s']:.3g} | "
+        f"{q('modes_vs_n2.' + str(r['n']), r['sample_steps_per_s'] / base['sample_steps_per_s'], '.2f')} | "
+        f"{r['simulated_s_per_s']:.3g} | "
         f"{r['compile_s']:.1f} | {r['failed']} |"
         for r in lp
     )

@@ -317,7 +317,7 @@ Throughput over batch sizes {span}, worst as a fraction of best: \
 
 ## Gradients
 
-{gradients_text(res)}
+{gradients_text(res, q)}
 
 Operation count: XLA's cost analysis of the XLA loop's step counts {rf["flops_per_sample_step"]:.0f} flops and \
 {rf["transcendentals_per_sample_step"]:.0f} transcendentals per sample-step. That is the XLA loop's count, not the \
@@ -333,7 +333,7 @@ of peak is derived from it for the default rows; the FMA-bound ceiling XLA reach
 
 {_profile_text(res)}
 
-{modes_text(res)}
+{modes_text(res, q)}
 
 ## Accuracy kept
 
