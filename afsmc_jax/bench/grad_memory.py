@@ -155,19 +155,18 @@ def text(res, q=None) -> str:
     sizes = sorted({(r["B"], r["n_steps"]) for r in rows})
     cross = [(s, crossover([r for r in rows if (r["B"], r["n_steps"]) == s])) for s in sizes]
 
-    def verdict(c):  # where the two lines cross; below one tangent, reverse mode is the cheaper for every p
-        k = f"gradient_crossover.{c['size']}.p_equal"
+    def verdict(c, k):  # where the two lines cross; below one tangent, reverse mode is the cheaper for every p
+        k += "p_equal"
         if c["p_equal"] >= 1:
             return f"equal at p = {q(k, c['p_equal'], '.1f')}"
         return f"reverse mode is the cheaper at every p >= 1 (the lines cross at p = {q(k, c['p_equal'], '.1f')})"
 
     def fit(s, c):
         k = f"gradient_crossover.{s[0]}x{s[1]}."
-        c = dict(c, size=f"{s[0]}x{s[1]}")
         a, b, rev = q(k + "a", c["a"], ".2g"), q(k + "b", c["b"], ".2g"), q(k + "reverse", c["reverse"], ".2g")
         return (
             f"At {s[0]} x {s[1]}, forward mode costs {a} + {b} p forward runs for p tangents and reverse mode {rev}: "
-            f"{verdict(c)}"
+            f"{verdict(c, k)}"
         )
 
     cross_txt = "; ".join(fit(s, c) for s, c in cross if c is not None)
